@@ -1,0 +1,1 @@
+"""occplan command-line interface."""

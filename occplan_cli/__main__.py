@@ -1,0 +1,3 @@
+from occplan_cli.app import main
+
+main()

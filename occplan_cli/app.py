@@ -1,0 +1,172 @@
+"""The ``occplan`` command: thin commands over :mod:`stages`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from occplan_cli.common import SYNTHETIC_ROOT, clear_errors, console, fail, progress_bar, resolve_root
+from stages import __version__
+
+app = typer.Typer(
+    name="occplan",
+    help=(
+        "Plan paths through occluded urban space. Each subcommand reads and writes HDF5 artifacts, "
+        "so every stage can be rerun on its own. Start with `occplan render --seq 0`: without a "
+        "KITTI-360 copy it renders the built-in synthetic town."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"occplan {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")] = False,
+) -> None:
+    pass
+
+
+Seq = Annotated[int, typer.Option("--seq", min=0, max=9999, help="KITTI-360 sequence number (the NNNN of 2013_05_28_drive_NNNN_sync).")]
+Force = Annotated[bool, typer.Option("--force", help="Replace an existing output (only once the new one is complete).")]
+
+
+def _synth(root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None) -> None:
+    from dataclasses import replace
+
+    from stages.synth.generate import default_spec, generate_sequence
+
+    spec = default_spec(seq)
+    if frames is not None:
+        spec = replace(spec, n_frames=frames)
+    if seed is not None:
+        spec = replace(spec, seed=seed)
+    if azimuth_res_deg is not None:
+        spec = replace(spec, lidar=replace(spec.lidar, azimuth_res_deg=azimuth_res_deg))
+    with progress_bar(f"synth seq {seq}", spec.n_frames, "scans") as update:
+        s = generate_sequence(root, seq, spec, progress=update)
+    console.print(
+        f"synthetic sequence {seq}: {s.frames} scans ({s.points_per_scan:,.0f} points each), "
+        f"{s.frames_without_pose} without pose, {s.windows} static windows, {s.route_m:.0f} m of driving, "
+        f"{s.seconds:.1f} s -> {root}"
+    )
+
+
+@app.command()
+@clear_errors
+def synth(
+    seq: Seq = 0,
+    out: Annotated[Path, typer.Option("--out", help="Root of the KITTI-360-layout copy to write.")] = SYNTHETIC_ROOT,
+    frames: Annotated[int | None, typer.Option("--frames", min=10, help="Scans to simulate (default: the paper's Table 3 count / 10 for seqs 0, 2, 3).")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Town and route seed (default: fixed per sequence).")] = None,
+    azimuth_res_deg: Annotated[float | None, typer.Option("--azimuth-res-deg", min=0.05, max=5.0, help="Lidar azimuth step in degrees (0.1728 = a real HDL-64E at 10 Hz).")] = None,
+    force: Force = False,
+) -> None:
+    """Generate the synthetic town as a KITTI-360 copy (calibration, poses, scans, static windows).
+
+    A procedural town (roads 6-12 m wide with curves, T- and 4-way junctions and dead ends,
+    buildings, walls, fences, poles, signs, trees, parked cars) is scanned by a simulated
+    Velodyne HDL-64E along a route that turns left and right. Deterministic for a seed.
+    """
+    from stages.synth.generate import is_complete
+
+    if is_complete(out, seq) and not force:
+        fail(f"{out}: synthetic sequence {seq} already exists; pass --force to generate it again")
+    _synth(out, seq, frames, seed, azimuth_res_deg)
+
+
+@app.command()
+@clear_errors
+def render(
+    seq: Seq = 0,
+    root: Annotated[Path | None, typer.Option("--root", help="KITTI-360 root. Default: $KITTI360_DATASET, then data/KITTI-360, else the synthetic town (generated when missing).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Output occplan.frames file. Default: data/frames_seqNN.h5.")] = None,
+    size_px: Annotated[int, typer.Option("--size-px", min=32, max=2048, help="BEV image side in pixels.")] = 256,
+    m_per_px: Annotated[float, typer.Option("--m-per-px", min=0.05, max=2.0, help="BEV resolution in metres per pixel (0.4 m/px x 256 px = 102.4 m).")] = 0.4,
+    label_radius_m: Annotated[float, typer.Option("--label-radius-m", min=0.01, max=5.0, help="A scan point takes the label of the nearest aggregated point within this distance, else it is unlabeled.")] = 0.5,
+    first: Annotated[int | None, typer.Option("--first", help="First frame id to render.")] = None,
+    last: Annotated[int | None, typer.Option("--last", help="Last frame id to render.")] = None,
+    workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")] = 1,
+    force: Force = False,
+) -> None:
+    """Render a sequence into BEV image pairs: the single scan (OL, input) and the aggregated map (GT, target).
+
+    Each frame is ego-centred and heading-up. Besides the images the file holds the pose,
+    the train/val/test split (no location shared between splits), turn events with their
+    hard/easy label, and the evaluation goal of every frame.
+    """
+    from stages.geometry import BevGeometry
+    from stages.render.pipeline import render_sequence
+    from stages.render.sequence import RenderConfig
+    from stages.synth.generate import is_complete
+
+    data_root, source = resolve_root(root, seq)
+    if source == "synthetic" and not is_complete(data_root, seq):
+        console.print(f"no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): generating the synthetic town's sequence {seq} in {data_root} first")
+        _synth(data_root, seq, None, None, None)
+    out = out or Path(f"data/frames_seq{seq:02d}.h5")
+    if out.exists() and not force:
+        fail(f"{out}: already exists; pass --force to replace it")
+    geom = BevGeometry(size_px=size_px, m_per_px=m_per_px)
+    with progress_bar(f"render seq {seq}", 1) as update:
+        s = render_sequence(
+            data_root, seq, out, geom=geom, cfg=RenderConfig(label_radius_m=label_radius_m), workers=workers,
+            first=first, last=last, force=force, source=source, progress=update,
+        )
+    splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
+    console.print(
+        f"rendered {s.frames} frames of seq {seq} ({source}) -> {s.out}\n"
+        f"  skipped: {s.skipped_no_pose} scans without a pose, {s.skipped_no_scan} poses without a scan\n"
+        f"  splits: {splits}\n  turns: {s.turns} events, {s.hard_frames} hard frames"
+    )
+
+
+@app.command()
+@clear_errors
+def show(
+    frames_file: Annotated[Path, typer.Argument(help="An occplan.frames file (from `occplan render`).")],
+    frame: Annotated[int | None, typer.Option("--frame", help="KITTI-360 frame id to draw.")] = None,
+    index: Annotated[int | None, typer.Option("--index", help="Row of the file to draw (0-based), instead of --frame.")] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("frame.png"),
+    scale: Annotated[int, typer.Option("--scale", min=1, max=8, help="Upscaling factor of each pixel.")] = 2,
+) -> None:
+    """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked."""
+    from stages.io.artifacts import geometry_of
+    from stages.io.frames import open_frames
+    from stages.render.split import SPLIT_NAMES
+    from stages.viz import frame_pair_figure, write_png
+
+    with open_frames(frames_file) as f:
+        ids = f["frame"][...]
+        if frame is not None:
+            hits = np.nonzero(ids == frame)[0]
+            if len(hits) == 0:
+                fail(f"{frames_file}: has no frame {frame} (frames {ids.min()}..{ids.max()}, {len(ids)} in all)")
+            i = int(hits[0])
+        else:
+            i = 0 if index is None else index
+            if not 0 <= i < len(ids):
+                fail(f"{frames_file}: has {len(ids)} rows; --index must be in 0..{len(ids) - 1}")
+        geom = geometry_of(f)
+        split = SPLIT_NAMES.get(int(f["split"][i]), "?")
+        turn = int(f["turn_id"][i])
+        title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (f"turn {turn} (hard)" if turn >= 0 else "straight (easy)")
+        img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_png(str(output), img)
+    console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
+
+
+def main() -> None:
+    app()

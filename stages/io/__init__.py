@@ -1,0 +1,1 @@
+"""File formats: the HDF5 artifact contract and the KITTI-360 on-disk layout."""

@@ -1,0 +1,254 @@
+"""The HDF5 artifact contract (docs/artifacts.md). Nothing else in occplan opens HDF5 files.
+
+Every artifact carries the root attributes ``schema``, ``schema_version``,
+``occplan_version``, ``stage``, ``created_utc``, ``params`` (JSON), ``inputs`` (JSON list of
+``{"path", "sha256"}``) and the BEV geometry (``m_per_px``, ``size_px``, ``ego_px``,
+``orientation``).
+
+Writers go through :func:`create_artifact`: the file is written to ``<target>.partial`` and
+moved onto the target with :func:`os.replace` only when the ``with`` block ends without error,
+so a crash or Ctrl-C never leaves a half-written file at the target and never harms an
+existing one. A second process writing the same target is refused.
+
+Readers go through :func:`open_artifact`, which checks schema, version and the presence,
+dtype and shape of datasets and fails with one sentence naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import errno
+import fcntl
+import hashlib
+import json
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from stages import __version__
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+
+#: Current version of each schema. Bump on any incompatible change and say why in docs.
+SCHEMA_VERSIONS: dict[str, int] = {
+    "occplan.frames": 1,
+}
+
+_COMPRESSION = {"compression": "gzip", "compression_opts": 4}
+
+
+class ArtifactBusyError(InputError):
+    """Another process holds the write lock of the target."""
+
+
+def sha256_file(path: str | Path, chunk_bytes: int = 1 << 22) -> str:
+    """Hex SHA-256 of a file's content, read in chunks (constant memory)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk_bytes):
+            h.update(block)
+    return h.hexdigest()
+
+
+def input_record(path: str | Path) -> dict[str, str]:
+    """The ``inputs`` entry of one input artifact: its path and content hash."""
+    p = Path(path)
+    return {"path": str(p), "sha256": sha256_file(p)}
+
+
+def _partial_path(target: Path) -> Path:
+    return target.with_name(target.name + ".partial")
+
+
+def _lock_path(target: Path) -> Path:
+    return target.with_name(target.name + ".lock")
+
+
+@contextlib.contextmanager
+def _target_lock(target: Path) -> Iterator[None]:
+    lock = _lock_path(target)
+    fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno in (errno.EAGAIN, errno.EACCES):
+                raise ArtifactBusyError(
+                    target, "another occplan process is writing this file; wait for it or pick another --out"
+                ) from None
+            raise
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(lock)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def create_artifact(
+    target: str | Path,
+    schema: str,
+    *,
+    stage: str,
+    params: Mapping[str, Any],
+    inputs: Sequence[Mapping[str, str]] = (),
+    geometry: BevGeometry | None = None,
+    force: bool = False,
+) -> Iterator[h5py.File]:
+    """Open ``<target>.partial`` for writing; on a clean exit, move it onto ``target``.
+
+    Args:
+        target: final path of the artifact.
+        schema: one of :data:`SCHEMA_VERSIONS`.
+        stage: the CLI stage that writes it (e.g. ``"render"``).
+        params: the options used, stored as JSON.
+        inputs: :func:`input_record` of each input artifact.
+        geometry: BEV geometry stored as root attributes.
+        force: replace an existing target (only once the new file is complete).
+
+    Raises:
+        InputError: the target exists and ``force`` is false, or another process writes it.
+    """
+    if schema not in SCHEMA_VERSIONS:
+        raise ValueError(f"unknown schema {schema!r}")
+    target = Path(target)
+    if target.exists() and not force:
+        raise InputError(target, "already exists; pass --force to replace it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = _partial_path(target)
+    with _target_lock(target):
+        with contextlib.suppress(FileNotFoundError):
+            partial.unlink()  # a leftover of a crashed run; we hold the lock, so it is stale
+        try:
+            with h5py.File(partial, "w", libver="latest") as f:
+                f.attrs["schema"] = schema
+                f.attrs["schema_version"] = SCHEMA_VERSIONS[schema]
+                f.attrs["occplan_version"] = __version__
+                f.attrs["stage"] = stage
+                f.attrs["created_utc"] = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+                f.attrs["params"] = json.dumps(dict(params), sort_keys=True, default=str)
+                f.attrs["inputs"] = json.dumps([dict(i) for i in inputs], sort_keys=True)
+                if geometry is not None:
+                    for key, value in geometry.attrs().items():
+                        f.attrs[key] = value
+                yield f
+                f.attrs["complete"] = True
+                f.flush()
+            os.replace(partial, target)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                partial.unlink()
+            raise
+
+
+def create_frame_dataset(
+    f: h5py.File | h5py.Group, name: str, n_frames: int, tail_shape: tuple[int, ...], dtype: Any
+) -> h5py.Dataset:
+    """A (n_frames, *tail_shape) dataset chunked one frame per chunk, gzip-compressed."""
+    chunks = (1, *tail_shape) if tail_shape else (min(max(n_frames, 1), 65536),)
+    return f.create_dataset(
+        name, shape=(n_frames, *tail_shape), dtype=dtype, chunks=chunks, **_COMPRESSION
+    )
+
+
+def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarray]) -> None:
+    """Store a list of arrays that differ in their first dimension as ``name/values`` + ``name/offsets``.
+
+    ``offsets`` has ``len(arrays) + 1`` int64 entries; item i is ``values[offsets[i]:offsets[i+1]]``.
+    """
+    g = f.create_group(name)
+    lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+    offsets = np.zeros(len(arrays) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    if arrays:
+        values = np.concatenate([np.asarray(a) for a in arrays], axis=0)
+    else:
+        values = np.zeros((0,), dtype=np.float64)
+    g.create_dataset("values", data=values, **(_COMPRESSION if values.size else {}))
+    g.create_dataset("offsets", data=offsets)
+
+
+def read_ragged(f: h5py.File | h5py.Group, name: str) -> list[np.ndarray]:
+    """Inverse of :func:`write_ragged`; checks that the offsets are consistent."""
+    g = f[name]
+    values = g["values"][...]
+    offsets = g["offsets"][...].astype(np.int64)
+    if offsets.ndim != 1 or len(offsets) == 0 or offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != len(values):
+        raise InputError(_file_of(f), f"ragged dataset {name!r} has inconsistent offsets")
+    return [values[offsets[i] : offsets[i + 1]] for i in range(len(offsets) - 1)]
+
+
+def _file_of(obj: h5py.File | h5py.Group) -> Path:
+    return Path(obj.file.filename)
+
+
+def open_artifact(
+    path: str | Path,
+    schema: str,
+    *,
+    datasets: Mapping[str, tuple[Any, int | None]] | None = None,
+) -> h5py.File:
+    """Open an artifact read-only after checking it; the caller closes it (use ``with``).
+
+    Args:
+        path: the artifact.
+        schema: the schema it must have.
+        datasets: required datasets, ``name -> (dtype, ndim)`` (``ndim`` None = any).
+
+    Raises:
+        InputError: one sentence naming the file: missing, not HDF5, wrong schema or version,
+            incomplete, or a required dataset missing or of the wrong dtype or rank.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    try:
+        f = h5py.File(path, "r")
+    except OSError:
+        raise InputError(path, "is not a readable HDF5 file (truncated or not an occplan artifact)") from None
+    try:
+        got = f.attrs.get("schema")
+        got = got.decode() if isinstance(got, bytes) else got
+        if got != schema:
+            raise InputError(path, f"has schema {got!r}, expected {schema!r}")
+        version = int(f.attrs.get("schema_version", -1))
+        want = SCHEMA_VERSIONS[schema]
+        if version != want:
+            raise InputError(
+                path, f"has {schema} version {version}, this occplan reads version {want}; re-create it"
+            )
+        if not bool(f.attrs.get("complete", False)):
+            raise InputError(path, "is incomplete (its writer did not finish)")
+        for name, (dtype, ndim) in (datasets or {}).items():
+            if name not in f or not isinstance(f[name], h5py.Dataset):
+                raise InputError(path, f"has no dataset {name!r}")
+            ds = f[name]
+            if np.dtype(ds.dtype) != np.dtype(dtype):
+                raise InputError(path, f"dataset {name!r} has dtype {ds.dtype}, expected {np.dtype(dtype)}")
+            if ndim is not None and ds.ndim != ndim:
+                raise InputError(path, f"dataset {name!r} has {ds.ndim} dimensions, expected {ndim}")
+    except BaseException:
+        f.close()
+        raise
+    return f
+
+
+def geometry_of(f: h5py.File) -> BevGeometry:
+    """The BEV geometry stored in an artifact's root attributes."""
+    try:
+        return BevGeometry(size_px=int(f.attrs["size_px"]), m_per_px=float(f.attrs["m_per_px"]))
+    except (KeyError, ValueError) as err:
+        raise InputError(_file_of(f), f"has no valid BEV geometry attributes ({err})") from None
+
+
+def params_of(f: h5py.File) -> dict[str, Any]:
+    """The ``params`` JSON of an artifact."""
+    return json.loads(f.attrs.get("params", "{}"))

@@ -1,0 +1,43 @@
+"""Reading ``occplan.frames`` artifacts (written by :mod:`stages.render.pipeline`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from stages.errors import InputError
+from stages.io.artifacts import open_artifact
+
+#: Datasets every reader of ``occplan.frames`` may rely on: name -> (dtype, ndim).
+FRAMES_DATASETS: dict[str, tuple[type, int]] = {
+    "lidar": (np.uint8, 3),
+    "gt": (np.uint8, 3),
+    "pose": (np.float64, 3),
+    "frame": (np.int32, 1),
+    "split": (np.uint8, 1),
+    "turn_id": (np.int32, 1),
+    "difficulty": (np.uint8, 1),
+    "goal_px": (np.float32, 2),
+}
+
+
+def open_frames(path: str | Path) -> h5py.File:
+    """Open and check an ``occplan.frames`` file (schema, version, datasets, shapes, finite poses)."""
+    f = open_artifact(path, "occplan.frames", datasets=FRAMES_DATASETS)
+    try:
+        n = f["frame"].shape[0]
+        size = int(f.attrs.get("size_px", -1))
+        for name in FRAMES_DATASETS:
+            if f[name].shape[0] != n:
+                raise InputError(path, f"dataset {name!r} has {f[name].shape[0]} frames, 'frame' has {n}")
+        for name in ("lidar", "gt"):
+            if f[name].shape[1:] != (size, size):
+                raise InputError(path, f"dataset {name!r} has images of {f[name].shape[1:]}, the file says size_px {size}")
+        if f["pose"].shape[1:] != (4, 4) or not np.all(np.isfinite(f["pose"][...])):
+            raise InputError(path, "dataset 'pose' is not (N, 4, 4) finite transforms")
+    except BaseException:
+        f.close()
+        raise
+    return f

@@ -1,0 +1,141 @@
+"""KITTI-360 label table: the single source of truth for ids, names, colours and class sets.
+
+Artifacts store KITTI-360 ``labels.py`` ids as ``uint8`` (0 = unlabeled = unknown).
+Models work on a compact class set (:data:`COMPACT_CLASSES`); :func:`to_compact` and
+:func:`from_compact` convert between the two.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Label:
+    name: str
+    id: int
+    train_id: int  # 255 = ignored in KITTI-360's 2D/3D benchmarks
+    color: tuple[int, int, int]
+
+
+# Facts from KITTI-360's labels.py (see ../shared/REFERENCES.md, section 2).
+LABELS: tuple[Label, ...] = (
+    Label("unlabeled", 0, 255, (0, 0, 0)),
+    Label("ego vehicle", 1, 255, (0, 0, 0)),
+    Label("rectification border", 2, 255, (0, 0, 0)),
+    Label("out of roi", 3, 255, (0, 0, 0)),
+    Label("static", 4, 255, (0, 0, 0)),
+    Label("dynamic", 5, 255, (111, 74, 0)),
+    Label("ground", 6, 255, (81, 0, 81)),
+    Label("road", 7, 0, (128, 64, 128)),
+    Label("sidewalk", 8, 1, (244, 35, 232)),
+    Label("parking", 9, 255, (250, 170, 160)),
+    Label("rail track", 10, 255, (230, 150, 140)),
+    Label("building", 11, 2, (70, 70, 70)),
+    Label("wall", 12, 3, (102, 102, 156)),
+    Label("fence", 13, 4, (190, 153, 153)),
+    Label("guard rail", 14, 255, (180, 165, 180)),
+    Label("bridge", 15, 255, (150, 100, 100)),
+    Label("tunnel", 16, 255, (150, 120, 90)),
+    Label("pole", 17, 5, (153, 153, 153)),
+    Label("polegroup", 18, 255, (153, 153, 153)),
+    Label("traffic light", 19, 6, (250, 170, 30)),
+    Label("traffic sign", 20, 7, (220, 220, 0)),
+    Label("vegetation", 21, 8, (107, 142, 35)),
+    Label("terrain", 22, 9, (152, 251, 152)),
+    Label("sky", 23, 10, (70, 130, 180)),
+    Label("person", 24, 11, (220, 20, 60)),
+    Label("rider", 25, 12, (255, 0, 0)),
+    Label("car", 26, 13, (0, 0, 142)),
+    Label("truck", 27, 14, (0, 0, 70)),
+    Label("bus", 28, 15, (0, 60, 100)),
+    Label("caravan", 29, 255, (0, 0, 90)),
+    Label("trailer", 30, 255, (0, 0, 110)),
+    Label("train", 31, 16, (0, 80, 100)),
+    Label("motorcycle", 32, 17, (0, 0, 230)),
+    Label("bicycle", 33, 18, (119, 11, 32)),
+    Label("garage", 34, 2, (64, 128, 128)),
+    Label("gate", 35, 4, (190, 153, 153)),
+    Label("stop", 36, 255, (150, 120, 90)),
+    Label("smallpole", 37, 5, (153, 153, 153)),
+    Label("lamp", 38, 255, (0, 64, 64)),
+    Label("trash bin", 39, 255, (0, 128, 192)),
+    Label("vending machine", 40, 255, (128, 64, 0)),
+    Label("box", 41, 255, (64, 64, 128)),
+    Label("unknown construction", 42, 255, (102, 0, 0)),
+    Label("unknown vehicle", 43, 255, (51, 0, 51)),
+    Label("unknown object", 44, 255, (32, 32, 32)),
+)
+
+NAME_TO_ID: dict[str, int] = {lab.name: lab.id for lab in LABELS}
+MAX_ID = max(lab.id for lab in LABELS)
+
+UNLABELED = 0
+GROUND = 6
+ROAD = 7
+SIDEWALK = 8
+PARKING = 9
+BUILDING = 11
+WALL = 12
+FENCE = 13
+POLE = 17
+TRAFFIC_SIGN = 20
+VEGETATION = 21
+TERRAIN = 22
+SKY = 23
+CAR = 26
+TRUCK = 27
+
+#: Classes removed at render time: vegetation hides the road from above (the paper drops it),
+#: and sky points are sensor artefacts.
+DROPPED_AT_RENDER: tuple[int, ...] = (VEGETATION, SKY)
+
+#: Free space for the planner by default, as in the authors' code: road only.
+DEFAULT_FREE_IDS: tuple[int, ...] = (ROAD,)
+
+# Palette indexed by id; ids outside the table draw black.
+PALETTE = np.zeros((256, 3), dtype=np.uint8)
+for _lab in LABELS:
+    PALETTE[_lab.id] = _lab.color
+
+
+# Compact model class set: index -> (name, KITTI-360 ids it gathers). Index 0 is "unknown".
+COMPACT_CLASSES: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("unknown", (0,)),
+    ("road", (7,)),
+    ("sidewalk", (8,)),
+    ("parking", (9,)),
+    ("ground/terrain", (6, 22)),
+    ("building", (11, 34)),
+    ("wall", (12,)),
+    ("fence", (13, 14, 35)),
+    ("pole/sign/light", (17, 18, 19, 20, 37, 38)),
+    ("car", (26, 29, 30, 43)),
+    ("truck/bus", (27, 28)),
+    ("other", (10, 15, 16, 24, 25, 31, 32, 33, 36, 39, 40, 41, 42, 44, 1, 2, 3, 4, 5)),
+)
+
+_ID_TO_COMPACT = np.zeros(256, dtype=np.uint8)
+_COMPACT_TO_ID = np.zeros(len(COMPACT_CLASSES), dtype=np.uint8)
+for _i, (_name, _ids) in enumerate(COMPACT_CLASSES):
+    _ID_TO_COMPACT[list(_ids)] = _i
+    _COMPACT_TO_ID[_i] = _ids[0]
+# Dropped classes never reach a BEV image; if they do, they are unknown to a model.
+_ID_TO_COMPACT[list(DROPPED_AT_RENDER)] = 0
+
+
+def to_compact(ids: np.ndarray) -> np.ndarray:
+    """Map KITTI-360 ids (uint8, any shape) to compact class indices (uint8, same shape)."""
+    return _ID_TO_COMPACT[np.asarray(ids, dtype=np.uint8)]
+
+
+def from_compact(classes: np.ndarray) -> np.ndarray:
+    """Map compact class indices back to the first KITTI-360 id of each class (uint8)."""
+    return _COMPACT_TO_ID[np.asarray(classes, dtype=np.uint8)]
+
+
+def colorize(ids: np.ndarray) -> np.ndarray:
+    """KITTI-360 palette image: (H, W) uint8 ids -> (H, W, 3) uint8 RGB; unknown is black."""
+    return PALETTE[np.asarray(ids, dtype=np.uint8)]

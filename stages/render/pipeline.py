@@ -1,0 +1,145 @@
+"""Render a whole sequence into an ``occplan.frames`` artifact, streaming frame batches.
+
+Memory stays flat with sequence length: frames are rendered in small batches (by worker
+processes when ``workers > 1``), written into pre-sized per-frame chunks and dropped.
+Results do not depend on ``workers``: each frame is rendered on its own, deterministically.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.render.events import EventConfig, frame_events
+from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
+from stages.render.split import SPLIT_NAMES, SplitConfig, assign_splits
+
+BATCH = 8
+
+
+@dataclass
+class RenderSummary:
+    frames: int
+    skipped_no_pose: int
+    skipped_no_scan: int
+    turns: int
+    hard_frames: int
+    split_counts: dict[str, int]
+    out: str
+
+
+_worker: FrameRenderer | None = None
+
+
+def _init_worker(root: str, seq: int, geom: BevGeometry, cfg: RenderConfig) -> None:
+    global _worker
+    _worker = FrameRenderer(root, seq, geom, cfg)
+
+
+def _render_batch(task: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, int, float]]:
+    assert _worker is not None
+    frames, wfv, wfe = task
+    out = []
+    for f, a, b in zip(frames, wfv, wfe, strict=True):
+        r = _worker.render(int(f), a, b)
+        out.append((r.lidar, r.gt, r.scan_points, r.labelled_fraction))
+    return out
+
+
+def _batches(plan: FramePlan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    for i in range(0, len(plan.frames), BATCH):
+        yield plan.frames[i : i + BATCH], plan.world_from_velo[i : i + BATCH], plan.world_from_ego[i : i + BATCH]
+
+
+def render_sequence(
+    root: str | Path,
+    seq: int,
+    out: str | Path,
+    *,
+    geom: BevGeometry,
+    cfg: RenderConfig = RenderConfig(),  # noqa: B008
+    events_cfg: EventConfig = EventConfig(),  # noqa: B008
+    split_cfg: SplitConfig | None = None,
+    workers: int = 1,
+    first: int | None = None,
+    last: int | None = None,
+    force: bool = False,
+    source: str = "kitti360",
+    progress: Callable[[int, int], None] | None = None,
+) -> RenderSummary:
+    """Render sequence ``seq`` of the KITTI-360 copy at ``root`` into ``out``.
+
+    Raises:
+        InputError: missing or malformed input files, or an existing ``out`` without ``force``.
+    """
+    sequence = Kitti360Sequence(root, seq)
+    plan = sequence.plan(first, last)
+    if len(plan.frames) == 0:
+        raise A.InputError(Path(root), f"sequence {seq} has no frame with both a pose and a scan in the range asked")
+    split_cfg = split_cfg or SplitConfig(seed=seq)
+    ev = frame_events(plan.world_from_ego, geom, events_cfg)
+    split = assign_splits(plan.world_from_ego[:, :2, 3], split_cfg)
+    n = len(plan.frames)
+    size = geom.size_px
+    params = {
+        "seq": seq, "root": str(root), "source": source, "workers": workers, "first": first, "last": last,
+        "size_px": size, "m_per_px": geom.m_per_px, "render": asdict(cfg), "events": asdict(events_cfg),
+        "split": asdict(split_cfg),
+    }
+    with A.create_artifact(out, "occplan.frames", stage="render", params=params, geometry=geom, force=force) as f:
+        f.attrs["seq"] = seq
+        f.attrs["source"] = source
+        f.attrs["frames_without_pose"] = len(plan.no_pose)
+        f.attrs["frames_without_scan"] = len(plan.no_scan)
+        lidar = A.create_frame_dataset(f, "lidar", n, (size, size), np.uint8)
+        gt = A.create_frame_dataset(f, "gt", n, (size, size), np.uint8)
+        f.create_dataset("pose", data=plan.world_from_ego.astype(np.float64))
+        f.create_dataset("frame", data=plan.frames.astype(np.int32))
+        f.create_dataset("split", data=split.astype(np.uint8))
+        f.create_dataset("turn_id", data=ev.turn_id.astype(np.int32))
+        f.create_dataset("difficulty", data=ev.difficulty.astype(np.uint8))
+        f.create_dataset("goal_px", data=ev.goal_px.astype(np.float32))
+        f.create_dataset("goal_clipped", data=ev.goal_clipped.astype(np.uint8))
+        scan_points = np.zeros(n, dtype=np.int32)
+        labelled = np.zeros(n, dtype=np.float32)
+        turns = f.create_group("turns")
+        turns.create_dataset("id", data=np.array([e.id for e in ev.events], dtype=np.int32))
+        turns.create_dataset("first_frame", data=np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32))
+        turns.create_dataset("last_frame", data=np.array([plan.frames[e.last_frame_index] for e in ev.events], dtype=np.int32))
+        turns.create_dataset("heading_change_deg", data=np.array([e.heading_change_deg for e in ev.events], dtype=np.float32))
+        turns.create_dataset("entry_s_m", data=np.array([e.entry_s_m for e in ev.events], dtype=np.float32))
+        turns.create_dataset("exit_s_m", data=np.array([e.exit_s_m for e in ev.events], dtype=np.float32))
+
+        done = 0
+        if workers <= 1:
+            _init_worker(str(root), seq, geom, cfg)
+            results: Iterator[list[tuple[np.ndarray, np.ndarray, int, float]]] = map(_render_batch, _batches(plan))
+            pool = None
+        else:
+            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(str(root), seq, geom, cfg))
+            results = pool.imap(_render_batch, _batches(plan))
+        try:
+            for batch in results:
+                for lid, g, npts, frac in batch:
+                    lidar[done] = lid
+                    gt[done] = g
+                    scan_points[done] = npts
+                    labelled[done] = frac
+                    done += 1
+                if progress is not None:
+                    progress(done, n)
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+        f.create_dataset("scan_points", data=scan_points)
+        f.create_dataset("labelled_fraction", data=labelled)
+    counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
+    return RenderSummary(n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out))
+

@@ -1,0 +1,74 @@
+"""Train / val / test split with no location shared between splits.
+
+1. The drive is cut into chunks of ``chunk_m`` of driving (shorter for short drives, so
+   every split gets frames); each block of ten consecutive chunks gives eight to train and
+   two neighbouring ones to val then test, at a position drawn from ``seed`` (neighbours, so
+   that a block has only two train / held-out borders to buffer).
+2. Revisits: a frame within ``revisit_m`` of a frame driven at least two chunks earlier
+   takes the split of the nearest such frame (in driving order, so it carries over), so a
+   place seen again later stays in the split where it was first seen.
+3. Buffers: a train frame within ``buffer_m`` (at most a quarter of the chunk length, for
+   short drives) of a val or test frame, and such a val or test frame, are put in no split
+   (:data:`BUFFER`), so train positions are at least that far from held-out ones. Val and
+   test may touch: neither is trained on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+TRAIN, VAL, TEST = 0, 1, 2
+#: Frames kept out of every split (too close to a frame of another split).
+BUFFER = 255
+SPLIT_NAMES = {TRAIN: "train", VAL: "val", TEST: "test", BUFFER: "buffer"}
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    chunk_m: float = 100.0
+    revisit_m: float = 10.0
+    buffer_m: float = 10.0
+    seed: int = 0
+
+
+def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig()) -> np.ndarray:  # noqa: B008
+    """Split of each frame (N,) uint8 from ego positions (N, 2) in driving order."""
+    n = len(xy_m)
+    if n == 0:
+        return np.zeros(0, dtype=np.uint8)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m, axis=0).T))]) if n > 1 else np.zeros(1)
+    chunk_m = max(min(cfg.chunk_m, s[-1] / 10.0), 1e-6)
+    chunk = np.minimum((s / chunk_m).astype(np.int64), max(int(s[-1] / chunk_m) - 1, 0))
+    n_chunks = int(chunk.max()) + 1
+    rng = np.random.default_rng(cfg.seed)
+    chunk_split = np.zeros(n_chunks, dtype=np.uint8)
+    for block in range(0, n_chunks, 10):
+        size = min(10, n_chunks - block)
+        pattern = np.full(10, TRAIN, dtype=np.uint8)
+        at = int(rng.integers(0, 9))
+        pattern[at : at + 2] = (VAL, TEST)
+        chunk_split[block : block + size] = pattern[:size]
+    # Make sure short drives still get a val and a test chunk.
+    if n_chunks >= 3:
+        for want, pos in ((TEST, n_chunks - 1), (VAL, n_chunks // 2)):
+            if want not in chunk_split:
+                chunk_split[pos] = want
+    split = chunk_split[chunk].copy()
+    tree = cKDTree(xy_m)
+    for i, nbrs in enumerate(tree.query_ball_point(xy_m, r=cfg.revisit_m)):
+        earlier = [j for j in nbrs if chunk[j] <= chunk[i] - 2]
+        if earlier:
+            d = np.hypot(*(xy_m[earlier] - xy_m[i]).T)
+            split[i] = split[earlier[int(np.argmin(d))]]
+    buffer_m = min(cfg.buffer_m, chunk_m / 4.0)
+    if buffer_m > 0 and n > 1:
+        out = split.copy()
+        held_out = split != TRAIN
+        for i, nbrs in enumerate(tree.query_ball_point(xy_m, r=buffer_m)):
+            if np.any(held_out[nbrs] != held_out[i]):
+                out[i] = BUFFER
+        split = out
+    return split

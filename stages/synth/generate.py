@@ -1,0 +1,301 @@
+"""Generate one synthetic sequence in KITTI-360's on-disk layout.
+
+The generator drives a simulated HDL-64E along a lane-following route through a
+procedural town and writes exactly the files ``occplan render`` reads from a real copy:
+both calibration files, ``poses.txt`` (with some frames missing, as in KITTI-360), one
+``.bin`` scan per frame and the labelled static windows (``{start:010d}_{end:010d}.ply``,
+about 200 m of driving each, consecutive windows overlapping about 10 m, voxel-downsampled).
+
+A sequence is written into a staging folder and moved into place when complete, then a
+marker ``.occplan-synth/<drive>.json`` records its parameters; a sequence without its
+marker is not trusted.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stages import labels as L
+from stages.geometry import transform_points
+from stages.io import kitti360 as K
+from stages.synth.lidar import LidarConfig, index_scene, simulate_scan
+from stages.synth.town import TownConfig, frame_positions, make_route, make_town
+
+SYNTH_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SequenceSpec:
+    """What to generate for one sequence.
+
+    The default frame counts are the paper's Table 3 totals divided by 10
+    (10,483 / 11,227 / 988 images for routes 0, 2, 3).
+    """
+
+    n_frames: int
+    town: TownConfig = field(default_factory=TownConfig)
+    seed: int = 0
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    voxel_m: float = 0.15
+    window_m: float = 200.0
+    window_overlap_m: float = 10.0
+    missing_pose_fraction: float = 0.015
+
+
+DEFAULT_SEQUENCES: dict[int, SequenceSpec] = {
+    0: SequenceSpec(1048, TownConfig(grid_nodes=(5, 5)), seed=1000),
+    2: SequenceSpec(1123, TownConfig(grid_nodes=(6, 5), block_m=(55.0, 100.0), curve_prob=0.35), seed=2002),
+    3: SequenceSpec(99, TownConfig(grid_nodes=(3, 3), block_m=(50.0, 75.0)), seed=3003),
+}
+
+
+def default_spec(seq: int) -> SequenceSpec:
+    """The embedded default for a sequence; sequences other than 0, 2, 3 get a mid-size town."""
+    return DEFAULT_SEQUENCES.get(seq, SequenceSpec(500, TownConfig(grid_nodes=(4, 4)), seed=1000 + 1001 * seq))
+
+
+# --------------------------------------------------------------- the sensor rig
+
+
+def _rot(axis: str, deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    c, s = math.cos(a), math.sin(a)
+    m = {"x": [[1, 0, 0], [0, c, -s], [0, s, c]], "y": [[c, 0, s], [0, 1, 0], [-s, 0, c]], "z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}
+    return np.array(m[axis], dtype=np.float64)
+
+
+def _rigid(r: np.ndarray, t: tuple[float, float, float]) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = r
+    out[:3, 3] = t
+    return out
+
+
+#: IMU/pose frame as in KITTI-360: x forward, y right, z down; mounted 0.93 m above the ground.
+POSE_HEIGHT_M = 0.93
+_POSE_AXES = np.diag([1.0, -1.0, -1.0])
+# Velodyne (x fwd, y left, z up) in the pose frame: 0.80 m above the IMU, slightly tilted,
+# as a real calibration is; the render must chain the files to undo it.
+POSE_FROM_VELO = _rigid(_POSE_AXES @ _rot("x", 0.3) @ _rot("y", -0.4) @ _rot("z", 0.6), (0.06, 0.0, -0.80))
+# cam0 (x right, y down, z forward) in the velodyne frame.
+_VELO_AXES_FROM_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+VELO_FROM_CAM0 = _rigid(_rot("z", -0.25) @ _VELO_AXES_FROM_CAM @ _rot("x", 0.2), (0.27, -0.01, -0.08))
+
+
+def rig_calibration() -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """``calib_cam_to_pose`` (image_00..03) and ``calib_cam_to_velo`` of the synthetic car."""
+    pose_from_cam0 = POSE_FROM_VELO @ VELO_FROM_CAM0
+    cams = {
+        "image_00": pose_from_cam0,
+        "image_01": pose_from_cam0 @ _rigid(np.eye(3), (0.60, 0.0, 0.0)),  # stereo partner, 60 cm right
+        "image_02": pose_from_cam0 @ _rigid(_rot("y", -90.0), (-0.40, 0.0, 0.50)),  # left fisheye
+        "image_03": pose_from_cam0 @ _rigid(_rot("y", 90.0), (1.00, 0.0, 0.50)),  # right fisheye
+    }
+    return cams, VELO_FROM_CAM0
+
+
+def world_from_pose(xy: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
+    """IMU poses (K, 4, 4) of a car at ground positions (K, 2) with headings (K,)."""
+    out = np.zeros((len(xy), 4, 4))
+    for i, (p, yaw) in enumerate(zip(xy, yaw_rad, strict=True)):
+        out[i] = _rigid(_rot("z", math.degrees(yaw)) @ _POSE_AXES, (p[0], p[1], POSE_HEIGHT_M))
+    return out
+
+
+# --------------------------------------------------------------- windows and voxels
+
+
+def window_ranges(s_m: np.ndarray, window_m: float, overlap_m: float) -> list[tuple[int, int]]:
+    """Frame ranges [start, end] covering ``window_m`` of driving, consecutive ones sharing ``overlap_m``."""
+    n = len(s_m)
+    out = []
+    start = 0
+    while True:
+        end = int(np.searchsorted(s_m, s_m[start] + window_m, side="right")) - 1
+        end = max(end, start)
+        if end >= n - 1 or s_m[-1] - s_m[end] < overlap_m:
+            out.append((start, n - 1))
+            return out
+        out.append((start, end))
+        start = int(np.searchsorted(s_m, s_m[end] - overlap_m, side="left"))
+        start = max(start, out[-1][0] + 1)
+
+
+class VoxelAccumulator:
+    """Keeps one labelled point per voxel of ``voxel_m`` (the first seen), in bounded memory."""
+
+    def __init__(self, voxel_m: float) -> None:
+        self.voxel_m = voxel_m
+        self._keys: list[np.ndarray] = []
+        self._xyz: list[np.ndarray] = []
+        self._lab: list[np.ndarray] = []
+        self._pending = 0
+
+    @staticmethod
+    def _key(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+        v = np.floor(xyz / voxel_m).astype(np.int64) + (1 << 20)
+        return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
+
+    def add(self, xyz_world: np.ndarray, labels: np.ndarray) -> None:
+        keys = self._key(xyz_world, self.voxel_m)
+        keys, first = np.unique(keys, return_index=True)
+        self._keys.append(keys)
+        self._xyz.append(xyz_world[first].astype(np.float32))
+        self._lab.append(labels[first])
+        self._pending += 1
+        if self._pending >= 24:
+            self._compact()
+
+    def _compact(self) -> None:
+        if not self._keys:
+            return
+        keys = np.concatenate(self._keys)
+        keys, first = np.unique(keys, return_index=True)
+        self._keys = [keys]
+        self._xyz = [np.concatenate(self._xyz)[first]]
+        self._lab = [np.concatenate(self._lab)[first]]
+        self._pending = 0
+
+    def result(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M, 3) float32 world points and (M,) uint8 labels."""
+        self._compact()
+        if not self._keys:
+            return np.zeros((0, 3), np.float32), np.zeros(0, np.uint8)
+        return self._xyz[0], self._lab[0]
+
+
+def _static_fields(xyz: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    rgb = L.PALETTE[lab].astype(np.int16) + rng.integers(-12, 13, (len(lab), 3))
+    rgb = np.clip(rgb, 0, 255).astype(np.uint8)
+    return {
+        "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
+        "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2],
+        "semantic": lab.astype(np.int32),
+        "instance": lab.astype(np.int32) * 1000,
+        "visible": np.ones(len(lab), np.uint8),
+        "confidence": np.clip(rng.normal(0.9, 0.05, len(lab)), 0.0, 1.0).astype(np.float32),
+    }
+
+
+# --------------------------------------------------------------- the generator
+
+
+@dataclass
+class SynthSummary:
+    seq: int
+    frames: int
+    frames_without_pose: int
+    windows: int
+    points_per_scan: float
+    route_m: float
+    seconds: float
+
+
+def marker_path(root: Path, seq: int) -> Path:
+    return Path(root) / ".occplan-synth" / f"{K.drive_name(seq)}.json"
+
+
+def is_complete(root: Path, seq: int) -> bool:
+    """Whether a finished synthetic sequence of the current format is at ``root``."""
+    m = marker_path(root, seq)
+    if not m.exists():
+        return False
+    try:
+        info = json.loads(m.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return info.get("format_version") == SYNTH_FORMAT_VERSION and not K.SequencePaths(Path(root), seq).missing()
+
+
+def generate_sequence(
+    root: str | Path, seq: int, spec: SequenceSpec, progress: Callable[[int, int], None] | None = None
+) -> SynthSummary:
+    """Write sequence ``seq`` of the synthetic town below ``root`` (replacing an old copy)."""
+    t0 = time.perf_counter()
+    root = Path(root)
+    drive = K.drive_name(seq)
+    stage = root / f".synth-partial-{drive}"
+    if stage.exists():
+        shutil.rmtree(stage)
+    paths = K.SequencePaths(stage, seq)
+    rng = np.random.default_rng(spec.seed)
+    town = make_town(spec.town, spec.seed)
+    index = index_scene(town.scene)
+    need_m = spec.n_frames * 1.05 + 80.0
+    route = make_route(town.graph, need_m, rng)
+    s_frames = frame_positions(route, spec.n_frames)
+    xy = np.stack([np.interp(s_frames, route.s_m, route.xy[:, i]) for i in range(2)], axis=1)
+    yaw = np.interp(s_frames, route.s_m, np.unwrap(route.heading_rad))
+    poses = world_from_pose(xy, yaw)
+    cams, velo_from_cam0 = rig_calibration()
+    pose_from_velo = cams["image_00"] @ np.linalg.inv(velo_from_cam0)
+
+    # KITTI-360 lacks poses for the first frames and for short gaps; so does the synthetic town.
+    has_pose = np.ones(spec.n_frames, dtype=bool)
+    has_pose[: min(3, spec.n_frames - 1)] = False
+    n_gaps = int(spec.missing_pose_fraction * spec.n_frames / 2.5)
+    for start in rng.integers(3, max(spec.n_frames - 4, 4), size=n_gaps):
+        has_pose[start : start + int(rng.integers(1, 5))] = False
+    windows = window_ranges(s_frames, spec.window_m, spec.window_overlap_m)
+
+    paths.velodyne_dir.mkdir(parents=True, exist_ok=True)
+    paths.static_dir.mkdir(parents=True, exist_ok=True)
+    K.write_calibration(stage, cams, velo_from_cam0)
+    K.write_poses(paths.poses, np.nonzero(has_pose)[0], poses[has_pose])
+    open_acc: dict[int, VoxelAccumulator] = {}
+    n_points = 0
+    next_window = 0
+    for f in range(spec.n_frames):
+        world_from_velo = poses[f] @ pose_from_velo
+        pts, lab = simulate_scan(index, world_from_velo, spec.lidar, seed=spec.seed * 100003 + f)
+        K.write_velodyne_bin(paths.velodyne_bin(f), pts)
+        n_points += len(pts)
+        while next_window < len(windows) and windows[next_window][0] <= f:
+            open_acc[next_window] = VoxelAccumulator(spec.voxel_m)
+            next_window += 1
+        if has_pose[f]:
+            xyz_world = transform_points(world_from_velo, pts[:, :3])
+            for acc in open_acc.values():
+                acc.add(xyz_world, lab)
+        for w in [w for w in open_acc if windows[w][1] == f]:
+            xyz_w, lab_w = open_acc.pop(w).result()
+            start, end = windows[w]
+            K.write_static_ply(paths.static_dir / f"{start:010d}_{end:010d}.ply", _static_fields(xyz_w, lab_w, rng))
+        if progress is not None:
+            progress(f + 1, spec.n_frames)
+
+    # Move the finished sequence into place, then mark it complete.
+    final = K.SequencePaths(root, seq)
+    for src, dst in (
+        (paths.poses.parent, final.poses.parent),
+        (paths.velodyne_dir.parents[1], final.velodyne_dir.parents[1]),
+        (paths.static_dir.parent, final.static_dir.parent),
+    ):
+        if dst.exists():
+            shutil.rmtree(dst)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dst)
+    for name in ("calib_cam_to_pose.txt", "calib_cam_to_velo.txt"):
+        final.calib_cam_to_pose.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(stage / "calibration" / name, final.calib_cam_to_pose.parent / name)
+    shutil.rmtree(stage)
+    summary = SynthSummary(
+        seq, spec.n_frames, int((~has_pose).sum()), len(windows), n_points / spec.n_frames,
+        float(s_frames[-1]), time.perf_counter() - t0,
+    )
+    m = marker_path(root, seq)
+    m.parent.mkdir(parents=True, exist_ok=True)
+    info = {"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec), "summary": asdict(summary)}
+    tmp = m.with_name(m.name + ".partial")
+    tmp.write_text(json.dumps(info, indent=1, default=str))
+    os.replace(tmp, m)
+    return summary

@@ -1,0 +1,38 @@
+"""Shared fixtures: a tiny synthetic KITTI-360 copy and its rendered frames, made once per session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from stages.geometry import BevGeometry
+from stages.synth.generate import SequenceSpec, generate_sequence
+from stages.synth.lidar import LidarConfig
+from stages.synth.town import TownConfig
+
+TINY_SPEC = SequenceSpec(
+    n_frames=36,
+    town=TownConfig(grid_nodes=(3, 3), block_m=(50.0, 70.0)),
+    seed=5,
+    lidar=LidarConfig(azimuth_res_deg=0.6),
+    window_m=20.0,
+    window_overlap_m=4.0,
+)
+TINY_GEOM = BevGeometry(size_px=96, m_per_px=0.8)
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("k360") / "KITTI-360"
+    generate_sequence(root, 0, TINY_SPEC)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_frames(tiny_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from stages.render.pipeline import render_sequence
+
+    out = tmp_path_factory.mktemp("frames") / "frames_seq00.h5"
+    render_sequence(tiny_root, 0, out, geom=TINY_GEOM, workers=1, source="synthetic")
+    return out

@@ -1,0 +1,137 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from occplan_cli.app import app
+from tests.handmade import write_fixture
+
+runner = CliRunner()
+
+
+def _run(*args):
+    # Wide columns: rich would otherwise wrap help and error lines at 80.
+    return runner.invoke(app, [str(a) for a in args], env={"COLUMNS": "200"})
+
+
+def test_help_teaches():
+    res = _run("--help")
+    assert res.exit_code == 0 and "render" in res.output and "synth" in res.output and "show" in res.output
+    res = _run("render", "--help")
+    assert "m-per-px" in res.output and "metres per pixel" in res.output
+
+
+def test_render_and_show_on_handmade_fixture(tmp_path):
+    root = write_fixture(tmp_path / "K")
+    out = tmp_path / "f.h5"
+    res = _run("render", "--root", root, "--out", out, "--size-px", 64, "--m-per-px", 1.0)
+    assert res.exit_code == 0, res.output
+    assert "1 scans without a pose" in res.output
+    png = tmp_path / "p.png"
+    res = _run("show", out, "--frame", 3, "-o", png)
+    assert res.exit_code == 0, res.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = _run("show", out, "--frame", 2, "-o", png)
+    assert res.exit_code == 2 and "has no frame 2" in res.output
+
+
+def test_existing_output_is_refused_and_kept(tmp_path):
+    root = write_fixture(tmp_path / "K")
+    out = tmp_path / "f.h5"
+    out.write_bytes(b"precious")
+    res = _run("render", "--root", root, "--out", out, "--size-px", 64)
+    assert res.exit_code == 2 and "already exists" in res.output and "--force" in res.output
+    assert out.read_bytes() == b"precious"
+    res = _run("render", "--root", root, "--out", out, "--size-px", 64, "--force")
+    assert res.exit_code == 0, res.output
+    with h5py.File(out) as f:
+        assert f.attrs["schema"] == "occplan.frames"
+
+
+def test_missing_root_lists_expected_paths(tmp_path):
+    res = _run("render", "--root", tmp_path / "nope", "--out", tmp_path / "x.h5")
+    assert res.exit_code == 2
+    text = " ".join(res.output.split())
+    assert "calibration/calib_cam_to_pose.txt" in text and "data_poses/2013_05_28_drive_0000_sync/poses.txt" in text
+    assert "synthetic" in text
+    assert "Traceback" not in res.output
+
+
+def test_missing_sequence(tmp_path):
+    root = write_fixture(tmp_path / "K")
+    res = _run("render", "--root", root, "--seq", 3, "--out", tmp_path / "x.h5")
+    assert res.exit_code == 2 and "sequence 3" in res.output
+
+
+def test_bad_bin_and_bad_ply_give_one_line(tmp_path):
+    root = write_fixture(tmp_path / "K")
+    binf = root / "data_3d_raw/2013_05_28_drive_0000_sync/velodyne_points/data/0000000003.bin"
+    binf.write_bytes(binf.read_bytes()[:-5])
+    res = _run("render", "--root", root, "--out", tmp_path / "x.h5", "--size-px", 64)
+    assert res.exit_code == 2 and "0000000003.bin" in res.output and "multiple of 16" in " ".join(res.output.split())
+    assert not (tmp_path / "x.h5").exists() and not (tmp_path / "x.h5.partial").exists()
+    root2 = write_fixture(tmp_path / "K2")
+    ply = next((root2 / "data_3d_semantics/train/2013_05_28_drive_0000_sync/static").glob("*.ply"))
+    ply.write_bytes(ply.read_bytes().replace(b"property int semantic\n", b"property int semanticX\n"))
+    res = _run("render", "--root", root2, "--out", tmp_path / "y.h5", "--size-px", 64)
+    assert res.exit_code == 2 and "semantic" in res.output and ply.name in res.output
+
+
+def test_interrupt_leaves_no_file_and_keeps_old(tmp_path, monkeypatch):
+    root = write_fixture(tmp_path / "K")
+    out = tmp_path / "f.h5"
+    assert _run("render", "--root", root, "--out", out, "--size-px", 64).exit_code == 0
+    before = out.read_bytes()
+    import stages.render.sequence as seq_mod
+
+    calls = {"n": 0}
+    real = seq_mod.FrameRenderer.render
+
+    def interrupted(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(seq_mod.FrameRenderer, "render", interrupted)
+    res = _run("render", "--root", root, "--out", out, "--size-px", 64, "--force")
+    assert res.exit_code == 130 and "interrupted" in res.output
+    assert out.read_bytes() == before
+    assert not Path(str(out) + ".partial").exists()
+
+
+def test_show_rejects_wrong_schema(tmp_path):
+    bad = tmp_path / "bad.h5"
+    with h5py.File(bad, "w") as f:
+        f.attrs["schema"] = "something.else"
+    res = _run("show", bad, "-o", tmp_path / "x.png")
+    assert res.exit_code == 2 and "bad.h5" in res.output and "schema" in res.output
+
+
+def test_synthetic_default_is_generated_when_nothing_is_configured(tmp_path):
+    """`occplan render` with no root and no KITTI-360 copy generates the synthetic town (real subprocess)."""
+    env = {k: v for k, v in os.environ.items() if k != "KITTI360_DATASET"}
+    cmd = [sys.executable, "-m", "occplan_cli", "synth", "--seq", "7", "--frames", "30", "--azimuth-res-deg", "1.0"]
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    cmd = [sys.executable, "-m", "occplan_cli", "render", "--seq", "7", "--size-px", "64"]
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "(synthetic)" in res.stderr
+    out = tmp_path / "data" / "frames_seq07.h5"
+    with h5py.File(out) as f:
+        assert f.attrs["source"] == "synthetic" and f["lidar"].shape[1:] == (64, 64)
+        assert np.isfinite(f["goal_px"][...]).all()
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and "already exists" in res.stderr
+
+
+@pytest.mark.parametrize("bad", [["--size-px", "4"], ["--m-per-px", "-1"], ["--workers", "0"]])
+def test_option_ranges(bad, tmp_path):
+    res = _run("render", "--out", tmp_path / "x.h5", *bad)
+    assert res.exit_code == 2
