@@ -33,12 +33,17 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+    ] = False,
 ) -> None:
     pass
 
 
-Seq = Annotated[int, typer.Option("--seq", min=0, max=9999, help="KITTI-360 sequence number (the NNNN of 2013_05_28_drive_NNNN_sync).")]
+Seq = Annotated[
+    int,
+    typer.Option("--seq", min=0, max=9999, help="KITTI-360 sequence number (the NNNN of 2013_05_28_drive_NNNN_sync)."),
+]
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing output (only once the new one is complete).")]
 
 
@@ -68,9 +73,24 @@ def _synth(root: Path, seq: int, frames: int | None, seed: int | None, azimuth_r
 def synth(
     seq: Seq = 0,
     out: Annotated[Path, typer.Option("--out", help="Root of the KITTI-360-layout copy to write.")] = SYNTHETIC_ROOT,
-    frames: Annotated[int | None, typer.Option("--frames", min=10, help="Scans to simulate (default: the paper's Table 3 count / 10 for seqs 0, 2, 3).")] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Town and route seed (default: fixed per sequence).")] = None,
-    azimuth_res_deg: Annotated[float | None, typer.Option("--azimuth-res-deg", min=0.05, max=5.0, help="Lidar azimuth step in degrees (0.1728 = a real HDL-64E at 10 Hz).")] = None,
+    frames: Annotated[
+        int | None,
+        typer.Option(
+            "--frames", min=10, help="Scans to simulate (default: the paper's Table 3 count / 10 for seqs 0, 2, 3)."
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Town and route seed (default: fixed per sequence).")
+    ] = None,
+    azimuth_res_deg: Annotated[
+        float | None,
+        typer.Option(
+            "--azimuth-res-deg",
+            min=0.05,
+            max=5.0,
+            help="Lidar azimuth step in degrees (0.1728 = a real HDL-64E at 10 Hz).",
+        ),
+    ] = None,
     force: Force = False,
 ) -> None:
     """Generate the synthetic town as a KITTI-360 copy (calibration, poses, scans, static windows).
@@ -90,14 +110,39 @@ def synth(
 @clear_errors
 def render(
     seq: Seq = 0,
-    root: Annotated[Path | None, typer.Option("--root", help="KITTI-360 root. Default: $KITTI360_DATASET, then data/KITTI-360, else the synthetic town (generated when missing).")] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Output occplan.frames file. Default: data/frames_seqNN.h5.")] = None,
+    root: Annotated[
+        Path | None,
+        typer.Option(
+            "--root",
+            help="KITTI-360 root. Default: $KITTI360_DATASET, then data/KITTI-360, "
+            "else the synthetic town (generated when missing).",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output occplan.frames file. Default: data/frames_seqNN.h5.")
+    ] = None,
     size_px: Annotated[int, typer.Option("--size-px", min=32, max=2048, help="BEV image side in pixels.")] = 256,
-    m_per_px: Annotated[float, typer.Option("--m-per-px", min=0.05, max=2.0, help="BEV resolution in metres per pixel (0.4 m/px x 256 px = 102.4 m).")] = 0.4,
-    label_radius_m: Annotated[float, typer.Option("--label-radius-m", min=0.01, max=5.0, help="A scan point takes the label of the nearest aggregated point within this distance, else it is unlabeled.")] = 0.5,
+    m_per_px: Annotated[
+        float,
+        typer.Option(
+            "--m-per-px", min=0.05, max=2.0, help="BEV resolution in metres per pixel (0.4 m/px x 256 px = 102.4 m)."
+        ),
+    ] = 0.4,
+    label_radius_m: Annotated[
+        float,
+        typer.Option(
+            "--label-radius-m",
+            min=0.01,
+            max=5.0,
+            help="A scan point takes the label of the nearest aggregated point within this distance, "
+            "else it is unlabeled.",
+        ),
+    ] = 0.5,
     first: Annotated[int | None, typer.Option("--first", help="First frame id to render.")] = None,
     last: Annotated[int | None, typer.Option("--last", help="Last frame id to render.")] = None,
-    workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")] = 1,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")
+    ] = 1,
     force: Force = False,
 ) -> None:
     """Render a sequence into BEV image pairs: the single scan (OL, input) and the aggregated map (GT, target).
@@ -113,7 +158,10 @@ def render(
 
     data_root, source = resolve_root(root, seq)
     if source == "synthetic" and not is_complete(data_root, seq):
-        console.print(f"no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): generating the synthetic town's sequence {seq} in {data_root} first")
+        console.print(
+            "no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
+            f"generating the synthetic town's sequence {seq} in {data_root} first"
+        )
         _synth(data_root, seq, None, None, None)
     out = out or Path(f"data/frames_seq{seq:02d}.h5")
     if out.exists() and not force:
@@ -121,8 +169,17 @@ def render(
     geom = BevGeometry(size_px=size_px, m_per_px=m_per_px)
     with progress_bar(f"render seq {seq}", 1) as update:
         s = render_sequence(
-            data_root, seq, out, geom=geom, cfg=RenderConfig(label_radius_m=label_radius_m), workers=workers,
-            first=first, last=last, force=force, source=source, progress=update,
+            data_root,
+            seq,
+            out,
+            geom=geom,
+            cfg=RenderConfig(label_radius_m=label_radius_m),
+            workers=workers,
+            first=first,
+            last=last,
+            force=force,
+            source=source,
+            progress=update,
         )
     splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
     console.print(
@@ -137,7 +194,9 @@ def render(
 def show(
     frames_file: Annotated[Path, typer.Argument(help="An occplan.frames file (from `occplan render`).")],
     frame: Annotated[int | None, typer.Option("--frame", help="KITTI-360 frame id to draw.")] = None,
-    index: Annotated[int | None, typer.Option("--index", help="Row of the file to draw (0-based), instead of --frame.")] = None,
+    index: Annotated[
+        int | None, typer.Option("--index", help="Row of the file to draw (0-based), instead of --frame.")
+    ] = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("frame.png"),
     scale: Annotated[int, typer.Option("--scale", min=1, max=8, help="Upscaling factor of each pixel.")] = 2,
 ) -> None:
@@ -161,7 +220,9 @@ def show(
         geom = geometry_of(f)
         split = SPLIT_NAMES.get(int(f["split"][i]), "?")
         turn = int(f["turn_id"][i])
-        title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (f"turn {turn} (hard)" if turn >= 0 else "straight (easy)")
+        title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (
+            f"turn {turn} (hard)" if turn >= 0 else "straight (easy)"
+        )
         img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)

@@ -63,8 +63,14 @@ class RateColumn(ProgressColumn):
 def progress_bar(description: str, total: int, unit: str = "frames") -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar; yields ``update(done, total)``. Quiet when stderr is not a terminal."""
     with Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), RateColumn(unit),
-        TimeRemainingColumn(), console=console, transient=False, disable=not sys.stderr.isatty(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        RateColumn(unit),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not sys.stderr.isatty(),
     ) as prog:
         task = prog.add_task(description, total=total)
 

@@ -75,8 +75,11 @@ def write_fixture(root: Path) -> Path:
     rec["instance"] = labels * 1000
     rec["visible"] = 1
     rec["confidence"] = 1.0
-    header = "ply\nformat binary_little_endian 1.0\ncomment written by hand\nelement vertex %d\n" % len(rec)
-    header += "".join(f"property {t} {n}\n" for n, t in zip(names, ["float"] * 3 + ["uchar"] * 3 + ["int", "int", "uchar", "float"], strict=True))
+    header = f"ply\nformat binary_little_endian 1.0\ncomment written by hand\nelement vertex {len(rec)}\n"
+    header += "".join(
+        f"property {t} {n}\n"
+        for n, t in zip(names, ["float"] * 3 + ["uchar"] * 3 + ["int", "int", "uchar", "float"], strict=True)
+    )
     header += "end_header\n"
     (static / "0000000000_0000000004.ply").write_bytes(header.encode() + rec.tobytes())
     velo = root / "data_3d_raw" / drive / "velodyne_points" / "data"

@@ -13,7 +13,9 @@ from stages.io import artifacts as A
 
 
 def _write(path, value=1, force=False):
-    with A.create_artifact(path, "occplan.frames", stage="test", params={"v": value}, geometry=BevGeometry(), force=force) as f:
+    with A.create_artifact(
+        path, "occplan.frames", stage="test", params={"v": value}, geometry=BevGeometry(), force=force
+    ) as f:
         f.create_dataset("x", data=np.arange(3) * value)
 
 
@@ -21,7 +23,19 @@ def test_root_attributes(tmp_path):
     p = tmp_path / "a.h5"
     _write(p)
     with h5py.File(p) as f:
-        for key in ("schema", "schema_version", "occplan_version", "stage", "created_utc", "params", "inputs", "m_per_px", "size_px", "ego_px", "orientation"):
+        for key in (
+            "schema",
+            "schema_version",
+            "occplan_version",
+            "stage",
+            "created_utc",
+            "params",
+            "inputs",
+            "m_per_px",
+            "size_px",
+            "ego_px",
+            "orientation",
+        ):
             assert key in f.attrs, key
         assert json.loads(f.attrs["params"]) == {"v": 1}
         assert f.attrs["orientation"] == "heading-up"

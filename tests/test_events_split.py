@@ -48,7 +48,7 @@ def test_left_turn_is_found_with_its_window_and_goal():
     frames = np.nonzero(ev.turn_id == 0)[0]
     assert frames[0] == e.first_frame_index and frames[-1] == e.last_frame_index
     assert 45 <= frames[0] <= 60 and 90 <= frames[-1] <= 101
-    assert (ev.difficulty[frames] == 1).all() and ev.difficulty[:frames[0]].sum() == 0
+    assert (ev.difficulty[frames] == 1).all() and ev.difficulty[: frames[0]].sum() == 0
     # In the window, the goal lies past the turn: to the left of the road ahead (smaller px).
     g = ev.goal_px[frames[-1]]
     assert g[0] < 128 - 10 and g[1] < 128
@@ -74,7 +74,7 @@ def test_straight_road_goal_is_40m_ahead():
 def test_gentle_curve_is_not_a_turn():
     s = np.arange(0, 200.0)
     hd = np.radians(20.0) * s / 200.0
-    xy = np.stack([np.cumsum(np.cos(hd)), np.cumsum(np.sin(hd))], axis=1)
+    np.stack([np.cumsum(np.cos(hd)), np.cumsum(np.sin(hd))], axis=1)
     assert find_turns(s, hd, EventConfig()) == []
 
 

@@ -34,11 +34,17 @@ def test_ply_writer_is_kitti360_byte_layout(tmp_path):
 
 def test_ply_missing_field_and_truncation(tmp_path):
     p = tmp_path / "w.ply"
-    p.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 24)
+    p.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+        + b"\0" * 24
+    )
     with pytest.raises(InputError, match="lacks required field.*semantic"):
         K.read_ply(p)
     q = tmp_path / "t.ply"
-    q.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nproperty int semantic\nend_header\n" + b"\0" * 16)
+    q.write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nproperty int semantic\nend_header\n"
+        + b"\0" * 16
+    )
     with pytest.raises(InputError, match="truncated"):
         K.read_ply(q)
     r = tmp_path / "a.ply"

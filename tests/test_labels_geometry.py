@@ -70,7 +70,9 @@ def test_geometry_rejects_nonsense():
 def test_ego_from_sensor_drops_roll_and_pitch():
     c, s = math.cos(0.3), math.sin(0.3)
     t = np.eye(4)
-    t[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[1, 0, 0], [0, math.cos(0.1), -math.sin(0.1)], [0, math.sin(0.1), math.cos(0.1)]])
+    t[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array(
+        [[1, 0, 0], [0, math.cos(0.1), -math.sin(0.1)], [0, math.sin(0.1), math.cos(0.1)]]
+    )
     t[:3, 3] = (5, 6, 1.7)
     e = ego_from_sensor(t)
     assert np.allclose(e[:3, 3], (5, 6, 1.7))

@@ -35,7 +35,9 @@ def test_handmade_fixture_renders_correctly(tmp_path):
         assert lidar[_px(22, 8)] == 11
         # Away from class borders (where equal-height points tie) OL and GT agree.
         pad = np.pad(gt, 1, mode="edge")
-        uniform = np.all([pad[1 + dr : 65 + dr, 1 + dc : 65 + dc] == gt for dr in (-1, 0, 1) for dc in (-1, 0, 1)], axis=0)
+        uniform = np.all(
+            [pad[1 + dr : 65 + dr, 1 + dc : 65 + dc] == gt for dr in (-1, 0, 1) for dc in (-1, 0, 1)], axis=0
+        )
         known = (lidar > 0) & uniform
         assert known.sum() > 200 and (lidar[known] == gt[known]).all()
         # Beyond the scan's 25 m reach the OL is unknown, the GT is not.

@@ -14,7 +14,17 @@ def _flat_scene(boxes=()):
     ground = np.full((400, 400), L.ROAD, dtype=np.uint8)
     b = np.array([bx for bx, _ in boxes], dtype=np.float64).reshape(-1, 8)
     lab = np.array([lb for _, lb in boxes], dtype=np.uint8)
-    return Scene(b, lab, np.zeros((0, 5)), np.zeros(0, np.uint8), np.zeros((0, 4)), np.zeros(0, np.uint8), ground, (-100.0, -100.0), 0.5)
+    return Scene(
+        b,
+        lab,
+        np.zeros((0, 5)),
+        np.zeros(0, np.uint8),
+        np.zeros((0, 4)),
+        np.zeros(0, np.uint8),
+        ground,
+        (-100.0, -100.0),
+        0.5,
+    )
 
 
 def _pose(x=0.0, y=0.0, z=1.73):
@@ -72,13 +82,18 @@ def test_town_has_what_the_issue_asks_for():
     degrees = np.array([g.degree(n) for n in range(len(g.nodes))])
     assert (degrees == 1).any() and (degrees == 3).any() and (degrees == 4).any()
     assert min(g.widths_m) >= 6.0 and max(g.widths_m) <= 12.0
+
     def bulge(p):
         d, r = p[-1] - p[0], p - p[0]
         return np.max(np.abs(d[0] * r[:, 1] - d[1] * r[:, 0])) / np.hypot(*d)
 
     curved = [p for p in g.polylines if bulge(p) > 3.0]
     assert curved
-    present = set(town.scene.box_labels.tolist()) | set(town.scene.cylinder_labels.tolist()) | set(town.scene.sphere_labels.tolist())
+    present = (
+        set(town.scene.box_labels.tolist())
+        | set(town.scene.cylinder_labels.tolist())
+        | set(town.scene.sphere_labels.tolist())
+    )
     assert {L.BUILDING, L.WALL, L.FENCE, L.POLE, L.TRAFFIC_SIGN, L.VEGETATION, L.CAR} <= present
     heights = town.scene.boxes[town.scene.box_labels == L.BUILDING][:, 7]
     assert heights.min() >= 6.0 and heights.max() <= 25.0
@@ -96,7 +111,7 @@ def test_window_ranges_overlap_and_cover():
     s = np.arange(0, 1000.0, 1.0)
     w = window_ranges(s, 200.0, 10.0)
     assert w[0][0] == 0 and w[-1][1] == 999
-    for (a0, a1), (b0, b1) in zip(w, w[1:], strict=False):
+    for (a0, a1), (b0, _b1) in zip(w, w[1:], strict=False):
         assert 8.0 <= s[a1] - s[b0] <= 12.0 and b0 > a0
         assert 195 <= s[a1] - s[a0] <= 201
 
@@ -121,7 +136,9 @@ def test_generated_layout(tiny_root):
     assert len(windows) >= 2 and windows[0].start == 0 and windows[-1].end == TINY_SPEC.n_frames - 1
     assert all(b.start <= a.end for a, b in zip(windows, windows[1:], strict=False))
     fields = K.read_ply(windows[0].path, tuple(n for n, _ in K.STATIC_PLY_FIELDS))
-    assert fields["x"].dtype == np.float32 and fields["semantic"].dtype == np.int32 and fields["visible"].dtype == np.uint8
+    assert (
+        fields["x"].dtype == np.float32 and fields["semantic"].dtype == np.int32 and fields["visible"].dtype == np.uint8
+    )
     assert (fields["instance"] // 1000 == fields["semantic"]).all()
     cams = K.read_calib_cam_to_pose(p.calib_cam_to_pose)
     assert set(cams) == {"image_00", "image_01", "image_02", "image_03"}

@@ -154,9 +154,7 @@ def create_frame_dataset(
 ) -> h5py.Dataset:
     """A (n_frames, *tail_shape) dataset chunked one frame per chunk, gzip-compressed."""
     chunks = (1, *tail_shape) if tail_shape else (min(max(n_frames, 1), 65536),)
-    return f.create_dataset(
-        name, shape=(n_frames, *tail_shape), dtype=dtype, chunks=chunks, **_COMPRESSION
-    )
+    return f.create_dataset(name, shape=(n_frames, *tail_shape), dtype=dtype, chunks=chunks, **_COMPRESSION)
 
 
 def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarray]) -> None:
@@ -181,7 +179,13 @@ def read_ragged(f: h5py.File | h5py.Group, name: str) -> list[np.ndarray]:
     g = f[name]
     values = g["values"][...]
     offsets = g["offsets"][...].astype(np.int64)
-    if offsets.ndim != 1 or len(offsets) == 0 or offsets[0] != 0 or np.any(np.diff(offsets) < 0) or offsets[-1] != len(values):
+    if (
+        offsets.ndim != 1
+        or len(offsets) == 0
+        or offsets[0] != 0
+        or np.any(np.diff(offsets) < 0)
+        or offsets[-1] != len(values)
+    ):
         raise InputError(_file_of(f), f"ragged dataset {name!r} has inconsistent offsets")
     return [values[offsets[i] : offsets[i + 1]] for i in range(len(offsets) - 1)]
 
@@ -222,9 +226,7 @@ def open_artifact(
         version = int(f.attrs.get("schema_version", -1))
         want = SCHEMA_VERSIONS[schema]
         if version != want:
-            raise InputError(
-                path, f"has {schema} version {version}, this occplan reads version {want}; re-create it"
-            )
+            raise InputError(path, f"has {schema} version {version}, this occplan reads version {want}; re-create it")
         if not bool(f.attrs.get("complete", False)):
             raise InputError(path, "is incomplete (its writer did not finish)")
         for name, (dtype, ndim) in (datasets or {}).items():

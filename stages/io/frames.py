@@ -34,7 +34,9 @@ def open_frames(path: str | Path) -> h5py.File:
                 raise InputError(path, f"dataset {name!r} has {f[name].shape[0]} frames, 'frame' has {n}")
         for name in ("lidar", "gt"):
             if f[name].shape[1:] != (size, size):
-                raise InputError(path, f"dataset {name!r} has images of {f[name].shape[1:]}, the file says size_px {size}")
+                raise InputError(
+                    path, f"dataset {name!r} has images of {f[name].shape[1:]}, the file says size_px {size}"
+                )
         if f["pose"].shape[1:] != (4, 4) or not np.all(np.isfinite(f["pose"][...])):
             raise InputError(path, "dataset 'pose' is not (N, 4, 4) finite transforms")
     except BaseException:

@@ -42,10 +42,22 @@ STATIC_PLY_FIELDS: tuple[tuple[str, str], ...] = (
 REQUIRED_STATIC_FIELDS: tuple[str, ...] = ("x", "y", "z", "semantic")
 
 _PLY_TYPES: dict[str, str] = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 
 
@@ -340,7 +352,9 @@ def read_ply(path: str | Path, fields: tuple[str, ...] = REQUIRED_STATIC_FIELDS)
     dtype = np.dtype([(name, endian + _PLY_TYPES[t]) for name, t in props])
     need = n * dtype.itemsize
     if len(raw) - offset < need:
-        raise InputError(path, f"PLY data is truncated: {len(raw) - offset} bytes for {n} points of {dtype.itemsize} bytes")
+        raise InputError(
+            path, f"PLY data is truncated: {len(raw) - offset} bytes for {n} points of {dtype.itemsize} bytes"
+        )
     data = np.frombuffer(raw, dtype=dtype, count=n, offset=offset)
     return {f: data[f].astype(data[f].dtype.newbyteorder("="), copy=True) for f in fields}
 
@@ -367,6 +381,8 @@ def write_static_ply(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
 # ---------------------------------------------------------------- the chain
 
 
-def world_from_velodyne(world_from_pose: np.ndarray, pose_from_cam0: np.ndarray, velo_from_cam0: np.ndarray) -> np.ndarray:
+def world_from_velodyne(
+    world_from_pose: np.ndarray, pose_from_cam0: np.ndarray, velo_from_cam0: np.ndarray
+) -> np.ndarray:
     """``T_world_velo = T_world_pose @ T_pose_cam0 @ inv(T_velo_cam0)`` for (..., 4, 4) poses."""
     return world_from_pose @ pose_from_cam0 @ np.linalg.inv(velo_from_cam0)

@@ -60,7 +60,21 @@ class BevCanvas:
         labels = np.ascontiguousarray(labels, dtype=np.uint8)
         stop = len(xyz) if stop is None else stop
         cx, cy = self.geom.ego_px
-        _raster(xyz, labels, start, stop, self._c, self._s, *self._t, 1.0 / self.geom.m_per_px, cx, cy, _KEEP, self.image, self._zbuf)
+        _raster(
+            xyz,
+            labels,
+            start,
+            stop,
+            self._c,
+            self._s,
+            *self._t,
+            1.0 / self.geom.m_per_px,
+            cx,
+            cy,
+            _KEEP,
+            self.image,
+            self._zbuf,
+        )
 
 
 def bev_from_points(xyz_ego: np.ndarray, labels: np.ndarray, geom: BevGeometry) -> np.ndarray:

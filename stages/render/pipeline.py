@@ -88,8 +88,16 @@ def render_sequence(
     n = len(plan.frames)
     size = geom.size_px
     params = {
-        "seq": seq, "root": str(root), "source": source, "workers": workers, "first": first, "last": last,
-        "size_px": size, "m_per_px": geom.m_per_px, "render": asdict(cfg), "events": asdict(events_cfg),
+        "seq": seq,
+        "root": str(root),
+        "source": source,
+        "workers": workers,
+        "first": first,
+        "last": last,
+        "size_px": size,
+        "m_per_px": geom.m_per_px,
+        "render": asdict(cfg),
+        "events": asdict(events_cfg),
         "split": asdict(split_cfg),
     }
     with A.create_artifact(out, "occplan.frames", stage="render", params=params, geometry=geom, force=force) as f:
@@ -110,9 +118,15 @@ def render_sequence(
         labelled = np.zeros(n, dtype=np.float32)
         turns = f.create_group("turns")
         turns.create_dataset("id", data=np.array([e.id for e in ev.events], dtype=np.int32))
-        turns.create_dataset("first_frame", data=np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32))
-        turns.create_dataset("last_frame", data=np.array([plan.frames[e.last_frame_index] for e in ev.events], dtype=np.int32))
-        turns.create_dataset("heading_change_deg", data=np.array([e.heading_change_deg for e in ev.events], dtype=np.float32))
+        turns.create_dataset(
+            "first_frame", data=np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32)
+        )
+        turns.create_dataset(
+            "last_frame", data=np.array([plan.frames[e.last_frame_index] for e in ev.events], dtype=np.int32)
+        )
+        turns.create_dataset(
+            "heading_change_deg", data=np.array([e.heading_change_deg for e in ev.events], dtype=np.float32)
+        )
         turns.create_dataset("entry_s_m", data=np.array([e.entry_s_m for e in ev.events], dtype=np.float32))
         turns.create_dataset("exit_s_m", data=np.array([e.exit_s_m for e in ev.events], dtype=np.float32))
 
@@ -141,5 +155,6 @@ def render_sequence(
         f.create_dataset("scan_points", data=scan_points)
         f.create_dataset("labelled_fraction", data=labelled)
     counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
-    return RenderSummary(n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out))
-
+    return RenderSummary(
+        n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out)
+    )

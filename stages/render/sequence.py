@@ -132,7 +132,11 @@ class FrameRenderer:
         if not np.all(np.isfinite(xyz)):
             raise InputError(self.windows[w].path, "holds NaN or infinite coordinates")
         order = np.argsort(xyz[:, 0], kind="stable")
-        bbox = (np.r_[xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)] if len(xyz) else np.array([np.inf, np.inf, -np.inf, -np.inf]))
+        bbox = (
+            np.r_[xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)]
+            if len(xyz)
+            else np.array([np.inf, np.inf, -np.inf, -np.inf])
+        )
         win = _Window(cKDTree(xyz, balanced_tree=False, compact_nodes=False), lab, xyz[order], lab[order], bbox)
         self._bbox[w] = bbox
         self._cache[w] = win
@@ -153,7 +157,9 @@ class FrameRenderer:
                 bbox = self._bbox.get(nb)
                 if bbox is None:
                     bbox = self._load(nb).bbox
-                if (bbox[0] - reach <= centre_xy[0] <= bbox[2] + reach) and (bbox[1] - reach <= centre_xy[1] <= bbox[3] + reach):
+                if (bbox[0] - reach <= centre_xy[0] <= bbox[2] + reach) and (
+                    bbox[1] - reach <= centre_xy[1] <= bbox[3] + reach
+                ):
                     out.append(nb)
         return sorted(out)
 
@@ -167,7 +173,9 @@ class FrameRenderer:
         scan_world = transform_points(world_from_velo, scan[:, :3])
         scan_ego = transform_points(invert_rigid(world_from_ego), scan_world)
         rep = one_per_cell(scan_ego, self.geom)
-        labels = nearest_labels(scan_world[rep], [w.tree for w in wins], [w.labels for w in wins], self.cfg.label_radius_m)
+        labels = nearest_labels(
+            scan_world[rep], [w.tree for w in wins], [w.labels for w in wins], self.cfg.label_radius_m
+        )
         lidar = bev_from_points(scan_ego[rep], labels, self.geom)
         # GT: the aggregated points of each window within reach, found by x range (sorted).
         reach = self.geom.half_extent_m * np.sqrt(2.0) + 0.5

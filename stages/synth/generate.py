@@ -69,7 +69,11 @@ def default_spec(seq: int) -> SequenceSpec:
 def _rot(axis: str, deg: float) -> np.ndarray:
     a = math.radians(deg)
     c, s = math.cos(a), math.sin(a)
-    m = {"x": [[1, 0, 0], [0, c, -s], [0, s, c]], "y": [[c, 0, s], [0, 1, 0], [-s, 0, c]], "z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}
+    m = {
+        "x": [[1, 0, 0], [0, c, -s], [0, s, c]],
+        "y": [[c, 0, s], [0, 1, 0], [-s, 0, c]],
+        "z": [[c, -s, 0], [s, c, 0], [0, 0, 1]],
+    }
     return np.array(m[axis], dtype=np.float64)
 
 
@@ -177,8 +181,12 @@ def _static_fields(xyz: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -
     rgb = L.PALETTE[lab].astype(np.int16) + rng.integers(-12, 13, (len(lab), 3))
     rgb = np.clip(rgb, 0, 255).astype(np.uint8)
     return {
-        "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
-        "red": rgb[:, 0], "green": rgb[:, 1], "blue": rgb[:, 2],
+        "x": xyz[:, 0],
+        "y": xyz[:, 1],
+        "z": xyz[:, 2],
+        "red": rgb[:, 0],
+        "green": rgb[:, 1],
+        "blue": rgb[:, 2],
         "semantic": lab.astype(np.int32),
         "instance": lab.astype(np.int32) * 1000,
         "visible": np.ones(len(lab), np.uint8),
@@ -289,8 +297,13 @@ def generate_sequence(
         os.replace(stage / "calibration" / name, final.calib_cam_to_pose.parent / name)
     shutil.rmtree(stage)
     summary = SynthSummary(
-        seq, spec.n_frames, int((~has_pose).sum()), len(windows), n_points / spec.n_frames,
-        float(s_frames[-1]), time.perf_counter() - t0,
+        seq,
+        spec.n_frames,
+        int((~has_pose).sum()),
+        len(windows),
+        n_points / spec.n_frames,
+        float(s_frames[-1]),
+        time.perf_counter() - t0,
     )
     m = marker_path(root, seq)
     m.parent.mkdir(parents=True, exist_ok=True)

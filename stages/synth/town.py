@@ -242,10 +242,15 @@ class _SceneBuilder:
             return np.array(rows, dtype=np.float64).reshape(-1, width)
 
         return Scene(
-            arr(self.boxes, 8), np.array(self.box_labels, np.uint8),
-            arr(self.cyls, 5), np.array(self.cyl_labels, np.uint8),
-            arr(self.spheres, 4), np.array(self.sphere_labels, np.uint8),
-            self.ground, self.origin, self.res,
+            arr(self.boxes, 8),
+            np.array(self.box_labels, np.uint8),
+            arr(self.cyls, 5),
+            np.array(self.cyl_labels, np.uint8),
+            arr(self.spheres, 4),
+            np.array(self.sphere_labels, np.uint8),
+            self.ground,
+            self.origin,
+            self.res,
         )
 
 
@@ -270,7 +275,10 @@ def make_town(cfg: TownConfig, seed: int) -> Town:
     b = _SceneBuilder(cfg, graph)
     # Ground: patches of bare ground in the terrain, sidewalks, then roads on top.
     for _ in range(int(b.ground.size * b.res**2 / 12000)):
-        cx, cy = b.origin[0] + rng.uniform(0, b.ground.shape[1] * b.res), b.origin[1] + rng.uniform(0, b.ground.shape[0] * b.res)
+        cx, cy = (
+            b.origin[0] + rng.uniform(0, b.ground.shape[1] * b.res),
+            b.origin[1] + rng.uniform(0, b.ground.shape[0] * b.res),
+        )
         b.fill_rect_ground(b.rect_corners(cx, cy, 1.0, 0.0, rng.uniform(3, 9), rng.uniform(3, 9)), L.GROUND)
     for poly, w, sw in zip(graph.polylines, graph.widths_m, graph.sidewalks_m, strict=True):
         b.draw_polyline(poly, w + 2 * sw, L.SIDEWALK)
@@ -280,7 +288,7 @@ def make_town(cfg: TownConfig, seed: int) -> Town:
     # Keep-out zone around intersections for curb-side objects.
     near_node = lambda p: np.min(np.hypot(*(graph.nodes - p).T)) < 16.0  # noqa: E731
 
-    for e, (poly, w, sw) in enumerate(zip(graph.polylines, graph.widths_m, graph.sidewalks_m, strict=True)):
+    for _e, (poly, w, sw) in enumerate(zip(graph.polylines, graph.widths_m, graph.sidewalks_m, strict=True)):
         pos, tan, s = _walk(poly, 0.5)
         if len(pos) < 4:
             continue
@@ -300,9 +308,18 @@ def make_town(cfg: TownConfig, seed: int) -> Town:
 
 
 def _line_of_objects(
-    b: _SceneBuilder, rng: np.random.Generator, cfg: TownConfig, graph: RoadGraph,
-    pos: np.ndarray, tan: np.ndarray, out: np.ndarray, s: np.ndarray, w: float, sw: float,
-    road_like: tuple[int, ...], near_node: object,
+    b: _SceneBuilder,
+    rng: np.random.Generator,
+    cfg: TownConfig,
+    graph: RoadGraph,
+    pos: np.ndarray,
+    tan: np.ndarray,
+    out: np.ndarray,
+    s: np.ndarray,
+    w: float,
+    sw: float,
+    road_like: tuple[int, ...],
+    near_node: object,
 ) -> None:
     """Objects along one side of one road: curb (cars, trucks), sidewalk (poles, trees), lots."""
     n = len(pos)
@@ -394,7 +411,11 @@ def _line_of_objects(
                 corners = b.rect_corners(ctr[0], ctr[1], c, sn, gap / 2, thick)
                 if b.footprint_free(corners, road_like):
                     b.occupy(corners)
-                    height = {L.WALL: rng.uniform(1.5, 3.0), L.FENCE: rng.uniform(1.0, 2.2), L.VEGETATION: rng.uniform(1.0, 1.9)}[kind]
+                    height = {
+                        L.WALL: rng.uniform(1.5, 3.0),
+                        L.FENCE: rng.uniform(1.0, 2.2),
+                        L.VEGETATION: rng.uniform(1.0, 1.9),
+                    }[kind]
                     b.add_box(ctr[0], ctr[1], yaw_g, gap / 2, thick, 0.0, height, kind)
         k += int((front + rng.uniform(*cfg.building_gap_m)) / step)
 
@@ -483,7 +504,9 @@ def _walk_route(
     tan = np.gradient(xy, axis=0)
     tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-9)[:, None]
     right = np.stack([tan[:, 1], -tan[:, 0]], axis=1)
-    w_per_sample = np.interp(q, np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1], widths)
+    w_per_sample = np.interp(
+        q, np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1], widths
+    )
     lane = np.minimum(0.22 * w_per_sample, 2.2)
     xy = xy + right * lane[:, None]
     seg = np.hypot(*np.diff(xy, axis=0).T)
