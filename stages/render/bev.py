@@ -20,8 +20,14 @@ _KEEP[list(L.DROPPED_AT_RENDER)] = False
 
 
 @numba.njit(cache=True)
-def _raster(xyz, lab, start, stop, c, s, tx, ty, tz, inv_m, cx, cy, keep, out, zbuf):  # noqa: ANN001, ANN202
+def _raster(xyz, lab, starts, stops, c, s, tx, ty, tz, inv_m, cx, cy, keep, out, zbuf):  # noqa: ANN202, PLR0913
     size = out.shape[0]
+    for k in range(starts.shape[0]):
+        _raster_range(xyz, lab, starts[k], stops[k], c, s, tx, ty, tz, inv_m, cx, cy, keep, out, zbuf, size)
+
+
+@numba.njit(cache=True, inline="always")
+def _raster_range(xyz, lab, start, stop, c, s, tx, ty, tz, inv_m, cx, cy, keep, out, zbuf, size):  # noqa: ANN202
     for i in range(start, stop):
         if not keep[lab[i]]:
             continue
@@ -54,27 +60,22 @@ class BevCanvas:
         self.image = np.zeros((geom.size_px, geom.size_px), dtype=np.uint8)
         self._zbuf = np.full((geom.size_px, geom.size_px), -np.inf, dtype=np.float64)
 
-    def add(self, xyz: np.ndarray, labels: np.ndarray, start: int = 0, stop: int | None = None) -> None:
-        """Rasterise points ``xyz[start:stop]`` (N, 3) with labels (N,) uint8 into the image."""
+    def add(
+        self, xyz: np.ndarray, labels: np.ndarray, starts: np.ndarray | None = None, stops: np.ndarray | None = None
+    ) -> None:
+        """Rasterise points (N, 3) with labels (N,) uint8 into the image.
+
+        ``starts``/``stops`` restrict it to the index ranges ``xyz[starts[k]:stops[k]]``
+        (all points when omitted).
+        """
         xyz = np.ascontiguousarray(xyz)
         labels = np.ascontiguousarray(labels, dtype=np.uint8)
-        stop = len(xyz) if stop is None else stop
+        if starts is None or stops is None:
+            starts, stops = np.zeros(1, np.int64), np.array([len(xyz)], np.int64)
         cx, cy = self.geom.ego_px
-        _raster(
-            xyz,
-            labels,
-            start,
-            stop,
-            self._c,
-            self._s,
-            *self._t,
-            1.0 / self.geom.m_per_px,
-            cx,
-            cy,
-            _KEEP,
-            self.image,
-            self._zbuf,
-        )
+        inv_m = 1.0 / self.geom.m_per_px
+        args = (self._c, self._s, *self._t, inv_m, cx, cy, _KEEP, self.image, self._zbuf)
+        _raster(xyz, labels, np.asarray(starts, np.int64), np.asarray(stops, np.int64), *args)
 
 
 def bev_from_points(xyz_ego: np.ndarray, labels: np.ndarray, geom: BevGeometry) -> np.ndarray:
@@ -93,19 +94,33 @@ def bev_from_points(xyz_ego: np.ndarray, labels: np.ndarray, geom: BevGeometry) 
     return canvas.image
 
 
-def one_per_cell(xyz_ego: np.ndarray, geom: BevGeometry, z_bin_m: float = 0.25) -> np.ndarray:
+@numba.njit(cache=True)
+def _first_per_cell(rows, cols, zbin, size, n_bins):  # noqa: ANN202
+    seen = np.zeros(size * size * n_bins, np.bool_)
+    out = np.empty(rows.shape[0], np.int64)
+    k = 0
+    for i in range(rows.shape[0]):
+        r, c = rows[i], cols[i]
+        if 0 <= r < size and 0 <= c < size:
+            key = (r * size + c) * n_bins + zbin[i]
+            if not seen[key]:
+                seen[key] = True
+                out[k] = i
+                k += 1
+    return out[:k]
+
+
+def one_per_cell(xyz_ego: np.ndarray, geom: BevGeometry, z_bin_m: float = 0.25, z_range_m: float = 16.0) -> np.ndarray:
     """Indices of one point per (BEV pixel, height bin) among the points inside the window.
 
     Labelling only these representatives gives the same image as labelling every point
     (points that share a pixel and a height bin lie on the same surface) at a fraction of
-    the nearest-neighbour queries.
+    the nearest-neighbour queries. Heights are binned from -z_range_m / 4 to
+    3 z_range_m / 4 around the ego and clipped beyond.
     """
     pxy = geom.ego_to_px(xyz_ego[:, :2])
     col = np.floor(pxy[:, 0] + 0.5).astype(np.int64)
     row = np.floor(pxy[:, 1] + 0.5).astype(np.int64)
-    size = geom.size_px
-    inside = np.nonzero((col >= 0) & (col < size) & (row >= 0) & (row < size))[0]
-    zb = np.clip(np.floor(xyz_ego[inside, 2] / z_bin_m).astype(np.int64) + 512, 0, 1023)
-    key = (row[inside] * size + col[inside]) * 1024 + zb
-    _, first = np.unique(key, return_index=True)
-    return inside[first]
+    n_bins = int(z_range_m / z_bin_m)
+    zb = np.clip(np.floor((xyz_ego[:, 2] + z_range_m / 4) / z_bin_m).astype(np.int64), 0, n_bins - 1)
+    return _first_per_cell(row, col, zb, geom.size_px, n_bins)

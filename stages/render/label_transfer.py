@@ -2,6 +2,10 @@
 
 KITTI-360 scans carry no labels. Each scan point takes the label of its nearest aggregated
 point in the world frame if that point is within ``radius_m``, else it stays unlabeled (0).
+
+Consecutive static windows overlap and hold the same surfaces, so a point whose match in
+the first map (the window covering the frame) is already within ``settled_m`` (half the
+default radius) is not looked up in the others.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ def nearest_labels(
     trees: Sequence[cKDTree],
     tree_labels: Sequence[np.ndarray],
     radius_m: float,
+    settled_m: float = 0.25,
 ) -> np.ndarray:
     """Label of the nearest point over several maps (static windows), within ``radius_m``.
 
@@ -25,6 +30,7 @@ def nearest_labels(
         trees: a k-d tree per map.
         tree_labels: (M_i,) uint8 labels of each tree's points.
         radius_m: the distance threshold.
+        settled_m: matches this close in an earlier map are final.
 
     Returns:
         (N,) uint8 labels, 0 where no map point lies within ``radius_m``.
@@ -32,9 +38,14 @@ def nearest_labels(
     n = len(query_xyz)
     best_d = np.full(n, np.inf)
     out = np.zeros(n, dtype=np.uint8)
+    todo = np.arange(n)
     for tree, labels in zip(trees, tree_labels, strict=True):
-        d, i = tree.query(query_xyz, k=1, distance_upper_bound=radius_m)
-        better = d < best_d
-        best_d[better] = d[better]
-        out[better] = labels[i[better]]
+        if len(todo) == 0:
+            break
+        d, i = tree.query(query_xyz[todo], k=1, distance_upper_bound=radius_m)
+        better = d < best_d[todo]
+        idx = todo[better]
+        best_d[idx] = d[better]
+        out[idx] = labels[i[better]]
+        todo = todo[best_d[todo] > settled_m]
     return out

@@ -8,6 +8,8 @@ Results do not depend on ``workers``: each frame is rendered on its own, determi
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.pool
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -50,6 +52,21 @@ def _render_batch(task: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple
         r = _worker.render(int(f), a, b)
         out.append((r.lidar, r.gt, r.scan_points, r.labelled_fraction))
     return out
+
+
+def _single_threaded_pool(workers: int, initargs: tuple) -> mp.pool.Pool:
+    """Worker processes whose BLAS and OpenMP use one thread each: the processes are the parallelism."""
+    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+    saved = {k: os.environ.get(k) for k in names}
+    os.environ.update({k: "1" for k in names})
+    try:
+        return mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=initargs)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _batches(plan: FramePlan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -136,7 +153,7 @@ def render_sequence(
             results: Iterator[list[tuple[np.ndarray, np.ndarray, int, float]]] = map(_render_batch, _batches(plan))
             pool = None
         else:
-            pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(str(root), seq, geom, cfg))
+            pool = _single_threaded_pool(workers, (str(root), seq, geom, cfg))
             results = pool.imap(_render_batch, _batches(plan))
         try:
             for batch in results:

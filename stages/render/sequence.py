@@ -15,6 +15,7 @@ Both are ego-centred and heading-up (:mod:`stages.geometry`). A renderer keeps a
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,11 +81,46 @@ class Kitti360Sequence:
 
 @dataclass
 class _Window:
+    """One static window in memory: a k-d tree for labels, and its points bucketed on a 2D grid."""
+
     tree: cKDTree
     labels: np.ndarray
-    xyz_sorted_by_x: np.ndarray
-    labels_sorted_by_x: np.ndarray
+    xyz_by_cell: np.ndarray  # points sorted by grid cell (row-major)
+    labels_by_cell: np.ndarray
+    cell_start: np.ndarray  # (rows * cols + 1,) CSR offsets
+    grid_origin: np.ndarray  # (2,) world x, y of cell (0, 0)
+    grid_shape: tuple[int, int]  # rows (y), cols (x)
     bbox: np.ndarray  # (4,) xmin, ymin, xmax, ymax
+
+    CELL_M = 8.0
+
+    @classmethod
+    def build(cls, xyz: np.ndarray, labels: np.ndarray) -> _Window:
+        lo = xyz[:, :2].min(axis=0) if len(xyz) else np.zeros(2)
+        hi = xyz[:, :2].max(axis=0) if len(xyz) else np.zeros(2)
+        cols = int((hi[0] - lo[0]) // cls.CELL_M) + 1
+        rows = int((hi[1] - lo[1]) // cls.CELL_M) + 1
+        cell = ((xyz[:, 1] - lo[1]) // cls.CELL_M).astype(np.int64) * cols + ((xyz[:, 0] - lo[0]) // cls.CELL_M).astype(
+            np.int64
+        )
+        order = np.argsort(cell, kind="stable")
+        start = np.zeros(rows * cols + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cell, minlength=rows * cols), out=start[1:])
+        bbox = np.r_[lo, hi] if len(xyz) else np.array([np.inf, np.inf, -np.inf, -np.inf])
+        tree = cKDTree(xyz, balanced_tree=False, compact_nodes=False)
+        return cls(tree, labels, xyz[order], labels[order], start, lo, (rows, cols), bbox)
+
+    def ranges_in(self, xmin: float, ymin: float, xmax: float, ymax: float) -> tuple[np.ndarray, np.ndarray]:
+        """Index ranges of ``xyz_by_cell`` covering the world box (one range per grid row)."""
+        rows, cols = self.grid_shape
+        c0 = max(0, int((xmin - self.grid_origin[0]) // self.CELL_M))
+        c1 = min(cols - 1, int((xmax - self.grid_origin[0]) // self.CELL_M))
+        r0 = max(0, int((ymin - self.grid_origin[1]) // self.CELL_M))
+        r1 = min(rows - 1, int((ymax - self.grid_origin[1]) // self.CELL_M))
+        if c1 < c0 or r1 < r0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        r = np.arange(r0, r1 + 1)
+        return self.cell_start[r * cols + c0], self.cell_start[r * cols + c1 + 1]
 
 
 @dataclass(frozen=True)
@@ -131,21 +167,15 @@ class FrameRenderer:
         lab = sem.astype(np.uint8)
         if not np.all(np.isfinite(xyz)):
             raise InputError(self.windows[w].path, "holds NaN or infinite coordinates")
-        order = np.argsort(xyz[:, 0], kind="stable")
-        bbox = (
-            np.r_[xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)]
-            if len(xyz)
-            else np.array([np.inf, np.inf, -np.inf, -np.inf])
-        )
-        win = _Window(cKDTree(xyz, balanced_tree=False, compact_nodes=False), lab, xyz[order], lab[order], bbox)
-        self._bbox[w] = bbox
+        win = _Window.build(xyz, lab)
+        self._bbox[w] = win.bbox
         self._cache[w] = win
         while len(self._cache) > self.cfg.cache_windows:
             self._cache.popitem(last=False)
         return win
 
     def windows_for(self, frame: int, centre_xy: np.ndarray) -> list[int]:
-        """Windows whose frame range covers ``frame``, plus neighbours that reach into its view."""
+        """Windows whose frame range covers ``frame`` (first), then neighbours that reach into its view."""
         covering = [i for i, w in enumerate(self.windows) if w.covers(frame)]
         if not covering:
             gaps = [min(abs(frame - w.start), abs(frame - w.end)) for w in self.windows]
@@ -161,27 +191,42 @@ class FrameRenderer:
                     bbox[1] - reach <= centre_xy[1] <= bbox[3] + reach
                 ):
                     out.append(nb)
-        return sorted(out)
+        return out  # covering windows first: label transfer asks them first
 
-    def render(self, frame: int, world_from_velo: np.ndarray, world_from_ego: np.ndarray) -> RenderedFrame:
-        """BEV pair of one frame."""
+    def render(
+        self, frame: int, world_from_velo: np.ndarray, world_from_ego: np.ndarray, timings: dict | None = None
+    ) -> RenderedFrame:
+        """BEV pair of one frame. ``timings``, when given, accumulates seconds per step."""
+        clock = [time.perf_counter()]
+
+        def lap(step: str) -> None:
+            now = time.perf_counter()
+            if timings is not None:
+                timings[step] = timings.get(step, 0.0) + now - clock[0]
+            clock[0] = now
+
         scan = K.read_velodyne_bin(self.paths.velodyne_bin(frame))
         finite = np.all(np.isfinite(scan), axis=1)
         if not finite.all():
             scan = scan[finite]
         wins = [self._load(w) for w in self.windows_for(frame, world_from_ego[:2, 3])]
-        scan_world = transform_points(world_from_velo, scan[:, :3])
-        scan_ego = transform_points(invert_rigid(world_from_ego), scan_world)
+        lap("read")
+        # One transform for the whole scan (velodyne -> level ego); world only for the queries.
+        scan_ego = transform_points(invert_rigid(world_from_ego) @ world_from_velo, scan[:, :3])
         rep = one_per_cell(scan_ego, self.geom)
-        labels = nearest_labels(
-            scan_world[rep], [w.tree for w in wins], [w.labels for w in wins], self.cfg.label_radius_m
-        )
+        query = transform_points(world_from_ego, scan_ego[rep])
+        lap("transform")
+        labels = nearest_labels(query, [w.tree for w in wins], [w.labels for w in wins], self.cfg.label_radius_m)
+        lap("label")
         lidar = bev_from_points(scan_ego[rep], labels, self.geom)
-        # GT: the aggregated points of each window within reach, found by x range (sorted).
-        reach = self.geom.half_extent_m * np.sqrt(2.0) + 0.5
-        cx = world_from_ego[0, 3]
+        lap("raster_ol")
+        # GT: the aggregated points of the grid cells under the (rotated) view square.
+        c, s = abs(world_from_ego[0, 0]), abs(world_from_ego[1, 0])
+        reach = self.geom.half_extent_m * (c + s) + 0.5
+        cx, cy = world_from_ego[0, 3], world_from_ego[1, 3]
         canvas = BevCanvas(self.geom, world_from_ego)
         for w in wins:
-            a, b = np.searchsorted(w.xyz_sorted_by_x[:, 0], [cx - reach, cx + reach])
-            canvas.add(w.xyz_sorted_by_x, w.labels_sorted_by_x, int(a), int(b))
+            starts, stops = w.ranges_in(cx - reach, cy - reach, cx + reach, cy + reach)
+            canvas.add(w.xyz_by_cell, w.labels_by_cell, starts, stops)
+        lap("raster_gt")
         return RenderedFrame(lidar, canvas.image, len(scan), float(np.count_nonzero(labels)) / max(len(rep), 1))

@@ -34,41 +34,66 @@ class SplitConfig:
     seed: int = 0
 
 
-def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig()) -> np.ndarray:  # noqa: B008
-    """Split of each frame (N,) uint8 from ego positions (N, 2) in driving order."""
+def _chunks(xy_m: np.ndarray, chunk_m: float) -> tuple[np.ndarray, float]:
     n = len(xy_m)
-    if n == 0:
-        return np.zeros(0, dtype=np.uint8)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m, axis=0).T))]) if n > 1 else np.zeros(1)
-    chunk_m = max(min(cfg.chunk_m, s[-1] / 10.0), 1e-6)
+    chunk_m = max(min(chunk_m, s[-1] / 10.0), 1e-6)
     chunk = np.minimum((s / chunk_m).astype(np.int64), max(int(s[-1] / chunk_m) - 1, 0))
-    n_chunks = int(chunk.max()) + 1
-    rng = np.random.default_rng(cfg.seed)
-    chunk_split = np.zeros(n_chunks, dtype=np.uint8)
-    for block in range(0, n_chunks, 10):
-        size = min(10, n_chunks - block)
-        pattern = np.full(10, TRAIN, dtype=np.uint8)
-        at = int(rng.integers(0, 9))
-        pattern[at : at + 2] = (VAL, TEST)
-        chunk_split[block : block + size] = pattern[:size]
-    # Make sure short drives still get a val and a test chunk.
-    if n_chunks >= 3:
-        for want, pos in ((TEST, n_chunks - 1), (VAL, n_chunks // 2)):
-            if want not in chunk_split:
-                chunk_split[pos] = want
+    return chunk, chunk_m
+
+
+def _split_for(
+    chunk_split: np.ndarray, chunk: np.ndarray, xy_m: np.ndarray, nbrs_revisit: list, nbrs_buffer: list
+) -> np.ndarray:
     split = chunk_split[chunk].copy()
-    tree = cKDTree(xy_m)
-    for i, nbrs in enumerate(tree.query_ball_point(xy_m, r=cfg.revisit_m)):
+    for i, nbrs in enumerate(nbrs_revisit):
         earlier = [j for j in nbrs if chunk[j] <= chunk[i] - 2]
         if earlier:
             d = np.hypot(*(xy_m[earlier] - xy_m[i]).T)
             split[i] = split[earlier[int(np.argmin(d))]]
+    out = split.copy()
+    held_out = split != TRAIN
+    for i, nbrs in enumerate(nbrs_buffer):
+        if np.any(held_out[nbrs] != held_out[i]):
+            out[i] = BUFFER
+    return out
+
+
+def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates: int = 16) -> np.ndarray:  # noqa: B008
+    """Split of each frame (N,) uint8 from ego positions (N, 2) in driving order.
+
+    ``candidates`` placements of the val/test chunks are drawn from ``seed``; the one whose
+    final split (after revisits and buffers) is closest to 80/10/10 is kept, so a drive that
+    often returns to the same places still gets val and test frames.
+    """
+    n = len(xy_m)
+    if n == 0:
+        return np.zeros(0, dtype=np.uint8)
+    chunk, chunk_m = _chunks(xy_m, cfg.chunk_m)
+    n_chunks = int(chunk.max()) + 1
+    tree = cKDTree(xy_m)
+    nbrs_revisit = tree.query_ball_point(xy_m, r=cfg.revisit_m)
     buffer_m = min(cfg.buffer_m, chunk_m / 4.0)
-    if buffer_m > 0 and n > 1:
-        out = split.copy()
-        held_out = split != TRAIN
-        for i, nbrs in enumerate(tree.query_ball_point(xy_m, r=buffer_m)):
-            if np.any(held_out[nbrs] != held_out[i]):
-                out[i] = BUFFER
-        split = out
-    return split
+    nbrs_buffer = tree.query_ball_point(xy_m, r=buffer_m) if buffer_m > 0 else [[i] for i in range(n)]
+    rng = np.random.default_rng(cfg.seed)
+    best, best_cost = None, np.inf
+    for _ in range(max(1, candidates)):
+        chunk_split = np.zeros(n_chunks, dtype=np.uint8)
+        for block in range(0, n_chunks, 10):
+            size = min(10, n_chunks - block)
+            pattern = np.full(10, TRAIN, dtype=np.uint8)
+            at = int(rng.integers(0, max(1, min(size, 10) - 1)))
+            pattern[at : at + 2] = (VAL, TEST)
+            chunk_split[block : block + size] = pattern[:size]
+        if n_chunks >= 3:  # short drives still get a val and a test chunk
+            for want, pos in ((TEST, n_chunks - 1), (VAL, n_chunks - 2)):
+                if want not in chunk_split:
+                    chunk_split[pos] = want
+        split = _split_for(chunk_split, chunk, xy_m, nbrs_revisit, nbrs_buffer)
+        used = split != BUFFER
+        frac = np.array([np.mean(split[used] == k) for k in (TRAIN, VAL, TEST)]) if used.any() else np.ones(3)
+        cost = float(np.abs(frac - (0.8, 0.1, 0.1)).sum()) + float(np.mean(~used))
+        if cost < best_cost:
+            best, best_cost = split, cost
+    assert best is not None
+    return best
