@@ -197,6 +197,10 @@ def show(
     index: Annotated[
         int | None, typer.Option("--index", help="Row of the file to draw (0-based), instead of --frame.")
     ] = None,
+    turn: Annotated[
+        int | None,
+        typer.Option("--turn", help="Draw the middle frame of this turn event's window, instead of --frame."),
+    ] = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("frame.png"),
     scale: Annotated[int, typer.Option("--scale", min=1, max=8, help="Upscaling factor of each pixel.")] = 2,
 ) -> None:
@@ -208,7 +212,13 @@ def show(
 
     with open_frames(frames_file) as f:
         ids = f["frame"][...]
-        if frame is not None:
+        if turn is not None:
+            rows = np.nonzero(f["turn_id"][...] == turn)[0]
+            if len(rows) == 0:
+                n_turns = int(f["turn_id"][...].max()) + 1
+                fail(f"{frames_file}: has no turn {turn} ({n_turns} turn events, ids 0..{n_turns - 1})")
+            i = int(rows[len(rows) // 2])
+        elif frame is not None:
             hits = np.nonzero(ids == frame)[0]
             if len(hits) == 0:
                 fail(f"{frames_file}: has no frame {frame} (frames {ids.min()}..{ids.max()}, {len(ids)} in all)")

@@ -135,3 +135,14 @@ def test_synthetic_default_is_generated_when_nothing_is_configured(tmp_path):
 def test_option_ranges(bad, tmp_path):
     res = _run("render", "--out", tmp_path / "x.h5", *bad)
     assert res.exit_code == 2
+
+
+def test_show_turn_draws_a_hard_frame(tiny_frames, tmp_path):
+    with h5py.File(tiny_frames) as f:
+        turns = np.unique(f["turn_id"][...])
+    png = tmp_path / "t.png"
+    if (turns >= 0).any():
+        res = _run("show", tiny_frames, "--turn", int(turns[turns >= 0][0]), "-o", png)
+        assert res.exit_code == 0 and png.exists(), res.output
+    res = _run("show", tiny_frames, "--turn", 99, "-o", png)
+    assert res.exit_code == 2 and "has no turn 99" in res.output

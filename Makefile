@@ -1,0 +1,38 @@
+# occplan: the two commands a newcomer runs are `make demo` and `make test`.
+# Both create the virtualenv (.venv) when it is missing.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.occplan-installed
+WORKERS ?= 2
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+## demo: render the embedded default (synthetic town, seq 0) and draw a frame of a turn
+demo: $(STAMP)
+	test -f data/frames_seq00.h5 || $(BIN)/occplan render --seq 0 --workers $(WORKERS)
+	mkdir -p results
+	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 -o results/demo_seq00_turn0.png
+	$(BIN)/occplan show data/frames_seq00.h5 --index 0 -o results/demo_seq00_first.png
+
+## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+## bench: speed and memory figures (prints them; not part of CI)
+bench: $(STAMP)
+	$(BIN)/python bench/synth_bench.py
+	$(BIN)/python bench/render_bench.py --workers $(WORKERS)
+
+clean:
+	rm -rf .pytest_cache .ruff_cache bench/.data
