@@ -138,7 +138,9 @@ def render(
             "else it is unlabeled.",
         ),
     ] = 0.5,
-    first: Annotated[int | None, typer.Option("--first", help="First frame id to render.")] = None,
+    first: Annotated[
+        int | None, typer.Option("--first", help="First frame id to render (splits and turns use the frames rendered).")
+    ] = None,
     last: Annotated[int | None, typer.Option("--last", help="Last frame id to render.")] = None,
     workers: Annotated[
         int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")

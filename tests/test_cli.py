@@ -146,3 +146,30 @@ def test_show_turn_draws_a_hard_frame(tiny_frames, tmp_path):
         assert res.exit_code == 0 and png.exists(), res.output
     res = _run("show", tiny_frames, "--turn", 99, "-o", png)
     assert res.exit_code == 2 and "has no turn 99" in res.output
+
+
+def test_render_generates_the_synthetic_town_when_nothing_is_configured(tmp_path, monkeypatch):
+    import stages.synth.generate as gen
+    from tests.conftest import TINY_SPEC
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("KITTI360_DATASET", raising=False)
+    monkeypatch.setattr(gen, "default_spec", lambda seq: TINY_SPEC)
+    res = _run("render", "--seq", 0, "--size-px", 64)
+    assert res.exit_code == 0, res.output
+    text = " ".join(res.output.split())
+    assert "generating the synthetic town's sequence 0" in text and "(synthetic)" in text
+    assert gen.is_complete(tmp_path / "data/synthetic/KITTI-360", 0)
+    with h5py.File(tmp_path / "data/frames_seq00.h5") as f:
+        assert f.attrs["source"] == "synthetic" and len(f["frame"]) == TINY_SPEC.n_frames - f.attrs["frames_without_pose"]
+
+
+def test_kitti360_env_var_is_used(tmp_path, monkeypatch):
+    root = write_fixture(tmp_path / "K")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("KITTI360_DATASET", str(root))
+    res = _run("render", "--size-px", 64)
+    assert res.exit_code == 0 and "(kitti360)" in res.output
+    monkeypatch.setenv("KITTI360_DATASET", str(tmp_path / "missing"))
+    res = _run("render", "--size-px", 64, "--out", tmp_path / "z.h5")
+    assert res.exit_code == 2 and "missing" in res.output
