@@ -161,7 +161,9 @@ def test_render_generates_the_synthetic_town_when_nothing_is_configured(tmp_path
     assert "generating the synthetic town's sequence 0" in text and "(synthetic)" in text
     assert gen.is_complete(tmp_path / "data/synthetic/KITTI-360", 0)
     with h5py.File(tmp_path / "data/frames_seq00.h5") as f:
-        assert f.attrs["source"] == "synthetic" and len(f["frame"]) == TINY_SPEC.n_frames - f.attrs["frames_without_pose"]
+        assert (
+            f.attrs["source"] == "synthetic" and len(f["frame"]) == TINY_SPEC.n_frames - f.attrs["frames_without_pose"]
+        )
 
 
 def test_kitti360_env_var_is_used(tmp_path, monkeypatch):
