@@ -241,5 +241,112 @@ def show(
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
 
 
+MapFile = Annotated[
+    Path, typer.Option("--map", help="An occplan.frames file (layers lidar, gt) or an occplan.maps file (layer pred).")
+]
+Layers = Annotated[
+    list[str] | None, typer.Option("--layer", help="Layer to process (repeatable). Default: every layer of the file.")
+]
+SplitOpt = Annotated[str, typer.Option("--split", help="Frames to process: all, train, val or test.")]
+
+
+def _check_split(split: str) -> str | None:
+    if split not in ("all", "train", "val", "test"):
+        fail(f"--split must be all, train, val or test, not {split!r}")
+    return None if split == "all" else split
+
+
+@app.command()
+@clear_errors
+def skeletonize(
+    map_file: MapFile,
+    layer: Layers = None,
+    split: SplitOpt = "all",
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output file. Default: FILE.skeleton.h5 beside the map.")
+    ] = None,
+    force: Force = False,
+) -> None:
+    """Road mask -> Zhang skeleton -> waypoints, for every frame and layer of a map file.
+
+    The road (id 7) plus the ego's blind circle is closed (dilate then erode: 3.2 / 2.6 m for
+    the sparse scan, 2.0 / 2.0 m for dense maps), small holes are filled and only the part the
+    car can reach is kept; its skeleton's junctions and ends are the waypoints. The branch
+    count (turns that can be taken at the intersections in view) feeds the scoring.
+    """
+    from stages.planning.pipeline import default_out, skeletonize_file
+
+    out = out or default_out(map_file, "skeleton")
+    if out.exists() and not force:
+        fail(f"{out}: already exists; pass --force to replace it")
+    with progress_bar("skeletonize", 1, "maps") as update:
+        mean_branches = skeletonize_file(
+            map_file, out, layers=layer, split=_check_split(split), force=force, progress=update
+        )
+    per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_branches.items())
+    console.print(f"skeletons -> {out}\n  mean branch count per frame: {per_layer}")
+
+
+@app.command()
+@clear_errors
+def plan(
+    map_file: MapFile,
+    layer: Layers = None,
+    split: SplitOpt = "all",
+    profile: Annotated[
+        str,
+        typer.Option(
+            "--profile",
+            help="default (5.5 m turning radius, 2 m wide car, Dijkstra+Dubins heuristic) "
+            "or paper (the authors' constants).",
+        ),
+    ] = "default",
+    skeleton: Annotated[
+        Path | None,
+        typer.Option(
+            "--skeleton", help="Skeleton file to use. Default: FILE.skeleton.h5 when it exists, else computed."
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Output file. Default: FILE.plan.h5 beside the map.")
+    ] = None,
+    force: Force = False,
+) -> None:
+    """Plan a dynamically feasible path (Hybrid A*) from the ego to each frame's local goal.
+
+    The local goal is the waypoint nearest the frame's evaluation goal; the start is the ego
+    (image centre, heading up). A failed plan is recorded with its status (no_path,
+    start_blocked, goal_blocked, no_road, node_limit), never an error.
+    """
+    from stages.planning.hybrid_astar import PROFILES
+    from stages.planning.pipeline import default_out, plan_file
+
+    if profile not in PROFILES:
+        fail(f"--profile must be one of {', '.join(PROFILES)}, not {profile!r}")
+    out = out or default_out(map_file, "plan")
+    if out.exists() and not force:
+        fail(f"{out}: already exists; pass --force to replace it")
+    if skeleton is None and default_out(map_file, "skeleton").exists():
+        skeleton = default_out(map_file, "skeleton")
+    with progress_bar("plan", 1, "plans") as update:
+        s = plan_file(
+            map_file,
+            out,
+            layers=layer,
+            skeleton_file=skeleton,
+            profile=profile,
+            split=_check_split(split),
+            force=force,
+            progress=update,
+        )
+    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile} profile) -> {out}"]
+    if s.used_skeleton_file:
+        lines.append(f"  skeletons from {skeleton}")
+    for name, counts in s.layers.items():
+        st = ", ".join(f"{k} {v}" for k, v in counts.items())
+        lines.append(f"  {name}: {st}; median {s.median_ms[name]:.1f} ms a plan")
+    console.print("\n".join(lines))
+
+
 def main() -> None:
     app()

@@ -37,6 +37,9 @@ from stages.geometry import BevGeometry
 #: Current version of each schema. Bump on any incompatible change and say why in docs.
 SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.frames": 1,
+    "occplan.maps": 1,
+    "occplan.skeleton": 1,
+    "occplan.plans": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

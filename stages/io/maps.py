@@ -1,0 +1,74 @@
+"""``occplan.maps`` artifacts: a model's predicted class maps for frames of an ``occplan.frames`` file.
+
+Written by ``occplan inpaint`` (models issue) through :func:`write_maps`; read by the
+planning stages. A maps file names its frames file (``frames_file`` attribute and its
+hash in ``inputs``), whose poses and goals it shares.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io.artifacts import create_artifact, create_frame_dataset, input_record, open_artifact
+
+MAPS_DATASETS: dict[str, tuple[type, int]] = {"pred": (np.uint8, 3), "frame": (np.int32, 1)}
+
+
+def write_maps(
+    out: str | Path,
+    pred: np.ndarray,
+    frames: np.ndarray,
+    *,
+    frames_file: str | Path,
+    model: str,
+    fps: float,
+    device: str,
+    geometry: BevGeometry,
+    params: dict,
+    road_prob: np.ndarray | None = None,
+    force: bool = False,
+) -> None:
+    """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,)."""
+    with create_artifact(
+        out,
+        "occplan.maps",
+        stage="inpaint",
+        params=params,
+        inputs=[input_record(frames_file)],
+        geometry=geometry,
+        force=force,
+    ) as f:
+        f.attrs["model"] = model
+        f.attrs["fps"] = float(fps)
+        f.attrs["device"] = device
+        f.attrs["frames_file"] = str(frames_file)
+        ds = create_frame_dataset(f, "pred", len(pred), pred.shape[1:], np.uint8)
+        ds[...] = pred
+        f.create_dataset("frame", data=np.asarray(frames, dtype=np.int32))
+        if road_prob is not None:
+            rp = create_frame_dataset(f, "road_prob", len(pred), pred.shape[1:], np.float16)
+            rp[...] = road_prob.astype(np.float16)
+
+
+def open_maps(path: str | Path) -> h5py.File:
+    """Open and check an ``occplan.maps`` file."""
+    f = open_artifact(path, "occplan.maps", datasets=MAPS_DATASETS)
+    if f["pred"].shape[0] != f["frame"].shape[0]:
+        f.close()
+        raise InputError(path, "datasets 'pred' and 'frame' disagree on the number of frames")
+    return f
+
+
+def linked_frames_file(maps: h5py.File) -> Path:
+    """The frames file a maps file was made from (relative paths are taken from the maps file's folder)."""
+    p = Path(str(maps.attrs.get("frames_file", "")))
+    if not str(p):
+        raise InputError(Path(maps.filename), "names no frames file (attribute 'frames_file')")
+    if not p.is_absolute() and not p.exists():
+        p = Path(maps.filename).parent / p
+    return p

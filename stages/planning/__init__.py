@@ -1,0 +1,1 @@
+"""Planning: road mask -> Zhang skeleton -> waypoints -> Hybrid A* (arrays in, arrays out)."""

@@ -1,0 +1,97 @@
+"""One frame, one layer: drivable mask -> skeleton -> local goal -> Hybrid A* (arrays only)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from stages.geometry import BevGeometry
+from stages.planning.hybrid_astar import PlanResult, hybrid_astar, profile_config, safe_mask
+from stages.planning.skeleton import SkeletonConfig, SkeletonGraph, component_at, drivable_mask, skeleton_graph
+
+#: Which closing sizes a layer gets: the sparse scan, or a dense map (GT, inpainted).
+LAYER_KIND = {"lidar": "scan", "gt": "map", "pred": "map"}
+
+
+def layer_kind(layer: str) -> str:
+    return LAYER_KIND.get(layer, "map")
+
+
+def start_pose(geom: BevGeometry) -> tuple[float, float, float]:
+    """The ego: image centre, heading up (theta = pi / 2)."""
+    cx, cy = geom.ego_px
+    return (cx, cy, math.pi / 2)
+
+
+def local_goal(
+    graph: SkeletonGraph, goal_px: np.ndarray, reachable: np.ndarray | None = None, snap_px: float = 10.0
+) -> np.ndarray | None:
+    """The local goal: the waypoint nearest the evaluation goal (px, py), as in the paper.
+
+    With ``reachable`` (the pixels the car's centre can reach from the start), waypoints more
+    than ``snap_px`` from it are skipped and the chosen one is moved onto its nearest
+    reachable pixel: an end waypoint sits at the tip of the road mask, nearer its edge than
+    the car's half-width. None when no waypoint qualifies.
+    """
+    if len(graph.waypoints) == 0 or not np.all(np.isfinite(goal_px)):
+        return None
+    wp = graph.waypoints.astype(np.float64)
+    if reachable is not None:
+        if not reachable.any():
+            return None
+        dist, (near_r, near_c) = distance_transform_edt(~reachable, return_indices=True)
+        r = np.clip(np.round(wp[:, 1]).astype(int), 0, reachable.shape[0] - 1)
+        c = np.clip(np.round(wp[:, 0]).astype(int), 0, reachable.shape[1] - 1)
+        ok = dist[r, c] <= snap_px
+        if not ok.any():
+            return None
+        wp = np.stack([near_c[r, c], near_r[r, c]], axis=1).astype(np.float64)[ok]
+    d = np.hypot(*(wp - np.asarray(goal_px, dtype=np.float64)).T)
+    return wp[int(np.argmin(d))]
+
+
+@dataclass
+class FrameSkeleton:
+    drivable: np.ndarray  # (H, W) bool
+    graph: SkeletonGraph
+
+
+def skeletonize_frame(
+    class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None
+) -> FrameSkeleton:
+    """Drivable mask and skeleton graph of one layer's class map."""
+    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px)
+    return FrameSkeleton(drivable, skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig()))
+
+
+def plan_frame(
+    drivable: np.ndarray,
+    graph: SkeletonGraph,
+    goal_px: np.ndarray,
+    geom: BevGeometry,
+    *,
+    profile: str = "default",
+    snap_m: float = 6.0,
+    **overrides: object,
+) -> tuple[np.ndarray | None, PlanResult]:
+    """Plan from the ego to the waypoint nearest ``goal_px`` on the drivable mask.
+
+    Returns the local goal (None when the skeleton has no waypoint) and the result; a frame
+    without waypoints gets status ``no_road``.
+    """
+    cfg = profile_config(profile, geom.m_per_px, **overrides)
+    start = start_pose(geom)
+    safe = safe_mask(drivable, cfg.half_width_m / geom.m_per_px)
+    reachable = component_at(safe, start[0], start[1], search_px=0.0)
+    goal = local_goal(graph, goal_px, reachable, snap_m / geom.m_per_px)
+    if goal is None:
+        status = (
+            "no_road" if len(graph.waypoints) == 0 else ("start_blocked" if not reachable.any() else "goal_blocked")
+        )
+        return None, PlanResult(np.zeros((0, 3)), False, status, math.inf, 0, 0.0)
+    return goal, hybrid_astar(
+        drivable, start, (goal[0], goal[1]), m_per_px=geom.m_per_px, profile=profile, safe=safe, **overrides
+    )

@@ -1,0 +1,536 @@
+"""Hybrid A* (Dolgov et al.) on a BEV free-space mask.
+
+The search runs in a right-handed frame ``X = px, Y = -py`` so that theta is the usual CCW
+angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
+:mod:`stages.geometry` (0 = image right, CCW on screen), which is the same number.
+
+* **States** are continuous ``(x, y, theta)``; each lives in a discrete closed-set cell of
+  ``cell_px`` x ``cell_px`` x ``2 pi / heading_bins``; a cell is expanded once.
+* **Motion primitives**: arcs of length ``step_m`` at curvatures spread evenly over
+  ``[-1/R, +1/R]`` (``n_steer`` of them) for a kinematic bicycle with minimum turning
+  radius R = ``min_turn_radius_m``; forward only unless ``reverse``.
+* **Collision**: every primitive is sampled every 0.5 px; a sample is safe when it is inside
+  the image and its pixel's clearance (Euclidean distance transform of the free mask, the
+  mask padded with its own edge so roads leaving the image are not walled in) is at least
+  the vehicle half-width ``half_width_m`` (at least 1 px: the pixel itself must be free).
+* **Heuristic**: max(obstacle-aware 8-connected Dijkstra distance from the goal over the
+  safe pixels, divided by 1.0824 -- the largest factor by which an octile grid distance
+  exceeds the Euclidean one -- minus 1 px for pixel rounding; obstacle-free Dubins distance).
+  Both are lower bounds, so the search is admissible; ``heuristic_weight`` > 1 inflates it.
+  With ``reverse`` the Dubins term is replaced by the Euclidean distance (Dubins is not a
+  lower bound for paths that may reverse).
+* **Analytic expansion**: a Dubins path to the goal (a turn-then-straight path for a goal
+  without heading) is tried every ``analytic_every`` expansions, and at every expansion once
+  the heuristic is below ``analytic_near_m``; it is accepted when collision-free.
+* **Goal**: within ``goal_tol_m`` (and ``goal_heading_tol_deg`` when the goal has a heading);
+  the search stops after ``max_expansions`` (status ``node_limit``).
+
+Costs are path length in pixels (reverse length times ``reverse_cost``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numba
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from stages.planning.dubins import arc_end, dubins_point, dubins_pose
+
+STATUSES = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit")
+OK, NO_PATH, START_BLOCKED, GOAL_BLOCKED, NO_ROAD, NODE_LIMIT = range(6)
+OCTILE_OVER_EUCLID = 1.0824
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Hybrid A* options. Lengths in metres unless the name says px."""
+
+    min_turn_radius_m: float = 5.5
+    step_m: float = 1.6
+    n_steer: int = 5
+    curvatures_per_m: tuple[float, ...] | None = None  # explicit set (the paper profile)
+    heading_bins: int = 72
+    cell_px: float = 2.0
+    half_width_m: float = 1.0
+    goal_tol_m: float = 1.0
+    goal_heading_tol_deg: float = 15.0
+    reverse: bool = False
+    reverse_cost: float = 2.0
+    heuristic: str = "dijkstra_dubins"  # or "euclidean"
+    heuristic_weight: float = 1.0
+    analytic: bool = True
+    analytic_every: int = 5
+    analytic_near_m: float = 15.0
+    max_expansions: int = 30_000
+    path_spacing_m: float = 0.8
+
+    def curvatures(self) -> np.ndarray:
+        if self.curvatures_per_m is not None:
+            return np.asarray(self.curvatures_per_m, dtype=np.float64)
+        return np.linspace(-1.0, 1.0, self.n_steer) / self.min_turn_radius_m
+
+
+def paper_profile(m_per_px: float) -> PlannerConfig:
+    """The authors' constants: steering {0, +-1, +-1.2} deg on a 1 px wheelbase, 10 px steps,
+    25 px goal radius, 10,000 nodes, Euclidean heuristic, no analytic expansion, no vehicle width.
+    (occplan still checks every primitive along its length, which the original did not.)"""
+    wheelbase_px = 1.0
+    kappa_per_px = [math.tan(math.radians(d)) / wheelbase_px for d in (-1.2, -1.0, 0.0, 1.0, 1.2)]
+    return PlannerConfig(
+        min_turn_radius_m=m_per_px / max(abs(k) for k in kappa_per_px),
+        step_m=10 * m_per_px,
+        curvatures_per_m=tuple(k / m_per_px for k in kappa_per_px),
+        goal_tol_m=25 * m_per_px,
+        max_expansions=10_000,
+        heuristic="euclidean",
+        analytic=False,
+        half_width_m=0.0,
+        cell_px=5.0,
+    )
+
+
+PROFILES = ("default", "paper")
+
+
+def profile_config(profile: str, m_per_px: float, **overrides: object) -> PlannerConfig:
+    """The config of a named profile with keyword overrides."""
+    if profile == "default":
+        cfg = PlannerConfig()
+    elif profile == "paper":
+        cfg = paper_profile(m_per_px)
+    else:
+        raise ValueError(f"unknown planner profile {profile!r}; choose from {', '.join(PROFILES)}")
+    return replace(cfg, **overrides) if overrides else cfg
+
+
+@dataclass
+class PlanResult:
+    """Outcome of one plan.
+
+    Attributes:
+        path: (K, 3) float64 ``px, py, theta`` (rad), spaced ``path_spacing_m`` apart; start
+            pose first. Empty (0, 3) when the plan failed.
+        success: whether a path reached the goal.
+        status: one of :data:`STATUSES`.
+        cost: path length in metres (reverse weighted), inf on failure.
+        expansions: nodes expanded.
+        ms: wall time of the call.
+    """
+
+    path: np.ndarray
+    success: bool
+    status: str
+    cost: float
+    expansions: int
+    ms: float
+
+
+# ----------------------------------------------------------------- compiled parts
+
+
+@numba.njit(cache=True)
+def _heap_push(hf, hi, n, f, i):  # noqa: ANN001, ANN202
+    k = n
+    hf[k] = f
+    hi[k] = i
+    while k > 0:
+        p = (k - 1) >> 1
+        if hf[p] <= hf[k]:
+            break
+        hf[p], hf[k] = hf[k], hf[p]
+        hi[p], hi[k] = hi[k], hi[p]
+        k = p
+    return n + 1
+
+
+@numba.njit(cache=True)
+def _heap_pop(hf, hi, n):  # noqa: ANN001, ANN202
+    top = hi[0]
+    n -= 1
+    hf[0] = hf[n]
+    hi[0] = hi[n]
+    k = 0
+    while True:
+        a = 2 * k + 1
+        if a >= n:
+            break
+        b = a + 1
+        c = b if b < n and hf[b] < hf[a] else a
+        if hf[k] <= hf[c]:
+            break
+        hf[c], hf[k] = hf[k], hf[c]
+        hi[c], hi[k] = hi[k], hi[c]
+        k = c
+    return top, n
+
+
+@numba.njit(cache=True)
+def dijkstra_from(safe, gr, gc):  # noqa: ANN001, ANN201
+    """8-connected grid distance (px) from pixel (gr, gc) over ``safe`` pixels; inf elsewhere."""
+    h, w = safe.shape
+    dist = np.full((h, w), np.inf)
+    if not safe[gr, gc]:
+        return dist
+    hf = np.empty(h * w * 8 + 1)
+    hi = np.empty(h * w * 8 + 1, np.int64)
+    n = _heap_push(hf, hi, 0, 0.0, gr * w + gc)
+    dist[gr, gc] = 0.0
+    diag = math.sqrt(2.0)
+    while n > 0:
+        d = hf[0]
+        idx, n = _heap_pop(hf, hi, n)
+        r, c = idx // w, idx % w
+        if d > dist[r, c]:
+            continue
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr == 0 and dc == 0:
+                    continue
+                r2, c2 = r + dr, c + dc
+                if 0 <= r2 < h and 0 <= c2 < w and safe[r2, c2]:
+                    nd = d + (diag if dr != 0 and dc != 0 else 1.0)
+                    if nd < dist[r2, c2]:
+                        dist[r2, c2] = nd
+                        n = _heap_push(hf, hi, n, nd, r2 * w + c2)
+    return dist
+
+
+@numba.njit(cache=True)
+def _safe_at(safe, x, y):  # noqa: ANN001, ANN202
+    c = int(math.floor(x + 0.5))
+    r = int(math.floor(-y + 0.5))
+    h, w = safe.shape
+    return 0 <= r < h and 0 <= c < w and safe[r, c]
+
+
+@numba.njit(cache=True)
+def _arc_free(safe, x, y, th, kappa, s):  # noqa: ANN001, ANN202
+    n = max(1, int(math.ceil(abs(s) / 0.5)))
+    for i in range(1, n + 1):
+        xi, yi, _ = arc_end(x, y, th, kappa, s * i / n)
+        if not _safe_at(safe, xi, yi):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _segs_free(safe, x, y, th, segs):  # noqa: ANN001, ANN202
+    for i in range(segs.shape[0]):
+        if segs[i, 1] <= 0.0:
+            continue
+        if not _arc_free(safe, x, y, th, segs[i, 0], segs[i, 1]):
+            return False
+        x, y, th = arc_end(x, y, th, segs[i, 0], segs[i, 1])
+    return True
+
+
+@numba.njit(cache=True)
+def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # noqa: ANN001, ANN202
+    c = int(math.floor(x + 0.5))
+    r = int(math.floor(-y + 0.5))
+    h, w = h2d.shape
+    if not (0 <= r < h and 0 <= c < w):
+        return np.inf
+    grid = h2d[r, c]
+    if not np.isfinite(grid):
+        return np.inf
+    lower = max(grid / 1.0824 - 1.0, 0.0)
+    euclid = math.hypot(gx - x, gy - y)
+    free = euclid
+    if use_dubins:
+        dl = (
+            dubins_pose(x, y, th, gx, gy, gth, radius, segs)
+            if has_gth
+            else dubins_point(x, y, th, gx, gy, radius, segs)
+        )
+        if np.isfinite(dl):
+            free = dl
+    return max(lower, free)
+
+
+@numba.njit(cache=True)
+def _search(  # noqa: ANN201, PLR0913
+    safe,
+    h2d,
+    sx,
+    sy,
+    sth,
+    gx,
+    gy,
+    gth,
+    has_gth,
+    curv,
+    step,
+    allow_reverse,
+    reverse_cost,
+    cell,
+    n_hb,
+    goal_tol,
+    goal_htol,
+    radius,
+    use_dubins,
+    weight,
+    analytic,
+    every,
+    near,
+    max_exp,
+):  # noqa: ANN001
+    h, w = safe.shape
+    ncx = int(w / cell) + 2
+    ncy = int(h / cell) + 2
+    best = np.full(ncx * ncy * n_hb, np.inf)
+    closed = np.zeros(ncx * ncy * n_hb, np.bool_)
+    n_dir = 2 if allow_reverse else 1
+    cap = max_exp * curv.shape[0] * n_dir + 2
+    nx = np.empty(cap)
+    ny = np.empty(cap)
+    nth = np.empty(cap)
+    ng = np.empty(cap)
+    npar = np.empty(cap, np.int64)
+    nk = np.empty(cap)
+    ns = np.empty(cap)
+    hf = np.empty(cap)
+    hi = np.empty(cap, np.int64)
+    segs = np.zeros((3, 2))
+    shot = np.zeros((3, 2))
+    nx[0], ny[0], nth[0], ng[0], npar[0], nk[0], ns[0] = sx, sy, sth, 0.0, -1, 0.0, 0.0
+    count = 1
+    h0 = _h_value(h2d, sx, sy, sth, gx, gy, gth, has_gth, radius, use_dubins, segs)
+    n_heap = _heap_push(hf, hi, 0, weight * h0, 0)
+    expansions = 0
+    two_pi = 2.0 * math.pi
+    while n_heap > 0:
+        node, n_heap = _heap_pop(hf, hi, n_heap)
+        x, y, th = nx[node], ny[node], nth[node]
+        hb = int(math.floor(((th % two_pi) / two_pi) * n_hb)) % n_hb
+        key = (int(math.floor(-y / cell)) * ncx + int(math.floor(x / cell))) * n_hb + hb
+        if closed[key]:
+            continue
+        closed[key] = True
+        expansions += 1
+        dth = abs(((th - gth + math.pi) % two_pi) - math.pi)
+        if math.hypot(x - gx, y - gy) <= goal_tol and (not has_gth or dth <= goal_htol):
+            return (
+                OK,
+                node,
+                expansions,
+                nx[:count],
+                ny[:count],
+                nth[:count],
+                ng[:count],
+                npar[:count],
+                nk[:count],
+                ns[:count],
+                shot,
+                False,
+            )
+        if expansions > max_exp:
+            return (
+                NODE_LIMIT,
+                -1,
+                expansions,
+                nx[:count],
+                ny[:count],
+                nth[:count],
+                ng[:count],
+                npar[:count],
+                nk[:count],
+                ns[:count],
+                shot,
+                False,
+            )
+        if analytic:
+            hnode = _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs)
+            if expansions % every == 0 or hnode < near:
+                if has_gth:
+                    length = dubins_pose(x, y, th, gx, gy, gth, radius, shot)
+                else:
+                    length = dubins_point(x, y, th, gx, gy, radius, shot)
+                if np.isfinite(length) and _segs_free(safe, x, y, th, shot):
+                    return (
+                        OK,
+                        node,
+                        expansions,
+                        nx[:count],
+                        ny[:count],
+                        nth[:count],
+                        ng[:count],
+                        npar[:count],
+                        nk[:count],
+                        ns[:count],
+                        shot,
+                        True,
+                    )
+        for d in range(n_dir):
+            s = step if d == 0 else -step
+            cost = step if d == 0 else step * reverse_cost
+            for k in range(curv.shape[0]):
+                kap = curv[k]
+                if not _arc_free(safe, x, y, th, kap, s):
+                    continue
+                x2, y2, th2 = arc_end(x, y, th, kap, s)
+                hb2 = int(math.floor(((th2 % two_pi) / two_pi) * n_hb)) % n_hb
+                cx2 = int(math.floor(x2 / cell))
+                cy2 = int(math.floor(-y2 / cell))
+                if cx2 < 0 or cy2 < 0 or cx2 >= ncx or cy2 >= ncy:
+                    continue
+                key2 = (cy2 * ncx + cx2) * n_hb + hb2
+                if closed[key2]:
+                    continue
+                g2 = ng[node] + cost
+                if g2 >= best[key2]:
+                    continue
+                h2 = _h_value(h2d, x2, y2, th2, gx, gy, gth, has_gth, radius, use_dubins, segs)
+                if not np.isfinite(h2):
+                    continue
+                best[key2] = g2
+                nx[count], ny[count], nth[count], ng[count], npar[count], nk[count], ns[count] = (
+                    x2,
+                    y2,
+                    th2,
+                    g2,
+                    node,
+                    kap,
+                    s,
+                )
+                n_heap = _heap_push(hf, hi, n_heap, g2 + weight * h2, count)
+                count += 1
+    return (
+        NO_PATH,
+        -1,
+        expansions,
+        nx[:count],
+        ny[:count],
+        nth[:count],
+        ng[:count],
+        npar[:count],
+        nk[:count],
+        ns[:count],
+        shot,
+        False,
+    )
+
+
+# ----------------------------------------------------------------- public API
+
+
+def safe_mask(free: np.ndarray, margin_px: float) -> np.ndarray:
+    """Pixels whose clearance (EDT, edge-padded) is at least ``max(margin_px, 1)``."""
+    pad = int(math.ceil(margin_px)) + 2
+    padded = np.pad(free.astype(bool), pad, mode="edge")
+    clearance = distance_transform_edt(padded)[pad:-pad, pad:-pad]
+    return clearance >= max(margin_px, 1.0)
+
+
+def _sample_segments(x: float, y: float, th: float, segs: list[tuple[float, float]]) -> np.ndarray:
+    pts = [(x, y, th)]
+    for kappa, s in segs:
+        n = max(1, int(math.ceil(abs(s) / 0.25)))
+        for i in range(1, n + 1):
+            pts.append(arc_end(x, y, th, kappa, s * i / n))
+        x, y, th = arc_end(x, y, th, kappa, s)
+    return np.array(pts)
+
+
+def _resample(dense: np.ndarray, spacing: float) -> np.ndarray:
+    seg = np.hypot(*np.diff(dense[:, :2], axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return dense[:1]
+    q = np.arange(0.0, s[-1], spacing)
+    q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-9 else q
+    th = np.unwrap(dense[:, 2])
+    return np.stack([np.interp(q, s, dense[:, 0]), np.interp(q, s, dense[:, 1]), np.interp(q, s, th)], axis=1)
+
+
+def hybrid_astar(
+    free: np.ndarray,
+    start: tuple[float, float, float],
+    goal: tuple[float, float] | tuple[float, float, float],
+    *,
+    m_per_px: float,
+    profile: str = "default",
+    safe: np.ndarray | None = None,
+    **overrides: object,
+) -> PlanResult:
+    """Plan a curvature-bounded path on a BEV free-space mask.
+
+    Args:
+        free: (H, W) bool, True where the car may drive (e.g. the closed road mask).
+        start: (px, py, theta) in pixels and radians (theta 0 = image right, CCW on screen).
+        goal: (px, py) or (px, py, theta).
+        m_per_px: metres per pixel.
+        profile: ``"default"`` or ``"paper"``; ``overrides`` replace :class:`PlannerConfig` fields.
+        safe: :func:`safe_mask` of ``free`` for this profile's half-width, when the caller has it.
+
+    Returns:
+        :class:`PlanResult`; a failure is a status, never an exception.
+    """
+    t0 = time.perf_counter()
+    cfg = profile_config(profile, m_per_px, **overrides)
+    free = np.asarray(free, dtype=bool)
+
+    def fail(status: int, expansions: int = 0) -> PlanResult:
+        return PlanResult(
+            np.zeros((0, 3)), False, STATUSES[status], math.inf, expansions, 1000 * (time.perf_counter() - t0)
+        )
+
+    if not free.any():
+        return fail(NO_ROAD)
+    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
+        return fail(NO_PATH)
+    if safe is None:
+        safe = safe_mask(free, cfg.half_width_m / m_per_px)
+    h, w = free.shape
+    sx, sy, sth = float(start[0]), -float(start[1]), float(start[2])
+    has_gth = len(goal) == 3
+    gx, gy = float(goal[0]), -float(goal[1])
+    gth = float(goal[2]) if has_gth else 0.0  # type: ignore[misc]
+    if not _safe_at(safe, sx, sy):
+        return fail(START_BLOCKED)
+    goal_tol_px = cfg.goal_tol_m / m_per_px
+    gr, gc = int(math.floor(-gy + 0.5)), int(math.floor(gx + 0.5))
+    if not (0 <= gr < h and 0 <= gc < w) or not safe[gr, gc]:
+        # Snap the goal to the nearest safe pixel within the goal tolerance.
+        rr, cc = np.nonzero(safe)
+        if len(rr) == 0:
+            return fail(GOAL_BLOCKED)
+        d = np.hypot(cc - gx, rr + gy)
+        k = int(np.argmin(d))
+        if d[k] > goal_tol_px:
+            return fail(GOAL_BLOCKED)
+        gr, gc = int(rr[k]), int(cc[k])
+        gx, gy = float(gc), -float(gr)
+        goal_tol_px = max(goal_tol_px - float(d[k]), 0.5)
+    use_grid = cfg.heuristic == "dijkstra_dubins"
+    h2d = dijkstra_from(safe, gr, gc) if use_grid else np.zeros((h, w))
+    sr, sc = int(math.floor(-sy + 0.5)), int(math.floor(sx + 0.5))
+    if not np.isfinite(h2d[sr, sc]):
+        return fail(NO_PATH)
+    radius_px = cfg.min_turn_radius_m / m_per_px
+    status, node, exps, nx, ny, nth, ng, npar, nk, ns, shot, used_shot = _search(
+        safe, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
+        cfg.reverse, cfg.reverse_cost, cfg.cell_px, cfg.heading_bins, goal_tol_px,
+        math.radians(cfg.goal_heading_tol_deg), radius_px, use_grid and not cfg.reverse, cfg.heuristic_weight,
+        cfg.analytic, max(1, cfg.analytic_every), cfg.analytic_near_m / m_per_px, cfg.max_expansions,
+    )  # fmt: skip
+    if status != OK:
+        return fail(status, int(exps))
+    chain = []
+    k = int(node)
+    while k > 0:
+        chain.append((float(nk[k]), float(ns[k])))
+        k = int(npar[k])
+    segs = chain[::-1]
+    cost_px = float(ng[int(node)])
+    if used_shot:
+        segs += [(float(a), float(b)) for a, b in shot if b > 0]
+        cost_px += float(sum(b for _, b in shot))
+    dense = _sample_segments(sx, sy, sth, segs)
+    path = _resample(dense, cfg.path_spacing_m / m_per_px)
+    out = np.stack([path[:, 0], -path[:, 1], (path[:, 2] + math.pi) % (2 * math.pi) - math.pi], axis=1)
+    return PlanResult(out, True, "ok", cost_px * m_per_px, int(exps), 1000 * (time.perf_counter() - t0))

@@ -1,0 +1,285 @@
+"""File-level planning stages: a frames or maps file -> ``occplan.skeleton`` and ``occplan.plans``.
+
+A *layer* is which map a result belongs to: ``lidar`` (OL) and ``gt`` (GT) in an
+``occplan.frames`` file, ``pred`` (IM) in an ``occplan.maps`` file. Goals, splits and turn
+ids always come from the frames file (a maps file links to its own).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.io.frames import open_frames
+from stages.io.maps import linked_frames_file, open_maps
+from stages.planning.frame import FrameSkeleton, plan_frame, skeletonize_frame, start_pose
+from stages.planning.hybrid_astar import STATUSES, profile_config
+from stages.planning.skeleton import SkeletonGraph
+from stages.render.split import SPLIT_NAMES
+
+SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
+
+
+@dataclass
+class LayerSource:
+    """The layers of a frames or maps file and the frame metadata that goes with them."""
+
+    path: Path
+    schema: str
+    layers: dict[str, h5py.Dataset]
+    frame: np.ndarray
+    goal_px: np.ndarray
+    split: np.ndarray
+    turn_id: np.ndarray
+    difficulty: np.ndarray
+    geom: BevGeometry
+
+
+def default_out(map_file: str | Path, suffix: str) -> Path:
+    p = Path(map_file)
+    stem = p.name[: -len(".h5")] if p.name.endswith(".h5") else p.name
+    return p.with_name(f"{stem}.{suffix}.h5")
+
+
+@contextmanager
+def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
+    """Open an ``occplan.frames`` or ``occplan.maps`` file (schema detected) with its frame metadata."""
+    path = Path(map_file)
+    with ExitStack() as stack:
+        try:
+            with h5py.File(path, "r") as probe:
+                schema = str(probe.attrs.get("schema", ""))
+        except (OSError, FileNotFoundError):
+            schema = ""
+        if schema == "occplan.maps":
+            maps = stack.enter_context(open_maps(path))
+            frames = stack.enter_context(open_frames(linked_frames_file(maps)))
+            ids = frames["frame"][...]
+            want = maps["frame"][...]
+            index = {int(v): i for i, v in enumerate(ids)}
+            missing = [int(v) for v in want if int(v) not in index]
+            if missing:
+                raise InputError(path, f"holds frames its frames file lacks (e.g. {missing[0]})")
+            rows = np.array([index[int(v)] for v in want], dtype=np.int64)
+            layers = {"pred": maps["pred"]}
+            geom = A.geometry_of(maps)
+            if geom != A.geometry_of(frames):
+                raise InputError(path, "has another BEV geometry than its frames file")
+            meta = {k: frames[k][...][rows] for k in ("goal_px", "split", "turn_id", "difficulty")}
+            frame = want
+        else:
+            frames = stack.enter_context(open_frames(path))  # a wrong schema fails here, naming the file
+            layers = {"lidar": frames["lidar"], "gt": frames["gt"]}
+            geom = A.geometry_of(frames)
+            meta = {k: frames[k][...] for k in ("goal_px", "split", "turn_id", "difficulty")}
+            frame = frames["frame"][...]
+            schema = "occplan.frames"
+        yield LayerSource(
+            path, schema, layers, frame, meta["goal_px"], meta["split"], meta["turn_id"], meta["difficulty"], geom
+        )
+
+
+def select_rows(src: LayerSource, split: str | None) -> np.ndarray:
+    if split in (None, "all"):
+        return np.arange(len(src.frame))
+    if split not in SPLIT_IDS:
+        raise ValueError(f"unknown split {split!r}")
+    return np.nonzero(src.split == SPLIT_IDS[split])[0]
+
+
+def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
+    chosen = list(src.layers) if not layers else layers
+    for layer in chosen:
+        if layer not in src.layers:
+            raise InputError(src.path, f"has no layer {layer!r} (it has {', '.join(src.layers)})")
+    return chosen
+
+
+def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
+    f.attrs["layers"] = json.dumps(layers)
+    f.attrs["source_file"] = str(src.path)
+    f.attrs["source_schema"] = src.schema
+    f.create_dataset("frame", data=src.frame[rows].astype(np.int32))
+    f.create_dataset("goal_px", data=src.goal_px[rows].astype(np.float32))
+    f.create_dataset("split", data=src.split[rows].astype(np.uint8))
+    f.create_dataset("turn_id", data=src.turn_id[rows].astype(np.int32))
+    f.create_dataset("difficulty", data=src.difficulty[rows].astype(np.uint8))
+
+
+def skeletonize_file(
+    map_file: str | Path,
+    out: str | Path,
+    *,
+    layers: list[str] | None = None,
+    split: str | None = None,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, float]:
+    """Write the drivable masks, skeletons and waypoint graphs of every chosen layer and frame.
+
+    Returns the mean branch count per layer.
+    """
+    with open_layers(map_file) as src:
+        chosen = check_layers(src, layers)
+        rows = select_rows(src, split)
+        n, size = len(rows), src.geom.size_px
+        params = {"layers": chosen, "split": split}
+        summary: dict[str, float] = {}
+        with A.create_artifact(
+            out, "occplan.skeleton", stage="skeletonize", params=params, inputs=[A.input_record(src.path)],
+            geometry=src.geom, force=force,
+        ) as f:  # fmt: skip
+            _write_meta(f, src, rows, chosen)
+            done, total = 0, n * len(chosen)
+            for layer in chosen:
+                g = f.create_group(layer)
+                drivable = A.create_frame_dataset(g, "drivable", n, (size, size), np.uint8)
+                skeleton = A.create_frame_dataset(g, "skeleton", n, (size, size), np.uint8)
+                wps, kinds, edges = [], [], []
+                branch = np.zeros(n, np.int32)
+                road_px = np.zeros(n, np.int32)
+                for k, r in enumerate(rows):
+                    fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
+                    drivable[k] = fs.drivable
+                    skeleton[k] = fs.graph.skeleton
+                    wps.append(fs.graph.waypoints)
+                    kinds.append(fs.graph.kinds)
+                    edges.append(fs.graph.edges)
+                    branch[k] = fs.graph.branch_count
+                    road_px[k] = int(fs.drivable.sum())
+                    done += 1
+                    if progress is not None:
+                        progress(done, total)
+                A.write_ragged(g, "waypoints", [w.reshape(-1, 2).astype(np.float32) for w in wps])
+                A.write_ragged(g, "kinds", [k.astype(np.uint8) for k in kinds])
+                A.write_ragged(g, "edges", [e.reshape(-1, 3).astype(np.float32) for e in edges])
+                g.create_dataset("branch_count", data=branch)
+                g.create_dataset("road_px", data=road_px)
+                summary[layer] = float(branch.mean()) if n else 0.0
+    return summary
+
+
+class _SkeletonCache:
+    """Frames of an ``occplan.skeleton`` file that matches the map file, by frame id."""
+
+    def __init__(self, path: Path, src: LayerSource) -> None:
+        self.f = A.open_artifact(path, "occplan.skeleton")
+        inputs = json.loads(self.f.attrs.get("inputs", "[]"))
+        want = A.sha256_file(src.path)
+        if not inputs or inputs[0].get("sha256") != want:
+            self.f.close()
+            raise InputError(path, f"was made from another version of {src.path.name}; run `occplan skeletonize` again")
+        self.rows = {int(v): i for i, v in enumerate(self.f["frame"][...])}
+        self.layers = set(json.loads(self.f.attrs["layers"]))
+        self._ragged: dict[tuple[str, str], list[np.ndarray]] = {}
+
+    def get(self, layer: str, frame: int) -> FrameSkeleton | None:
+        if layer not in self.layers or frame not in self.rows:
+            return None
+        i = self.rows[frame]
+        g = self.f[layer]
+        for name in ("waypoints", "kinds", "edges"):
+            if (layer, name) not in self._ragged:
+                self._ragged[(layer, name)] = A.read_ragged(g, name)
+        graph = SkeletonGraph(
+            g["skeleton"][i].astype(bool), self._ragged[(layer, "waypoints")][i], self._ragged[(layer, "kinds")][i],
+            self._ragged[(layer, "edges")][i], int(g["branch_count"][i]),
+        )  # fmt: skip
+        return FrameSkeleton(g["drivable"][i].astype(bool), graph)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+@dataclass
+class PlanSummary:
+    frames: int
+    layers: dict[str, dict[str, int]]  # layer -> status -> count
+    median_ms: dict[str, float]
+    used_skeleton_file: bool
+
+
+def plan_file(
+    map_file: str | Path,
+    out: str | Path,
+    *,
+    layers: list[str] | None = None,
+    skeleton_file: str | Path | None = None,
+    profile: str = "default",
+    split: str | None = None,
+    force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    **overrides: object,
+) -> PlanSummary:
+    """Plan every chosen frame and layer; a failed plan is a recorded status, never an error."""
+    with open_layers(map_file) as src:
+        chosen = check_layers(src, layers)
+        rows = select_rows(src, split)
+        cfg = profile_config(profile, src.geom.m_per_px, **overrides)
+        cache = _SkeletonCache(Path(skeleton_file), src) if skeleton_file is not None else None
+        n = len(rows)
+        params = {"layers": chosen, "split": split, "profile": profile, "overrides": overrides}
+        inputs = [A.input_record(src.path)] + ([A.input_record(skeleton_file)] if skeleton_file else [])
+        counts: dict[str, dict[str, int]] = {}
+        med: dict[str, float] = {}
+        try:
+            with A.create_artifact(
+                out, "occplan.plans", stage="plan", params=params, inputs=inputs, geometry=src.geom, force=force
+            ) as f:
+                _write_meta(f, src, rows, chosen)
+                f.attrs["profile"] = profile
+                f.attrs["planner"] = json.dumps(asdict(cfg), default=list)
+                f.attrs["status_names"] = json.dumps(list(STATUSES))
+                f.attrs["start"] = np.asarray(start_pose(src.geom), dtype=np.float64)
+                done, total = 0, n * len(chosen)
+                for layer in chosen:
+                    paths, local = [], np.full((n, 2), np.nan, np.float32)
+                    status = np.zeros(n, np.uint8)
+                    cost = np.full(n, np.inf, np.float32)
+                    exps = np.zeros(n, np.int32)
+                    ms = np.zeros(n, np.float32)
+                    branch = np.zeros(n, np.int32)
+                    for k, r in enumerate(rows):
+                        fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
+                        if fs is None:
+                            fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
+                        goal, res = plan_frame(
+                            fs.drivable, fs.graph, src.goal_px[r], src.geom, profile=profile, **overrides
+                        )
+                        paths.append(res.path.astype(np.float32))
+                        if goal is not None:
+                            local[k] = goal
+                        status[k] = STATUSES.index(res.status)
+                        cost[k], exps[k], ms[k] = res.cost, res.expansions, res.ms
+                        branch[k] = fs.graph.branch_count
+                        done += 1
+                        if progress is not None:
+                            progress(done, total)
+                    g = f.create_group(layer)
+                    A.write_ragged(g, "path", [p.reshape(-1, 3) for p in paths])
+                    columns = {
+                        "status": status, "success": (status == 0).astype(np.uint8), "cost_m": cost,
+                        "expansions": exps, "ms": ms, "local_goal": local, "branch_count": branch,
+                    }  # fmt: skip
+                    for name, data in columns.items():
+                        g.create_dataset(name, data=data)
+                    counts[layer] = {STATUSES[s]: int((status == s).sum()) for s in np.unique(status)}
+                    med[layer] = float(np.median(ms)) if n else 0.0
+        finally:
+            if cache is not None:
+                cache.close()
+    return PlanSummary(n, counts, med, cache is not None)
+
+
+def open_plans(path: str | Path) -> h5py.File:
+    f = A.open_artifact(path, "occplan.plans", datasets={"frame": (np.int32, 1), "goal_px": (np.float32, 2)})
+    return f

@@ -1,0 +1,324 @@
+"""Road skeleton and its waypoint graph (the paper's "skeletonized road with waypoints").
+
+Steps, each a small function:
+
+1. :func:`road_mask`: free classes (road, id 7, by default) of a class map; :func:`drivable_mask`
+   adds the ego's blind circle, closes, fills small holes and keeps the part the car can reach;
+2. :func:`close_mask`: dilate then erode with square structuring elements given in metres,
+   separate defaults for sparse scans and dense maps (:data:`CLOSING_M`), as the authors' code
+   had (scan: dilate 25 x 25 then erode 20 x 20 px at ~0.13 m/px; maps: dilate 15 x 15);
+3. Zhang skeleton (:func:`skimage.morphology.skeletonize`) of the mask padded with its own
+   edge values, so roads that leave the image keep their ends on the border;
+4. :func:`skeleton_graph`: junction pixels (3 or more skeleton neighbours) and end pixels (1
+   neighbour) become waypoints; waypoints closer than ``merge_m`` are merged; spurs (an end
+   joined to a junction) shorter than ``spur_m`` are pruned unless they reach the image
+   border (a road leaving the view is not noise).
+
+**Branches.** The paper counts "the number of different turns that can be taken at an
+intersection". occplan's definition: at each junction waypoint with ``d`` incident skeleton
+edges (after pruning), a car arriving along one of them can take ``d - 1`` different turns;
+``branch_count`` is the sum of ``d - 1`` over the junctions in view. A straight road has 0,
+a T-junction 2, a 4-way crossing 3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
+from skimage.morphology import skeletonize
+
+from stages import labels as L
+
+JUNCTION, END = 1, 2
+KIND_NAMES = {JUNCTION: "junction", END: "end"}
+
+#: (dilate_m, erode_m) for sparse lidar scans and for dense maps (GT, inpainted).
+CLOSING_M: dict[str, tuple[float, float]] = {"scan": (3.2, 2.6), "map": (2.0, 2.0)}
+
+_NEIGHBOURS = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class SkeletonConfig:
+    """Options of :func:`skeleton_graph` (lengths in metres)."""
+
+    merge_m: float = 4.0
+    spur_m: float = 6.0
+    border_px: int = 2
+
+
+@dataclass
+class SkeletonGraph:
+    """A skeleton and its waypoint graph.
+
+    Attributes:
+        skeleton: (H, W) bool skeleton pixels (after spur pruning).
+        waypoints: (K, 2) float32 waypoint positions (px = col, py = row).
+        kinds: (K,) uint8, :data:`JUNCTION` or :data:`END`.
+        edges: (E, 3) float32 rows ``(a, b, length_px)`` between waypoint indices.
+        branch_count: sum over junctions of (incident edges - 1).
+    """
+
+    skeleton: np.ndarray
+    waypoints: np.ndarray
+    kinds: np.ndarray
+    edges: np.ndarray
+    branch_count: int
+
+
+def road_mask(class_map: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
+    """(H, W) bool: pixels whose KITTI-360 id is in ``free_ids``."""
+    return np.isin(class_map, free_ids)
+
+
+def _square(size_m: float, m_per_px: float) -> np.ndarray | None:
+    k = int(round(size_m / m_per_px))
+    if k <= 1:
+        return None
+    return np.ones((k, k), dtype=np.uint8)
+
+
+def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: float) -> np.ndarray:
+    """Dilate by a ``dilate_m`` square, then erode by an ``erode_m`` square; (H, W) bool."""
+    out = mask.astype(np.uint8)
+    if (k := _square(dilate_m, m_per_px)) is not None:
+        out = cv2.dilate(out, k, borderType=cv2.BORDER_REPLICATE)
+    if (k := _square(erode_m, m_per_px)) is not None:
+        out = cv2.erode(out, k, borderType=cv2.BORDER_REPLICATE)
+    return out.astype(bool)
+
+
+def fill_small_holes(mask: np.ndarray, *, m_per_px: float, max_hole_m2: float) -> np.ndarray:
+    """Fill enclosed non-road areas smaller than ``max_hole_m2`` (lidar shadows, not blocks)."""
+    holes = ~mask
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
+    h, w = mask.shape
+    max_px = max_hole_m2 / (m_per_px * m_per_px)
+    out = mask.copy()
+    for k in range(1, n):
+        x, y, bw, bh, area = stats[k]
+        touches_border = x == 0 or y == 0 or x + bw == w or y + bh == h
+        if area <= max_px and not touches_border:
+            out[lab == k] = True
+    return out
+
+
+def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0) -> np.ndarray:
+    """The 8-connected component of ``mask`` under (px, py), or the nearest one within ``search_px``."""
+    n, lab = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros_like(mask, dtype=bool)
+    r, c = int(round(py)), int(round(px))
+    h, w = mask.shape
+    if 0 <= r < h and 0 <= c < w and lab[r, c] > 0:
+        return lab == lab[r, c]
+    rr, cc = np.nonzero(mask)
+    d = np.hypot(cc - px, rr - py)
+    k = int(np.argmin(d))
+    return lab == lab[rr[k], cc[k]] if d[k] <= search_px else np.zeros_like(mask, dtype=bool)
+
+
+def drivable_mask(
+    class_map: np.ndarray,
+    *,
+    m_per_px: float,
+    kind: str,
+    ego_px: tuple[float, float],
+    free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS,
+    max_hole_m2: float = 25.0,
+    ego_free_radius_m: float = 4.0,
+) -> np.ndarray:
+    """The road the car can reach, (H, W) bool.
+
+    Free classes, plus a disc of ``ego_free_radius_m`` around the ego (the car stands on the
+    road; an HDL-64E at 1.73 m sees no ground within ~3.7 m), closed with the
+    :data:`CLOSING_M` sizes of ``kind`` ("scan" or "map"), holes under ``max_hole_m2`` filled,
+    and only the connected part under (or nearest to) the ego kept.
+    """
+    dilate_m, erode_m = CLOSING_M[kind]
+    road = road_mask(class_map, free_ids)
+    if ego_free_radius_m > 0:
+        yy, xx = np.ogrid[: road.shape[0], : road.shape[1]]
+        road = road | ((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= (ego_free_radius_m / m_per_px) ** 2)
+    closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m)
+    filled = fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
+    return component_at(filled, ego_px[0], ego_px[1], search_px=4.0 / m_per_px)
+
+
+def zhang_skeleton(mask: np.ndarray, pad_px: int = 8) -> np.ndarray:
+    """Zhang skeleton of a bool mask, padded with edge values so border-crossing roads keep their ends."""
+    padded = np.pad(mask, pad_px, mode="edge")
+    return skeletonize(padded)[pad_px:-pad_px, pad_px:-pad_px]
+
+
+def _neighbour_count(skel: np.ndarray) -> np.ndarray:
+    return cv2.filter2D(skel.astype(np.uint8), -1, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT).astype(np.int32) * skel
+
+
+def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Waypoints, kinds, edges and the node-id image of a skeleton (vectorised over pixels)."""
+    nbr = _neighbour_count(skel)
+    node_px = (nbr == 1) | (nbr >= 3)
+    # Node clusters: touching node pixels form one node, at their centroid.
+    n_lab, node_lab = cv2.connectedComponents(node_px.astype(np.uint8), connectivity=8)
+    rr, cc = np.nonzero(node_px)
+    ids = node_lab[rr, cc]
+    count = np.bincount(ids, minlength=n_lab)[1:]
+    wp = (
+        np.stack([np.bincount(ids, cc, n_lab)[1:], np.bincount(ids, rr, n_lab)[1:]], axis=1)
+        / np.maximum(count, 1)[:, None]
+    )
+    is_junction = np.bincount(ids, nbr[rr, cc] >= 3, n_lab)[1:] > 0
+    kinds = np.where(is_junction, JUNCTION, END).astype(np.uint8)
+    # Segments: skeleton minus node pixels; each touches the nodes at its two ends.
+    seg = skel & ~node_px
+    n_seg, seg_lab = cv2.connectedComponents(seg.astype(np.uint8), connectivity=8)
+    edges = np.zeros((0, 3))
+    if n_seg > 1:
+        sr, sc = np.nonzero(seg)
+        sid = seg_lab[sr, sc]
+        length = np.bincount(sid, minlength=n_seg).astype(np.float64) + 1.0
+        h, w = skel.shape
+        pairs = []
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                if dr or dc:
+                    r2, c2 = np.clip(sr + dr, 0, h - 1), np.clip(sc + dc, 0, w - 1)
+                    nid = node_lab[r2, c2]
+                    hit = nid > 0
+                    pairs.append(np.stack([sid[hit], nid[hit]], axis=1))
+        pairs = np.unique(np.concatenate(pairs), axis=0)
+        rows = []
+        for s_id in np.unique(pairs[:, 0]):
+            ends = pairs[pairs[:, 0] == s_id, 1] - 1
+            if len(ends) == 2:
+                rows.append((ends[0], ends[1], length[s_id]))
+        edges = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    return _merge(wp, kinds, edges, merge_px) + (node_lab,)
+
+
+def _merge(
+    wp: np.ndarray, kinds: np.ndarray, edges: np.ndarray, merge_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge waypoints closer than ``merge_px`` (transitively); edges inside a cluster vanish."""
+    n = len(wp)
+    if n == 0:
+        return wp, kinds, edges
+    close = np.hypot(*(wp[:, None, :] - wp[None, :, :]).transpose(2, 0, 1)) < merge_px
+    n_clusters, cluster = connected_components(csr_matrix(close), directed=False)
+    count = np.bincount(cluster, minlength=n_clusters)
+    new_wp = np.stack([np.bincount(cluster, wp[:, i], n_clusters) for i in range(2)], axis=1) / count[:, None]
+    junction = np.bincount(cluster, kinds == JUNCTION, n_clusters) > 0
+    new_kind = np.where(junction, JUNCTION, END).astype(np.uint8)
+    if len(edges):
+        a, b = cluster[edges[:, 0].astype(int)], cluster[edges[:, 1].astype(int)]
+        keep = a != b
+        edges = np.stack([np.minimum(a, b)[keep], np.maximum(a, b)[keep], edges[keep, 2]], axis=1).astype(np.float64)
+    return new_wp, new_kind, edges.reshape(-1, 3)
+
+
+def _on_border(p: np.ndarray, shape: tuple[int, int], border_px: int) -> bool:
+    return bool(
+        p[0] < border_px or p[1] < border_px or p[0] > shape[1] - 1 - border_px or p[1] > shape[0] - 1 - border_px
+    )
+
+
+def skeleton_graph(road: np.ndarray, *, m_per_px: float, cfg: SkeletonConfig = SkeletonConfig()) -> SkeletonGraph:  # noqa: B008
+    """Skeleton and waypoint graph of a (closed) road mask.
+
+    Args:
+        road: (H, W) bool road mask (already closed with :func:`close_mask`).
+        m_per_px: metres per pixel (for ``merge_m`` and ``spur_m``).
+        cfg: merge and pruning lengths.
+    """
+    skel = zhang_skeleton(road)
+    merge_px = cfg.merge_m / m_per_px
+    spur_px = cfg.spur_m / m_per_px
+    for _ in range(4):  # prune, then look again: pruning can expose new short spurs
+        wp, kinds, edges, node_lab = _graph(skel, merge_px)
+        degree = (
+            np.bincount(edges[:, :2].astype(int).ravel(), minlength=len(wp)) if len(edges) else np.zeros(len(wp), int)
+        )
+        spurs = [
+            int(b if kinds[int(b)] == END and degree[int(b)] == 1 else a)
+            for a, b, length in edges
+            if length < spur_px
+            and ((kinds[int(a)] == END and degree[int(a)] == 1) ^ (kinds[int(b)] == END and degree[int(b)] == 1))
+        ]
+        spurs = [s for s in spurs if not _on_border(wp[s], road.shape, cfg.border_px)]
+        if not spurs:
+            break
+        skel = skel.copy()
+        for s in spurs:
+            # Remove the end's pixels and its segment: a few thinning passes of ends.
+            _erase_spur(skel, wp[s], int(np.ceil(spur_px)) + 2)
+    wp, kinds, edges, degree = _drop_pass_through(wp, kinds, edges)
+    junction_deg = degree[kinds == JUNCTION]
+    branch_count = int(np.sum(np.maximum(junction_deg - 1, 0)[junction_deg >= 3]))
+    return SkeletonGraph(skel, wp.astype(np.float32), kinds, edges.astype(np.float32), branch_count)
+
+
+def _drop_pass_through(
+    wp: np.ndarray, kinds: np.ndarray, edges: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Final kinds from degrees: 3+ edges = junction, 0-1 = end; a node of degree 2 (what is
+    left of a junction whose spur was pruned) is no waypoint: its two edges are joined."""
+    edges = [tuple(e) for e in edges.tolist()]
+    keep = np.ones(len(wp), dtype=bool)
+    changed = True
+    while changed:
+        changed = False
+        degree = np.zeros(len(wp), dtype=int)
+        for a, b, _ in edges:
+            degree[int(a)] += 1
+            degree[int(b)] += 1
+        for n in np.nonzero(keep & (degree == 2))[0]:
+            inc = [e for e in edges if int(e[0]) == n or int(e[1]) == n]
+            ends = [int(e[1]) if int(e[0]) == n else int(e[0]) for e in inc]
+            if ends[0] == n or ends[1] == n or ends[0] == ends[1]:
+                continue  # a loop: keep the node
+            edges = [e for e in edges if e not in inc]
+            a, b = sorted(ends)
+            edges.append((a, b, inc[0][2] + inc[1][2]))
+            keep[n] = False
+            changed = True
+            break
+    degree = np.zeros(len(wp), dtype=int)
+    for a, b, _ in edges:
+        degree[int(a)] += 1
+        degree[int(b)] += 1
+    new_index = np.cumsum(keep) - 1
+    out_edges = np.array([(new_index[int(a)], new_index[int(b)], ln) for a, b, ln in edges], dtype=np.float64).reshape(
+        -1, 3
+    )
+    kinds = np.where(degree >= 3, JUNCTION, END).astype(np.uint8)
+    return wp[keep], kinds[keep], out_edges, degree[keep]
+
+
+def _erase_spur(skel: np.ndarray, end_px: np.ndarray, max_steps: int) -> None:
+    """Walk from an end pixel along the skeleton until a junction, deleting pixels."""
+    r, c = int(round(end_px[1])), int(round(end_px[0]))
+    h, w = skel.shape
+    # Start from the skeleton pixel nearest to the (possibly merged) end position.
+    rr, cc = np.nonzero(skel[max(r - 3, 0) : r + 4, max(c - 3, 0) : c + 4])
+    if len(rr) == 0:
+        return
+    k = int(np.argmin((rr + max(r - 3, 0) - r) ** 2 + (cc + max(c - 3, 0) - c) ** 2))
+    r, c = int(rr[k] + max(r - 3, 0)), int(cc[k] + max(c - 3, 0))
+    for _ in range(max_steps):
+        nbrs = [
+            (r + dr, c + dc)
+            for dr in (-1, 0, 1)
+            for dc in (-1, 0, 1)
+            if (dr or dc) and 0 <= r + dr < h and 0 <= c + dc < w and skel[r + dr, c + dc]
+        ]
+        if len(nbrs) != 1:
+            if len(nbrs) == 0:
+                skel[r, c] = False
+            return
+        skel[r, c] = False
+        r, c = nbrs[0]

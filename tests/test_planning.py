@@ -1,0 +1,231 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.ndimage import distance_transform_edt
+
+from stages.planning.dubins import arc_end, dubins_point, dubins_pose
+from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar, profile_config
+from stages.planning.skeleton import END, JUNCTION, close_mask, road_mask, skeleton_graph
+
+M = 0.4  # m/px
+UP = math.pi / 2
+START = (64.0, 120.0, UP)
+
+
+def _road(h=128, w=128):
+    return np.zeros((h, w), bool)
+
+
+def straight():
+    m = _road()
+    m[:, 54:74] = True
+    return m, (64.0, 10.0)
+
+
+def l_turn():
+    m = _road()
+    m[40:128, 54:74] = True
+    m[40:60, 0:74] = True
+    return m, (4.0, 50.0)
+
+
+def t_junction():
+    m = _road()
+    m[40:128, 54:74] = True
+    m[40:60, :] = True
+    return m, (123.0, 50.0)
+
+
+def four_way():
+    m = _road()
+    m[:, 54:74] = True
+    m[54:74, :] = True
+    return m, (4.0, 64.0)
+
+
+def s_curve():
+    m = _road()
+    yy, xx = np.mgrid[0:128, 0:128]
+    centre = 64 + 14 * np.sin(np.clip(120 - yy, 0, None) / 116 * 2 * np.pi)
+    m[np.abs(xx - centre) < 11] = True
+    return m, (float(centre[4, 0]), 4.0)
+
+
+def narrow_gap():
+    m = _road()
+    m[:, 44:84] = True
+    m[60:66, :] = False
+    m[60:66, 58:70] = True  # a 12 px = 4.8 m gap: a 2 m wide car fits
+    return m, (64.0, 10.0)
+
+
+SOLVABLE = [straight, l_turn, t_junction, four_way, s_curve, narrow_gap]
+
+
+def check_path(res, free, start, goal, cfg):
+    p = res.path
+    assert res.success and res.status == "ok" and len(p) >= 2
+    assert np.allclose(p[0], start, atol=1e-6)
+    assert math.hypot(p[-1, 0] - goal[0], p[-1, 1] - goal[1]) <= cfg.goal_tol_m / M + 1e-6
+    # Margin: every sample's pixel keeps the half-width from non-free pixels (edge-padded EDT).
+    pad = 10
+    clear = distance_transform_edt(np.pad(free, pad, mode="edge"))[pad:-pad, pad:-pad]
+    cols, rows = np.floor(p[:, 0] + 0.5).astype(int), np.floor(p[:, 1] + 0.5).astype(int)
+    assert ((cols >= 0) & (cols < free.shape[1]) & (rows >= 0) & (rows < free.shape[0])).all()
+    assert (clear[rows, cols] >= max(cfg.half_width_m / M, 1.0) - 1e-9).all()
+    # Curvature: heading change per distance never exceeds 1 / min radius.
+    ds = np.hypot(*np.diff(p[:, :2], axis=0).T)
+    dth = np.abs((np.diff(p[:, 2]) + math.pi) % (2 * math.pi) - math.pi)
+    kmax = np.max(np.abs(cfg.curvatures())) * M  # per px
+    ok = ds > 1e-6
+    assert (dth[ok] / ds[ok] <= kmax * 1.02 + 1e-6).all()
+
+
+@pytest.mark.parametrize("make", SOLVABLE, ids=lambda f: f.__name__)
+@pytest.mark.parametrize("profile", ["default", "paper"])
+def test_hand_made_maps_are_solved(make, profile):
+    free, goal = make()
+    if profile == "paper" and make in (l_turn, t_junction, four_way):
+        pytest.skip("the paper's 48 px turning radius does not fit a 20 px road turn at this scale")
+    cfg = profile_config(profile, M)
+    res = hybrid_astar(free, START, goal, m_per_px=M, profile=profile)
+    check_path(res, free, START, goal, cfg)
+
+
+def test_paper_profile_turns_on_a_map_scaled_for_it():
+    # The original constants (48 px radius) need a wide junction: a 60 px road.
+    m = np.zeros((256, 256), bool)
+    m[60:256, 100:160] = True
+    m[60:120, :160] = True
+    res = hybrid_astar(m, (130.0, 250.0, UP), (10.0, 90.0), m_per_px=M, profile="paper")
+    check_path(res, m, (130.0, 250.0, UP), (10.0, 90.0), profile_config("paper", M))
+
+
+def test_goal_with_heading():
+    free, _ = l_turn()
+    res = hybrid_astar(free, START, (8.0, 50.0, math.pi), m_per_px=M)
+    assert res.success
+    assert abs(((res.path[-1, 2] - math.pi) + math.pi) % (2 * math.pi) - math.pi) <= math.radians(15.0)
+
+
+def test_unsolvable_maps_fail_fast_with_the_right_status():
+    free, goal = straight()
+    blocked = free.copy()
+    blocked[60:66, :] = False
+    res = hybrid_astar(blocked, START, goal, m_per_px=M)
+    assert res.status == "no_path" and res.expansions == 0 and res.ms < 200
+    res = hybrid_astar(_road(), START, goal, m_per_px=M)
+    assert res.status == "no_road" and not res.success and len(res.path) == 0
+    res = hybrid_astar(free, (5.0, 120.0, UP), goal, m_per_px=M)
+    assert res.status == "start_blocked"
+    res = hybrid_astar(free, START, (5.0, 10.0), m_per_px=M)
+    assert res.status == "goal_blocked"
+    res = hybrid_astar(free, START, (float("nan"), 10.0), m_per_px=M)
+    assert not res.success
+
+
+def test_node_limit():
+    free, goal = s_curve()
+    res = hybrid_astar(free, START, goal, m_per_px=M, max_expansions=3, analytic=False)
+    assert res.status == "node_limit" and res.expansions >= 3
+
+
+def test_reverse_option_finds_a_path_behind():
+    free, _ = straight()
+    res = hybrid_astar(free, START, (64.0, 126.0), m_per_px=M, reverse=True)
+    assert res.success and res.path[-1, 1] > START[1]
+
+
+def test_unknown_profile():
+    with pytest.raises(ValueError, match="unknown planner profile"):
+        profile_config("fast", M)
+
+
+def test_dubins_paths_end_where_they_should():
+    rng = np.random.default_rng(0)
+    segs = np.zeros((3, 2))
+    for _ in range(300):
+        x0, y0, t0, x1, y1, t1 = rng.uniform(-30, 30, 6)
+        length = dubins_pose(x0, y0, t0, x1, y1, t1, 5.0, segs)
+        assert np.isfinite(length) and length >= math.hypot(x1 - x0, y1 - y0) - 1e-9
+        x, y, t = x0, y0, t0
+        for k, s in segs:
+            x, y, t = arc_end(x, y, t, k, s)
+        assert math.hypot(x - x1, y - y1) < 1e-5
+        assert np.all(np.abs(segs[:, 0]) <= 1 / 5.0 + 1e-12)
+    # Straight ahead: exactly the distance.
+    assert dubins_pose(0, 0, 0, 10, 0, 0, 5.0, segs) == pytest.approx(10.0)
+    assert dubins_point(0, 0, 0, 10, 0, 5.0, segs) == pytest.approx(10.0)
+    # A quarter circle to the left.
+    assert dubins_pose(0, 0, 0, 5, 5, math.pi / 2, 5.0, segs) == pytest.approx(5 * math.pi / 2)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), profile=st.sampled_from(["default", "paper"]))
+def test_random_maps_never_return_an_infeasible_path(seed, profile):
+    rng = np.random.default_rng(seed)
+    free = np.ones((96, 96), bool)
+    for _ in range(int(rng.integers(0, 14))):
+        r, c = rng.integers(0, 96, 2)
+        free[r : r + int(rng.integers(3, 20)), c : c + int(rng.integers(3, 20))] = False
+    free[86:96, 40:56] = True
+    start = (48.0, 90.0, UP)
+    goal = (float(rng.uniform(5, 90)), float(rng.uniform(5, 60)))
+    cfg = profile_config(profile, M)
+    res = hybrid_astar(free, start, goal, m_per_px=M, profile=profile)
+    assert res.status in ("ok", "no_path", "start_blocked", "goal_blocked", "node_limit")
+    assert res.ms < 5000
+    if res.success:
+        # The goal may be snapped to the nearest safe pixel within the tolerance.
+        check_path(res, free, start, goal, replace_tol(cfg))
+    else:
+        assert len(res.path) == 0 and math.isinf(res.cost)
+
+
+def replace_tol(cfg: PlannerConfig) -> PlannerConfig:
+    from dataclasses import replace
+
+    return replace(cfg, goal_tol_m=2 * cfg.goal_tol_m)
+
+
+# ------------------------------------------------------------------ skeleton
+
+
+def test_skeleton_of_a_four_way_crossing():
+    free, _ = four_way()
+    g = skeleton_graph(free, m_per_px=M)
+    assert (g.kinds == JUNCTION).sum() == 1 and (g.kinds == END).sum() == 4
+    assert g.branch_count == 3 and len(g.edges) == 4
+    j = g.waypoints[g.kinds == JUNCTION][0]
+    assert np.allclose(j, (63.5, 63.5), atol=2.0)
+    # Ends reach the image border (the padding keeps roads that leave the view).
+    ends = g.waypoints[g.kinds == END]
+    assert (np.minimum(ends, 127 - ends).min(axis=1) <= 2).all()
+
+
+def test_skeleton_t_junction_and_straight_road():
+    free, _ = t_junction()
+    assert skeleton_graph(free, m_per_px=M).branch_count == 2
+    free, _ = straight()
+    g = skeleton_graph(free, m_per_px=M)
+    assert g.branch_count == 0 and (g.kinds == END).sum() == 2 and len(g.edges) == 1
+
+
+def test_short_spurs_are_pruned_and_near_waypoints_merged():
+    free, _ = straight()
+    free[60:68, 74:80] = True  # a 6 px bump beside the road makes a short spur
+    g = skeleton_graph(free, m_per_px=M)
+    assert g.branch_count == 0 and (g.kinds == JUNCTION).sum() == 0
+
+
+def test_empty_mask_and_closing():
+    g = skeleton_graph(np.zeros((32, 32), bool), m_per_px=M)
+    assert len(g.waypoints) == 0 and g.branch_count == 0 and not g.skeleton.any()
+    sparse = np.zeros((64, 64), bool)
+    sparse[::3, 28:36] = True  # ring-like rows of a scan
+    closed = close_mask(sparse, m_per_px=M, dilate_m=3.2, erode_m=2.6)
+    assert closed[:, 30:34].all()
+    assert road_mask(np.array([[7, 8], [0, 7]], np.uint8)).tolist() == [[True, False], [False, True]]
