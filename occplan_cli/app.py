@@ -205,8 +205,16 @@ def show(
     ] = None,
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("frame.png"),
     scale: Annotated[int, typer.Option("--scale", min=1, max=8, help="Upscaling factor of each pixel.")] = 2,
+    plan_file: Annotated[
+        Path | None,
+        typer.Option("--plan", help="A plan file (from `occplan plan`): draw each layer's map, skeleton and path."),
+    ] = None,
 ) -> None:
-    """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked."""
+    """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked.
+
+    With `--plan`, draw the paper's figure instead: a column per planned layer, rows = semantic
+    map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
+    """
     from stages.io.artifacts import geometry_of
     from stages.io.frames import open_frames
     from stages.render.split import SPLIT_NAMES
@@ -235,7 +243,10 @@ def show(
         title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (
             f"turn {turn} (hard)" if turn >= 0 else "straight (easy)"
         )
-        img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
+        if plan_file is None:
+            img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
+        else:
+            img = _plan_picture(plan_file, int(ids[i]), title, geom, scale)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
@@ -346,6 +357,43 @@ def plan(
         st = ", ".join(f"{k} {v}" for k, v in counts.items())
         lines.append(f"  {name}: {st}; median {s.median_ms[name]:.1f} ms a plan")
     console.print("\n".join(lines))
+
+
+def _plan_picture(plan_file: Path, frame_id: int, title: str, geom: object, scale: int) -> np.ndarray:
+    import json
+
+    from stages.io.artifacts import read_ragged
+    from stages.planning.frame import skeletonize_frame, start_pose
+    from stages.planning.hybrid_astar import STATUSES
+    from stages.planning.pipeline import open_layers, open_plans
+    from stages.viz import PlanPanel, plan_figure
+
+    with open_plans(plan_file) as p:
+        rows = np.nonzero(p["frame"][...] == frame_id)[0]
+        if len(rows) == 0:
+            fail(f"{plan_file}: has no plan for frame {frame_id}")
+        k = int(rows[0])
+        layers = json.loads(p.attrs["layers"])
+        source = Path(str(p.attrs["source_file"]))
+        planned = {
+            name: (read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
+            for name in layers
+        }
+        goal_px = p["goal_px"][k]
+    panels = []
+    with open_layers(source) as src:
+        r = int(np.nonzero(src.frame == frame_id)[0][0])
+        for name in layers:
+            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
+            path, local, status = planned[name]
+            label = {"lidar": "OL", "gt": "GT", "pred": "IM"}.get(name, name)
+            panels.append(
+                PlanPanel(
+                    f"{label} ({name})", src.layers[name][r], fs.drivable, fs.graph.skeleton, fs.graph.waypoints,
+                    path, start_pose(src.geom), None if np.isnan(local).any() else local, goal_px, status,
+                )
+            )  # fmt: skip
+    return plan_figure(panels, src.geom, title, scale)
 
 
 def main() -> None:

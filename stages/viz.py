@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -81,3 +82,58 @@ def write_png(path: str, rgb: np.ndarray) -> None:
     """Write an RGB image as PNG (raises OSError when it cannot)."""
     if not cv2.imwrite(path, np.ascontiguousarray(rgb[:, :, ::-1])):
         raise OSError(f"could not write {path}")
+
+
+BLUE = (30, 90, 255)
+
+
+@dataclass
+class PlanPanel:
+    """What one column of the planning figure shows (one layer of one frame)."""
+
+    name: str
+    class_map: np.ndarray  # (H, W) uint8 ids
+    drivable: np.ndarray  # (H, W) bool
+    skeleton: np.ndarray  # (H, W) bool
+    waypoints: np.ndarray  # (K, 2) px, py
+    path: np.ndarray  # (P, 3) px, py, theta
+    start: tuple[float, float, float]
+    local_goal: np.ndarray | None
+    goal_px: np.ndarray
+    status: str
+
+
+def _dot(img: np.ndarray, p: np.ndarray | tuple[float, float], scale: int, rgb: tuple[int, int, int], r: int) -> None:
+    cv2.circle(img, (int(round(float(p[0]) * scale)), int(round(float(p[1]) * scale))), r, rgb, -1, cv2.LINE_AA)
+
+
+def plan_figure(panels: list[PlanPanel], geom: BevGeometry, title: str, scale: int = 2) -> np.ndarray:
+    """The paper's Figure 1 / 3 layout: a column per layer; rows = semantic map (ego white, goal
+    green), skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green)."""
+    cols = []
+    r = max(2, 2 * scale)
+    for p in panels:
+        up = lambda a: cv2.resize(a, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)  # noqa: E731
+        sem = draw_ego_and_goal(up(L.colorize(p.class_map)), geom, p.goal_px, scale)
+        sk = np.zeros((*p.drivable.shape, 3), np.uint8)
+        sk[p.drivable] = (70, 70, 70)
+        sk = up(sk)
+        sk[up(p.skeleton.astype(np.uint8)) > 0] = BLUE
+        for w in p.waypoints:
+            _dot(sk, w, scale, BLUE, r + 1)
+        pl = np.zeros((*p.drivable.shape, 3), np.uint8)
+        pl[p.drivable] = (255, 255, 255)
+        pl = up(pl)
+        for q in p.path:
+            _dot(pl, q, scale, BLUE, max(1, r - 1))
+        _dot(pl, p.start, scale, START_RGB, r + 2)
+        if p.local_goal is not None:
+            _dot(pl, p.local_goal, scale, GOAL_RGB, r + 2)
+        gap = np.full((6, sem.shape[1], 3), 255, np.uint8)
+        col = np.concatenate([_title(sem, p.name), gap, sk, gap, _title(pl, f"path: {p.status}")], axis=0)
+        cols.append(col)
+        cols.append(np.full((col.shape[0], 8, 3), 255, np.uint8))
+    body = np.concatenate(cols[:-1], axis=1)
+    head = np.full((30, body.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(head, title, (6, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([head, body], axis=0)

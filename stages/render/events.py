@@ -38,7 +38,7 @@ class EventConfig:
     rate_deg_per_m: float = 1.2
     min_turn_deg: float = 35.0
     smooth_m: float = 3.0
-    beyond_m: float = 10.0
+    beyond_m: float = 40.0
     straight_m: float = 40.0
     margin_px: float = 2.0
 
