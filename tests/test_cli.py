@@ -175,3 +175,69 @@ def test_kitti360_env_var_is_used(tmp_path, monkeypatch):
     monkeypatch.setenv("KITTI360_DATASET", str(tmp_path / "missing"))
     res = _run("render", "--size-px", 64, "--out", tmp_path / "z.h5")
     assert res.exit_code == 2 and "missing" in res.output
+
+
+def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
+    import shutil
+
+    from stages.io.maps import write_maps
+    from stages.planning.hybrid_astar import STATUSES
+    from tests.conftest import TINY_GEOM
+
+    frames = tmp_path / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    res = _run("skeletonize", "--map", frames)
+    assert res.exit_code == 0, res.output
+    skel = tmp_path / "frames.skeleton.h5"
+    with h5py.File(skel) as f:
+        assert f.attrs["schema"] == "occplan.skeleton" and set(f) >= {"lidar", "gt", "frame"}
+        assert f["gt/drivable"].shape[1:] == (96, 96)
+    res = _run("plan", "--map", frames)
+    assert res.exit_code == 0, res.output
+    assert "skeletons from" in res.output
+    plans = tmp_path / "frames.plan.h5"
+    with h5py.File(plans) as f:
+        assert f.attrs["schema"] == "occplan.plans"
+        n = len(f["frame"])
+        for layer in ("lidar", "gt"):
+            status = f[layer]["status"][...]
+            assert len(status) == n and status.max() < len(STATUSES)
+            offsets = f[layer]["path/offsets"][...]
+            assert len(offsets) == n + 1
+        assert f["gt/success"][...].mean() > 0.5
+    png = tmp_path / "plan.png"
+    with h5py.File(frames) as f:
+        first = int(f["frame"][0])
+    res = _run("show", frames, "--frame", first, "--plan", plans, "-o", png)
+    assert res.exit_code == 0 and png.read_bytes()[:4] == b"\x89PNG", res.output
+    # The same planner on a maps file (as `occplan inpaint` writes): its layer is `pred`.
+    with h5py.File(frames) as f:
+        gt, ids = f["gt"][...], f["frame"][...]
+    maps = tmp_path / "im.h5"
+    write_maps(
+        maps, gt, ids, frames_file=frames, model="copy-of-gt", fps=0.0, device="cpu", geometry=TINY_GEOM, params={}
+    )
+    res = _run("plan", "--map", maps, "--split", "all")
+    assert res.exit_code == 0, res.output
+    with h5py.File(tmp_path / "im.plan.h5") as f, h5py.File(plans) as g:
+        assert list(f.attrs["layers"][:]) and "pred" in f
+        assert np.array_equal(f["pred/status"][...], g["gt/status"][...])  # pred == gt gives the gt plans
+    # Refusals: an existing output, a missing layer, a bad split, a file of another schema.
+    assert _run("plan", "--map", frames).exit_code == 2
+    res = _run("plan", "--map", frames, "--layer", "pred", "--out", tmp_path / "x.h5")
+    assert res.exit_code == 2 and "has no layer 'pred'" in res.output
+    assert _run("plan", "--map", frames, "--split", "holdout", "--out", tmp_path / "y.h5").exit_code == 2
+    res = _run("plan", "--map", skel, "--out", tmp_path / "z.h5")
+    assert res.exit_code == 2 and "schema" in res.output
+
+
+def test_stale_skeleton_file_is_refused(tiny_frames, tmp_path):
+    import shutil
+
+    frames = tmp_path / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    assert _run("skeletonize", "--map", frames).exit_code == 0
+    with h5py.File(frames, "a") as f:  # the map file changes after skeletonize
+        f.attrs["note"] = "edited"
+    res = _run("plan", "--map", frames)
+    assert res.exit_code == 2 and "run `occplan skeletonize` again" in " ".join(res.output.split())

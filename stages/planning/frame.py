@@ -67,6 +67,34 @@ def skeletonize_frame(
     return FrameSkeleton(drivable, skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig()))
 
 
+@dataclass
+class PlanProblem:
+    """Everything Hybrid A* needs for one frame and layer."""
+
+    drivable: np.ndarray  # (H, W) bool
+    safe: np.ndarray  # (H, W) bool, pixels the car's centre may occupy
+    start: tuple[float, float, float]
+    goal: np.ndarray | None  # local goal (px, py), None when no waypoint qualifies
+    failure: str | None  # the status to record when goal is None
+
+
+def plan_problem(
+    drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, *,
+    half_width_m: float, snap_m: float = 6.0,
+) -> PlanProblem:  # fmt: skip
+    """Start (the ego), safe set and local goal (see :func:`local_goal`) of one frame."""
+    start = start_pose(geom)
+    safe = safe_mask(drivable, half_width_m / geom.m_per_px)
+    reachable = component_at(safe, start[0], start[1], search_px=0.0)
+    goal = local_goal(graph, goal_px, reachable, snap_m / geom.m_per_px)
+    failure = None
+    if goal is None:
+        failure = (
+            "no_road" if len(graph.waypoints) == 0 else ("start_blocked" if not reachable.any() else "goal_blocked")
+        )
+    return PlanProblem(drivable, safe, start, goal, failure)
+
+
 def plan_frame(
     drivable: np.ndarray,
     graph: SkeletonGraph,
@@ -77,21 +105,16 @@ def plan_frame(
     snap_m: float = 6.0,
     **overrides: object,
 ) -> tuple[np.ndarray | None, PlanResult]:
-    """Plan from the ego to the waypoint nearest ``goal_px`` on the drivable mask.
+    """Plan from the ego to the local goal on the drivable mask.
 
-    Returns the local goal (None when the skeleton has no waypoint) and the result; a frame
-    without waypoints gets status ``no_road``.
+    Returns the local goal (None when no waypoint qualifies) and the result; a frame without
+    waypoints gets status ``no_road``.
     """
     cfg = profile_config(profile, geom.m_per_px, **overrides)
-    start = start_pose(geom)
-    safe = safe_mask(drivable, cfg.half_width_m / geom.m_per_px)
-    reachable = component_at(safe, start[0], start[1], search_px=0.0)
-    goal = local_goal(graph, goal_px, reachable, snap_m / geom.m_per_px)
-    if goal is None:
-        status = (
-            "no_road" if len(graph.waypoints) == 0 else ("start_blocked" if not reachable.any() else "goal_blocked")
-        )
-        return None, PlanResult(np.zeros((0, 3)), False, status, math.inf, 0, 0.0)
+    prob = plan_problem(drivable, graph, goal_px, geom, half_width_m=cfg.half_width_m, snap_m=snap_m)
+    if prob.goal is None:
+        return None, PlanResult(np.zeros((0, 3)), False, prob.failure or "no_path", math.inf, 0, 0.0)
+    goal = prob.goal
     return goal, hybrid_astar(
-        drivable, start, (goal[0], goal[1]), m_per_px=geom.m_per_px, profile=profile, safe=safe, **overrides
+        drivable, prob.start, (goal[0], goal[1]), m_per_px=geom.m_per_px, profile=profile, safe=prob.safe, **overrides
     )

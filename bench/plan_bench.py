@@ -1,0 +1,136 @@
+"""Planning benchmark: skeletonize and Hybrid A* on GT maps of the synthetic test split.
+
+Usage: python bench/plan_bench.py [--frames F.h5 ...] [--baseline-maps 10]
+
+Default frames: data/frames_seq00.h5 and data/frames_seq02.h5 (rendered from the synthetic
+town when missing). Prints, for the test-split GT maps (256 x 256, 0.4 m/px): skeletonize
+ms per map; plan ms per map (median, p95), success rate, expansions/s and mean path cost for
+the default and paper profiles; then the same default-profile search run uncompiled (numba
+disabled, i.e. plain Python) on the first maps, in a subprocess of this run, and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from stages.geometry import BevGeometry
+from stages.planning.frame import plan_problem, skeletonize_frame
+from stages.planning.hybrid_astar import hybrid_astar, profile_config
+
+
+def _ensure_frames(seq: int) -> Path:
+    path = Path(f"data/frames_seq{seq:02d}.h5")
+    if not path.exists():
+        print(f"rendering {path} (synthetic town) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "occplan_cli", "render", "--seq", str(seq), "--workers", "2"], check=True)
+    return path
+
+
+def _load_cases(files: list[Path]) -> tuple[list[dict], BevGeometry]:
+    from stages.io.artifacts import geometry_of
+    from stages.io.frames import open_frames
+
+    cases = []
+    geom = None
+    for path in files:
+        with open_frames(path) as f:
+            geom = geometry_of(f)
+            for i in np.nonzero(f["split"][...] == 2)[0]:
+                cases.append({"gt": f["gt"][int(i)], "goal_px": f["goal_px"][int(i)]})
+    assert geom is not None
+    return cases, geom
+
+
+def _run_plans(items: list[tuple[np.ndarray, tuple, tuple]], geom: BevGeometry, profile: str) -> list[dict]:
+    out = []
+    for drivable, start, goal in items:
+        r = hybrid_astar(drivable, start, goal, m_per_px=geom.m_per_px, profile=profile)
+        out.append({"ms": r.ms, "ok": r.success, "exp": r.expansions, "cost": r.cost})
+    return out
+
+
+def _report(name: str, res: list[dict]) -> None:
+    ms = np.array([r["ms"] for r in res])
+    ok = np.array([r["ok"] for r in res])
+    exp = np.array([r["exp"] for r in res])
+    cost = np.array([r["cost"] for r in res])
+    print(
+        f"  {name:22s} median {np.median(ms):6.2f} ms  p95 {np.percentile(ms, 95):6.2f} ms  "
+        f"success {100 * ok.mean():5.1f} %  {exp.sum() / (ms.sum() / 1000):9.0f} expansions/s  "
+        f"mean cost {cost[ok].mean() if ok.any() else float('nan'):6.1f} m"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=Path, nargs="*")
+    ap.add_argument("--baseline-maps", type=int, default=10)
+    ap.add_argument("--_baseline", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args._baseline is not None:  # the uncompiled child
+        data = np.load(args._baseline, allow_pickle=False)
+        geom = BevGeometry(int(data["size_px"]), float(data["m_per_px"]))
+        items = [(d, tuple(s), tuple(g)) for d, s, g in zip(data["drivable"], data["start"], data["goal"], strict=True)]
+        print(json.dumps(_run_plans(items, geom, "default")))
+        return
+    files = args.frames or [_ensure_frames(0), _ensure_frames(2)]
+    cases, geom = _load_cases(files)
+    names = ", ".join(map(str, files))
+    print(f"{len(cases)} GT maps of the test split from {names} ({geom.size_px} px, {geom.m_per_px} m/px)")
+    if len(cases) < 200:
+        print(f"  note: fewer than 200 maps ({len(cases)})")
+    t_skel, items = [], []
+    for c in cases:
+        t = time.perf_counter()
+        fs = skeletonize_frame(c["gt"], "gt", geom)
+        t_skel.append(1000 * (time.perf_counter() - t))
+        half_width_m = profile_config("default", geom.m_per_px).half_width_m
+        prob = plan_problem(fs.drivable, fs.graph, c["goal_px"], geom, half_width_m=half_width_m)
+        if prob.goal is not None:
+            items.append((fs.drivable, prob.start, (float(prob.goal[0]), float(prob.goal[1]))))
+    print(
+        f"skeletonize (mask, closing, skeleton, graph): median {np.median(t_skel):.2f} ms, "
+        f"p95 {np.percentile(t_skel, 95):.2f} ms per map"
+    )
+    print(f"plans ({len(items)} maps with a local goal):")
+    _run_plans(items[:2], geom, "default")  # load the compiled code
+    default = _run_plans(items, geom, "default")
+    _report("default (numba)", default)
+    _report("paper (numba)", _run_plans(items, geom, "paper"))
+    k = min(args.baseline_maps, len(items))
+    with tempfile.TemporaryDirectory() as tmp:
+        blob = Path(tmp) / "maps.npz"
+        np.savez(
+            blob, drivable=np.stack([d for d, _, _ in items[:k]]), start=np.array([s for _, s, _ in items[:k]]),
+            goal=np.array([g for _, _, g in items[:k]]), size_px=geom.size_px, m_per_px=geom.m_per_px,
+        )  # fmt: skip
+        env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+        t = time.perf_counter()
+        out = subprocess.run(
+            [sys.executable, __file__, "--_baseline", str(blob)], env=env, capture_output=True, text=True, check=True
+        )
+        wall = time.perf_counter() - t
+    plain = json.loads(out.stdout.strip().splitlines()[-1])
+    _report(f"default, plain Python ({k})", plain)
+    same = [r["ms"] for r in default[:k]]
+    print(
+        f"speed-up of the compiled search on the same {k} maps: "
+        f"{np.median([p['ms'] for p in plain]) / np.median(same):.0f}x (medians); child wall {wall:.0f} s"
+    )
+    agree = all(
+        a["ok"] == b["ok"] and abs(a["cost"] - b["cost"]) < 1e-6 for a, b in zip(plain, default[:k], strict=True)
+    )
+    print(f"plain Python and compiled plans agree: {agree}")
+
+
+if __name__ == "__main__":
+    main()
