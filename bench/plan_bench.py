@@ -2,7 +2,7 @@
 
 Usage: python bench/plan_bench.py [--frames F.h5 ...] [--baseline-maps 10]
 
-Default frames: data/frames_seq00.h5 and data/frames_seq02.h5 (rendered from the synthetic
+Default frames: data/frames_seq00.h5, _seq02 and _seq03 (rendered from the synthetic
 town when missing). Prints, for the test-split GT maps (256 x 256, 0.4 m/px): skeletonize
 ms per map; plan ms per map (median, p95), success rate, expansions/s and mean path cost for
 the default and paper profiles; then the same default-profile search run uncompiled (numba
@@ -82,7 +82,7 @@ def main() -> None:
         items = [(d, tuple(s), tuple(g)) for d, s, g in zip(data["drivable"], data["start"], data["goal"], strict=True)]
         print(json.dumps(_run_plans(items, geom, "default")))
         return
-    files = args.frames or [_ensure_frames(0), _ensure_frames(2)]
+    files = args.frames or [_ensure_frames(0), _ensure_frames(2), _ensure_frames(3)]
     cases, geom = _load_cases(files)
     names = ", ".join(map(str, files))
     print(f"{len(cases)} GT maps of the test split from {names} ({geom.size_px} px, {geom.m_per_px} m/px)")

@@ -98,12 +98,10 @@ def fill_small_holes(mask: np.ndarray, *, m_per_px: float, max_hole_m2: float) -
     n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
     h, w = mask.shape
     max_px = max_hole_m2 / (m_per_px * m_per_px)
-    out = mask.copy()
-    for k in range(1, n):
-        x, y, bw, bh, area = stats[k]
-        touches_border = x == 0 or y == 0 or x + bw == w or y + bh == h
-        if area <= max_px and not touches_border:
-            out[lab == k] = True
+    x, y, bw, bh, area = (stats[:, i] for i in range(5))
+    small = (area <= max_px) & (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h)
+    small[0] = False  # label 0 is the road itself
+    out = mask | small[lab]
     return out
 
 
