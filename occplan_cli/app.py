@@ -206,9 +206,15 @@ def show(
     output: Annotated[Path, typer.Option("-o", "--output", help="PNG to write.")] = Path("frame.png"),
     scale: Annotated[int, typer.Option("--scale", min=1, max=8, help="Upscaling factor of each pixel.")] = 2,
     plan_file: Annotated[
-        Path | None,
-        typer.Option("--plan", help="A plan file (from `occplan plan`): draw each layer's map, skeleton and path."),
+        list[Path] | None,
+        typer.Option(
+            "--plan", help="Plan files (repeatable): draw each planned layer's map, skeleton and path (paper Fig. 3)."
+        ),
     ] = None,
+    figure: Annotated[
+        int,
+        typer.Option("--figure", help="With --plan: 3 = the grid of every layer; 1 = OL and the first model (Fig. 1)."),
+    ] = 3,
 ) -> None:
     """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked.
 
@@ -243,10 +249,12 @@ def show(
         title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (
             f"turn {turn} (hard)" if turn >= 0 else "straight (easy)"
         )
-        if plan_file is None:
+        if not plan_file:
             img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
+        elif figure not in (1, 3):
+            fail("--figure must be 1 or 3")
         else:
-            img = _plan_picture(plan_file, int(ids[i]), title, geom, scale)
+            img = _plan_picture(plan_file, int(ids[i]), title, scale, figure)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
@@ -359,41 +367,73 @@ def plan(
     console.print("\n".join(lines))
 
 
-def _plan_picture(plan_file: Path, frame_id: int, title: str, geom: object, scale: int) -> np.ndarray:
-    import json
+@app.command()
+@clear_errors
+def score(
+    plans: Annotated[
+        list[Path],
+        typer.Option("--plans", help="Plan files: each frames file's (OL, GT) and each model's (repeatable)."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Folder for score.h5, table1/2 (.md .csv .json .tex), figures/.")
+    ] = Path("results"),
+    split: SplitOpt = "test",
+    force: Force = False,
+) -> None:
+    """Score each layer's paths against the GT paths of the same frames: the paper's Tables 1 and 2.
 
-    from stages.io.artifacts import read_ragged
-    from stages.planning.frame import skeletonize_frame, start_pose
-    from stages.planning.hybrid_astar import STATUSES
-    from stages.planning.pipeline import open_layers, open_plans
-    from stages.viz import PlanPanel, plan_figure
+    Metrics: discrete Frechet distance (px), average angle difference (deg), branch accuracy
+    (raw and capped at 100 %), frames planned ahead per turn, path length (%), failed plans,
+    and the model's inference FPS. A failed plan is scored as the start pose alone. Writes
+    per-frame scores, both tables in four formats, and a figure per turn event.
+    """
+    from rich.table import Table
 
-    with open_plans(plan_file) as p:
-        rows = np.nonzero(p["frame"][...] == frame_id)[0]
-        if len(rows) == 0:
-            fail(f"{plan_file}: has no plan for frame {frame_id}")
-        k = int(rows[0])
-        layers = json.loads(p.attrs["layers"])
-        source = Path(str(p.attrs["source_file"]))
-        planned = {
-            name: (read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
-            for name in layers
-        }
-        goal_px = p["goal_px"][k]
-    panels = []
-    with open_layers(source) as src:
-        r = int(np.nonzero(src.frame == frame_id)[0][0])
-        for name in layers:
-            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
-            path, local, status = planned[name]
-            label = {"lidar": "OL", "gt": "GT", "pred": "IM"}.get(name, name)
-            panels.append(
-                PlanPanel(
-                    f"{label} ({name})", src.layers[name][r], fs.drivable, fs.graph.skeleton, fs.graph.waypoints,
-                    path, start_pose(src.geom), None if np.isnan(local).any() else local, goal_px, status,
-                )
-            )  # fmt: skip
-    return plan_figure(panels, src.geom, title, scale)
+    from stages.metrics.pipeline import TABLE1_COLS, score_plans
+    from stages.metrics.score import COLUMNS
+    from stages.metrics.tables import table_cells
+
+    if (out / "score.h5").exists() and not force:
+        fail(f"{out / 'score.h5'}: already exists; pass --force to replace it")
+    s = score_plans(plans, out, split=split, force=force)
+    _, cells = table_cells(s.table1, TABLE1_COLS, False)
+    short = ["Model", "Frechet px", "AAD deg", "Branch %", "Branch<=100 %", "Ahead #", "Length %", "Failed %", "FPS"]
+    table = Table(title=f"Table 1 ({split} split)", show_lines=False)
+    for h in short:
+        table.add_column(h, justify="right" if h != "Model" else "left")
+    for row in cells:
+        table.add_row(*[f"[bold]{t}[/]" if b else t for t, b in row])
+    console.print(table)
+    for note in s.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    n_ev = s.table1.get("GT", {}).get("turn_events", 0)
+    console.print(
+        f"wrote {out}/score.h5, table1 and table2 (.md .csv .json .tex), {len(s.figures)} turn figures "
+        f"({n_ev} turn events; '{COLUMNS['ahead_frames'][0]}' for GT is the upper bound)"
+    )
+
+
+def _plan_picture(plan_files: list[Path], frame_id: int, title: str, scale: int, figure: int) -> np.ndarray:
+    """Fig. 3: a column per layer of every plan file (OL, GT, then models). Fig. 1: lidar BEV,
+    the first model's map, its skeleton with waypoints, its path (GT stands in without a model)."""
+    from stages.planning.pipeline import plan_panels
+    from stages.viz import figure1, plan_figure
+
+    panels, geom = [], None
+    for pf in plan_files:
+        got, geom = plan_panels(pf, frame_id)
+        if got is None:
+            fail(f"{pf}: has no plan for frame {frame_id}")
+        panels += got
+    order = {"lidar": 0, "gt": 1}
+    panels.sort(key=lambda p: order.get(p.layer, 2))
+    if figure == 3:
+        return plan_figure(panels, geom, title, scale)
+    models = [p for p in panels if p.layer == "pred"] or [p for p in panels if p.layer == "gt"]
+    lidar = [p for p in panels if p.layer == "lidar"]
+    if not lidar or not models:
+        fail("--figure 1 needs the frames' plan file (OL) and a model's (or the GT) plan")
+    return figure1(lidar[0], models[0], geom, title, scale)
 
 
 def main() -> None:

@@ -92,6 +92,7 @@ class PlanPanel:
     """What one column of the planning figure shows (one layer of one frame)."""
 
     name: str
+    layer: str  # lidar, gt or pred
     class_map: np.ndarray  # (H, W) uint8 ids
     drivable: np.ndarray  # (H, W) bool
     skeleton: np.ndarray  # (H, W) bool
@@ -107,28 +108,47 @@ def _dot(img: np.ndarray, p: np.ndarray | tuple[float, float], scale: int, rgb: 
     cv2.circle(img, (int(round(float(p[0]) * scale)), int(round(float(p[1]) * scale))), r, rgb, -1, cv2.LINE_AA)
 
 
+def _panel_images(p: PlanPanel, geom: BevGeometry, scale: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Semantic map (ego, goal), skeleton with waypoints on the drivable mask, path on it."""
+    r = max(2, 2 * scale)
+    up = lambda a: cv2.resize(a, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)  # noqa: E731
+    sem = draw_ego_and_goal(up(L.colorize(p.class_map)), geom, p.goal_px, scale)
+    sk = np.zeros((*p.drivable.shape, 3), np.uint8)
+    sk[p.drivable] = (70, 70, 70)
+    sk = up(sk)
+    sk[up(p.skeleton.astype(np.uint8)) > 0] = BLUE
+    for w in p.waypoints:
+        _dot(sk, w, scale, BLUE, r + 1)
+    pl = np.zeros((*p.drivable.shape, 3), np.uint8)
+    pl[p.drivable] = (255, 255, 255)
+    pl = up(pl)
+    for q in p.path:
+        _dot(pl, q, scale, BLUE, max(1, r - 1))
+    _dot(pl, p.start, scale, START_RGB, r + 2)
+    if p.local_goal is not None:
+        _dot(pl, p.local_goal, scale, GOAL_RGB, r + 2)
+    return sem, sk, pl
+
+
+def figure1(lidar: PlanPanel, model: PlanPanel, geom: BevGeometry, title: str, scale: int = 2) -> np.ndarray:
+    """The paper's Figure 1: lidar BEV | inpainted BEV | skeleton with waypoints | planned path."""
+    sem_l, _, _ = _panel_images(lidar, geom, scale)
+    sem_m, sk, pl = _panel_images(model, geom, scale)
+    tiles = [_title(sem_l, "(1) lidar scan (OL)"), _title(sem_m, f"(2) {model.name}"),
+             _title(sk, "(3) skeleton + waypoints"), _title(pl, f"(4) path: {model.status}")]  # fmt: skip
+    gap = np.full((tiles[0].shape[0], 8, 3), 255, np.uint8)
+    body = np.concatenate([tiles[0], gap, tiles[1], gap, tiles[2], gap, tiles[3]], axis=1)
+    head = np.full((30, body.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(head, title, (6, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([head, body], axis=0)
+
+
 def plan_figure(panels: list[PlanPanel], geom: BevGeometry, title: str, scale: int = 2) -> np.ndarray:
     """The paper's Figure 1 / 3 layout: a column per layer; rows = semantic map (ego white, goal
     green), skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green)."""
     cols = []
-    r = max(2, 2 * scale)
     for p in panels:
-        up = lambda a: cv2.resize(a, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)  # noqa: E731
-        sem = draw_ego_and_goal(up(L.colorize(p.class_map)), geom, p.goal_px, scale)
-        sk = np.zeros((*p.drivable.shape, 3), np.uint8)
-        sk[p.drivable] = (70, 70, 70)
-        sk = up(sk)
-        sk[up(p.skeleton.astype(np.uint8)) > 0] = BLUE
-        for w in p.waypoints:
-            _dot(sk, w, scale, BLUE, r + 1)
-        pl = np.zeros((*p.drivable.shape, 3), np.uint8)
-        pl[p.drivable] = (255, 255, 255)
-        pl = up(pl)
-        for q in p.path:
-            _dot(pl, q, scale, BLUE, max(1, r - 1))
-        _dot(pl, p.start, scale, START_RGB, r + 2)
-        if p.local_goal is not None:
-            _dot(pl, p.local_goal, scale, GOAL_RGB, r + 2)
+        sem, sk, pl = _panel_images(p, geom, scale)
         gap = np.full((6, sem.shape[1], 3), 255, np.uint8)
         col = np.concatenate([_title(sem, p.name), gap, sk, gap, _title(pl, f"path: {p.status}")], axis=0)
         cols.append(col)
@@ -137,3 +157,82 @@ def plan_figure(panels: list[PlanPanel], geom: BevGeometry, title: str, scale: i
     head = np.full((30, body.shape[1], 3), 255, dtype=np.uint8)
     cv2.putText(head, title, (6, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([head, body], axis=0)
+
+
+PALETTE_LINES = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+]
+
+
+def line_plot(
+    series: dict[str, tuple[np.ndarray, np.ndarray]],
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    size: tuple[int, int] = (480, 300),
+) -> np.ndarray:
+    """A small line plot (RGB uint8, ``size`` = (width, height)): one line per series, legend top right.
+
+    NaN values break the line. Deterministic: same inputs, same pixels.
+    """
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    left, right, top, bottom = 54, 12, 26, 40
+    xs = [x for x, _ in series.values() if len(x)]
+    ys = [y[np.isfinite(y)] for _, y in series.values() if np.isfinite(y).any()]
+    x0, x1 = (min(float(x.min()) for x in xs), max(float(x.max()) for x in xs)) if xs else (0.0, 1.0)
+    y0, y1 = (min(float(y.min()) for y in ys), max(float(y.max()) for y in ys)) if ys else (0.0, 1.0)
+    if x1 <= x0:
+        x1 = x0 + 1.0
+    if y1 <= y0:
+        y1 = y0 + 1.0
+    pad = 0.05 * (y1 - y0)
+    y0, y1 = y0 - pad, y1 + pad
+    to_px = lambda x, y: (
+        int(left + (x - x0) / (x1 - x0) * (w - left - right)),
+        int(h - bottom - (y - y0) / (y1 - y0) * (h - top - bottom)),
+    )  # noqa: E731
+    cv2.rectangle(img, (left, top), (w - right, h - bottom), (0, 0, 0), 1)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for k in range(5):
+        yv = y0 + (y1 - y0) * k / 4
+        _, py = to_px(x0, yv)
+        cv2.line(img, (left - 3, py), (left, py), (0, 0, 0), 1)
+        cv2.putText(img, f"{yv:.3g}", (2, py + 4), font, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+        xv = x0 + (x1 - x0) * k / 4
+        px, _ = to_px(xv, y0)
+        cv2.line(img, (px, h - bottom), (px, h - bottom + 3), (0, 0, 0), 1)
+        cv2.putText(img, f"{xv:.0f}", (px - 8, h - bottom + 14), font, 0.33, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (left, 18), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (w // 2 - 30, h - 8), font, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (left + 4, top + 12), font, 0.33, (90, 90, 90), 1, cv2.LINE_AA)
+    for k, (name, (x, y)) in enumerate(series.items()):
+        color = PALETTE_LINES[k % len(PALETTE_LINES)]
+        pts = [to_px(float(a), float(b)) if np.isfinite(b) else None for a, b in zip(x, y, strict=True)]
+        for a, b in zip(pts, pts[1:], strict=False):
+            if a is not None and b is not None:
+                cv2.line(img, a, b, color, 2, cv2.LINE_AA)
+        for a in pts:
+            if a is not None:
+                cv2.circle(img, a, 2, color, -1, cv2.LINE_AA)
+        ly = top + 14 + 14 * k
+        cv2.line(img, (w - right - 90, ly - 4), (w - right - 74, ly - 4), color, 2)
+        cv2.putText(img, name, (w - right - 70, ly), font, 0.36, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def grid(images: list[np.ndarray], cols: int) -> np.ndarray:
+    """Tile equally sized RGB images into a grid with white gaps."""
+    h, w = images[0].shape[:2]
+    rows = (len(images) + cols - 1) // cols
+    out = np.full((rows * (h + 6), cols * (w + 6), 3), 255, np.uint8)
+    for k, im in enumerate(images):
+        r, c = divmod(k, cols)
+        out[r * (h + 6) : r * (h + 6) + h, c * (w + 6) : c * (w + 6) + w] = im
+    return out

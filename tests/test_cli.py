@@ -241,3 +241,96 @@ def test_stale_skeleton_file_is_refused(tiny_frames, tmp_path):
         f.attrs["note"] = "edited"
     res = _run("plan", "--map", frames)
     assert res.exit_code == 2 and "run `occplan skeletonize` again" in " ".join(res.output.split())
+
+
+def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
+    import json
+    import shutil
+
+    from stages.io.maps import write_maps
+    from tests.conftest import TINY_GEOM
+
+    frames = tmp_path / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    assert _run("plan", "--map", frames).exit_code == 0
+    with h5py.File(frames) as f:
+        gt, ids = f["gt"][...], f["frame"][...]
+    write_maps(
+        tmp_path / "ours.h5",
+        gt,
+        ids,
+        frames_file=frames,
+        model="Ours",
+        fps=12.5,
+        device="cpu",
+        geometry=TINY_GEOM,
+        params={},
+    )
+    assert _run("plan", "--map", tmp_path / "ours.h5").exit_code == 0
+    out = tmp_path / "results"
+    res = _run(
+        "score",
+        "--plans",
+        tmp_path / "frames.plan.h5",
+        "--plans",
+        tmp_path / "ours.plan.h5",
+        "--out",
+        out,
+        "--split",
+        "all",
+    )
+    assert res.exit_code == 0, res.output
+    assert "Table 1" in res.output and "Ours" in res.output
+    t1 = json.loads((out / "table1.json").read_text())["rows"]
+    assert list(t1) == ["OL", "Ours", "GT"]
+    # A model that predicts the GT plans exactly the GT paths.
+    assert t1["Ours"]["frechet_px"] == 0.0 and t1["Ours"]["length_pct"] == 100.0 and t1["Ours"]["fps"] == 12.5
+    assert t1["OL"]["fps"] is None and 0 <= t1["OL"]["failure_pct"] <= 100
+    for stem in ("table1", "table2"):
+        for ext in ("md", "csv", "json", "tex"):
+            assert (out / f"{stem}.{ext}").stat().st_size > 50
+    assert "(hard / easy)" in (out / "table2.md").read_text()
+    with h5py.File(out / "score.h5") as f:
+        assert f.attrs["schema"] == "occplan.scores" and "rows/OL/frechet_px" in f
+    figs = sorted((out / "figures").glob("*.png"))
+    for png in figs:
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Deterministic drawing; an existing score needs --force; plans of other frames are refused.
+    res = _run("score", "--plans", tmp_path / "frames.plan.h5", "--out", out)
+    assert res.exit_code == 2 and "--force" in res.output
+    before = [p.read_bytes() for p in figs]
+    res = _run(
+        "score",
+        "--plans",
+        tmp_path / "frames.plan.h5",
+        "--plans",
+        tmp_path / "ours.plan.h5",
+        "--out",
+        out,
+        "--split",
+        "all",
+        "--force",
+    )
+    assert res.exit_code == 0 and [p.read_bytes() for p in figs] == before
+    res = _run("score", "--plans", tmp_path / "ours.plan.h5", "--out", tmp_path / "r2")
+    assert res.exit_code == 2 and "no GT to compare with" in " ".join(res.output.split())
+    fig1 = tmp_path / "fig1.png"
+    res = _run(
+        "show",
+        frames,
+        "--index",
+        0,
+        "--plan",
+        tmp_path / "frames.plan.h5",
+        "--plan",
+        tmp_path / "ours.plan.h5",
+        "--figure",
+        1,
+        "-o",
+        fig1,
+    )
+    assert res.exit_code == 0, res.output
+    import cv2
+
+    img = cv2.imread(str(fig1))
+    assert img.shape[0] == 30 + 28 + 96 * 2 and img.shape[1] == 4 * 96 * 2 + 3 * 8

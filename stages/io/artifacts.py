@@ -40,6 +40,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.maps": 1,
     "occplan.skeleton": 1,
     "occplan.plans": 1,
+    "occplan.scores": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

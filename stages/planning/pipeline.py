@@ -42,6 +42,9 @@ class LayerSource:
     turn_id: np.ndarray
     difficulty: np.ndarray
     geom: BevGeometry
+    frames_sha256: str  # content hash of the frames file the rows come from
+    model: str  # "" for a frames file
+    fps: float  # the model's measured inference FPS (NaN for a frames file)
 
 
 def default_out(map_file: str | Path, suffix: str) -> Path:
@@ -76,6 +79,9 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
                 raise InputError(path, "has another BEV geometry than its frames file")
             meta = {k: frames[k][...][rows] for k in ("goal_px", "split", "turn_id", "difficulty")}
             frame = want
+            recorded = json.loads(maps.attrs.get("inputs", "[]"))
+            frames_sha = recorded[0]["sha256"] if recorded else A.sha256_file(linked_frames_file(maps))
+            model, fps = str(maps.attrs.get("model", "model")), float(maps.attrs.get("fps", np.nan))
         else:
             frames = stack.enter_context(open_frames(path))  # a wrong schema fails here, naming the file
             layers = {"lidar": frames["lidar"], "gt": frames["gt"]}
@@ -83,9 +89,11 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
             meta = {k: frames[k][...] for k in ("goal_px", "split", "turn_id", "difficulty")}
             frame = frames["frame"][...]
             schema = "occplan.frames"
+            frames_sha, model, fps = A.sha256_file(path), "", float("nan")
         yield LayerSource(
-            path, schema, layers, frame, meta["goal_px"], meta["split"], meta["turn_id"], meta["difficulty"], geom
-        )
+            path, schema, layers, frame, meta["goal_px"], meta["split"], meta["turn_id"], meta["difficulty"], geom,
+            frames_sha, model, fps,
+        )  # fmt: skip
 
 
 def select_rows(src: LayerSource, split: str | None) -> np.ndarray:
@@ -104,15 +112,47 @@ def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
     return chosen
 
 
-def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
+def write_frame_meta(
+    f: h5py.File, *, frame: np.ndarray, goal_px: np.ndarray, split: np.ndarray, turn_id: np.ndarray,
+    difficulty: np.ndarray, layers: list[str], source_file: str, source_schema: str, frames_sha256: str,
+    model: str = "", fps: float = float("nan"),
+) -> None:  # fmt: skip
+    """The frame metadata and provenance that skeleton and plan files share."""
     f.attrs["layers"] = json.dumps(layers)
-    f.attrs["source_file"] = str(src.path)
-    f.attrs["source_schema"] = src.schema
-    f.create_dataset("frame", data=src.frame[rows].astype(np.int32))
-    f.create_dataset("goal_px", data=src.goal_px[rows].astype(np.float32))
-    f.create_dataset("split", data=src.split[rows].astype(np.uint8))
-    f.create_dataset("turn_id", data=src.turn_id[rows].astype(np.int32))
-    f.create_dataset("difficulty", data=src.difficulty[rows].astype(np.uint8))
+    f.attrs["source_file"] = source_file
+    f.attrs["source_schema"] = source_schema
+    f.attrs["frames_sha256"] = frames_sha256
+    f.attrs["model"] = model
+    f.attrs["fps"] = fps
+    f.create_dataset("frame", data=np.asarray(frame, dtype=np.int32))
+    f.create_dataset("goal_px", data=np.asarray(goal_px, dtype=np.float32))
+    f.create_dataset("split", data=np.asarray(split, dtype=np.uint8))
+    f.create_dataset("turn_id", data=np.asarray(turn_id, dtype=np.int32))
+    f.create_dataset("difficulty", data=np.asarray(difficulty, dtype=np.uint8))
+
+
+def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
+    write_frame_meta(
+        f, frame=src.frame[rows], goal_px=src.goal_px[rows], split=src.split[rows], turn_id=src.turn_id[rows],
+        difficulty=src.difficulty[rows], layers=layers, source_file=str(src.path), source_schema=src.schema,
+        frames_sha256=src.frames_sha256, model=src.model, fps=src.fps,
+    )  # fmt: skip
+
+
+def write_plan_layer(
+    f: h5py.File, layer: str, *, paths: list[np.ndarray], status: np.ndarray, cost_m: np.ndarray,
+    expansions: np.ndarray, ms: np.ndarray, local_goal: np.ndarray, branch_count: np.ndarray,
+) -> None:  # fmt: skip
+    """One layer's group of an ``occplan.plans`` file (docs/artifacts.md)."""
+    g = f.create_group(layer)
+    A.write_ragged(g, "path", [np.asarray(p, dtype=np.float32).reshape(-1, 3) for p in paths])
+    columns = {
+        "status": status.astype(np.uint8), "success": (status == 0).astype(np.uint8),
+        "cost_m": cost_m.astype(np.float32), "expansions": expansions.astype(np.int32), "ms": ms.astype(np.float32),
+        "local_goal": local_goal.astype(np.float32), "branch_count": branch_count.astype(np.int32),
+    }  # fmt: skip
+    for name, data in columns.items():
+        g.create_dataset(name, data=data)
 
 
 def skeletonize_file(
@@ -264,14 +304,10 @@ def plan_file(
                         done += 1
                         if progress is not None:
                             progress(done, total)
-                    g = f.create_group(layer)
-                    A.write_ragged(g, "path", [p.reshape(-1, 3) for p in paths])
-                    columns = {
-                        "status": status, "success": (status == 0).astype(np.uint8), "cost_m": cost,
-                        "expansions": exps, "ms": ms, "local_goal": local, "branch_count": branch,
-                    }  # fmt: skip
-                    for name, data in columns.items():
-                        g.create_dataset(name, data=data)
+                    write_plan_layer(
+                        f, layer, paths=paths, status=status, cost_m=cost, expansions=exps, ms=ms, local_goal=local,
+                        branch_count=branch,
+                    )  # fmt: skip
                     counts[layer] = {STATUSES[s]: int((status == s).sum()) for s in np.unique(status)}
                     med[layer] = float(np.median(ms)) if n else 0.0
         finally:
@@ -283,3 +319,37 @@ def plan_file(
 def open_plans(path: str | Path) -> h5py.File:
     f = A.open_artifact(path, "occplan.plans", datasets={"frame": (np.int32, 1), "goal_px": (np.float32, 2)})
     return f
+
+
+def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list | None, BevGeometry]:
+    """Figure panels (:class:`stages.viz.PlanPanel`) of every layer of a plan file for one frame."""
+    from stages.viz import PlanPanel
+
+    with open_plans(plan_path) as p:
+        rows = np.nonzero(p["frame"][...] == frame_id)[0]
+        geom = A.geometry_of(p)
+        if len(rows) == 0:
+            return None, geom
+        k = int(rows[0])
+        layers = json.loads(p.attrs["layers"])
+        source = Path(str(p.attrs["source_file"]))
+        model = str(p.attrs.get("model", "")) or "IM"
+        planned = {
+            name: (A.read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
+            for name in layers
+        }
+        goal_px = p["goal_px"][k]
+    panels = []
+    with open_layers(source) as src:
+        r = int(np.nonzero(src.frame == frame_id)[0][0])
+        for name in layers:
+            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
+            path, local, status = planned[name]
+            label = {"lidar": "OL", "gt": "GT"}.get(name, model)
+            panels.append(
+                PlanPanel(
+                    label, name, src.layers[name][r], fs.drivable, fs.graph.skeleton, fs.graph.waypoints, path,
+                    start_pose(src.geom), None if np.isnan(local).any() else local, goal_px, status,
+                )
+            )  # fmt: skip
+    return panels, geom
