@@ -116,3 +116,19 @@ def test_tables_bold_the_best_but_never_gt():
     assert "| Ours | **8.00** | 12.00 |" in md and "| OL | 20.00 | **10.00** |" in md and "**0.00**" not in md
     tex = to_latex(header, cells, "Table 1: 100% test", "tab:t1")
     assert r"\toprule" in tex and r"\textbf{8.00}" in tex and r"100\%" in tex
+
+
+def test_frechet_many_matches_one_at_a_time():
+    from stages.metrics.paths import frechet_many
+
+    rng = np.random.default_rng(4)
+    ps = [rng.uniform(0, 50, (int(rng.integers(1, 40)), 2)) for _ in range(30)]
+    qs = [rng.uniform(0, 50, (int(rng.integers(1, 40)), 2)) for _ in range(30)]
+    assert np.allclose(frechet_many(ps, qs), [discrete_frechet(p, q) for p, q in zip(ps, qs, strict=True)])
+    assert len(frechet_many([], [])) == 0
+
+
+def test_ratio_columns_bold_the_value_nearest_100():
+    rows = {"A": {"length_pct": 130.0}, "B": {"length_pct": 90.0}, "GT": {"length_pct": 100.0}}
+    header, cells = table_cells(rows, ["length_pct"], False)
+    assert cells[1][1] == ("90.00", True) and cells[0][1] == ("130.00", False)

@@ -17,7 +17,7 @@ import numpy as np
 
 from stages.errors import InputError
 from stages.io import artifacts as A
-from stages.metrics.paths import heading_change_deg
+from stages.metrics.paths import frechet_many, heading_change_deg, resample_xy
 from stages.metrics.score import aggregate, frames_ahead, score_frame
 from stages.metrics.tables import finite_or_none, write_table
 from stages.render.split import SPLIT_NAMES
@@ -114,6 +114,7 @@ def score_plans(
         if len(refs) > 1:
             raise InputError(refs[1].path, f"plans the same frames as {refs[0].path.name}; give one of them")
         ref = refs[0]
+        gt_1px: dict[int, np.ndarray] = {}
         keep = np.ones(len(ref.frame), bool) if split == "all" else ref.split == SPLIT_IDS[split]
         index = {int(v): i for i, v in enumerate(ref.frame)}
         for p in members:
@@ -139,11 +140,17 @@ def score_plans(
                     k: []
                     for k in ("frechet_px", "aad_deg", "length_pct", "branch_pct", "heading_change_deg", "gt_change")
                 }
+                pairs: list[tuple[int, np.ndarray, np.ndarray]] = []
                 for r, q in zip(rows, ref_rows, strict=True):
                     gt_ok = bool(gd["success"][q])
                     n_gt = int(gd["branch_count"][q])
                     if gt_ok:
-                        s = score_frame(d["path"][r], gd["path"][q], ref.start, int(d["branch_count"][r]), n_gt)
+                        if q not in gt_1px:
+                            gt_1px[q] = resample_xy(gd["path"][q], 1.0)
+                        s = score_frame(
+                            d["path"][r], gd["path"][q], ref.start, int(d["branch_count"][r]), n_gt, with_frechet=False
+                        )
+                        pairs.append((len(cols["frechet_px"]), s.path_1px, gt_1px[q]))
                         vals = (s.frechet_px, s.aad_deg, s.length_pct, s.branch_pct, s.heading_change_deg)
                         gt_change = heading_change_deg(gd["path"][q])
                     else:
@@ -154,6 +161,10 @@ def score_plans(
                     ):
                         cols[k].append(float(v))
                     cols["gt_change"].append(float(gt_change))
+                if pairs:  # the Frechet distances of this layer, in parallel
+                    dist = frechet_many([p1 for _, p1, _ in pairs], [g1 for _, _, g1 in pairs])
+                    for (at, _, _), v in zip(pairs, dist, strict=True):
+                        cols["frechet_px"][at] = float(v)
                 add = {
                     **{k: np.array(v) for k, v in cols.items()},
                     "gt_ok": gd["success"][ref_rows],

@@ -29,17 +29,18 @@ from stages.metrics.paths import (
     heading_change_deg,
     makes_the_turn,
     path_length,
-    resample,
+    resample_xy,
 )
 
 
 @dataclass
 class FrameScore:
-    frechet_px: float
+    frechet_px: float  # NaN when asked not to compute it (see score_frame)
     aad_deg: float
     length_pct: float
     branch_pct: float  # NaN when N_gt == 0
     heading_change_deg: float
+    path_1px: np.ndarray  # the scored path resampled to 1 px (what Frechet compares)
 
 
 def scored_path(path: np.ndarray, start: np.ndarray) -> np.ndarray:
@@ -48,31 +49,40 @@ def scored_path(path: np.ndarray, start: np.ndarray) -> np.ndarray:
     return path if len(path) else np.asarray(start, dtype=np.float64).reshape(1, 3)
 
 
-def score_frame(path: np.ndarray, gt_path: np.ndarray, start: np.ndarray, n_layer: int, n_gt: int) -> FrameScore:
-    """Metrics of one layer's plan against the GT plan of the same frame (GT plan succeeded)."""
+def score_frame(
+    path: np.ndarray, gt_path: np.ndarray, start: np.ndarray, n_layer: int, n_gt: int, *, with_frechet: bool = True
+) -> FrameScore:
+    """Metrics of one layer's plan against the GT plan of the same frame (GT plan succeeded).
+
+    ``with_frechet=False`` leaves the Frechet distance NaN, for callers that batch it
+    (:func:`stages.metrics.paths.frechet_many`) over ``path_1px`` and the GT's.
+    """
     p = scored_path(path, start)
     g = np.asarray(gt_path, dtype=np.float64)
     l_gt = path_length(g)
+    p1 = resample_xy(p, 1.0)
     return FrameScore(
-        frechet_px=discrete_frechet(resample(p, 1.0), resample(g, 1.0)),
+        frechet_px=discrete_frechet(p1, resample_xy(g, 1.0)) if with_frechet else np.nan,
         aad_deg=average_angle_difference(p, g),
         length_pct=100.0 * path_length(p) / l_gt if l_gt > 0 else np.nan,
         branch_pct=100.0 * n_layer / n_gt if n_gt > 0 else np.nan,
         heading_change_deg=heading_change_deg(p),
+        path_1px=p1,
     )
 
 
 METRICS = ("frechet_px", "aad_deg", "branch_pct", "branch_capped_pct", "ahead_frames", "length_pct")
-#: Column titles as in the paper, and whether lower is better.
-COLUMNS: dict[str, tuple[str, bool]] = {
-    "frechet_px": ("Frechet distance (px)", True),
-    "aad_deg": ("Average angle difference (deg)", True),
-    "branch_pct": ("Branch accuracy (%)", False),
-    "branch_capped_pct": ("Branch accuracy, capped (%)", False),
-    "ahead_frames": ("Frames planned ahead (#)", False),
-    "length_pct": ("Path length (%)", False),
-    "failure_pct": ("Failed plans (%)", True),
-    "fps": ("Inference (FPS)", False),
+#: Column titles as in the paper, and which value is best: "min", "max", or "near100" (a ratio
+#: to GT, where 120 % is as wrong as 80 %; the paper bolds the highest, its values being < 100).
+COLUMNS: dict[str, tuple[str, str]] = {
+    "frechet_px": ("Frechet distance (px)", "min"),
+    "aad_deg": ("Average angle difference (deg)", "min"),
+    "branch_pct": ("Branch accuracy (%)", "near100"),
+    "branch_capped_pct": ("Branch accuracy, capped (%)", "max"),
+    "ahead_frames": ("Frames planned ahead (#)", "max"),
+    "length_pct": ("Path length (%)", "near100"),
+    "failure_pct": ("Failed plans (%)", "min"),
+    "fps": ("Inference (FPS)", "max"),
 }
 
 

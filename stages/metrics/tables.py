@@ -25,7 +25,10 @@ def _best(rows: dict[str, dict[str, float]], col: str, skip: tuple[str, ...]) ->
     ]
     if not vals:
         return None
-    return min(vals) if COLUMNS[col][1] else max(vals)
+    rule = COLUMNS[col][1]
+    if rule == "near100":
+        return min(vals, key=lambda v: abs(v - 100.0))
+    return min(vals) if rule == "min" else max(vals)
 
 
 def table_cells(

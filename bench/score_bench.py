@@ -1,0 +1,101 @@
+"""Scoring benchmark: ``score_plans`` on 10,000 frames x (OL, GT, 4 models).
+
+Usage: python bench/score_bench.py [--frames 10000]
+
+Writes synthetic plan files (GT paths ~60 m at 0.4 m/px = ~75 nodes; other layers are GT
+paths perturbed, cut short or failed) with the real plan-file writer, then times the whole
+``score_plans`` call (reading, resampling, Frechet, AAD, tables, figures). Target: < 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.metrics.pipeline import score_plans
+from stages.planning.pipeline import write_frame_meta, write_plan_layer
+
+
+def _gt_paths(n: int, rng: np.random.Generator) -> list[np.ndarray]:
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(40, 110))
+        turn = rng.choice([-1.0, 0.0, 1.0]) * rng.uniform(0, math.pi / 2)
+        th = math.pi / 2 + np.linspace(0, turn, k)
+        xy = np.cumsum(np.stack([np.cos(th), -np.sin(th)], axis=1) * 2.0, axis=0) + [128, 128]
+        out.append(np.column_stack([xy, th]))
+    return out
+
+
+def _write(
+    path: Path, layers: dict[str, list[np.ndarray]], frame: np.ndarray, model: str, fps: float, sha: str
+) -> None:
+    n = len(frame)
+    rng = np.random.default_rng(1)
+    with A.create_artifact(path, "occplan.plans", stage="bench", params={}, geometry=BevGeometry()) as f:
+        hard = frame % 300 < 50  # a turn window every 300 frames
+        write_frame_meta(
+            f, frame=frame, goal_px=np.zeros((n, 2)), split=np.full(n, 2), turn_id=np.where(hard, frame // 300, -1),
+            difficulty=hard.astype(np.uint8), layers=list(layers), source_file="bench", source_schema="bench",
+            frames_sha256=sha, model=model, fps=fps,
+        )  # fmt: skip
+        f.attrs["start"] = np.array([128.0, 128.0, math.pi / 2])
+        for layer, paths in layers.items():
+            status = np.array([0 if len(p) else 1 for p in paths])
+            write_plan_layer(
+                f, layer, paths=paths, status=status, cost_m=np.zeros(n), expansions=np.zeros(n), ms=np.zeros(n),
+                local_goal=np.zeros((n, 2)), branch_count=rng.integers(0, 6, n),
+            )  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=10_000)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    n = args.frames
+    frame = np.arange(n, dtype=np.int32)
+    gt = _gt_paths(n, rng)
+
+    def variant(keep: float, noise: float, fail: float) -> list[np.ndarray]:
+        out = []
+        for p in gt:
+            if rng.random() < fail:
+                out.append(np.zeros((0, 3)))
+                continue
+            k = max(2, int(len(p) * rng.uniform(keep, 1.0)))
+            q = p[:k].copy()
+            q[:, :2] += rng.normal(0, noise, (k, 2))
+            out.append(q)
+        return out
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.perf_counter()
+        files = [Path(tmp) / "frames.plan.h5"]
+        _write(files[0], {"lidar": variant(0.3, 2.0, 0.05), "gt": gt}, frame, "", math.nan, "bench")
+        for k, name in enumerate(["DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours"]):
+            files.append(Path(tmp) / f"{name}.plan.h5")
+            _write(files[-1], {"pred": variant(0.5 + 0.1 * k, 1.5 - 0.3 * k, 0.02)}, frame, name, 30.0, "bench")
+        print(f"wrote {len(files)} plan files of {n} frames in {time.perf_counter() - t:.1f} s")
+        times = []
+        for rep in range(3):
+            t = time.perf_counter()
+            s = score_plans(files, Path(tmp) / f"out{rep}", split="all")
+            times.append(time.perf_counter() - t)
+        layers = len(s.table1) - 1
+        print(
+            f"score_plans: {n} frames x {layers} layers vs GT: "
+            f"median {np.median(times):.2f} s of 3 runs (target < 10 s)"
+        )
+        print(s.markdown1)
+
+
+if __name__ == "__main__":
+    main()
