@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-## demo: render the embedded default (synthetic town, seq 0), plan on OL and GT, draw a turn
+## demo: render the embedded default (synthetic town, seq 0), plan on OL and GT, score OL, draw a turn
 demo: $(STAMP)
 	test -f data/frames_seq00.h5 || $(BIN)/occplan render --seq 0 --workers $(WORKERS)
 	test -f data/frames_seq00.skeleton.h5 || $(BIN)/occplan skeletonize --map data/frames_seq00.h5
@@ -22,6 +22,7 @@ demo: $(STAMP)
 	mkdir -p results
 	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 -o results/demo_seq00_turn0.png
 	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 --plan data/frames_seq00.plan.h5 -o results/demo_seq00_turn0_plan.png
+	$(BIN)/occplan score --plans data/frames_seq00.plan.h5 --out results/demo --force
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
 test: $(STAMP)
@@ -36,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/synth_bench.py
 	$(BIN)/python bench/render_bench.py --workers $(WORKERS)
 	$(BIN)/python bench/plan_bench.py
+	$(BIN)/python bench/score_bench.py
 
 clean:
 	rm -rf .pytest_cache .ruff_cache bench/.data
