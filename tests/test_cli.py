@@ -268,8 +268,7 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     )
     assert _run("plan", "--map", tmp_path / "ours.h5").exit_code == 0
     out = tmp_path / "results"
-    res = _run(
-        "score",
+    both = [
         "--plans",
         tmp_path / "frames.plan.h5",
         "--plans",
@@ -278,7 +277,8 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
         out,
         "--split",
         "all",
-    )
+    ]
+    res = _run("score", *both)
     assert res.exit_code == 0, res.output
     assert "Table 1" in res.output and "Ours" in res.output
     t1 = json.loads((out / "table1.json").read_text())["rows"]
@@ -299,18 +299,7 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     res = _run("score", "--plans", tmp_path / "frames.plan.h5", "--out", out)
     assert res.exit_code == 2 and "--force" in res.output
     before = [p.read_bytes() for p in figs]
-    res = _run(
-        "score",
-        "--plans",
-        tmp_path / "frames.plan.h5",
-        "--plans",
-        tmp_path / "ours.plan.h5",
-        "--out",
-        out,
-        "--split",
-        "all",
-        "--force",
-    )
+    res = _run("score", *both, "--force")
     assert res.exit_code == 0 and [p.read_bytes() for p in figs] == before
     res = _run("score", "--plans", tmp_path / "ours.plan.h5", "--out", tmp_path / "r2")
     assert res.exit_code == 2 and "no GT to compare with" in " ".join(res.output.split())

@@ -286,18 +286,21 @@ def _search(  # noqa: ANN201, PLR0913
     closed = np.zeros(ncx * ncy * n_hb, np.bool_)
     n_dir = 2 if allow_reverse else 1
     cap = max_exp * curv.shape[0] * n_dir + 2
-    nx = np.empty(cap)
-    ny = np.empty(cap)
-    nth = np.empty(cap)
-    ng = np.empty(cap)
-    npar = np.empty(cap, np.int64)
-    nk = np.empty(cap)
-    ns = np.empty(cap)
+    # One row per node: x, y, theta, g (cost so far), parent, curvature and length of its arc.
+    nodes = np.empty((cap, 7))
     hf = np.empty(cap)
     hi = np.empty(cap, np.int64)
     segs = np.zeros((3, 2))
     shot = np.zeros((3, 2))
-    nx[0], ny[0], nth[0], ng[0], npar[0], nk[0], ns[0] = sx, sy, sth, 0.0, -1, 0.0, 0.0
+    nodes[0, 0], nodes[0, 1], nodes[0, 2], nodes[0, 3], nodes[0, 4], nodes[0, 5], nodes[0, 6] = (
+        sx,
+        sy,
+        sth,
+        0.0,
+        -1,
+        0.0,
+        0.0,
+    )
     count = 1
     h0 = _h_value(h2d, sx, sy, sth, gx, gy, gth, has_gth, radius, use_dubins, segs)
     n_heap = _heap_push(hf, hi, 0, weight * h0, 0)
@@ -305,7 +308,7 @@ def _search(  # noqa: ANN201, PLR0913
     two_pi = 2.0 * math.pi
     while n_heap > 0:
         node, n_heap = _heap_pop(hf, hi, n_heap)
-        x, y, th = nx[node], ny[node], nth[node]
+        x, y, th = nodes[node, 0], nodes[node, 1], nodes[node, 2]
         hb = int(math.floor(((th % two_pi) / two_pi) * n_hb)) % n_hb
         key = (int(math.floor(-y / cell)) * ncx + int(math.floor(x / cell))) * n_hb + hb
         if closed[key]:
@@ -314,35 +317,9 @@ def _search(  # noqa: ANN201, PLR0913
         expansions += 1
         dth = abs(((th - gth + math.pi) % two_pi) - math.pi)
         if math.hypot(x - gx, y - gy) <= goal_tol and (not has_gth or dth <= goal_htol):
-            return (
-                OK,
-                node,
-                expansions,
-                nx[:count],
-                ny[:count],
-                nth[:count],
-                ng[:count],
-                npar[:count],
-                nk[:count],
-                ns[:count],
-                shot,
-                False,
-            )
+            return OK, node, expansions, nodes[:count], shot, False
         if expansions > max_exp:
-            return (
-                NODE_LIMIT,
-                -1,
-                expansions,
-                nx[:count],
-                ny[:count],
-                nth[:count],
-                ng[:count],
-                npar[:count],
-                nk[:count],
-                ns[:count],
-                shot,
-                False,
-            )
+            return NODE_LIMIT, -1, expansions, nodes[:count], shot, False
         if analytic:
             hnode = _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs)
             if expansions % every == 0 or hnode < near:
@@ -351,20 +328,7 @@ def _search(  # noqa: ANN201, PLR0913
                 else:
                     length = dubins_point(x, y, th, gx, gy, radius, shot)
                 if np.isfinite(length) and _segs_free(safe, x, y, th, shot):
-                    return (
-                        OK,
-                        node,
-                        expansions,
-                        nx[:count],
-                        ny[:count],
-                        nth[:count],
-                        ng[:count],
-                        npar[:count],
-                        nk[:count],
-                        ns[:count],
-                        shot,
-                        True,
-                    )
+                    return OK, node, expansions, nodes[:count], shot, True
         for d in range(n_dir):
             s = step if d == 0 else -step
             cost = step if d == 0 else step * reverse_cost
@@ -381,38 +345,18 @@ def _search(  # noqa: ANN201, PLR0913
                 key2 = (cy2 * ncx + cx2) * n_hb + hb2
                 if closed[key2]:
                     continue
-                g2 = ng[node] + cost
+                g2 = nodes[node, 3] + cost
                 if g2 >= best[key2]:
                     continue
                 h2 = _h_value(h2d, x2, y2, th2, gx, gy, gth, has_gth, radius, use_dubins, segs)
                 if not np.isfinite(h2):
                     continue
                 best[key2] = g2
-                nx[count], ny[count], nth[count], ng[count], npar[count], nk[count], ns[count] = (
-                    x2,
-                    y2,
-                    th2,
-                    g2,
-                    node,
-                    kap,
-                    s,
-                )
+                nodes[count, 0], nodes[count, 1], nodes[count, 2], nodes[count, 3] = x2, y2, th2, g2
+                nodes[count, 4], nodes[count, 5], nodes[count, 6] = node, kap, s
                 n_heap = _heap_push(hf, hi, n_heap, g2 + weight * h2, count)
                 count += 1
-    return (
-        NO_PATH,
-        -1,
-        expansions,
-        nx[:count],
-        ny[:count],
-        nth[:count],
-        ng[:count],
-        npar[:count],
-        nk[:count],
-        ns[:count],
-        shot,
-        False,
-    )
+    return NO_PATH, -1, expansions, nodes[:count], shot, False
 
 
 # ----------------------------------------------------------------- public API
@@ -512,7 +456,7 @@ def hybrid_astar(
     if not np.isfinite(h2d[sr, sc]):
         return fail(NO_PATH)
     radius_px = cfg.min_turn_radius_m / m_per_px
-    status, node, exps, nx, ny, nth, ng, npar, nk, ns, shot, used_shot = _search(
+    status, node, exps, nodes, shot, used_shot = _search(
         safe, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
         cfg.reverse, cfg.reverse_cost, cfg.cell_px, cfg.heading_bins, goal_tol_px,
         math.radians(cfg.goal_heading_tol_deg), radius_px, use_grid and not cfg.reverse, cfg.heuristic_weight,
@@ -523,10 +467,10 @@ def hybrid_astar(
     chain = []
     k = int(node)
     while k > 0:
-        chain.append((float(nk[k]), float(ns[k])))
-        k = int(npar[k])
+        chain.append((float(nodes[k, 5]), float(nodes[k, 6])))
+        k = int(nodes[k, 4])
     segs = chain[::-1]
-    cost_px = float(ng[int(node)])
+    cost_px = float(nodes[int(node), 3])
     if used_shot:
         segs += [(float(a), float(b)) for a, b in shot if b > 0]
         cost_px += float(sum(b for _, b in shot))
