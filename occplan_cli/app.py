@@ -374,6 +374,9 @@ def score(
         list[Path],
         typer.Option("--plans", help="Plan files: each frames file's (OL, GT) and each model's (repeatable)."),
     ],
+    more_plans: Annotated[
+        list[Path] | None, typer.Argument(help="More plan files (after --plans).", show_default=False)
+    ] = None,
     out: Annotated[
         Path, typer.Option("--out", help="Folder for score.h5, table1/2 (.md .csv .json .tex), figures/.")
     ] = Path("results"),
@@ -395,7 +398,7 @@ def score(
 
     if (out / "score.h5").exists() and not force:
         fail(f"{out / 'score.h5'}: already exists; pass --force to replace it")
-    s = score_plans(plans, out, split=split, force=force)
+    s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force)
     _, cells = table_cells(s.table1, TABLE1_COLS, False)
     short = ["Model", "Frechet px", "AAD deg", "Branch %", "Branch<=100 %", "Ahead #", "Length %", "Failed %", "FPS"]
     table = Table(title=f"Table 1 ({split} split)", show_lines=False)
@@ -411,6 +414,106 @@ def score(
         f"wrote {out}/score.h5, table1 and table2 (.md .csv .json .tex), {len(s.figures)} turn figures "
         f"({n_ev} turn events; '{COLUMNS['ahead_frames'][0]}' for GT is the upper bound)"
     )
+
+
+@app.command()
+@clear_errors
+def train(
+    model: Annotated[str, typer.Option("--model", help="ours, pix2pix, pix2pixhd or deepfillv2.")],
+    frames: Annotated[
+        list[Path],
+        typer.Option("--frames", help="occplan.frames files to train on (their train split; val for validation)."),
+    ],
+    more_frames: Annotated[
+        list[Path] | None, typer.Argument(help="More frames files (after --frames).", show_default=False)
+    ] = None,
+    out: Annotated[Path, typer.Option("--out", help="The occplan.model file to write.")] = Path("models/model.h5"),
+    preset: Annotated[
+        str, typer.Option("--preset", help="quick (CPU-sized, 128 px, 6 epochs) or paper (200 epochs, 256 px).")
+    ] = "quick",
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", min=1, help="Epochs (half constant lr, half linear decay).")
+    ] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, help="Images per step (per process).")
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue from the run directory's last checkpoint.")
+    ] = False,
+    run_dir: Annotated[
+        Path | None, typer.Option("--run-dir", help="Checkpoints and losses.csv. Default: OUT.run/.")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
+    force: Force = False,
+) -> None:
+    """Train an inpainting model on the train split of frames files; validate on val each epoch.
+
+    Validation: mIoU and road IoU on the pixels the scan did not see (and the GT did).
+    Checkpoints every epoch in the run directory; `--resume` continues bit for bit on CPU.
+    Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
+    """
+    from stages.models.pipeline import train_model
+    from stages.models.registry import MODELS, PRESETS
+
+    if model not in MODELS:
+        fail(f"--model must be one of {', '.join(MODELS)}, not {model!r}")
+    if preset not in PRESETS:
+        fail(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
+    files = [*frames, *(more_frames or [])]
+    with progress_bar(f"train {model}", 1, "steps") as update:
+        s = train_model(
+            model, files, out, preset=preset, epochs=epochs, batch_size=batch_size, device=device, resume=resume,
+            run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t),
+        )  # fmt: skip
+    if s.main_process:
+        val = s.last.get("val_road_iou_unknown", float("nan"))
+        miou = s.last.get("val_miou_unknown", float("nan"))
+        console.print(
+            f"trained {model} ({s.params:,} generator parameters) on {s.train_frames} frames for {s.epochs_run} epochs "
+            f"in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s) -> {s.out}\n"
+            f"  val (pixels unknown to the scan): road IoU {val:.3f}, mIoU {miou:.3f}"
+        )
+
+
+@app.command()
+@clear_errors
+def inpaint(
+    model: Annotated[Path, typer.Option("--model", help="An occplan.model file (from `occplan train`).")],
+    frames: Annotated[Path, typer.Option("--frames", help="The occplan.frames file to inpaint.")],
+    out: Annotated[Path, typer.Option("--out", help="The occplan.maps file to write.")] = Path("inpainted.h5"),
+    split: SplitOpt = "test",
+    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    bf16: Annotated[
+        bool,
+        typer.Option(
+            "--bf16", help="bfloat16 autocast, kept only if its argmax agrees with fp32 on >= 99.5 % of pixels."
+        ),
+    ] = False,
+    force: Force = False,
+) -> None:
+    """Fill the unknown pixels of each scan with a trained model: an occplan.maps file (layer pred).
+
+    Also measures the inference speed (batch 1, warm-up excluded) on this device; `occplan score`
+    reports it in Table 1.
+    """
+    from stages.models.pipeline import inpaint_file
+
+    with progress_bar("inpaint", 1, "frames") as update:
+        s = inpaint_file(
+            model,
+            frames,
+            out,
+            split=_check_split(split) or "all",
+            device=device,
+            bf16=bf16,
+            force=force,
+            progress=update,
+        )
+    note = ""
+    if s.bf16_agreement is not None:
+        note = f"; bf16 argmax agreement {100 * s.bf16_agreement:.2f} % -> {'bf16' if s.bf16 else 'fp32 kept'}"
+    console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
 
 
 def _plan_picture(plan_files: list[Path], frame_id: int, title: str, scale: int, figure: int) -> np.ndarray:

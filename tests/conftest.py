@@ -19,7 +19,7 @@ TINY_SPEC = SequenceSpec(
     window_m=20.0,
     window_overlap_m=4.0,
 )
-TINY_GEOM = BevGeometry(size_px=96, m_per_px=0.8)
+TINY_GEOM = BevGeometry(size_px=128, m_per_px=0.8)
 
 
 @pytest.fixture(scope="session")

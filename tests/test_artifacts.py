@@ -67,11 +67,7 @@ def test_schema_and_version_checks(tmp_path):
     p = tmp_path / "a.h5"
     _write(p)
     with pytest.raises(InputError, match="schema 'occplan.frames', expected 'occplan.model'"):
-        A.SCHEMA_VERSIONS["occplan.model"] = 1
-        try:
-            A.open_artifact(p, "occplan.model")
-        finally:
-            del A.SCHEMA_VERSIONS["occplan.model"]
+        A.open_artifact(p, "occplan.model")
     with h5py.File(p, "a") as f:
         f.attrs["schema_version"] = 99
     with pytest.raises(InputError, match="version 99"):

@@ -191,7 +191,7 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
     skel = tmp_path / "frames.skeleton.h5"
     with h5py.File(skel) as f:
         assert f.attrs["schema"] == "occplan.skeleton" and set(f) >= {"lidar", "gt", "frame"}
-        assert f["gt/drivable"].shape[1:] == (96, 96)
+        assert f["gt/drivable"].shape[1:] == (128, 128)
     res = _run("plan", "--map", frames)
     assert res.exit_code == 0, res.output
     assert "skeletons from" in res.output
@@ -322,4 +322,4 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     import cv2
 
     img = cv2.imread(str(fig1))
-    assert img.shape[0] == 30 + 28 + 96 * 2 and img.shape[1] == 4 * 96 * 2 + 3 * 8
+    assert img.shape[0] == 30 + 28 + 128 * 2 and img.shape[1] == 4 * 128 * 2 + 3 * 8

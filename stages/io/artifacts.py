@@ -41,6 +41,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.skeleton": 1,
     "occplan.plans": 1,
     "occplan.scores": 1,
+    "occplan.model": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

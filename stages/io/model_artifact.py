@@ -1,0 +1,66 @@
+"""``occplan.model`` artifacts: weights as HDF5 datasets, never pickle.
+
+Root attributes: ``model`` (name), ``config`` (JSON of the model's config dataclass),
+``train`` (JSON of the training config), ``classes`` (JSON of the compact class table),
+``frames_geometry`` (size and m/px of the frames it was trained on), ``log`` (JSON, one
+entry per epoch) plus the contract's root attributes. Group ``weights/`` holds one dataset per
+``state_dict`` entry (``.`` in names replaced by ``/``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io.artifacts import create_artifact, geometry_of, open_artifact
+from stages.labels import COMPACT_CLASSES
+
+
+def class_table() -> list[list[Any]]:
+    return [[name, list(ids)] for name, ids in COMPACT_CLASSES]
+
+
+def write_model(
+    out: str | Path, model: str, config: dict, train: dict, state: dict[str, torch.Tensor], geometry: BevGeometry,
+    log: list[dict], params: dict, inputs: list[dict], force: bool = True,
+) -> None:  # fmt: skip
+    with create_artifact(
+        out, "occplan.model", stage="train", params=params, inputs=inputs, geometry=geometry, force=force
+    ) as f:
+        f.attrs["model"] = model
+        f.attrs["config"] = json.dumps(config)
+        f.attrs["train"] = json.dumps(train)
+        f.attrs["classes"] = json.dumps(class_table())
+        f.attrs["log"] = json.dumps(log)
+        g = f.create_group("weights")
+        for name, tensor in state.items():
+            g.create_dataset(name.replace(".", "/"), data=tensor.detach().cpu().numpy())
+
+
+def read_model(path: str | Path) -> tuple[str, dict, dict, dict[str, torch.Tensor], BevGeometry, list[dict]]:
+    """(model name, config, train config, state dict, frames geometry, log), checked."""
+    with open_artifact(path, "occplan.model") as f:
+        if json.loads(f.attrs.get("classes", "[]")) != class_table():
+            raise InputError(path, "was trained on another class set than this occplan's label table")
+        state: dict[str, torch.Tensor] = {}
+
+        def visit(name: str, obj: object) -> None:
+            if hasattr(obj, "dtype"):
+                arr = np.asarray(obj[...])  # type: ignore[index]
+                if arr.dtype.kind not in "fiub":  # opaque, object or string data is never turned into weights
+                    raise InputError(path, f"weight {name!r} is not a numeric array (dtype {arr.dtype})")
+                state[name.replace("/", ".")] = torch.from_numpy(np.ascontiguousarray(arr))
+
+        if "weights" not in f:
+            raise InputError(path, "has no weights group")
+        f["weights"].visititems(visit)
+        return (
+            str(f.attrs["model"]), json.loads(f.attrs["config"]), json.loads(f.attrs["train"]), state,
+            geometry_of(f), json.loads(f.attrs.get("log", "[]")),
+        )  # fmt: skip

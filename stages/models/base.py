@@ -1,0 +1,60 @@
+"""The interface every inpainting model follows, so one training loop serves them all.
+
+``forward("g", x, y)`` returns the generator loss, its parts (floats) and the generated
+maps the discriminator step needs; ``forward("d", x, y, fake)`` returns the discriminator
+loss and its parts. Going through ``forward`` lets DistributedDataParallel synchronise the
+gradients of both steps. ``predict(x)`` returns class scores for inference.
+
+``x`` and ``y`` are (B, H, W) long compact class maps: the scan and the aggregated map.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import torch
+from torch import nn
+
+from stages.models.common import decode
+
+
+class InpaintModel(nn.Module, ABC):
+    name = "base"
+
+    @abstractmethod
+    def generator_parameters(self) -> list[nn.Parameter]:
+        """Parameters the generator optimiser updates (generator, PatchNCE heads)."""
+
+    @abstractmethod
+    def discriminator_parameters(self) -> list[nn.Parameter]:
+        """Parameters the discriminator optimiser updates."""
+
+    @abstractmethod
+    def scores(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, N_KNOWN, H, W) class scores."""
+
+    @abstractmethod
+    def g_step(
+        self, x: torch.Tensor, y: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
+        """Generator loss, its parts, and what the discriminator step needs."""
+
+    @abstractmethod
+    def d_step(
+        self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Discriminator loss and its parts."""
+
+    def forward(self, mode: str, x: torch.Tensor, y: torch.Tensor, fake: dict | None = None):  # noqa: ANN201
+        if mode == "g":
+            return self.g_step(x, y)
+        if mode == "d":
+            assert fake is not None
+            return self.d_step(x, y, fake)
+        raise ValueError(f"unknown mode {mode!r}")
+
+    @torch.no_grad()
+    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Compact class map (B, H, W) and road probability (B, H, W)."""
+        s = self.scores(x)
+        return decode(s), torch.softmax(s.float(), dim=1)[:, 0]

@@ -1,0 +1,163 @@
+"""File-level model stages: ``occplan train`` (frames files -> ``occplan.model``) and
+``occplan inpaint`` (model + frames file -> ``occplan.maps``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.io.frames import open_frames
+from stages.io.maps import write_maps
+from stages.io.model_artifact import read_model, write_model
+from stages.models.data import SPLIT_IDS, load_pairs
+from stages.models.inference import inpaint_all, measure_fps, predict_maps
+from stages.models.registry import DISPLAY, PRESETS, TrainConfig, build_model, config_from_dict, model_config
+from stages.models.training import init_distributed, train
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError(None, "--device cuda was asked for, but no CUDA device is available")
+    if name not in ("cpu", "cuda"):
+        raise InputError(None, f"--device must be auto, cpu or cuda, not {name!r}")
+    if name == "cuda":
+        return torch.device("cuda", int(__import__("os").environ.get("LOCAL_RANK", "0")))
+    return torch.device(name)
+
+
+@dataclass
+class TrainSummary:
+    model: str
+    params: int
+    train_frames: int
+    val_frames: int
+    epochs_run: int
+    seconds: float
+    images_per_s: float
+    last: dict
+    out: Path
+    main_process: bool
+
+
+def train_model(
+    model_name: str,
+    frames_files: list[Path],
+    out: Path,
+    *,
+    preset: str = "quick",
+    epochs: int | None = None,
+    batch_size: int | None = None,
+    device: str = "auto",
+    resume: bool = False,
+    run_dir: Path | None = None,
+    seed: int | None = None,
+    force: bool = False,
+    overrides: dict | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> TrainSummary:
+    if out.exists() and not force and not resume:
+        raise InputError(out, "already exists; pass --force to replace it (or --resume to continue its run)")
+    dev = resolve_device(device)
+    tcfg = PRESETS[preset].train
+    if batch_size is not None:
+        tcfg = replace(tcfg, batch_size=batch_size)
+    if seed is not None:
+        tcfg = replace(tcfg, seed=seed)
+    if epochs is not None:  # keep the constant-then-decay shape over the asked number of epochs
+        tcfg = replace(tcfg, epochs_constant=(epochs + 1) // 2, epochs_decay=epochs // 2)
+    mcfg = model_config(model_name, preset, **(overrides or {}))
+    train_x, train_y, geom = load_pairs(frames_files, "train", tcfg.work_px)
+    try:
+        val_x, val_y, _ = load_pairs(frames_files, "val", tcfg.work_px)
+    except InputError:
+        val_x, val_y = (
+            np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
+            np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
+        )
+    torch.manual_seed(tcfg.seed)
+    np.random.seed(tcfg.seed)
+    model = build_model(model_name, mcfg)
+    run_dir = run_dir or out.with_name(out.stem + ".run")
+    res = train(model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress)
+    dd = init_distributed(dev)
+    if dd.main:
+        params = {"model": model_name, "preset": preset, "epochs": tcfg.epochs, "batch_size": tcfg.batch_size,
+                  "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir)}  # fmt: skip
+        write_model(
+            out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
+            [A.input_record(p) for p in frames_files], force=True,
+        )  # fmt: skip
+    n_params = sum(p.numel() for p in model.generator_parameters())
+    last = res.log[-1] if res.log else {}
+    return TrainSummary(model_name, n_params, len(train_x), len(val_x), res.epochs_run, res.seconds, res.images_per_s,
+                        last, out, dd.main)  # fmt: skip
+
+
+def load_trained(path: Path, device: torch.device) -> tuple[object, TrainConfig, BevGeometry, str]:
+    """The model of an ``occplan.model`` file, its training config, frames geometry and name."""
+    name, cfg, tcfg, state, geom, _ = read_model(path)
+    model = build_model(name, config_from_dict(name, cfg))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise InputError(
+            path, f"weights do not fit a {name} model ({len(missing)} missing, {len(unexpected)} unexpected)"
+        )
+    model.to(device).eval()
+    return model, TrainConfig(**tcfg), geom, name
+
+
+@dataclass
+class InpaintSummary:
+    frames: int
+    fps: float
+    device: str
+    bf16: bool
+    bf16_agreement: float | None
+    out: Path
+
+
+def inpaint_file(
+    model_file: Path, frames_file: Path, out: Path, *, split: str = "test", device: str = "auto", bf16: bool = False,
+    force: bool = False, progress: Callable[[int, int], None] | None = None,
+) -> InpaintSummary:  # fmt: skip
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    dev = resolve_device(device)
+    model, tcfg, model_geom, name = load_trained(model_file, dev)
+    with open_frames(frames_file) as f:
+        geom = A.geometry_of(f)
+        if geom != model_geom:
+            raise InputError(
+                model_file, f"was trained on {model_geom.size_px} px at {model_geom.m_per_px} m/px BEV images, "
+                f"{frames_file} has {geom.size_px} px at {geom.m_per_px} m/px",
+            )  # fmt: skip
+        rows = np.arange(len(f["frame"])) if split == "all" else np.nonzero(f["split"][...] == SPLIT_IDS[split])[0]
+        if len(rows) == 0:
+            raise InputError(frames_file, f"has no {split} frames")
+        lidar = f["lidar"][np.sort(rows)]
+        ids = f["frame"][...][np.sort(rows)]
+    agreement = None
+    if bf16:  # offered only where it keeps the argmax of fp32
+        sample = lidar[: min(16, len(lidar))]
+        p32, _ = predict_maps(model, sample, tcfg.work_px, dev)
+        p16, _ = predict_maps(model, sample, tcfg.work_px, dev, bf16=True)
+        agreement = float((p32 == p16).mean())
+        bf16 = agreement >= 0.995
+    pred, road = inpaint_all(
+        model, lambda a, b: lidar[a:b], len(lidar), tcfg.work_px, dev, bf16=bf16, progress=progress
+    )
+    fps = measure_fps(model, lidar, tcfg.work_px, dev, bf16=bf16)
+    dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
+    params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
+    write_maps(out, pred, ids, frames_file=frames_file, model=DISPLAY.get(name, name), fps=fps, device=dev_name,
+               geometry=geom, params=params, road_prob=road, force=force)  # fmt: skip
+    return InpaintSummary(len(pred), fps, dev_name, bf16, agreement, out)

@@ -1,0 +1,179 @@
+"""Pix2Pix networks (Isola et al. 2017): the U-Net 256 generator and the 70x70 PatchGAN.
+
+U-Net: 8 stride-2 4x4 convolutions down and 8 transposed ones up with skip concatenation,
+batch norm, dropout 0.5 in the three innermost non-bottleneck decoder blocks. The reference
+ends in tanh for RGB; occplan's last layer is linear (class scores), same parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from stages.models.base import InpaintModel
+from stages.models.common import (
+    N_CLASSES,
+    N_KNOWN,
+    bce_gan_loss,
+    encode_input,
+    encode_target,
+    init_weights,
+    masked_l1,
+    straight_through,
+)
+
+
+class UnetBlock(nn.Module):
+    """One level of the U-Net: down, the inner levels, up, and the skip concatenation."""
+
+    def __init__(
+        self, outer: int, inner: int, in_ch: int | None = None, sub: nn.Module | None = None,
+        outermost: bool = False, innermost: bool = False, dropout: bool = False,
+    ) -> None:  # fmt: skip
+        super().__init__()
+        self.outermost = outermost
+        in_ch = outer if in_ch is None else in_ch
+        down = nn.Conv2d(in_ch, inner, 4, 2, 1, bias=False)
+        if outermost:
+            up = nn.ConvTranspose2d(inner * 2, outer, 4, 2, 1)
+            layers = [down, sub, nn.ReLU(True), up]
+        elif innermost:
+            up = nn.ConvTranspose2d(inner, outer, 4, 2, 1, bias=False)
+            layers = [nn.LeakyReLU(0.2, True), down, nn.ReLU(True), up, nn.BatchNorm2d(outer)]
+        else:
+            up = nn.ConvTranspose2d(inner * 2, outer, 4, 2, 1, bias=False)
+            layers = [
+                nn.LeakyReLU(0.2, True),
+                down,
+                nn.BatchNorm2d(inner),
+                sub,
+                nn.ReLU(True),
+                up,
+                nn.BatchNorm2d(outer),
+            ]
+            if dropout:
+                layers.append(nn.Dropout(0.5))
+        self.model = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x) if self.outermost else torch.cat([x, self.model(x)], 1)
+
+
+@dataclass(frozen=True)
+class UnetConfig:
+    in_ch: int
+    out_ch: int
+    ngf: int = 64
+    num_downs: int = 8  # 8 for 256 x 256 inputs
+
+
+class UnetGenerator(nn.Module):
+    def __init__(self, cfg: UnetConfig) -> None:
+        super().__init__()
+        g = cfg.ngf
+        block = UnetBlock(g * 8, g * 8, innermost=True)
+        for _ in range(cfg.num_downs - 5):
+            block = UnetBlock(g * 8, g * 8, sub=block, dropout=True)
+        block = UnetBlock(g * 4, g * 8, sub=block)
+        block = UnetBlock(g * 2, g * 4, sub=block)
+        block = UnetBlock(g, g * 2, sub=block)
+        self.model = UnetBlock(cfg.out_ch, g, in_ch=cfg.in_ch, sub=block, outermost=True)
+        self.cfg = cfg
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)
+
+
+@dataclass(frozen=True)
+class PatchGanConfig:
+    in_ch: int
+    ndf: int = 64
+    n_layers: int = 3  # 3 = the 70 x 70 receptive field
+
+
+class PatchGan(nn.Module):
+    """pix2pix's PatchGAN (kernel 4, padding 1, batch norm, LeakyReLU 0.2)."""
+
+    def __init__(self, cfg: PatchGanConfig) -> None:
+        super().__init__()
+        ndf = cfg.ndf
+        seq: list[nn.Module] = [nn.Conv2d(cfg.in_ch, ndf, 4, 2, 1), nn.LeakyReLU(0.2, True)]
+        mult = 1
+        for n in range(1, cfg.n_layers):
+            prev, mult = mult, min(2**n, 8)
+            seq += [
+                nn.Conv2d(ndf * prev, ndf * mult, 4, 2, 1, bias=False),
+                nn.BatchNorm2d(ndf * mult),
+                nn.LeakyReLU(0.2, True),
+            ]
+        prev, mult = mult, min(2**cfg.n_layers, 8)
+        seq += [
+            nn.Conv2d(ndf * prev, ndf * mult, 4, 1, 1, bias=False),
+            nn.BatchNorm2d(ndf * mult),
+            nn.LeakyReLU(0.2, True),
+        ]
+        seq += [nn.Conv2d(ndf * mult, 1, 4, 1, 1)]
+        self.model = nn.Sequential(*seq)
+        self.cfg = cfg
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)
+
+
+# ------------------------------------------------------------------ the Pix2Pix baseline
+
+
+@dataclass(frozen=True)
+class Pix2PixConfig:
+    ngf: int = 64
+    num_downs: int = 8
+    ndf: int = 64
+    n_layers_d: int = 3
+    w_l1: float = 100.0
+
+
+class Pix2PixModel(InpaintModel):
+    """The Pix2Pix baseline: conditional vanilla GAN (BCE) + 100 x L1 to the target (known GT pixels)."""
+
+    name = "pix2pix"
+
+    def __init__(self, cfg: Pix2PixConfig) -> None:
+        super().__init__()
+        self.generator = UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.num_downs))
+        self.discriminator = PatchGan(PatchGanConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d))
+        self.cfg = cfg
+        init_weights(self)
+
+    def generator_parameters(self) -> list[nn.Parameter]:
+        return list(self.generator.parameters())
+
+    def discriminator_parameters(self) -> list[nn.Parameter]:
+        return list(self.discriminator.parameters())
+
+    def scores(self, x: torch.Tensor) -> torch.Tensor:
+        return self.generator(encode_input(x))
+
+    def g_step(
+        self, x: torch.Tensor, y: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
+        xin = encode_input(x)
+        probs = torch.softmax(self.generator(xin), dim=1)
+        y_onehot, y_known = encode_target(y)
+        fake = straight_through(probs) * y_known
+        gan = bce_gan_loss(self.discriminator(torch.cat([xin, fake], dim=1)), True)
+        l1 = masked_l1(probs, y_onehot, y_known)
+        loss = gan + self.cfg.w_l1 * l1
+        return (
+            loss,
+            {"g_gan": float(gan.detach()), "g_l1": float(l1.detach())},
+            {"xin": xin.detach(), "fake": fake.detach(), "real": y_onehot * y_known},
+        )
+
+    def d_step(
+        self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        d_real = bce_gan_loss(self.discriminator(torch.cat([fake["xin"], fake["real"]], dim=1)), True)
+        d_fake = bce_gan_loss(self.discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1)), False)
+        return 0.5 * (d_real + d_fake), {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}

@@ -1,0 +1,248 @@
+"""The training loop every model shares: Adam for G and D, constant-then-linear learning rate,
+validation each epoch, checkpoints every epoch, exact resume, DDP under torchrun.
+
+Determinism: the model is initialised from ``seed``; each epoch's batch order comes from a
+generator seeded with ``seed + epoch``; PatchNCE's patch sampling uses its own generator that
+is checkpointed. On CPU, ``--resume`` therefore continues bit for bit (a test checks it).
+
+Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in
+DistributedDataParallel (gloo on CPU, NCCL on CUDA), batches come from a
+DistributedSampler, and rank 0 alone validates, logs and writes files.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler
+
+from stages.models.base import InpaintModel
+from stages.models.common import decode
+from stages.models.data import PairDataset
+from stages.models.registry import TrainConfig
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed(device: torch.device) -> Dist:
+    """Join the process group that torchrun describes in the environment (no-op otherwise)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Dist()
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    return Dist(dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def lr_factor(epoch: int, cfg: TrainConfig) -> float:
+    """1 for the first ``epochs_constant`` epochs (0-based), then linearly towards 0:
+    ``1 - (epoch + 1 - epochs_constant) / (epochs_decay + 1)``, as pix2pix and CUT schedule it."""
+    return 1.0 - max(0, epoch + 1 - cfg.epochs_constant) / float(cfg.epochs_decay + 1)
+
+
+def unknown_pixel_iou(pred: np.ndarray, x: np.ndarray, y: np.ndarray, n_known: int) -> tuple[float, float]:
+    """mIoU over known classes and road IoU, on the pixels unknown in the input and known in GT.
+
+    Arrays are compact class maps of the same shape; road is compact class 1.
+    """
+    sel = (x == 0) & (y > 0)
+    p, t = pred[sel], y[sel]
+    ious = []
+    for c in range(1, n_known + 1):
+        inter = np.sum((p == c) & (t == c))
+        union = np.sum((p == c) | (t == c))
+        if union:
+            ious.append(inter / union)
+    road_union = np.sum((p == 1) | (t == 1))
+    road = float(np.sum((p == 1) & (t == 1)) / road_union) if road_union else math.nan
+    return (float(np.mean(ious)) if ious else math.nan), road
+
+
+@torch.no_grad()
+def evaluate(
+    model: InpaintModel, x: np.ndarray, y: np.ndarray, device: torch.device, batch: int = 8
+) -> dict[str, float]:
+    from stages.models.common import N_KNOWN
+
+    model.eval()
+    preds = []
+    for i in range(0, len(x), batch):
+        xb = torch.from_numpy(x[i : i + batch]).long().to(device)
+        preds.append(decode(model.scores(xb)).cpu().numpy().astype(np.uint8))
+    model.train()
+    pred = np.concatenate(preds) if preds else np.zeros_like(y)
+    miou, road = unknown_pixel_iou(pred, x, y, N_KNOWN)
+    return {"val_miou_unknown": miou, "val_road_iou_unknown": road}
+
+
+def _rng_state() -> dict[str, torch.Tensor]:
+    """Every RNG state as plain tensors, so checkpoints load with ``weights_only=True`` (no pickle)."""
+    _, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, _ = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy_keys": torch.from_numpy(keys.astype(np.int64)),
+        "numpy_rest": torch.tensor([pos, has_gauss, gauss], dtype=torch.float64),
+        "python": torch.tensor([version, *internal], dtype=torch.int64),
+    }
+
+
+def _set_rng_state(s: dict[str, torch.Tensor]) -> None:
+    torch.set_rng_state(s["torch"])
+    pos, has_gauss, gauss = s["numpy_rest"].tolist()
+    np.random.set_state(("MT19937", s["numpy_keys"].numpy().astype(np.uint32), int(pos), int(has_gauss), float(gauss)))
+    py = s["python"].tolist()
+    random.setstate((py[0], tuple(py[1:]), None))
+
+
+@dataclass
+class TrainResult:
+    log: list[dict]
+    epochs_run: int
+    seconds: float
+    images_per_s: float
+
+
+def train(
+    model: InpaintModel,
+    train_xy: tuple[np.ndarray, np.ndarray],
+    val_xy: tuple[np.ndarray, np.ndarray] | None,
+    cfg: TrainConfig,
+    run_dir: Path,
+    *,
+    device: torch.device,
+    resume: bool = False,
+    epochs: int | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> TrainResult:
+    """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``."""
+    dd = init_distributed(device)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    total_epochs = cfg.epochs if epochs is None else epochs
+    model.to(device)
+    net: torch.nn.Module = model
+    if dd.world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[dd.local_rank] if device.type == "cuda" else None, find_unused_parameters=True
+        )
+    opt_g = torch.optim.Adam(model.generator_parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
+    opt_d = torch.optim.Adam(model.discriminator_parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
+    use_amp = device.type == "cuda"
+    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
+    dataset = PairDataset(*train_xy)
+    log: list[dict] = []
+    start_epoch = 0
+    ckpt = run_dir / "last.pt"
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, map_location=device, weights_only=True)
+        model.load_state_dict(state["model"])
+        opt_g.load_state_dict(state["opt_g"])
+        opt_d.load_state_dict(state["opt_d"])
+        log = json.loads(state["log"])
+        start_epoch = state["epoch"] + 1
+        _set_rng_state(state["rng"])
+    csv_path = run_dir / "losses.csv"
+    tb = _tensorboard(run_dir) if dd.main else None
+    t0 = time.perf_counter()
+    images = 0
+    steps_per_epoch = math.ceil(len(dataset) / (cfg.batch_size * dd.world))
+    for epoch in range(start_epoch, total_epochs):
+        for opt in (opt_g, opt_d):
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr * lr_factor(epoch, cfg)
+        if dd.world > 1:
+            sampler = DistributedSampler(dataset, dd.world, dd.rank, shuffle=True, seed=cfg.seed)
+            sampler.set_epoch(epoch)
+            loader = DataLoader(dataset, cfg.batch_size, sampler=sampler, drop_last=False)
+        else:
+            order = torch.Generator().manual_seed(cfg.seed + epoch)
+            loader = DataLoader(dataset, cfg.batch_size, shuffle=True, generator=order, drop_last=False)
+        sums: dict[str, float] = {}
+        for step, (xb, yb) in enumerate(loader):
+            xb, yb = xb.to(device), yb.to(device)
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
+                loss_g, parts_g, fake = net("g", xb, yb)
+            opt_g.zero_grad(set_to_none=True)
+            scaler.scale(loss_g).backward()
+            scaler.step(opt_g)
+            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
+                loss_d, parts_d = net("d", xb, yb, fake)
+            opt_d.zero_grad(set_to_none=True)
+            scaler.scale(loss_d).backward()
+            scaler.step(opt_d)
+            scaler.update()
+            images += len(xb) * dd.world
+            for k, v in {"g": float(loss_g.detach()), "d": float(loss_d.detach()), **parts_g, **parts_d}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if progress is not None and dd.main:
+                progress(epoch * steps_per_epoch + step + 1, total_epochs * steps_per_epoch, {"epoch": epoch})
+        entry = {
+            "epoch": epoch,
+            "lr": cfg.lr * lr_factor(epoch, cfg),
+            **{k: v / max(step + 1, 1) for k, v in sums.items()},
+        }
+        if dd.main and val_xy is not None and len(val_xy[0]):
+            entry |= evaluate(model, val_xy[0], val_xy[1], device)
+        log.append(entry)
+        if dd.main:
+            _append_csv(csv_path, entry)
+            if tb is not None:
+                for k, v in entry.items():
+                    if k != "epoch" and isinstance(v, float) and math.isfinite(v):
+                        tb.add_scalar(k, v, epoch)
+            tmp = ckpt.with_name("last.pt.partial")
+            torch.save(
+                {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
+                 "epoch": epoch, "log": json.dumps(log), "rng": _rng_state()},
+                tmp,
+            )  # fmt: skip
+            os.replace(tmp, ckpt)
+        if dd.world > 1:
+            dist.barrier()
+    dt = time.perf_counter() - t0
+    if tb is not None:
+        tb.close()
+    return TrainResult(log, total_epochs - start_epoch, dt, images / dt if dt > 0 else 0.0)
+
+
+def _append_csv(path: Path, entry: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(entry), extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(entry)
+
+
+def _tensorboard(run_dir: Path) -> object | None:
+    """A SummaryWriter when TensorBoard is installed (optional), else None."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(run_dir / "tb"))
+
+
+def config_json(cfg: object) -> str:
+    return json.dumps(asdict(cfg))  # type: ignore[call-overload]

@@ -1,0 +1,268 @@
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from stages.errors import InputError
+from stages.models.common import (
+    N_CLASSES,
+    N_KNOWN,
+    count_parameters,
+    decode,
+    encode_target,
+    hinge_d_loss,
+    hinge_g_loss,
+    inpainting_l1,
+    lsgan_loss,
+    patch_nce_loss,
+    straight_through,
+)
+from stages.models.data import expand_classes, pool_classes
+from stages.models.pix2pix import PatchGan, PatchGanConfig, UnetConfig, UnetGenerator
+from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator
+from stages.models.registry import MODELS, TrainConfig, build_model, model_config
+from stages.models.training import lr_factor, train, unknown_pixel_iou
+
+TINY = {
+    "ours": {"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 1, "nce_patches": 16},
+    "pix2pixhd": {"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 2},
+    "pix2pix": {"ngf": 8, "num_downs": 5, "ndf": 8, "n_layers_d": 2},
+    "deepfillv2": {"cnum": 8, "d_cnum": 8},
+}
+
+
+def test_reference_parameter_counts():
+    assert count_parameters(GlobalGenerator(GeneratorConfig(3, 3, 64, 4, 9))) == pytest.approx(182.5e6, rel=1e-3)
+    assert count_parameters(UnetGenerator(UnetConfig(3, 3))) == pytest.approx(54.4e6, rel=1e-3)
+    assert count_parameters(PatchGan(PatchGanConfig(6))) == pytest.approx(2.77e6, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", list(MODELS))
+def test_one_training_step_of_each_model(name):
+    torch.manual_seed(0)
+    model = build_model(name, model_config(name, "quick", **TINY[name]))
+    x = torch.randint(0, N_CLASSES, (2, 32, 32))
+    y = torch.randint(0, N_CLASSES, (2, 32, 32))
+    og = torch.optim.Adam(model.generator_parameters(), lr=1e-3)
+    od = torch.optim.Adam(model.discriminator_parameters(), lr=1e-3)
+    before = [p.detach().clone() for p in model.generator_parameters()]
+    loss, parts, fake = model("g", x, y)
+    og.zero_grad()
+    loss.backward()
+    og.step()
+    d_loss, d_parts = model("d", x, y, fake)
+    od.zero_grad()
+    d_loss.backward()
+    od.step()
+    assert math.isfinite(float(loss.detach())) and math.isfinite(float(d_loss.detach())) and parts and d_parts
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.generator_parameters(), strict=True))
+    cls, road = model.predict(x)
+    assert cls.shape == (2, 32, 32) and int(cls.min()) >= 1 and int(cls.max()) <= N_KNOWN
+    assert float(road.min()) >= 0 and float(road.max()) <= 1
+
+
+def test_inpainting_l1_ignores_unknown_pixels_and_has_gradient_on_known():
+    x = torch.tensor([[[1, 0], [2, 0]]])  # two observed pixels (road, sidewalk), two unknown
+    logits = torch.zeros(1, N_KNOWN, 2, 2, requires_grad=True)
+    probs = torch.softmax(logits, dim=1)
+    loss = inpainting_l1(probs, x)
+    loss.backward()
+    loss = loss.detach()
+    g = logits.grad[0].abs().sum(dim=0)
+    assert g[0, 0] > 0 and g[1, 0] > 0 and g[0, 1] == 0 and g[1, 1] == 0
+    # Uniform probabilities: |1/K - 1| + (K-1)/K per observed pixel, averaged over the 2 of them.
+    k = N_KNOWN
+    assert float(loss) == pytest.approx((1 - 1 / k) + (k - 1) / k)
+    other = probs.detach().clone()
+    other[..., 0, 1] = torch.rand(k)
+    assert float(inpainting_l1(other, x)) == pytest.approx(float(loss))
+
+
+def test_patch_nce_hand_computed():
+    q = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
+    k = torch.tensor([[[1.0, 0.0], [0.6, 0.8]]])
+    tau = 0.5
+    # Row 0: positive q0.k0 = 1, negative q0.k1 = 0.6; row 1: positive 0.8, negative q1.k0 = 0.
+    ce0 = -math.log(math.exp(1 / tau) / (math.exp(1 / tau) + math.exp(0.6 / tau)))
+    ce1 = -math.log(math.exp(0.8 / tau) / (math.exp(0.8 / tau) + math.exp(0.0 / tau)))
+    assert float(patch_nce_loss(q, k, tau)) == pytest.approx((ce0 + ce1) / 2, rel=1e-6)
+    qq, kk = q.clone().requires_grad_(True), k.clone().requires_grad_(True)
+    patch_nce_loss(qq, kk, tau).backward()
+    assert qq.grad is not None and kk.grad is None  # keys are detached
+
+
+def test_gan_losses():
+    assert float(lsgan_loss(torch.tensor([1.0, 0.0]), True)) == pytest.approx(0.5)
+    assert float(lsgan_loss(torch.tensor([1.0, 0.0]), False)) == pytest.approx(0.5)
+    assert float(hinge_d_loss(torch.tensor([2.0, 0.0]), torch.tensor([-2.0, 0.5]))) == pytest.approx(0.5 + 0.75)
+    assert float(hinge_g_loss(torch.tensor([1.0, 3.0]))) == pytest.approx(-2.0)
+
+
+def test_encoding_and_straight_through():
+    y = torch.tensor([[[0, 1], [3, 11]]])
+    onehot, known = encode_target(y)
+    assert onehot.shape == (1, N_KNOWN, 2, 2) and known[0, 0].tolist() == [[0, 1], [1, 1]]
+    assert decode(onehot[:, :, 1:, :])[0].tolist() == [[3, 11]]
+    p = torch.softmax(torch.randn(1, 4, 3, 3, requires_grad=True), dim=1)
+    hard = straight_through(p)
+    assert torch.allclose(hard.detach().sum(dim=1), torch.ones(1, 3, 3))
+    assert torch.allclose(hard.detach(), hard.detach().round(), atol=1e-6)
+
+
+def test_class_pooling_keeps_sparse_observations():
+    a = np.zeros((1, 4, 4), np.uint8)
+    a[0, 0, 0] = 1
+    a[0, 2:, 2:] = 5
+    a[0, 3, 3] = 2
+    assert pool_classes(a, 2)[0].tolist() == [[1, 0], [0, 5]]
+    assert expand_classes(pool_classes(a, 2), 2).shape == (1, 4, 4)
+
+
+def test_schedule_and_iou():
+    cfg = TrainConfig(epochs_constant=2, epochs_decay=2)
+    assert [lr_factor(e, cfg) for e in range(4)] == [1.0, 1.0, pytest.approx(2 / 3), pytest.approx(1 / 3)]
+    x = np.array([[0, 0, 1, 0]])
+    y = np.array([[1, 2, 1, 0]])
+    pred = np.array([[1, 1, 1, 1]])
+    miou, road = unknown_pixel_iou(pred, x, y, N_KNOWN)
+    assert road == pytest.approx(0.5) and miou == pytest.approx(0.25)
+
+
+def _tiny_data(n=6, px=32, seed=0):
+    rng = np.random.default_rng(seed)
+    y = np.where(rng.random((n, px, px)) < 0.5, 1, 2).astype(np.uint8)
+    x = np.where(rng.random((n, px, px)) < 0.3, y, 0).astype(np.uint8)
+    return x, y
+
+
+def test_resume_is_bit_for_bit(tmp_path):
+    cfg = TrainConfig(epochs_constant=1, epochs_decay=1, batch_size=2, work_px=32, seed=3)
+    data = _tiny_data()
+
+    def fresh():
+        torch.manual_seed(cfg.seed)
+        return build_model("ours", model_config("ours", "quick", **TINY["ours"]))
+
+    straight = fresh()
+    train(straight, data, None, cfg, tmp_path / "a", device=torch.device("cpu"))
+    first = fresh()
+    train(first, data, None, cfg, tmp_path / "b", device=torch.device("cpu"), epochs=1)
+    resumed = fresh()
+    train(resumed, data, None, cfg, tmp_path / "b", device=torch.device("cpu"), resume=True)
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
+    assert (tmp_path / "b" / "losses.csv").read_text().count("\n") == 3  # header + 2 epochs
+
+
+def test_overfit_eight_frames_reaches_road_iou_09(tiny_frames):
+    from stages.models.data import load_pairs
+
+    x, y, _ = load_pairs([tiny_frames], "train", 128)
+    x, y = torch.from_numpy(x[:8]).long(), torch.from_numpy(y[:8]).long()
+    torch.manual_seed(0)
+    model = build_model("ours", model_config("ours", "quick"))
+    og = torch.optim.Adam(model.generator_parameters(), lr=1e-3, betas=(0.5, 0.999))
+    od = torch.optim.Adam(model.discriminator_parameters(), lr=1e-3, betas=(0.5, 0.999))
+    for _ in range(60):
+        loss, _, fake = model("g", x, y)
+        og.zero_grad()
+        loss.backward()
+        og.step()
+        d_loss, _ = model("d", x, y, fake)
+        od.zero_grad()
+        d_loss.backward()
+        od.step()
+    pred = decode(model.scores(x)).numpy()
+    t = y.numpy()
+    sel = t > 0
+    iou = ((pred == 1) & (t == 1) & sel).sum() / (((pred == 1) | (t == 1)) & sel).sum()
+    assert iou >= 0.9
+
+
+def _run_cli(*args, cwd=None, timeout=600):
+    cmd = [sys.executable, "-m", "occplan_cli", *map(str, args)]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=timeout)
+    res.stderr = " ".join(res.stderr.split())  # rich wraps lines at 80 columns when not on a terminal
+    return res
+
+
+def test_train_and_inpaint_cli(tiny_frames, tmp_path):
+    out = tmp_path / "m.h5"
+    res = _run_cli("train", "--model", "pix2pix", "--frames", tiny_frames, "--out", out, "--epochs", "1")
+    assert res.returncode == 0, res.stderr
+    assert "road IoU" in res.stderr
+    with h5py.File(out) as f:
+        assert f.attrs["schema"] == "occplan.model" and "weights" in f
+        dtypes = []
+        f["weights"].visititems(lambda _, obj: dtypes.append(obj.dtype) if isinstance(obj, h5py.Dataset) else None)
+        assert dtypes and all(d.kind in "fiub" for d in dtypes)
+    maps = tmp_path / "im.h5"
+    res = _run_cli("inpaint", "--model", out, "--frames", tiny_frames, "--split", "all", "--out", maps, "--bf16")
+    assert res.returncode == 0, res.stderr
+    assert "FPS at batch 1" in res.stderr and "bf16 argmax agreement" in res.stderr
+    with h5py.File(maps) as f, h5py.File(tiny_frames) as g:
+        assert f["pred"].shape == g["gt"].shape and f.attrs["fps"] > 0 and f.attrs["model"] == "Pix2Pix"
+        known = g["lidar"][...] > 0
+        # Observed pixels of the scan are kept where the model predicts them (most of them).
+        assert (f["pred"][...][known] > 0).all()
+    # Resume continues the run directory instead of starting over.
+    res = _run_cli("train", "--model", "pix2pix", "--frames", tiny_frames, "--out", out, "--epochs", "2", "--resume")
+    assert res.returncode == 0 and "for 1 epochs" in res.stderr, res.stderr
+
+
+def test_inpaint_refuses_other_geometry_and_pickled_weights(tiny_frames, tmp_path, tiny_root):
+    from stages.geometry import BevGeometry
+    from stages.render.pipeline import render_sequence
+
+    out = tmp_path / "m.h5"
+    assert (
+        _run_cli("train", "--model", "deepfillv2", "--frames", tiny_frames, "--out", out, "--epochs", "1").returncode
+        == 0
+    )
+    other = tmp_path / "f64.h5"
+    render_sequence(tiny_root, 0, other, geom=BevGeometry(size_px=64, m_per_px=1.6))
+    res = _run_cli("inpaint", "--model", out, "--frames", other, "--out", tmp_path / "x.h5")
+    assert res.returncode == 2 and "was trained on 128 px" in res.stderr and "Traceback" not in res.stderr
+    with h5py.File(out, "a") as f:  # a pickle payload where a weight should be
+        import pickle
+
+        names = []
+        f["weights"].visititems(lambda n, obj: names.append(n) if isinstance(obj, h5py.Dataset) else None)
+        del f["weights"][names[0]]
+        f["weights"][names[0]] = np.void(pickle.dumps({"evil": 1}))
+    res = _run_cli("inpaint", "--model", out, "--frames", tiny_frames, "--out", tmp_path / "y.h5")
+    assert res.returncode == 2 and "m.h5" in res.stderr
+
+
+def test_torchrun_two_processes_on_cpu(tiny_frames, tmp_path):
+    out = tmp_path / "ddp.h5"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533",
+           "-m", "occplan_cli", "train", "--model", "pix2pixhd", "--frames", str(tiny_frames), "--out", str(out),
+           "--epochs", "1", "--device", "cpu"]  # fmt: skip
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-2000:]
+    import json
+
+    with h5py.File(out) as f:
+        assert json.loads(f.attrs["params"])["world_size"] == 2
+
+
+def test_model_file_must_match_the_class_table(tmp_path, tiny_frames):
+    from stages.io.model_artifact import read_model
+
+    out = tmp_path / "m.h5"
+    assert (
+        _run_cli("train", "--model", "pix2pix", "--frames", tiny_frames, "--out", out, "--epochs", "1").returncode == 0
+    )
+    with h5py.File(out, "a") as f:
+        f.attrs["classes"] = "[]"
+    with pytest.raises(InputError, match="another class set"):
+        read_model(out)
+    assert Path(out).exists()
