@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/render_bench.py --workers $(WORKERS)
 	$(BIN)/python bench/plan_bench.py
 	$(BIN)/python bench/score_bench.py
+	$(BIN)/python bench/models_bench.py
 
 clean:
 	rm -rf .pytest_cache .ruff_cache bench/.data

@@ -416,6 +416,16 @@ def score(
     )
 
 
+def _epoch_line(entry: dict, total: int) -> None:
+    val = entry.get("val_road_iou_unknown")
+    tail = (
+        f", val road IoU {val:.3f}, mIoU {entry.get('val_miou_unknown', float('nan')):.3f}" if val is not None else ""
+    )
+    console.print(
+        f"  epoch {entry['epoch'] + 1}/{total}: lr {entry['lr']:.2e}, G {entry['g']:.3f}, D {entry['d']:.3f}{tail}"
+    )
+
+
 @app.command()
 @clear_errors
 def train(
@@ -464,7 +474,7 @@ def train(
     with progress_bar(f"train {model}", 1, "steps") as update:
         s = train_model(
             model, files, out, preset=preset, epochs=epochs, batch_size=batch_size, device=device, resume=resume,
-            run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t),
+            run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line,
         )  # fmt: skip
     if s.main_process:
         val = s.last.get("val_road_iou_unknown", float("nan"))

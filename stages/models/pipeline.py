@@ -63,6 +63,7 @@ def train_model(
     force: bool = False,
     overrides: dict | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
+    on_epoch: Callable[[dict, int], None] | None = None,
 ) -> TrainSummary:
     if out.exists() and not force and not resume:
         raise InputError(out, "already exists; pass --force to replace it (or --resume to continue its run)")
@@ -87,7 +88,10 @@ def train_model(
     np.random.seed(tcfg.seed)
     model = build_model(model_name, mcfg)
     run_dir = run_dir or out.with_name(out.stem + ".run")
-    res = train(model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress)
+    res = train(
+        model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress,
+        on_epoch=on_epoch,
+    )  # fmt: skip
     dd = init_distributed(dev)
     if dd.main:
         params = {"model": model_name, "preset": preset, "epochs": tcfg.epochs, "batch_size": tcfg.batch_size,

@@ -134,6 +134,7 @@ def train(
     resume: bool = False,
     epochs: int | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
+    on_epoch: Callable[[dict, int], None] | None = None,
 ) -> TrainResult:
     """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``."""
     dd = init_distributed(device)
@@ -205,6 +206,8 @@ def train(
         if dd.main and val_xy is not None and len(val_xy[0]):
             entry |= evaluate(model, val_xy[0], val_xy[1], device)
         log.append(entry)
+        if dd.main and on_epoch is not None:
+            on_epoch(entry, total_epochs)
         if dd.main:
             _append_csv(csv_path, entry)
             if tb is not None:
