@@ -7,7 +7,11 @@ BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.occplan-installed
 WORKERS ?= 2
 
-.PHONY: demo test lint bench clean
+PRESET  ?= auto
+KITTI360 ?=
+FORCE   ?=
+
+.PHONY: demo test lint bench clean reproduce-table1
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,6 +27,11 @@ demo: $(STAMP)
 	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 -o results/demo_seq00_turn0.png
 	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 --plan data/frames_seq00.plan.h5 -o results/demo_seq00_turn0_plan.png
 	$(BIN)/occplan score --plans data/frames_seq00.plan.h5 --out results/demo --force
+
+## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)
+reproduce-table1: $(STAMP)
+	$(BIN)/python -m occplan_cli.reproduce --preset $(PRESET) --workers $(WORKERS) \
+		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
 test: $(STAMP)

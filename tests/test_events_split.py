@@ -111,3 +111,11 @@ def test_short_drive_still_has_every_split():
     xy = np.stack([np.arange(0, 95.0), np.zeros(95)], axis=1)
     split = assign_splits(xy, SplitConfig())
     assert {TRAIN, VAL, TEST} <= set(split.tolist())
+
+
+def test_a_tiny_drive_is_not_mistaken_for_a_revisit():
+    # 35 m of driving: places 10 m apart along the route are neighbours, not revisits.
+    s = np.arange(0, 35.0)
+    xy = np.stack([s, 2 * np.sin(s / 6.0)], axis=1)
+    split = assign_splits(xy, SplitConfig())
+    assert {TRAIN, VAL, TEST} <= set(split.tolist())

@@ -259,3 +259,24 @@ def geometry_of(f: h5py.File) -> BevGeometry:
 def params_of(f: h5py.File) -> dict[str, Any]:
     """The ``params`` JSON of an artifact."""
     return json.loads(f.attrs.get("params", "{}"))
+
+
+def is_up_to_date(target: str | Path, schema: str, inputs: Sequence[str | Path], params: Mapping[str, Any]) -> bool:
+    """Whether ``target`` is a complete artifact of ``schema`` made from exactly these input
+    files (same content hashes) with these parameters (each given key has the given value)."""
+    target = Path(target)
+    if not target.exists():
+        return False
+    try:
+        with open_artifact(target, schema) as f:
+            recorded = {(i["path"], i["sha256"]) for i in json.loads(f.attrs.get("inputs", "[]"))}
+            got = json.loads(f.attrs.get("params", "{}"))
+    except (InputError, ValueError, KeyError):
+        return False
+    want = {(str(Path(p)), sha256_file(p)) for p in inputs}
+    if not want <= recorded:
+        return False
+    return all(
+        json.dumps(got.get(k), sort_keys=True, default=str) == json.dumps(v, sort_keys=True, default=str)
+        for k, v in params.items()
+    )

@@ -32,16 +32,16 @@ def write_maps(
     params: dict,
     road_prob: np.ndarray | None = None,
     force: bool = False,
+    model_file: str | Path | None = None,
 ) -> None:
-    """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,)."""
+    """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,).
+
+    ``inputs`` records the frames file first (its hash links the maps to their frames),
+    then the model file when given.
+    """
+    inputs = [input_record(frames_file)] + ([input_record(model_file)] if model_file is not None else [])
     with create_artifact(
-        out,
-        "occplan.maps",
-        stage="inpaint",
-        params=params,
-        inputs=[input_record(frames_file)],
-        geometry=geometry,
-        force=force,
+        out, "occplan.maps", stage="inpaint", params=params, inputs=inputs, geometry=geometry, force=force
     ) as f:
         f.attrs["model"] = model
         f.attrs["fps"] = float(fps)

@@ -131,7 +131,7 @@ class InpaintSummary:
 
 def inpaint_file(
     model_file: Path, frames_file: Path, out: Path, *, split: str = "test", device: str = "auto", bf16: bool = False,
-    force: bool = False, progress: Callable[[int, int], None] | None = None,
+    force: bool = False, progress: Callable[[int, int], None] | None = None, fps_runs: int = 20,
 ) -> InpaintSummary:  # fmt: skip
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
@@ -159,9 +159,9 @@ def inpaint_file(
     pred, road = inpaint_all(
         model, lambda a, b: lidar[a:b], len(lidar), tcfg.work_px, dev, bf16=bf16, progress=progress
     )
-    fps = measure_fps(model, lidar, tcfg.work_px, dev, bf16=bf16)
+    fps = measure_fps(model, lidar, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)
     dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
     params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
     write_maps(out, pred, ids, frames_file=frames_file, model=DISPLAY.get(name, name), fps=fps, device=dev_name,
-               geometry=geom, params=params, road_prob=road, force=force)  # fmt: skip
+               geometry=geom, params=params, road_prob=road, force=force, model_file=model_file)  # fmt: skip
     return InpaintSummary(len(pred), fps, dev_name, bf16, agreement, out)

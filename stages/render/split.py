@@ -4,9 +4,9 @@
    every split gets frames); each block of ten consecutive chunks gives eight to train and
    two neighbouring ones to val then test, at a position drawn from ``seed`` (neighbours, so
    that a block has only two train / held-out borders to buffer).
-2. Revisits: a frame within ``revisit_m`` of a frame driven at least two chunks earlier
-   takes the split of the nearest such frame (in driving order, so it carries over), so a
-   place seen again later stays in the split where it was first seen.
+2. Revisits: a frame within ``revisit_m`` of a frame driven at least ``revisit_gap_m``
+   earlier (along the route) takes the split of the nearest such frame (in driving order, so
+   it carries over), so a place seen again later stays in the split where it was first seen.
 3. Buffers: a train frame within ``buffer_m`` (at most a quarter of the chunk length, for
    short drives) of a val or test frame, and such a val or test frame, are put in no split
    (:data:`BUFFER`), so train positions are at least that far from held-out ones. Val and
@@ -30,24 +30,26 @@ SPLIT_NAMES = {TRAIN: "train", VAL: "val", TEST: "test", BUFFER: "buffer"}
 class SplitConfig:
     chunk_m: float = 100.0
     revisit_m: float = 10.0
+    revisit_gap_m: float = 50.0
     buffer_m: float = 10.0
     seed: int = 0
 
 
-def _chunks(xy_m: np.ndarray, chunk_m: float) -> tuple[np.ndarray, float]:
+def _chunks(xy_m: np.ndarray, chunk_m: float) -> tuple[np.ndarray, float, np.ndarray]:
     n = len(xy_m)
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy_m, axis=0).T))]) if n > 1 else np.zeros(1)
     chunk_m = max(min(chunk_m, s[-1] / 10.0), 1e-6)
     chunk = np.minimum((s / chunk_m).astype(np.int64), max(int(s[-1] / chunk_m) - 1, 0))
-    return chunk, chunk_m
+    return chunk, chunk_m, s
 
 
 def _split_for(
-    chunk_split: np.ndarray, chunk: np.ndarray, xy_m: np.ndarray, nbrs_revisit: list, nbrs_buffer: list
-) -> np.ndarray:
+    chunk_split: np.ndarray, chunk: np.ndarray, xy_m: np.ndarray, s_m: np.ndarray, gap_m: float,
+    nbrs_revisit: list, nbrs_buffer: list,
+) -> np.ndarray:  # fmt: skip
     split = chunk_split[chunk].copy()
     for i, nbrs in enumerate(nbrs_revisit):
-        earlier = [j for j in nbrs if chunk[j] <= chunk[i] - 2]
+        earlier = [j for j in nbrs if s_m[i] - s_m[j] >= gap_m]
         if earlier:
             d = np.hypot(*(xy_m[earlier] - xy_m[i]).T)
             split[i] = split[earlier[int(np.argmin(d))]]
@@ -69,7 +71,7 @@ def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates
     n = len(xy_m)
     if n == 0:
         return np.zeros(0, dtype=np.uint8)
-    chunk, chunk_m = _chunks(xy_m, cfg.chunk_m)
+    chunk, chunk_m, s_m = _chunks(xy_m, cfg.chunk_m)
     n_chunks = int(chunk.max()) + 1
     tree = cKDTree(xy_m)
     nbrs_revisit = tree.query_ball_point(xy_m, r=cfg.revisit_m)
@@ -89,7 +91,7 @@ def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates
             for want, pos in ((TEST, n_chunks - 1), (VAL, n_chunks - 2)):
                 if want not in chunk_split:
                     chunk_split[pos] = want
-        split = _split_for(chunk_split, chunk, xy_m, nbrs_revisit, nbrs_buffer)
+        split = _split_for(chunk_split, chunk, xy_m, s_m, cfg.revisit_gap_m, nbrs_revisit, nbrs_buffer)
         used = split != BUFFER
         frac = np.array([np.mean(split[used] == k) for k in (TRAIN, VAL, TEST)]) if used.any() else np.ones(3)
         cost = float(np.abs(frac - (0.8, 0.1, 0.1)).sum()) + float(np.mean(~used))
