@@ -15,23 +15,41 @@ from abc import ABC, abstractmethod
 import torch
 from torch import nn
 
-from stages.models.common import decode
+from stages.models.common import decode, encode_input, encode_target, straight_through
 
 
 class InpaintModel(nn.Module, ABC):
+    """A generator ``self.generator`` fed the one-hot input, and a ``self.discriminator``."""
+
     name = "base"
+    generator: nn.Module
+    discriminator: nn.Module
 
-    @abstractmethod
     def generator_parameters(self) -> list[nn.Parameter]:
-        """Parameters the generator optimiser updates (generator, PatchNCE heads)."""
+        """Parameters the generator optimiser updates."""
+        return list(self.generator.parameters())
 
-    @abstractmethod
     def discriminator_parameters(self) -> list[nn.Parameter]:
         """Parameters the discriminator optimiser updates."""
+        return list(self.discriminator.parameters())
 
-    @abstractmethod
     def scores(self, x: torch.Tensor) -> torch.Tensor:
         """(B, N_KNOWN, H, W) class scores."""
+        return self.generator(encode_input(x))
+
+    def generate(self, x: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The one-hot input, G's probabilities, the target, and what D compares: the generated
+        map as hard one-hot (straight-through) and the real one, both blank where GT is unknown."""
+        xin = encode_input(x)
+        probs = torch.softmax(self.generator(xin), dim=1)
+        y_onehot, y_known = encode_target(y)
+        return {"xin": xin, "probs": probs, "y_onehot": y_onehot, "y_known": y_known,
+                "fake": straight_through(probs) * y_known, "real": y_onehot * y_known}  # fmt: skip
+
+    @staticmethod
+    def for_d(g: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """What the discriminator step needs from :meth:`generate`, detached."""
+        return {"xin": g["xin"].detach(), "fake": g["fake"].detach(), "real": g["real"]}
 
     @abstractmethod
     def g_step(

@@ -183,12 +183,6 @@ class DeepFillV2Model(InpaintModel):
         self.cfg = cfg
         init_weights(self)
 
-    def generator_parameters(self) -> list[nn.Parameter]:
-        return list(self.generator.parameters())
-
-    def discriminator_parameters(self) -> list[nn.Parameter]:
-        return list(self.discriminator.parameters())
-
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         known_onehot, known = encode_target(x)  # the input's observed classes
         mask = 1.0 - known

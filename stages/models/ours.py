@@ -23,14 +23,17 @@ from stages.models.common import (
     N_CLASSES,
     N_KNOWN,
     PatchNCEHeads,
-    encode_input,
-    encode_target,
     init_weights,
     inpainting_l1,
     lsgan_loss,
-    straight_through,
 )
-from stages.models.pix2pixhd import DiscriminatorConfig, GeneratorConfig, MultiscaleDiscriminator, build_generator
+from stages.models.pix2pixhd import (
+    DiscriminatorConfig,
+    GeneratorConfig,
+    MultiscaleDiscriminator,
+    build_generator,
+    lsgan_d_step,
+)
 
 
 @dataclass(frozen=True)
@@ -71,34 +74,21 @@ class OursModel(InpaintModel):
     def generator_parameters(self) -> list[nn.Parameter]:
         return [*self.generator.parameters(), *self.heads.parameters()]
 
-    def discriminator_parameters(self) -> list[nn.Parameter]:
-        return list(self.discriminator.parameters())
-
-    def scores(self, x: torch.Tensor) -> torch.Tensor:
-        return self.generator(encode_input(x))
-
     def g_step(
         self, x: torch.Tensor, y: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
-        xin = encode_input(x)
-        probs = torch.softmax(self.generator(xin), dim=1)
-        y_onehot, y_known = encode_target(y)
-        fake = straight_through(probs) * y_known  # what GT does not know, D does not see
-        pred = self.discriminator(torch.cat([xin, fake], dim=1))
+        g = self.generate(x, y)
+        pred = self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1))
         gan = sum(lsgan_loss(scale[-1], True) for scale in pred) / len(pred)
-        nce = self.heads(self.generator.features(_as_input(probs)), self.generator.features(_as_input(y_onehot)),
-                         self.cfg.nce_patches, self.cfg.nce_tau)  # fmt: skip
-        l1 = inpainting_l1(probs, x)
+        feats_q = self.generator.features(_as_input(g["probs"]))
+        feats_k = self.generator.features(_as_input(g["y_onehot"]))
+        nce = self.heads(feats_q, feats_k, self.cfg.nce_patches, self.cfg.nce_tau)
+        l1 = inpainting_l1(g["probs"], x)
         loss = self.cfg.w_gan * gan + self.cfg.w_nce * nce + self.cfg.w_l1 * l1
         parts = {"g_gan": float(gan.detach()), "g_nce": float(nce.detach()), "g_l1_input": float(l1.detach())}
-        return loss, parts, {"xin": xin.detach(), "fake": fake.detach(), "real": y_onehot * y_known}
+        return loss, parts, self.for_d(g)
 
     def d_step(
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        real = self.discriminator(torch.cat([fake["xin"], fake["real"]], dim=1))
-        gen = self.discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1))
-        d_real = sum(lsgan_loss(s[-1], True) for s in real) / len(real)
-        d_fake = sum(lsgan_loss(s[-1], False) for s in gen) / len(gen)
-        loss = 0.5 * (d_real + d_fake)
-        return loss, {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
+        return lsgan_d_step(self.discriminator, fake)

@@ -17,11 +17,8 @@ from stages.models.common import (
     N_CLASSES,
     N_KNOWN,
     bce_gan_loss,
-    encode_input,
-    encode_target,
     init_weights,
     masked_l1,
-    straight_through,
 )
 
 
@@ -146,30 +143,14 @@ class Pix2PixModel(InpaintModel):
         self.cfg = cfg
         init_weights(self)
 
-    def generator_parameters(self) -> list[nn.Parameter]:
-        return list(self.generator.parameters())
-
-    def discriminator_parameters(self) -> list[nn.Parameter]:
-        return list(self.discriminator.parameters())
-
-    def scores(self, x: torch.Tensor) -> torch.Tensor:
-        return self.generator(encode_input(x))
-
     def g_step(
         self, x: torch.Tensor, y: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
-        xin = encode_input(x)
-        probs = torch.softmax(self.generator(xin), dim=1)
-        y_onehot, y_known = encode_target(y)
-        fake = straight_through(probs) * y_known
-        gan = bce_gan_loss(self.discriminator(torch.cat([xin, fake], dim=1)), True)
-        l1 = masked_l1(probs, y_onehot, y_known)
+        g = self.generate(x, y)
+        gan = bce_gan_loss(self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1)), True)
+        l1 = masked_l1(g["probs"], g["y_onehot"], g["y_known"])
         loss = gan + self.cfg.w_l1 * l1
-        return (
-            loss,
-            {"g_gan": float(gan.detach()), "g_l1": float(l1.detach())},
-            {"xin": xin.detach(), "fake": fake.detach(), "real": y_onehot * y_known},
-        )
+        return loss, {"g_gan": float(gan.detach()), "g_l1": float(l1.detach())}, self.for_d(g)
 
     def d_step(
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]

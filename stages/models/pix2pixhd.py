@@ -20,11 +20,8 @@ from stages.models.base import InpaintModel
 from stages.models.common import (
     N_CLASSES,
     N_KNOWN,
-    encode_input,
-    encode_target,
     init_weights,
     lsgan_loss,
-    straight_through,
 )
 
 
@@ -196,6 +193,15 @@ class MultiscaleDiscriminator(nn.Module):
         return out
 
 
+def lsgan_d_step(discriminator: nn.Module, fake: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """The multi-scale LSGAN discriminator loss on (input, real) vs (input, generated)."""
+    real = discriminator(torch.cat([fake["xin"], fake["real"]], dim=1))
+    gen = discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1))
+    d_real = sum(lsgan_loss(s[-1], True) for s in real) / len(real)
+    d_fake = sum(lsgan_loss(s[-1], False) for s in gen) / len(gen)
+    return 0.5 * (d_real + d_fake), {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
+
+
 def feature_matching(real: list[list[torch.Tensor]], fake: list[list[torch.Tensor]], n_layers: int) -> torch.Tensor:
     """pix2pixHD's discriminator feature matching: L1 over intermediate features, scaled by
     1/num_D and 4/(n_layers+1); real features are detached."""
@@ -249,40 +255,19 @@ class Pix2PixHDModel(InpaintModel):
         self.cfg = cfg
         init_weights(self)
 
-    def generator_parameters(self) -> list[nn.Parameter]:
-        return list(self.generator.parameters())
-
-    def discriminator_parameters(self) -> list[nn.Parameter]:
-        return list(self.discriminator.parameters())
-
-    def scores(self, x: torch.Tensor) -> torch.Tensor:
-        return self.generator(encode_input(x))
-
     def g_step(
         self, x: torch.Tensor, y: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
-        xin = encode_input(x)
-        probs = torch.softmax(self.generator(xin), dim=1)
-        y_onehot, y_known = encode_target(y)
-        fake = straight_through(probs) * y_known
-        real_t = y_onehot * y_known
-        pred_fake = self.discriminator(torch.cat([xin, fake], dim=1))
+        g = self.generate(x, y)
+        pred_fake = self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1))
         with torch.no_grad():
-            pred_real = self.discriminator(torch.cat([xin, real_t], dim=1))
+            pred_real = self.discriminator(torch.cat([g["xin"], g["real"]], dim=1))
         gan = sum(lsgan_loss(s[-1], True) for s in pred_fake) / len(pred_fake)
         fm = feature_matching(pred_real, pred_fake, self.cfg.n_layers_d)
         loss = gan + self.cfg.w_fm * fm
-        return (
-            loss,
-            {"g_gan": float(gan.detach()), "g_fm": float(fm.detach())},
-            {"xin": xin.detach(), "fake": fake.detach(), "real": real_t},
-        )
+        return loss, {"g_gan": float(gan.detach()), "g_fm": float(fm.detach())}, self.for_d(g)
 
     def d_step(
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        real = self.discriminator(torch.cat([fake["xin"], fake["real"]], dim=1))
-        gen = self.discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1))
-        d_real = sum(lsgan_loss(s[-1], True) for s in real) / len(real)
-        d_fake = sum(lsgan_loss(s[-1], False) for s in gen) / len(gen)
-        return 0.5 * (d_real + d_fake), {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
+        return lsgan_d_step(self.discriminator, fake)
