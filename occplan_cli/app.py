@@ -471,7 +471,7 @@ def train(
     if preset not in PRESETS:
         fail(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
     files = [*frames, *(more_frames or [])]
-    with progress_bar(f"train {model}", 1, "steps") as update:
+    with progress_bar(f"train {model}", 1, "images") as update:
         s = train_model(
             model, files, out, preset=preset, epochs=epochs, batch_size=batch_size, device=device, resume=resume,
             run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line,

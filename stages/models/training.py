@@ -167,7 +167,6 @@ def train(
     tb = _tensorboard(run_dir) if dd.main else None
     t0 = time.perf_counter()
     images = 0
-    steps_per_epoch = math.ceil(len(dataset) / (cfg.batch_size * dd.world))
     for epoch in range(start_epoch, total_epochs):
         for opt in (opt_g, opt_d):
             for group in opt.param_groups:
@@ -196,8 +195,9 @@ def train(
             images += len(xb) * dd.world
             for k, v in {"g": float(loss_g.detach()), "d": float(loss_d.detach()), **parts_g, **parts_d}.items():
                 sums[k] = sums.get(k, 0.0) + v
-            if progress is not None and dd.main:
-                progress(epoch * steps_per_epoch + step + 1, total_epochs * steps_per_epoch, {"epoch": epoch})
+            if progress is not None and dd.main:  # in images, so the bar shows images/s
+                seen = min((step + 1) * cfg.batch_size * dd.world, len(dataset))
+                progress(epoch * len(dataset) + seen, total_epochs * len(dataset), {"epoch": epoch})
         entry = {
             "epoch": epoch,
             "lr": cfg.lr * lr_factor(epoch, cfg),
