@@ -20,31 +20,16 @@ from torch import nn
 
 from stages.models.base import InpaintModel
 from stages.models.common import (
-    N_CLASSES,
-    N_KNOWN,
     PatchNCEHeads,
     init_weights,
     inpainting_l1,
     lsgan_loss,
 )
-from stages.models.pix2pixhd import (
-    DiscriminatorConfig,
-    GeneratorConfig,
-    MultiscaleDiscriminator,
-    build_generator,
-    lsgan_d_step,
-)
+from stages.models.pix2pixhd import HDNetworksConfig, build_hd_networks, lsgan_d_step
 
 
 @dataclass(frozen=True)
-class OursConfig:
-    ngf: int = 64
-    n_downsample: int = 4
-    n_blocks: int = 9
-    local_enhancer: bool = False
-    ndf: int = 64
-    n_layers_d: int = 3
-    num_d: int = 2
+class OursConfig(HDNetworksConfig):
     nce_patches: int = 256
     nce_tau: float = 0.07
     w_gan: float = 1.0
@@ -62,11 +47,7 @@ class OursModel(InpaintModel):
 
     def __init__(self, cfg: OursConfig) -> None:
         super().__init__()
-        gcfg = GeneratorConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer)
-        self.generator = build_generator(gcfg)
-        self.discriminator = MultiscaleDiscriminator(
-            DiscriminatorConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d, cfg.num_d)
-        )
+        self.generator, self.discriminator = build_hd_networks(cfg)
         self.heads = PatchNCEHeads(self.generator.nce_channels)
         self.cfg = cfg
         init_weights(self)

@@ -83,11 +83,8 @@ class GlobalGenerator(nn.Module):
         self.nce_channels = [cfg.in_ch, ngf, *[ngf * 2 ** (i + 1) for i in range(nd)], ngf * 2**nd]
         self.cfg = cfg
 
-    def forward(self, x: torch.Tensor, return_last_features: bool = False) -> torch.Tensor:
-        h = x
-        for layer in self.body:
-            h = layer(h)
-        return self.head(h)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.backbone(x))
 
     def backbone(self, x: torch.Tensor) -> torch.Tensor:
         """Everything but the output conv (what a LocalEnhancer adds its branch to)."""
@@ -218,7 +215,9 @@ def feature_matching(real: list[list[torch.Tensor]], fake: list[list[torch.Tenso
 
 
 @dataclass(frozen=True)
-class Pix2PixHDConfig:
+class HDNetworksConfig:
+    """The Pix2PixHD generator and multi-scale discriminator sizes (shared by ours and pix2pixhd)."""
+
     ngf: int = 64
     n_downsample: int = 4
     n_blocks: int = 9
@@ -226,6 +225,19 @@ class Pix2PixHDConfig:
     ndf: int = 64
     n_layers_d: int = 3
     num_d: int = 2
+
+
+def build_hd_networks(cfg: HDNetworksConfig) -> tuple[nn.Module, MultiscaleDiscriminator]:
+    """Generator (one-hot input -> known-class scores) and conditional discriminator on (input, map)."""
+    g = build_generator(
+        GeneratorConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer)
+    )
+    d = MultiscaleDiscriminator(DiscriminatorConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d, cfg.num_d))
+    return g, d
+
+
+@dataclass(frozen=True)
+class Pix2PixHDConfig(HDNetworksConfig):
     w_fm: float = 10.0
     #: A local VGG19 weights file for the perceptual term (off: cannot be downloaded here).
     vgg_weights: str | None = None
@@ -247,11 +259,7 @@ class Pix2PixHDModel(InpaintModel):
                 "the VGG perceptual loss needs torchvision's VGG19 and a local weights file; "
                 "this build has no torchvision: leave vgg_weights unset"
             )
-        gcfg = GeneratorConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer)
-        self.generator = build_generator(gcfg)
-        self.discriminator = MultiscaleDiscriminator(
-            DiscriminatorConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d, cfg.num_d)
-        )
+        self.generator, self.discriminator = build_hd_networks(cfg)
         self.cfg = cfg
         init_weights(self)
 

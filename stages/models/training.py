@@ -19,7 +19,7 @@ import os
 import random
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -245,7 +245,3 @@ def _tensorboard(run_dir: Path) -> object | None:
     except ImportError:
         return None
     return SummaryWriter(str(run_dir / "tb"))
-
-
-def config_json(cfg: object) -> str:
-    return json.dumps(asdict(cfg))  # type: ignore[call-overload]
