@@ -130,9 +130,11 @@ class DeepFillGenerator(nn.Module):
     def forward(self, known_onehot: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Coarse and refined class scores (B, out_ch, H, W); ``mask`` (B, 1, H, W) is 1 where unknown."""
         ones = torch.ones_like(mask)
-        coarse = self.coarse(torch.cat([known_onehot * (1 - mask), ones, mask], dim=1))
+        # channels_last: mkldnn runs these gated (2x-wide) convs ~1.4x faster on CPU in this layout.
+        x0 = torch.cat([known_onehot * (1 - mask), ones, mask], dim=1).contiguous(memory_format=torch.channels_last)
+        coarse = self.coarse(x0)
         comp = known_onehot * (1 - mask) + F.softmax(coarse, dim=1) * mask
-        xin = torch.cat([comp, ones, mask], dim=1)
+        xin = torch.cat([comp, ones, mask], dim=1).contiguous(memory_format=torch.channels_last)
         a = self.attn_in(xin)
         m_small = F.interpolate(mask, size=a.shape[2:], mode="nearest")
         a = self.attn_out(contextual_attention(a, m_small))
@@ -152,7 +154,7 @@ class SNPatchGan(nn.Module):
         self.model = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.model(x).flatten(1)
+        return self.model(x.contiguous(memory_format=torch.channels_last)).flatten(1)
 
 
 # ------------------------------------------------------------------ the DeepFillv2 baseline

@@ -70,7 +70,7 @@ PRESETS: dict[str, Preset] = {
             },
             "pix2pixhd": {"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2},
             "pix2pix": {"ngf": 16, "num_downs": 7, "ndf": 16, "n_layers_d": 2},
-            "deepfillv2": {"cnum": 16, "d_cnum": 16},
+            "deepfillv2": {"cnum": 12, "d_cnum": 16},
         },
     ),
 }
