@@ -152,6 +152,9 @@ def render(
     Each frame is ego-centred and heading-up. Besides the images the file holds the pose,
     the train/val/test split (no location shared between splits), turn events with their
     hard/easy label, and the evaluation goal of every frame.
+
+    An interrupted run resumes: finished ranges of 128 frames are kept in `<out>.parts/` until
+    the file is complete, and the same command picks up there.
     """
     from stages.geometry import BevGeometry
     from stages.render.pipeline import render_sequence
@@ -184,6 +187,8 @@ def render(
             progress=update,
         )
     splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
+    if s.resumed_frames:
+        console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already rendered")
     console.print(
         f"rendered {s.frames} frames of seq {seq} ({source}) -> {s.out}\n"
         f"  skipped: {s.skipped_no_pose} scans without a pose, {s.skipped_no_scan} poses without a scan\n"

@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> None:
         import torch
 
         args.preset = "paper" if torch.cuda.is_available() else "quick"
+    commit = _commit()  # at the start: the code that runs, even if the tree changes meanwhile
     timer = Timer()
     force = args.force
     geom = BevGeometry(args.size_px, args.m_per_px)
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> None:
     _figures(args, frames, plans)
     timer.rows.append(("score+figures", time.perf_counter() - t, False))
     table = timer.summary()
-    _results_readme(args, source, root, summary.markdown1, table)
+    _results_readme(args, source, root, summary.markdown1, table, commit)
     console.print(summary.markdown1)
     console.print(table)
 
@@ -218,7 +219,7 @@ def _figures(args: argparse.Namespace, frames: dict[int, Path], plans: list[Path
     write_png(str(args.results / "figure1.png"), figure1(lidar, ours, geom, title, scale=1))
 
 
-def _results_readme(args: argparse.Namespace, source: str, root: Path, table1: str, timing: str) -> None:
+def _results_readme(args: argparse.Namespace, source: str, root: Path, table1: str, timing: str, commit: str) -> None:
     text = f"""# Results
 
 Produced by `make reproduce-table1` (`python -m occplan_cli.reproduce --preset {args.preset}`); not edited by hand.
@@ -227,7 +228,7 @@ Produced by `make reproduce-table1` (`python -m occplan_cli.reproduce --preset {
 * preset: {args.preset} (models: {", ".join(MODELS)}); seeds: training seed 0, synthetic towns seeded per sequence
 * dataset: {"synthetic town (occplan synth), sequences 0, 2, 3" if source == "synthetic" else f"KITTI-360 at {root}"}
 * BEV: {args.size_px} px at {args.m_per_px} m/px; scored on the test split
-* commit: {_commit()}
+* commit: {commit}
 
 ## Table 1
 

@@ -83,3 +83,53 @@ def test_workers_do_not_change_results(tiny_root, tiny_frames, tmp_path):
     with open_frames(out) as a, open_frames(tiny_frames) as b:
         for name in ("lidar", "gt", "pose", "frame", "split", "turn_id", "goal_px"):
             assert np.array_equal(a[name][...], b[name][...]), name
+
+
+def test_interrupted_render_resumes_from_its_finished_ranges(tiny_root, tiny_frames, tmp_path, monkeypatch):
+    import pytest
+
+    import stages.render.pipeline as pipeline
+    from stages.io.parts import FrameParts
+    from tests.conftest import TINY_GEOM
+
+    monkeypatch.setattr(pipeline, "RANGE_FRAMES", 8)
+    real_write = FrameParts.write
+    calls = []
+
+    def crash_on_third(self, start, stop, arrays):
+        calls.append(start)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # as if the user pressed Ctrl-C while range 16:24 was stored
+        real_write(self, start, stop, arrays)
+
+    out = tmp_path / "f.h5"
+    monkeypatch.setattr(FrameParts, "write", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        render_sequence(tiny_root, 0, out, geom=TINY_GEOM, workers=1, source="synthetic")
+    assert not out.exists()
+    assert sorted(p.name for p in (tmp_path / "f.h5.parts").iterdir()) == ["0000000-0000008.h5", "0000008-0000016.h5"]
+
+    monkeypatch.setattr(FrameParts, "write", real_write)
+    s = render_sequence(tiny_root, 0, out, geom=TINY_GEOM, workers=2, source="synthetic")
+    assert s.resumed_frames == 16
+    assert not (tmp_path / "f.h5.parts").exists()
+    with open_frames(out) as a, open_frames(tiny_frames) as b:
+        for name in ("lidar", "gt", "pose", "frame", "split", "scan_points", "labelled_fraction", "goal_px"):
+            assert np.array_equal(a[name][...], b[name][...]), name
+
+
+def test_parts_of_other_parameters_or_damaged_are_not_reused(tmp_path):
+    from stages.io.parts import FrameParts, frame_ranges
+
+    spec = {"x": (np.uint8, (4, 4))}
+    ranges = frame_ranges(10, 4)
+    assert ranges == [(0, 4), (4, 8), (8, 10)]
+    a = FrameParts(tmp_path / "t.h5", "key-a", spec)
+    a.write(0, 4, {"x": np.ones((4, 4, 4), np.uint8)})
+    a.write(4, 8, {"x": np.ones((4, 4, 4), np.uint8)})
+    (a.dir / "0000008-0000010.h5").write_bytes(b"half a file")  # a damaged part
+    assert a.done(ranges) == {(0, 4), (4, 8)}
+    assert not (a.dir / "0000008-0000010.h5").exists()
+    b = FrameParts(tmp_path / "t.h5", "key-b", spec)
+    assert b.done(ranges) == set()
+    assert list(b.dir.iterdir()) == []

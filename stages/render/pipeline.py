@@ -18,11 +18,19 @@ import numpy as np
 
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
 from stages.render.split import SPLIT_NAMES, SplitConfig, assign_splits
 
 BATCH = 8
+#: Frames per resumable part (a multiple of BATCH): at most this much work is lost to a crash.
+RANGE_FRAMES = 128
+
+
+def _part_datasets(size: int) -> dict[str, tuple[type, tuple[int, ...]]]:
+    return {"lidar": (np.uint8, (size, size)), "gt": (np.uint8, (size, size)), "scan_points": (np.int32, ()),
+            "labelled_fraction": (np.float32, ())}  # fmt: skip
 
 
 @dataclass
@@ -34,6 +42,7 @@ class RenderSummary:
     hard_frames: int
     split_counts: dict[str, int]
     out: str
+    resumed_frames: int = 0
 
 
 _worker: FrameRenderer | None = None
@@ -67,11 +76,6 @@ def _single_threaded_pool(workers: int, initargs: tuple) -> mp.pool.Pool:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
-
-
-def _batches(plan: FramePlan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    for i in range(0, len(plan.frames), BATCH):
-        yield plan.frames[i : i + BATCH], plan.world_from_velo[i : i + BATCH], plan.world_from_ego[i : i + BATCH]
 
 
 def render_sequence(
@@ -122,17 +126,6 @@ def render_sequence(
         f.attrs["source"] = source
         f.attrs["frames_without_pose"] = len(plan.no_pose)
         f.attrs["frames_without_scan"] = len(plan.no_scan)
-        lidar = A.create_frame_dataset(f, "lidar", n, (size, size), np.uint8)
-        gt = A.create_frame_dataset(f, "gt", n, (size, size), np.uint8)
-        f.create_dataset("pose", data=plan.world_from_ego.astype(np.float64))
-        f.create_dataset("frame", data=plan.frames.astype(np.int32))
-        f.create_dataset("split", data=split.astype(np.uint8))
-        f.create_dataset("turn_id", data=ev.turn_id.astype(np.int32))
-        f.create_dataset("difficulty", data=ev.difficulty.astype(np.uint8))
-        f.create_dataset("goal_px", data=ev.goal_px.astype(np.float32))
-        f.create_dataset("goal_clipped", data=ev.goal_clipped.astype(np.uint8))
-        scan_points = np.zeros(n, dtype=np.int32)
-        labelled = np.zeros(n, dtype=np.float32)
         turns = f.create_group("turns")
         turns.create_dataset("id", data=np.array([e.id for e in ev.events], dtype=np.int32))
         turns.create_dataset(
@@ -146,32 +139,70 @@ def render_sequence(
         )
         turns.create_dataset("entry_s_m", data=np.array([e.entry_s_m for e in ev.events], dtype=np.float32))
         turns.create_dataset("exit_s_m", data=np.array([e.exit_s_m for e in ev.events], dtype=np.float32))
+        f.create_dataset("pose", data=plan.world_from_ego.astype(np.float64))
+        f.create_dataset("frame", data=plan.frames.astype(np.int32))
+        f.create_dataset("split", data=split.astype(np.uint8))
+        f.create_dataset("turn_id", data=ev.turn_id.astype(np.int32))
+        f.create_dataset("difficulty", data=ev.difficulty.astype(np.uint8))
+        f.create_dataset("goal_px", data=ev.goal_px.astype(np.float32))
+        f.create_dataset("goal_clipped", data=ev.goal_clipped.astype(np.uint8))
 
-        done = 0
-        if workers <= 1:
-            _init_worker(str(root), seq, geom, cfg)
-            results: Iterator[list[tuple[np.ndarray, np.ndarray, int, float]]] = map(_render_batch, _batches(plan))
-            pool = None
-        else:
-            pool = _single_threaded_pool(workers, (str(root), seq, geom, cfg))
-            results = pool.imap(_render_batch, _batches(plan))
-        try:
-            for batch in results:
-                for lid, g, npts, frac in batch:
-                    lidar[done] = lid
-                    gt[done] = g
-                    scan_points[done] = npts
-                    labelled[done] = frac
-                    done += 1
-                if progress is not None:
-                    progress(done, n)
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
-        f.create_dataset("scan_points", data=scan_points)
-        f.create_dataset("labelled_fraction", data=labelled)
+        # Frames are rendered range by range into <out>.parts/, so a killed run resumes there.
+        parts = FrameParts(out, run_key({k: v for k, v in params.items() if k != "workers"}), _part_datasets(size))
+        ranges = frame_ranges(n, RANGE_FRAMES)
+        finished = parts.done(ranges)
+        resumed = sum(b - a for a, b in finished)
+        _render_ranges(plan, [r for r in ranges if r not in finished], parts, (str(root), seq, geom, cfg), workers,
+                       progress, resumed, n)  # fmt: skip
+        A.create_frame_dataset(f, "lidar", n, (size, size), np.uint8)
+        A.create_frame_dataset(f, "gt", n, (size, size), np.uint8)
+        f.create_dataset("scan_points", shape=(n,), dtype=np.int32)
+        f.create_dataset("labelled_fraction", shape=(n,), dtype=np.float32)
+        parts.copy_into(f, ranges)
+    parts.remove()
     counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
     return RenderSummary(
-        n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out)
+        n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out), resumed
     )
+
+
+def _render_ranges(
+    plan: FramePlan,
+    todo: list[tuple[int, int]],
+    parts: FrameParts,
+    init: tuple,
+    workers: int,
+    progress: Callable[[int, int], None] | None,
+    done: int,
+    n: int,
+) -> None:
+    """Render the frame ranges ``todo`` of ``plan`` and store each as a finished part."""
+    batches = [(a, b, i) for a, b in todo for i in range(a, b, BATCH)]
+    tasks = (
+        (plan.frames[i : min(i + BATCH, b)], plan.world_from_velo[i : min(i + BATCH, b)],
+         plan.world_from_ego[i : min(i + BATCH, b)])
+        for a, b, i in batches
+    )  # fmt: skip
+    if workers <= 1:
+        _init_worker(*init)
+        results: Iterator[list[tuple[np.ndarray, np.ndarray, int, float]]] = map(_render_batch, tasks)
+        pool = None
+    else:
+        pool = _single_threaded_pool(workers, init)
+        results = pool.imap(_render_batch, tasks)
+    try:
+        current: list[tuple[np.ndarray, np.ndarray, int, float]] = []
+        for (a, b, _), batch in zip(batches, results, strict=True):
+            current += batch
+            done += len(batch)
+            if len(current) == b - a:
+                lid, g, npts, frac = zip(*current, strict=True)
+                parts.write(a, b, {"lidar": np.stack(lid), "gt": np.stack(g), "scan_points": np.array(npts),
+                                   "labelled_fraction": np.array(frac)})  # fmt: skip
+                current = []
+            if progress is not None:
+                progress(done, n)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
