@@ -510,7 +510,8 @@ def inpaint(
     """Fill the unknown pixels of each scan with a trained model: an occplan.maps file (layer pred).
 
     Also measures the inference speed (batch 1, warm-up excluded) on this device; `occplan score`
-    reports it in Table 1.
+    reports it in Table 1. An interrupted run resumes from its finished ranges of 256 frames
+    (kept in `<out>.parts/` until the file is complete).
     """
     from stages.models.pipeline import inpaint_file
 
@@ -526,6 +527,8 @@ def inpaint(
             progress=update,
         )
     note = ""
+    if s.resumed_frames:
+        console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already inpainted")
     if s.bf16_agreement is not None:
         note = f"; bf16 argmax agreement {100 * s.bf16_agreement:.2f} % -> {'bf16' if s.bf16 else 'fp32 kept'}"
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")

@@ -266,3 +266,35 @@ def test_model_file_must_match_the_class_table(tmp_path, tiny_frames):
     with pytest.raises(InputError, match="another class set"):
         read_model(out)
     assert Path(out).exists()
+
+
+def test_interrupted_inpaint_resumes_and_matches_an_uninterrupted_run(tiny_frames, tmp_path, monkeypatch):
+    import stages.models.pipeline as mp
+    from stages.io.maps import open_maps
+    from stages.io.parts import FrameParts
+
+    model = tmp_path / "m.h5"
+    mp.train_model("pix2pix", [tiny_frames], model, epochs=1, device="cpu")
+    whole = tmp_path / "whole.h5"
+    mp.inpaint_file(model, tiny_frames, whole, split="all", device="cpu", fps_runs=1)
+
+    monkeypatch.setattr(mp, "INPAINT_RANGE_FRAMES", 8)
+    real_write, calls = FrameParts.write, []
+
+    def crash_on_third(self, start, stop, arrays):
+        calls.append(start)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real_write(self, start, stop, arrays)
+
+    out = tmp_path / "im.h5"
+    monkeypatch.setattr(FrameParts, "write", crash_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        mp.inpaint_file(model, tiny_frames, out, split="all", device="cpu", fps_runs=1)
+    assert not out.exists() and len(list((tmp_path / "im.h5.parts").iterdir())) == 2
+    monkeypatch.setattr(FrameParts, "write", real_write)
+    s = mp.inpaint_file(model, tiny_frames, out, split="all", device="cpu", fps_runs=1)
+    assert s.resumed_frames == 16 and not (tmp_path / "im.h5.parts").exists()
+    with open_maps(out) as a, open_maps(whole) as b:
+        for name in ("pred", "road_prob", "frame"):
+            assert np.array_equal(a[name][...], b[name][...]), name

@@ -7,6 +7,8 @@ hash in ``inputs``), whose poses and goals it shares.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -17,6 +19,32 @@ from stages.geometry import BevGeometry
 from stages.io.artifacts import create_artifact, create_frame_dataset, input_record, open_artifact
 
 MAPS_DATASETS: dict[str, tuple[type, int]] = {"pred": (np.uint8, 3), "frame": (np.int32, 1)}
+
+
+@contextlib.contextmanager
+def create_maps(
+    out: str | Path,
+    *,
+    frames_file: str | Path,
+    model: str,
+    geometry: BevGeometry,
+    params: dict,
+    force: bool = False,
+    model_file: str | Path | None = None,
+) -> Iterator[h5py.File]:
+    """Open a new ``occplan.maps`` artifact (atomic, locked); the caller writes ``pred``, ``frame``
+    (and ``road_prob``) and the ``fps`` / ``device`` attributes inside the ``with`` block.
+
+    ``inputs`` records the frames file first (its hash links the maps to their frames),
+    then the model file when given.
+    """
+    inputs = [input_record(frames_file)] + ([input_record(model_file)] if model_file is not None else [])
+    with create_artifact(
+        out, "occplan.maps", stage="inpaint", params=params, inputs=inputs, geometry=geometry, force=force
+    ) as f:
+        f.attrs["model"] = model
+        f.attrs["frames_file"] = str(frames_file)
+        yield f
 
 
 def write_maps(
@@ -34,19 +62,11 @@ def write_maps(
     force: bool = False,
     model_file: str | Path | None = None,
 ) -> None:
-    """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,).
-
-    ``inputs`` records the frames file first (its hash links the maps to their frames),
-    then the model file when given.
-    """
-    inputs = [input_record(frames_file)] + ([input_record(model_file)] if model_file is not None else [])
-    with create_artifact(
-        out, "occplan.maps", stage="inpaint", params=params, inputs=inputs, geometry=geometry, force=force
-    ) as f:
-        f.attrs["model"] = model
+    """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,) in one go."""
+    with create_maps(out, frames_file=frames_file, model=model, geometry=geometry, params=params, force=force,
+                     model_file=model_file) as f:  # fmt: skip
         f.attrs["fps"] = float(fps)
         f.attrs["device"] = device
-        f.attrs["frames_file"] = str(frames_file)
         ds = create_frame_dataset(f, "pred", len(pred), pred.shape[1:], np.uint8)
         ds[...] = pred
         f.create_dataset("frame", data=np.asarray(frames, dtype=np.int32))

@@ -14,8 +14,9 @@ from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
-from stages.io.maps import write_maps
+from stages.io.maps import create_maps
 from stages.io.model_artifact import read_model, write_model
+from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.models.data import SPLIT_IDS, load_pairs
 from stages.models.inference import inpaint_all, measure_fps, predict_maps
 from stages.models.registry import DISPLAY, PRESETS, TrainConfig, build_model, config_from_dict, model_config
@@ -127,6 +128,15 @@ class InpaintSummary:
     bf16: bool
     bf16_agreement: float | None
     out: Path
+    resumed_frames: int = 0
+
+
+#: Frames per resumable part of ``occplan inpaint``.
+INPAINT_RANGE_FRAMES = 256
+
+
+def _maps_part_datasets(size: int) -> dict[str, tuple[type, tuple[int, ...]]]:
+    return {"pred": (np.uint8, (size, size)), "road_prob": (np.float16, (size, size))}
 
 
 def inpaint_file(
@@ -147,21 +157,42 @@ def inpaint_file(
         rows = np.arange(len(f["frame"])) if split == "all" else np.nonzero(f["split"][...] == SPLIT_IDS[split])[0]
         if len(rows) == 0:
             raise InputError(frames_file, f"has no {split} frames")
-        lidar = f["lidar"][np.sort(rows)]
-        ids = f["frame"][...][np.sort(rows)]
-    agreement = None
-    if bf16:  # offered only where it keeps the argmax of fp32
-        sample = lidar[: min(16, len(lidar))]
-        p32, _ = predict_maps(model, sample, tcfg.work_px, dev)
-        p16, _ = predict_maps(model, sample, tcfg.work_px, dev, bf16=True)
-        agreement = float((p32 == p16).mean())
-        bf16 = agreement >= 0.995
-    pred, road = inpaint_all(
-        model, lambda a, b: lidar[a:b], len(lidar), tcfg.work_px, dev, bf16=bf16, progress=progress
-    )
-    fps = measure_fps(model, lidar, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)
-    dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
-    params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
-    write_maps(out, pred, ids, frames_file=frames_file, model=DISPLAY.get(name, name), fps=fps, device=dev_name,
-               geometry=geom, params=params, road_prob=road, force=force, model_file=model_file)  # fmt: skip
-    return InpaintSummary(len(pred), fps, dev_name, bf16, agreement, out)
+        ids = f["frame"][...][rows]
+        sample = f["lidar"][rows[: min(16, len(rows))]]
+        n, size = len(rows), geom.size_px
+        agreement = None
+        if bf16:  # offered only where it keeps the argmax of fp32
+            p32, _ = predict_maps(model, sample, tcfg.work_px, dev)
+            p16, _ = predict_maps(model, sample, tcfg.work_px, dev, bf16=True)
+            agreement = float((p32 == p16).mean())
+            bf16 = agreement >= 0.995
+        params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
+        dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
+        with create_maps(out, frames_file=frames_file, model=DISPLAY.get(name, name), geometry=geom, params=params,
+                         force=force, model_file=model_file) as m:  # fmt: skip
+            # Finished ranges go to <out>.parts/ first, so an interrupted run resumes there.
+            key = A.sha256_file(model_file) + A.sha256_file(frames_file)
+            parts = FrameParts(out, run_key({**params, "inputs": key}), _maps_part_datasets(size))
+            ranges = frame_ranges(n, INPAINT_RANGE_FRAMES)
+            finished = parts.done(ranges)
+            resumed = sum(b - a for a, b in finished)
+            done = resumed
+            for a, b in ranges:
+                if (a, b) in finished:
+                    continue
+                lidar = f["lidar"][rows[a:b]]
+                pred, road = inpaint_all(
+                    model, lambda i, j, lidar=lidar: lidar[i:j], b - a, tcfg.work_px, dev, bf16=bf16,
+                    progress=None if progress is None else lambda k, _, d=done: progress(d + k, n),
+                )  # fmt: skip
+                parts.write(a, b, {"pred": pred, "road_prob": road})
+                done += b - a
+            fps = measure_fps(model, sample, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)
+            m.attrs["fps"] = float(fps)
+            m.attrs["device"] = dev_name
+            A.create_frame_dataset(m, "pred", n, (size, size), np.uint8)
+            A.create_frame_dataset(m, "road_prob", n, (size, size), np.float16)
+            m.create_dataset("frame", data=ids.astype(np.int32))
+            parts.copy_into(m, ranges)
+    parts.remove()
+    return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed)
