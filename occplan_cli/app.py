@@ -460,13 +460,19 @@ def train(
         Path | None, typer.Option("--run-dir", help="Checkpoints and losses.csv. Default: OUT.run/.")
     ] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
+    checkpoint_minutes: Annotated[
+        float,
+        typer.Option("--checkpoint-minutes", min=0.0, help="Also checkpoint within an epoch this often (minutes)."),
+    ] = 10.0,
     force: Force = False,
 ) -> None:
     """Train an inpainting model on the train split of frames files; validate on val each epoch.
 
     Validation: mIoU and road IoU on the pixels the scan did not see (and the GT did).
-    Checkpoints every epoch in the run directory; `--resume` continues bit for bit on CPU.
-    Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
+    Checkpoints at the end of every epoch and every `--checkpoint-minutes` within one, in the run
+    directory. Rerunning the same command after a crash continues from the last checkpoint
+    (bit for bit on CPU); `--resume` continues it even with other options (e.g. more epochs);
+    `--force` starts over. Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
     """
     from stages.models.pipeline import train_model
     from stages.models.registry import MODELS, PRESETS
@@ -480,6 +486,8 @@ def train(
         s = train_model(
             model, files, out, preset=preset, epochs=epochs, batch_size=batch_size, device=device, resume=resume,
             run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line,
+            checkpoint_every_s=60.0 * checkpoint_minutes,
+            on_resumed=lambda p: console.print(f"continuing from the checkpoint {p}"),
         )  # fmt: skip
     if s.main_process:
         val = s.last.get("val_road_iou_unknown", float("nan"))

@@ -1,3 +1,4 @@
+import json
 import math
 import os
 import subprocess
@@ -159,6 +160,26 @@ def test_resume_is_bit_for_bit(tmp_path):
         assert torch.equal(a, b), k
     assert (tmp_path / "b" / "losses.csv").read_text().count("\n") == 3  # header + 2 epochs
 
+    # A crash in the middle of an epoch: the next run continues from the mid-epoch checkpoint.
+    calls = []
+
+    def crash_at_second_step(done, total, info):
+        calls.append(done)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    crashed = fresh()
+    with pytest.raises(KeyboardInterrupt):
+        train(crashed, data, None, cfg, tmp_path / "c", device=torch.device("cpu"), checkpoint_every_s=0.0,
+              progress=crash_at_second_step)  # fmt: skip
+    state = torch.load(tmp_path / "c" / "last.pt", weights_only=True)
+    assert (state["epoch"], state["batches_done"]) == (0, 1)
+    resumed = fresh()
+    res = train(resumed, data, None, cfg, tmp_path / "c", device=torch.device("cpu"), resume=True)
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
+    assert res.log == json.loads(torch.load(tmp_path / "a" / "last.pt", weights_only=True)["log"])
+
 
 def test_overfit_eight_frames_reaches_road_iou_09(tiny_frames):
     from stages.models.data import load_pairs
@@ -298,3 +319,27 @@ def test_interrupted_inpaint_resumes_and_matches_an_uninterrupted_run(tiny_frame
     with open_maps(out) as a, open_maps(whole) as b:
         for name in ("pred", "road_prob", "frame"):
             assert np.array_equal(a[name][...], b[name][...]), name
+
+
+def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny_frames, tmp_path):
+    from stages.models.pipeline import train_model
+
+    out = tmp_path / "m.h5"
+
+    def crash(done, total, info):
+        if info["epoch"] == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=crash)
+    assert not out.exists() and (tmp_path / "m.run" / "last.pt").exists()
+    with pytest.raises(InputError, match="another training configuration"):
+        train_model("pix2pix", [tiny_frames], out, epochs=2, batch_size=2, device="cpu")
+    with pytest.raises(InputError, match="pix2pix model, not ours"):
+        train_model("ours", [tiny_frames], out, epochs=2, device="cpu", run_dir=tmp_path / "m.run")
+    resumed = []
+    s = train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", on_resumed=resumed.append)
+    assert resumed and s.epochs_run == 1 and out.exists()
+    assert (tmp_path / "m.run" / "losses.csv").read_text().count("\n") == 3
+    s = train_model("pix2pix", [tiny_frames], out, epochs=1, device="cpu", force=True)
+    assert s.epochs_run == 1

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -31,8 +33,39 @@ def resolve_device(name: str) -> torch.device:
     if name not in ("cpu", "cuda"):
         raise InputError(None, f"--device must be auto, cpu or cuda, not {name!r}")
     if name == "cuda":
-        return torch.device("cuda", int(__import__("os").environ.get("LOCAL_RANK", "0")))
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     return torch.device(name)
+
+
+def _resume_decision(run_dir: Path, model_name: str, key: str, *, resume: bool, force: bool) -> bool:
+    """Whether to continue from ``run_dir/last.pt``; refuses a checkpoint that does not fit."""
+    ckpt, record_path = run_dir / "last.pt", run_dir / "run.json"
+    if force and not resume:
+        for p in (ckpt, record_path, run_dir / "losses.csv"):
+            p.unlink(missing_ok=True)
+        return False
+    if not ckpt.exists():
+        return False
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        record = {}
+    if record.get("model", model_name) != model_name:
+        raise InputError(run_dir, f"holds a checkpoint of a {record['model']} model, not {model_name}; "
+                         "pick another --run-dir or pass --force to start over")  # fmt: skip
+    if resume or record.get("key") == key:
+        return True
+    raise InputError(
+        run_dir, "holds a checkpoint of another training configuration or other frames; pass --resume to continue "
+        "it anyway, --force to start over, or pick another --run-dir",
+    )  # fmt: skip
+
+
+def _write_run_record(run_dir: Path, model_name: str, key: str) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = run_dir / "run.json.partial"
+    tmp.write_text(json.dumps({"model": model_name, "key": key}))
+    os.replace(tmp, run_dir / "run.json")
 
 
 @dataclass
@@ -63,9 +96,18 @@ def train_model(
     seed: int | None = None,
     force: bool = False,
     overrides: dict | None = None,
+    checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
+    on_resumed: Callable[[Path], None] | None = None,
 ) -> TrainSummary:
+    """Train ``model_name`` on the train split of ``frames_files`` and write ``out`` (occplan.model).
+
+    The run directory (default ``<out stem>.run/``) holds ``last.pt`` and ``run.json``. A rerun of
+    the same configuration on the same frames continues from ``last.pt`` by itself (an interrupted
+    run resumes); ``resume`` continues a checkpoint of the same model even if the configuration
+    changed (e.g. more epochs); ``force`` starts over.
+    """
     if out.exists() and not force and not resume:
         raise InputError(out, "already exists; pass --force to replace it (or --resume to continue its run)")
     dev = resolve_device(device)
@@ -89,9 +131,18 @@ def train_model(
     np.random.seed(tcfg.seed)
     model = build_model(model_name, mcfg)
     run_dir = run_dir or out.with_name(out.stem + ".run")
+    inputs = [A.input_record(p) for p in frames_files]
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    key = run_key({"model": model_name, "config": asdict(mcfg), "train": asdict(tcfg), "world_size": world,
+                   "inputs": [i["sha256"] for i in inputs]})  # fmt: skip
+    resume = _resume_decision(run_dir, model_name, key, resume=resume, force=force)
+    if resume and on_resumed is not None:
+        on_resumed(run_dir / "last.pt")
+    if init_distributed(dev).main:
+        _write_run_record(run_dir, model_name, key)
     res = train(
         model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress,
-        on_epoch=on_epoch,
+        on_epoch=on_epoch, checkpoint_every_s=checkpoint_every_s,
     )  # fmt: skip
     dd = init_distributed(dev)
     if dd.main:
@@ -99,7 +150,7 @@ def train_model(
                   "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir)}  # fmt: skip
         write_model(
             out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
-            [A.input_record(p) for p in frames_files], force=True,
+            inputs, force=True,
         )  # fmt: skip
     n_params = sum(p.numel() for p in model.generator_parameters())
     last = res.log[-1] if res.log else {}

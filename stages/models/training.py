@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler
+from torch.utils.data import DistributedSampler
 
 from stages.models.base import InpaintModel
 from stages.models.common import decode
@@ -123,6 +123,22 @@ class TrainResult:
     images_per_s: float
 
 
+def epoch_order(dataset: PairDataset, epoch: int, seed: int, dd: Dist) -> list[int]:
+    """The sample indices this process visits in ``epoch``, in order.
+
+    One process: a permutation seeded with ``seed + epoch`` (the one ``DataLoader(shuffle=True)``
+    gives with that generator, which first draws a base seed from it; runs made before this
+    function existed keep their order). Under torchrun: this rank's share of DistributedSampler.
+    """
+    if dd.world > 1:
+        sampler = DistributedSampler(dataset, dd.world, dd.rank, shuffle=True, seed=seed)
+        sampler.set_epoch(epoch)
+        return list(sampler)
+    g = torch.Generator().manual_seed(seed + epoch)
+    torch.empty((), dtype=torch.int64).random_(generator=g)
+    return torch.randperm(len(dataset), generator=g).tolist()
+
+
 def train(
     model: InpaintModel,
     train_xy: tuple[np.ndarray, np.ndarray],
@@ -133,10 +149,16 @@ def train(
     device: torch.device,
     resume: bool = False,
     epochs: int | None = None,
+    checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
 ) -> TrainResult:
-    """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``."""
+    """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``.
+
+    A checkpoint is written at the end of every epoch and, within an epoch, after the first
+    step that ends ``checkpoint_every_s`` seconds after the previous one; ``resume`` continues
+    from it (mid-epoch: the same batch order, the rest of the epoch), bit for bit on CPU.
+    """
     dd = init_distributed(device)
     run_dir.mkdir(parents=True, exist_ok=True)
     total_epochs = cfg.epochs if epochs is None else epochs
@@ -153,7 +175,7 @@ def train(
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
     dataset = PairDataset(*train_xy)
     log: list[dict] = []
-    start_epoch = 0
+    start_epoch, start_step, sums = 0, 0, {}
     ckpt = run_dir / "last.pt"
     if resume and ckpt.exists():
         state = torch.load(ckpt, map_location=device, weights_only=True)
@@ -161,26 +183,42 @@ def train(
         opt_g.load_state_dict(state["opt_g"])
         opt_d.load_state_dict(state["opt_d"])
         log = json.loads(state["log"])
-        start_epoch = state["epoch"] + 1
+        if int(state.get("batches_done", 0)) > 0:  # a mid-epoch checkpoint
+            start_epoch, start_step = state["epoch"], int(state["batches_done"])
+            sums = json.loads(state["sums"])
+        else:
+            start_epoch = state["epoch"] + 1
         _set_rng_state(state["rng"])
     csv_path = run_dir / "losses.csv"
+    if dd.main:
+        _write_csv(csv_path, log)  # the losses of exactly the epochs the checkpoint holds
     tb = _tensorboard(run_dir) if dd.main else None
-    t0 = time.perf_counter()
+
+    def save(epoch: int, batches_done: int) -> None:
+        if not dd.main:
+            return
+        tmp = ckpt.with_name("last.pt.partial")
+        torch.save(
+            {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "epoch": epoch,
+             "batches_done": batches_done, "sums": json.dumps(sums), "log": json.dumps(log), "rng": _rng_state()},
+            tmp,
+        )  # fmt: skip
+        os.replace(tmp, ckpt)
+
+    t0 = last_save = time.perf_counter()
     images = 0
     for epoch in range(start_epoch, total_epochs):
         for opt in (opt_g, opt_d):
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * lr_factor(epoch, cfg)
-        if dd.world > 1:
-            sampler = DistributedSampler(dataset, dd.world, dd.rank, shuffle=True, seed=cfg.seed)
-            sampler.set_epoch(epoch)
-            loader = DataLoader(dataset, cfg.batch_size, sampler=sampler, drop_last=False)
-        else:
-            order = torch.Generator().manual_seed(cfg.seed + epoch)
-            loader = DataLoader(dataset, cfg.batch_size, shuffle=True, generator=order, drop_last=False)
-        sums: dict[str, float] = {}
-        for step, (xb, yb) in enumerate(loader):
-            xb, yb = xb.to(device), yb.to(device)
+        order = epoch_order(dataset, epoch, cfg.seed, dd)
+        first = start_step if epoch == start_epoch else 0
+        if epoch != start_epoch:
+            sums = {}
+        n_steps = math.ceil(len(order) / cfg.batch_size)
+        for step in range(first, n_steps):
+            idx = torch.tensor(order[step * cfg.batch_size : (step + 1) * cfg.batch_size])
+            xb, yb = dataset.x[idx].long().to(device), dataset.y[idx].long().to(device)
             with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
                 loss_g, parts_g, fake = net("g", xb, yb)
             opt_g.zero_grad(set_to_none=True)
@@ -198,10 +236,14 @@ def train(
             if progress is not None and dd.main:  # in images, so the bar shows images/s
                 seen = min((step + 1) * cfg.batch_size * dd.world, len(dataset))
                 progress(epoch * len(dataset) + seen, total_epochs * len(dataset), {"epoch": epoch})
+            # Rank 0 alone decides and saves: model and optimiser states are the same on every rank.
+            if step + 1 < n_steps and time.perf_counter() - last_save >= checkpoint_every_s:
+                save(epoch, step + 1)
+                last_save = time.perf_counter()
         entry = {
             "epoch": epoch,
             "lr": cfg.lr * lr_factor(epoch, cfg),
-            **{k: v / max(step + 1, 1) for k, v in sums.items()},
+            **{k: v / max(n_steps, 1) for k, v in sums.items()},
         }
         if dd.main and val_xy is not None and len(val_xy[0]):
             entry |= evaluate(model, val_xy[0], val_xy[1], device)
@@ -209,18 +251,13 @@ def train(
         if dd.main and on_epoch is not None:
             on_epoch(entry, total_epochs)
         if dd.main:
-            _append_csv(csv_path, entry)
             if tb is not None:
                 for k, v in entry.items():
                     if k != "epoch" and isinstance(v, float) and math.isfinite(v):
                         tb.add_scalar(k, v, epoch)
-            tmp = ckpt.with_name("last.pt.partial")
-            torch.save(
-                {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
-                 "epoch": epoch, "log": json.dumps(log), "rng": _rng_state()},
-                tmp,
-            )  # fmt: skip
-            os.replace(tmp, ckpt)
+            save(epoch, 0)
+            last_save = time.perf_counter()
+            _write_csv(csv_path, log)
         if dd.world > 1:
             dist.barrier()
     dt = time.perf_counter() - t0
@@ -229,13 +266,18 @@ def train(
     return TrainResult(log, total_epochs - start_epoch, dt, images / dt if dt > 0 else 0.0)
 
 
-def _append_csv(path: Path, entry: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(entry), extrasaction="ignore")
-        if new:
-            w.writeheader()
-        w.writerow(entry)
+def _write_csv(path: Path, log: list[dict]) -> None:
+    """Rewrite ``losses.csv`` from the log (atomically), so it never holds an epoch twice."""
+    if not log:
+        path.unlink(missing_ok=True)
+        return
+    fields = list(dict.fromkeys(k for entry in log for k in entry))
+    tmp = path.with_name(path.name + ".partial")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(log)
+    os.replace(tmp, path)
 
 
 def _tensorboard(run_dir: Path) -> object | None:
