@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TextColumn, TimeRemainingColumn
 from rich.text import Text
 
-from stages.errors import InputError
+from stages.errors import InputError, OutputError, first_line, is_no_room
 
 console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
@@ -31,12 +31,15 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def clear_errors(func: F) -> F:
-    """Turn unusable input into one line and exit code 2; Ctrl-C into exit code 130."""
+    """Turn unusable input into one line and exit code 2, a failed write (disk full) into one line
+    and exit code 1, Ctrl-C into exit code 130."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
+        except OutputError as err:
+            fail(str(err), code=1)
         except InputError as err:
             fail(str(err))
         except KeyboardInterrupt:
@@ -44,7 +47,9 @@ def clear_errors(func: F) -> F:
             raise typer.Exit(130) from None
         except OSError as err:
             where = f"{err.filename}: " if getattr(err, "filename", None) else ""
-            fail(f"{where}{err.strerror or err}")
+            if is_no_room(err):
+                fail(f"{where}the disk is full ({err.strerror or first_line(err)}); finished files are untouched", 1)
+            fail(f"{where}{err.strerror or first_line(err)}")
 
     return wrapper  # type: ignore[return-value]
 

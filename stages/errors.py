@@ -15,3 +15,30 @@ class InputError(Exception):
         self.path = None if path is None else Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
+
+
+class OutputError(InputError):
+    """A file could not be written (disk full, file-size limit, quota, permission).
+
+    The CLI exits with code 1 (not 2: the input was fine). Writers guarantee that nothing was
+    left at the target and that an older file there is untouched.
+    """
+
+
+#: errno values that mean "no room to write": ENOSPC, EFBIG, EDQUOT.
+NO_ROOM_ERRNOS = (28, 27, 122)
+_NO_ROOM_TEXT = ("No space left on device", "File too large", "Disk quota exceeded", "errno = 28", "errno = 27")
+
+
+def is_no_room(err: BaseException) -> bool:
+    """Whether ``err`` (an OSError, or torch's RuntimeError from a failed write) says the disk is full."""
+    if isinstance(err, OSError) and err.errno in NO_ROOM_ERRNOS:
+        return True
+    text = str(err)
+    return isinstance(err, (OSError, RuntimeError)) and any(t in text for t in _NO_ROOM_TEXT)
+
+
+def first_line(err: BaseException) -> str:
+    """The first line of an exception's text (HDF5 and torch messages run over several)."""
+    lines = str(err).strip().splitlines()
+    return lines[0] if lines else type(err).__name__

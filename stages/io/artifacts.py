@@ -31,7 +31,7 @@ import h5py
 import numpy as np
 
 from stages import __version__
-from stages.errors import InputError
+from stages.errors import InputError, OutputError, first_line, is_no_room
 from stages.geometry import BevGeometry
 
 #: Current version of each schema. Bump on any incompatible change and say why in docs.
@@ -148,18 +148,26 @@ def create_artifact(
                 f.attrs["complete"] = True
                 f.flush()
             os.replace(partial, target)
-        except BaseException:
+        except BaseException as err:
             with contextlib.suppress(FileNotFoundError):
                 partial.unlink()
+            if is_no_room(err):
+                raise OutputError(
+                    target, f"could not be written, the disk is full ({first_line(err)}); nothing was written "
+                    "there and an older file at this path is untouched",
+                ) from None  # fmt: skip
             raise
 
 
 def create_frame_dataset(
     f: h5py.File | h5py.Group, name: str, n_frames: int, tail_shape: tuple[int, ...], dtype: Any
 ) -> h5py.Dataset:
-    """A (n_frames, *tail_shape) dataset chunked one frame per chunk, gzip-compressed."""
+    """A (n_frames, *tail_shape) dataset chunked one frame per chunk, gzip-compressed, each chunk
+    with a Fletcher-32 checksum (a damaged chunk fails to read instead of returning garbage)."""
     chunks = (1, *tail_shape) if tail_shape else (min(max(n_frames, 1), 65536),)
-    return f.create_dataset(name, shape=(n_frames, *tail_shape), dtype=dtype, chunks=chunks, **_COMPRESSION)
+    return f.create_dataset(
+        name, shape=(n_frames, *tail_shape), dtype=dtype, chunks=chunks, fletcher32=True, **_COMPRESSION
+    )
 
 
 def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarray]) -> None:
@@ -175,7 +183,7 @@ def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarr
         values = np.concatenate([np.asarray(a) for a in arrays], axis=0)
     else:
         values = np.zeros((0,), dtype=np.float64)
-    g.create_dataset("values", data=values, **(_COMPRESSION if values.size else {}))
+    g.create_dataset("values", data=values, **({**_COMPRESSION, "fletcher32": True} if values.size else {}))
     g.create_dataset("offsets", data=offsets)
 
 
@@ -199,6 +207,91 @@ def _file_of(obj: h5py.File | h5py.Group) -> Path:
     return Path(obj.file.filename)
 
 
+class CheckedAttrs(h5py.AttributeManager):
+    """Attributes whose absence is an :class:`InputError` naming the file (not a KeyError)."""
+
+    _artifact_path: Path
+
+    def __getitem__(self, name: str) -> Any:
+        if name not in self:
+            raise InputError(self._artifact_path, f"lacks the attribute {name!r} (not a complete occplan artifact)")
+        try:
+            return super().__getitem__(name)
+        except (OSError, RuntimeError) as err:
+            raise InputError(self._artifact_path, f"is damaged: attribute {name!r} cannot be read") from err
+
+    def get(self, name: str, default: Any = None) -> Any:
+        return self[name] if name in self else default
+
+
+class _CheckedReads:
+    """Mixin: ``obj[name]`` returns checked datasets and groups of the same file; a missing
+    member or attribute is an :class:`InputError` naming the file."""
+
+    _artifact_path: Path
+
+    def __getitem__(self, name: Any) -> Any:
+        try:
+            obj = super().__getitem__(name)  # type: ignore[misc]
+        except KeyError:
+            raise InputError(self._artifact_path, f"has no {name!r} (not a complete occplan artifact)") from None
+        if isinstance(obj, h5py.Dataset):
+            out: Any = CheckedDataset(obj.id)
+        elif isinstance(obj, h5py.Group):
+            out = CheckedGroup(obj.id)
+        else:
+            return obj
+        out._artifact_path = self._artifact_path
+        return out
+
+    def get(self, name: str, default: Any = None) -> Any:
+        return self[name] if name in self else default  # type: ignore[operator]
+
+    @property
+    def attrs(self) -> CheckedAttrs:
+        # A file's attributes are its root group's (as h5py.File.attrs does it).
+        owner = h5py.Group.__getitem__(self, "/") if isinstance(self, h5py.File) else self  # type: ignore[arg-type]
+        a = CheckedAttrs(owner)
+        a._artifact_path = self._artifact_path
+        return a
+
+
+class CheckedGroup(_CheckedReads, h5py.Group):
+    pass
+
+
+class CheckedDataset(h5py.Dataset):
+    """A dataset whose reads turn HDF5 failures (a damaged or truncated file, a failed checksum)
+    into :class:`InputError` naming the file and the dataset."""
+
+    _artifact_path: Path
+
+    @property
+    def attrs(self) -> CheckedAttrs:
+        a = CheckedAttrs(self)
+        a._artifact_path = self._artifact_path
+        return a
+
+    def _damaged(self, err: BaseException) -> InputError:
+        return InputError(self._artifact_path, f"is damaged: dataset {self.name!r} cannot be read ({first_line(err)})")
+
+    def __getitem__(self, args: Any, new_dtype: Any = None) -> Any:
+        try:
+            return super().__getitem__(args, new_dtype=new_dtype)
+        except (OSError, RuntimeError) as err:
+            raise self._damaged(err) from None
+
+    def read_direct(self, dest: np.ndarray, source_sel: Any = None, dest_sel: Any = None) -> None:
+        try:
+            super().read_direct(dest, source_sel, dest_sel)  # also what np.asarray(dataset) calls
+        except (OSError, RuntimeError) as err:
+            raise self._damaged(err) from None
+
+
+class CheckedFile(_CheckedReads, h5py.File):
+    """An artifact opened by :func:`open_artifact`; see :class:`CheckedDataset`."""
+
+
 def open_artifact(
     path: str | Path,
     schema: str,
@@ -220,9 +313,10 @@ def open_artifact(
     if not path.exists():
         raise InputError(path, "no such file")
     try:
-        f = h5py.File(path, "r")
+        f = CheckedFile(path, "r")
     except OSError:
         raise InputError(path, "is not a readable HDF5 file (truncated or not an occplan artifact)") from None
+    f._artifact_path = path
     try:
         got = f.attrs.get("schema")
         got = got.decode() if isinstance(got, bytes) else got
@@ -242,6 +336,9 @@ def open_artifact(
                 raise InputError(path, f"dataset {name!r} has dtype {ds.dtype}, expected {np.dtype(dtype)}")
             if ndim is not None and ds.ndim != ndim:
                 raise InputError(path, f"dataset {name!r} has {ds.ndim} dimensions, expected {ndim}")
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:  # metadata HDF5 could not parse
+        f.close()
+        raise InputError(path, f"is damaged ({first_line(err)})") from None
     except BaseException:
         f.close()
         raise

@@ -111,6 +111,10 @@ class SequencePaths:
 # ---------------------------------------------------------------- matrices and text files
 
 
+#: How far R^T R may be from I in a pose or calibration file (they are printed with ~7 digits).
+ROTATION_TOLERANCE = 1e-3
+
+
 def _rows_to_rigid(values: np.ndarray) -> np.ndarray:
     """(K, 12) row-major 3x4 -> (K, 4, 4) float64."""
     k = values.shape[0]
@@ -118,6 +122,15 @@ def _rows_to_rigid(values: np.ndarray) -> np.ndarray:
     out[:, :3, :] = values.reshape(k, 3, 4)
     out[:, 3, 3] = 1.0
     return out
+
+
+def _check_rotations(path: Path, t: np.ndarray, linenos: list[int]) -> None:
+    """Refuse transforms whose 3x3 part is not a rotation (orthonormal, determinant +1)."""
+    r = t[:, :3, :3]
+    err = np.abs(np.einsum("kji,kjl->kil", r, r) - np.eye(3)).max(axis=(1, 2))
+    bad = np.nonzero((err > ROTATION_TOLERANCE) | (np.linalg.det(r) < 0))[0]
+    if len(bad):
+        raise InputError(path, f"line {linenos[bad[0]]}: the 3x3 part is not a rotation matrix")
 
 
 def _format_3x4(t: np.ndarray) -> str:
@@ -153,6 +166,7 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     frames: list[int] = []
     rows: list[np.ndarray] = []
+    linenos: list[int] = []
     for lineno, line in enumerate(_read_text(path).splitlines(), start=1):
         tokens = line.split()
         if not tokens:
@@ -165,12 +179,15 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             raise InputError(path, f"line {lineno} does not start with an integer frame id") from None
         frames.append(frame)
         rows.append(_parse_floats(path, tokens[1:], lineno))
+        linenos.append(lineno)
     if not frames:
         raise InputError(path, "holds no poses")
     f = np.asarray(frames, dtype=np.int64)
     if np.any(np.diff(f) <= 0):
         raise InputError(path, "frame ids are not strictly increasing")
-    return f, _rows_to_rigid(np.stack(rows))
+    t = _rows_to_rigid(np.stack(rows))
+    _check_rotations(path, t, linenos)
+    return f, t
 
 
 def write_poses(path: str | Path, frames: np.ndarray, world_from_pose: np.ndarray) -> None:
@@ -185,7 +202,9 @@ def read_calib_cam_to_velo(path: str | Path) -> np.ndarray:
     tokens = _read_text(path).split()
     if len(tokens) != 12:
         raise InputError(path, f"holds {len(tokens)} numbers, expected 12 (one 3x4 matrix)")
-    return _rows_to_rigid(_parse_floats(path, tokens, 1)[None])[0]
+    t = _rows_to_rigid(_parse_floats(path, tokens, 1)[None])
+    _check_rotations(path, t, [1])
+    return t[0]
 
 
 def read_calib_cam_to_pose(path: str | Path) -> dict[str, np.ndarray]:
@@ -199,7 +218,9 @@ def read_calib_cam_to_pose(path: str | Path) -> dict[str, np.ndarray]:
         tokens = rest.split()
         if not sep or len(tokens) != 12:
             raise InputError(path, f"line {lineno} is not 'image_0k: 12 numbers'")
-        out[name.strip()] = _rows_to_rigid(_parse_floats(path, tokens, lineno)[None])[0]
+        t = _rows_to_rigid(_parse_floats(path, tokens, lineno)[None])
+        _check_rotations(path, t, [lineno])
+        out[name.strip()] = t[0]
     if "image_00" not in out:
         raise InputError(path, "has no 'image_00' line (cam0 -> pose is needed)")
     return out
@@ -234,6 +255,8 @@ def read_velodyne_bin(path: str | Path) -> np.ndarray:
     if len(raw) % 16:
         raise InputError(path, f"has {len(raw)} bytes, not a multiple of 16 (float32 x, y, z, intensity per point)")
     pts = np.frombuffer(raw, dtype="<f4").reshape(-1, 4)
+    if not np.all(np.isfinite(pts)):
+        raise InputError(path, "holds NaN or infinite values (a damaged scan)")
     return pts
 
 
@@ -321,6 +344,8 @@ def _ply_header(path: Path, raw: bytes) -> tuple[str, int, list[tuple[str, str]]
                 raise InputError(path, f"PLY vertex property {' '.join(tok[1:])!r} is not a scalar")
             if tok[1] not in _PLY_TYPES:
                 raise InputError(path, f"PLY property {tok[2]!r} has unknown type {tok[1]!r}")
+            if any(name == tok[2] for name, _ in props):
+                raise InputError(path, f"PLY vertex property {tok[2]!r} is declared twice")
             props.append((tok[2], tok[1]))
     if fmt not in ("binary_little_endian", "binary_big_endian"):
         raise InputError(path, f"PLY format {fmt or '(none)'!r} is not supported; KITTI-360 uses binary_little_endian")
@@ -356,7 +381,11 @@ def read_ply(path: str | Path, fields: tuple[str, ...] = REQUIRED_STATIC_FIELDS)
             path, f"PLY data is truncated: {len(raw) - offset} bytes for {n} points of {dtype.itemsize} bytes"
         )
     data = np.frombuffer(raw, dtype=dtype, count=n, offset=offset)
-    return {f: data[f].astype(data[f].dtype.newbyteorder("="), copy=True) for f in fields}
+    out = {f: data[f].astype(data[f].dtype.newbyteorder("="), copy=True) for f in fields}
+    for f, values in out.items():
+        if values.dtype.kind == "f" and not np.all(np.isfinite(values)):
+            raise InputError(path, f"PLY field {f!r} holds NaN or infinite values")
+    return out
 
 
 def write_static_ply(path: str | Path, arrays: dict[str, np.ndarray]) -> None:

@@ -46,21 +46,31 @@ def write_model(
 def read_model(path: str | Path) -> tuple[str, dict, dict, dict[str, torch.Tensor], BevGeometry, list[dict]]:
     """(model name, config, train config, state dict, frames geometry, log), checked."""
     with open_artifact(path, "occplan.model") as f:
-        if json.loads(f.attrs.get("classes", "[]")) != class_table():
+        try:
+            classes = json.loads(f.attrs.get("classes", "[]"))
+            config, train = json.loads(f.attrs["config"]), json.loads(f.attrs["train"])
+            log = json.loads(f.attrs.get("log", "[]"))
+        except (ValueError, TypeError):
+            raise InputError(path, "is damaged: its config, train, classes or log attribute is not JSON") from None
+        if classes != class_table():
             raise InputError(path, "was trained on another class set than this occplan's label table")
+        if not isinstance(config, dict) or not isinstance(train, dict):
+            raise InputError(path, "is damaged: its config and train attributes are not JSON objects")
         state: dict[str, torch.Tensor] = {}
 
         def visit(name: str, obj: object) -> None:
             if hasattr(obj, "dtype"):
-                arr = np.asarray(obj[...])  # type: ignore[index]
+                try:
+                    arr = np.asarray(obj[...])  # type: ignore[index]
+                except (OSError, RuntimeError):
+                    raise InputError(path, f"is damaged: weight {name!r} cannot be read") from None
                 if arr.dtype.kind not in "fiub":  # opaque, object or string data is never turned into weights
                     raise InputError(path, f"weight {name!r} is not a numeric array (dtype {arr.dtype})")
+                if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                    raise InputError(path, f"weight {name!r} holds NaN or infinite values")
                 state[name.replace("/", ".")] = torch.from_numpy(np.ascontiguousarray(arr))
 
         if "weights" not in f:
             raise InputError(path, "has no weights group")
         f["weights"].visititems(visit)
-        return (
-            str(f.attrs["model"]), json.loads(f.attrs["config"]), json.loads(f.attrs["train"]), state,
-            geometry_of(f), json.loads(f.attrs.get("log", "[]")),
-        )  # fmt: skip
+        return str(f.attrs["model"]), config, train, state, geometry_of(f), log

@@ -53,7 +53,12 @@ class _Plans:
 
 def _load(path: Path) -> _Plans:
     with A.open_artifact(path, "occplan.plans", datasets={"frame": (np.int32, 1), "split": (np.uint8, 1)}) as f:
-        layers = json.loads(f.attrs["layers"])
+        try:
+            layers = json.loads(f.attrs["layers"])
+        except ValueError:
+            raise InputError(path, "is damaged: its layers attribute is not valid JSON") from None
+        if not isinstance(layers, list) or not all(isinstance(x, str) for x in layers):
+            raise InputError(path, "is damaged: its layers attribute is not a list of layer names")
         p = _Plans(
             path, str(f.attrs.get("frames_sha256", "")), layers, str(f.attrs.get("model", "")),
             float(f.attrs.get("fps", math.nan)), f["frame"][...], f["split"][...], f["turn_id"][...],

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stages.errors import InputError
+from stages.errors import InputError, first_line
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
@@ -161,14 +161,23 @@ def train_model(
 def load_trained(path: Path, device: torch.device) -> tuple[object, TrainConfig, BevGeometry, str]:
     """The model of an ``occplan.model`` file, its training config, frames geometry and name."""
     name, cfg, tcfg, state, geom, _ = read_model(path)
-    model = build_model(name, config_from_dict(name, cfg))
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    if name not in DISPLAY:
+        raise InputError(path, f"holds a model of unknown kind {name!r}")
+    # Sizes come from the file: refuse absurd ones before allocating (a file must not exhaust memory).
+    if any(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > 10_000 for v in cfg.values()):
+        raise InputError(path, "has network sizes beyond any occplan preset (a value above 10,000)")
+    try:
+        model = build_model(name, config_from_dict(name, cfg))
+        train_cfg = TrainConfig(**{k: v for k, v in tcfg.items() if k in TrainConfig.__dataclass_fields__})
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except (TypeError, ValueError, RuntimeError) as err:  # bad config values, or weights of other shapes
+        raise InputError(path, f"does not describe a loadable {name} model ({first_line(err)})") from None
     if missing or unexpected:
         raise InputError(
             path, f"weights do not fit a {name} model ({len(missing)} missing, {len(unexpected)} unexpected)"
         )
     model.to(device).eval()
-    return model, TrainConfig(**tcfg), geom, name
+    return model, train_cfg, geom, name
 
 
 @dataclass

@@ -27,6 +27,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 
+from stages.errors import OutputError, first_line, is_no_room
 from stages.models.base import InpaintModel
 from stages.models.common import decode
 from stages.models.data import PairDataset
@@ -198,11 +199,18 @@ def train(
         if not dd.main:
             return
         tmp = ckpt.with_name("last.pt.partial")
-        torch.save(
-            {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(), "epoch": epoch,
-             "batches_done": batches_done, "sums": json.dumps(sums), "log": json.dumps(log), "rng": _rng_state()},
-            tmp,
-        )  # fmt: skip
+        try:
+            torch.save(
+                {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
+                 "epoch": epoch, "batches_done": batches_done, "sums": json.dumps(sums), "log": json.dumps(log),
+                 "rng": _rng_state()},
+                tmp,
+            )  # fmt: skip
+        except (OSError, RuntimeError) as err:  # torch reports a failed write as "file write failed"
+            tmp.unlink(missing_ok=True)
+            why = "the disk is full" if is_no_room(err) else "the disk may be full or not writable"
+            raise OutputError(ckpt, f"could not be written ({first_line(err)}): {why}; the previous checkpoint "
+                              "is untouched and rerunning the command continues from it") from None  # fmt: skip
         os.replace(tmp, ckpt)
 
     t0 = last_save = time.perf_counter()
