@@ -170,6 +170,15 @@ def create_frame_dataset(
     )
 
 
+def create_checked_dataset(f: h5py.File | h5py.Group, name: str, data: Any) -> h5py.Dataset:
+    """A dataset holding ``data``, with a Fletcher-32 checksum when it has elements to check
+    (HDF5 needs a chunked layout for it; scalars and empty arrays are stored plainly)."""
+    arr = np.asarray(data)
+    if arr.ndim == 0 or arr.size == 0:
+        return f.create_dataset(name, data=arr)
+    return f.create_dataset(name, data=arr, fletcher32=True, chunks=True)
+
+
 def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarray]) -> None:
     """Store a list of arrays that differ in their first dimension as ``name/values`` + ``name/offsets``.
 
@@ -184,14 +193,17 @@ def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarr
     else:
         values = np.zeros((0,), dtype=np.float64)
     g.create_dataset("values", data=values, **({**_COMPRESSION, "fletcher32": True} if values.size else {}))
-    g.create_dataset("offsets", data=offsets)
+    create_checked_dataset(g, "offsets", offsets)
 
 
 def read_ragged(f: h5py.File | h5py.Group, name: str) -> list[np.ndarray]:
     """Inverse of :func:`write_ragged`; checks that the offsets are consistent."""
     g = f[name]
     values = g["values"][...]
-    offsets = g["offsets"][...].astype(np.int64)
+    offsets = g["offsets"][...]
+    if offsets.dtype.kind not in "iu":
+        raise InputError(_file_of(f), f"ragged dataset {name!r} has offsets of dtype {offsets.dtype}, not integers")
+    offsets = offsets.astype(np.int64)
     if (
         offsets.ndim != 1
         or len(offsets) == 0

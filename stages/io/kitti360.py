@@ -16,6 +16,7 @@ Every reader raises :class:`~stages.errors.InputError` naming the file on malfor
 
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 from dataclasses import dataclass
@@ -106,6 +107,20 @@ class SequencePaths:
 
     def missing(self) -> list[Path]:
         return [p for p in self.required() if not p.exists()]
+
+    def fingerprint(self) -> str:
+        """A cheap identity of the sequence's files: SHA-256 of the pose and calibration files,
+        plus name, size and mtime of every scan and static window (stat only, no reading).
+        Finished render ranges are reused only while it is unchanged."""
+        h = hashlib.sha256()
+        for p in (self.calib_cam_to_pose, self.calib_cam_to_velo, self.poses):
+            h.update(p.read_bytes() if p.exists() else b"-")
+        for d in (self.velodyne_dir, self.static_dir):
+            if d.is_dir():
+                for e in sorted(os.scandir(d), key=lambda e: e.name):
+                    st = e.stat()
+                    h.update(f"{e.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+        return h.hexdigest()
 
 
 # ---------------------------------------------------------------- matrices and text files

@@ -18,7 +18,7 @@ import torch
 
 from stages.errors import InputError
 from stages.geometry import BevGeometry
-from stages.io.artifacts import create_artifact, geometry_of, open_artifact
+from stages.io.artifacts import create_artifact, create_checked_dataset, geometry_of, open_artifact
 from stages.labels import COMPACT_CLASSES
 
 
@@ -40,7 +40,7 @@ def write_model(
         f.attrs["log"] = json.dumps(log)
         g = f.create_group("weights")
         for name, tensor in state.items():
-            g.create_dataset(name.replace(".", "/"), data=tensor.detach().cpu().numpy())
+            create_checked_dataset(g, name.replace(".", "/"), tensor.detach().cpu().numpy())
 
 
 def read_model(path: str | Path) -> tuple[str, dict, dict, dict[str, torch.Tensor], BevGeometry, list[dict]]:

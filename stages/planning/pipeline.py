@@ -124,11 +124,11 @@ def write_frame_meta(
     f.attrs["frames_sha256"] = frames_sha256
     f.attrs["model"] = model
     f.attrs["fps"] = fps
-    f.create_dataset("frame", data=np.asarray(frame, dtype=np.int32))
-    f.create_dataset("goal_px", data=np.asarray(goal_px, dtype=np.float32))
-    f.create_dataset("split", data=np.asarray(split, dtype=np.uint8))
-    f.create_dataset("turn_id", data=np.asarray(turn_id, dtype=np.int32))
-    f.create_dataset("difficulty", data=np.asarray(difficulty, dtype=np.uint8))
+    A.create_checked_dataset(f, "frame", np.asarray(frame, dtype=np.int32))
+    A.create_checked_dataset(f, "goal_px", np.asarray(goal_px, dtype=np.float32))
+    A.create_checked_dataset(f, "split", np.asarray(split, dtype=np.uint8))
+    A.create_checked_dataset(f, "turn_id", np.asarray(turn_id, dtype=np.int32))
+    A.create_checked_dataset(f, "difficulty", np.asarray(difficulty, dtype=np.uint8))
 
 
 def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
@@ -152,7 +152,7 @@ def write_plan_layer(
         "local_goal": local_goal.astype(np.float32), "branch_count": branch_count.astype(np.int32),
     }  # fmt: skip
     for name, data in columns.items():
-        g.create_dataset(name, data=data)
+        A.create_checked_dataset(g, name, data)
 
 
 def skeletonize_file(
@@ -202,8 +202,8 @@ def skeletonize_file(
                 A.write_ragged(g, "waypoints", [w.reshape(-1, 2).astype(np.float32) for w in wps])
                 A.write_ragged(g, "kinds", [k.astype(np.uint8) for k in kinds])
                 A.write_ragged(g, "edges", [e.reshape(-1, 3).astype(np.float32) for e in edges])
-                g.create_dataset("branch_count", data=branch)
-                g.create_dataset("road_px", data=road_px)
+                A.create_checked_dataset(g, "branch_count", branch)
+                A.create_checked_dataset(g, "road_px", road_px)
                 summary[layer] = float(branch.mean()) if n else 0.0
     return summary
 
