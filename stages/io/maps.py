@@ -16,7 +16,13 @@ import numpy as np
 
 from stages.errors import InputError
 from stages.geometry import BevGeometry
-from stages.io.artifacts import create_artifact, create_frame_dataset, input_record, open_artifact
+from stages.io.artifacts import (
+    create_artifact,
+    create_checked_dataset,
+    create_frame_dataset,
+    input_record,
+    open_artifact,
+)
 
 MAPS_DATASETS: dict[str, tuple[type, int]] = {"pred": (np.uint8, 3), "frame": (np.int32, 1)}
 
@@ -69,7 +75,7 @@ def write_maps(
         f.attrs["device"] = device
         ds = create_frame_dataset(f, "pred", len(pred), pred.shape[1:], np.uint8)
         ds[...] = pred
-        f.create_dataset("frame", data=np.asarray(frames, dtype=np.int32))
+        create_checked_dataset(f, "frame", np.asarray(frames, dtype=np.int32))
         if road_prob is not None:
             rp = create_frame_dataset(f, "road_prob", len(pred), pred.shape[1:], np.float16)
             rp[...] = road_prob.astype(np.float16)

@@ -252,7 +252,7 @@ def inpaint_file(
             m.attrs["device"] = dev_name
             A.create_frame_dataset(m, "pred", n, (size, size), np.uint8)
             A.create_frame_dataset(m, "road_prob", n, (size, size), np.float16)
-            m.create_dataset("frame", data=ids.astype(np.int32))
+            A.create_checked_dataset(m, "frame", ids.astype(np.int32))
             parts.copy_into(m, ranges)
     parts.remove()
     return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed)
