@@ -247,6 +247,9 @@ class _CheckedReads:
             obj = super().__getitem__(name)  # type: ignore[misc]
         except KeyError:
             raise InputError(self._artifact_path, f"has no {name!r} (not a complete occplan artifact)") from None
+        except (OSError, RuntimeError) as err:  # a damaged object header or link table
+            why = f"is damaged: {name!r} cannot be opened ({first_line(err)})"
+            raise InputError(self._artifact_path, why) from None
         if isinstance(obj, h5py.Dataset):
             out: Any = CheckedDataset(obj.id)
         elif isinstance(obj, h5py.Group):

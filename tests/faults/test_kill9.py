@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import h5py
@@ -106,7 +107,7 @@ def _check_stage(stage: str, kills: int, tmp_path: Path, tiny_root: Path, tiny_f
     t_ref, _ = _run(_stage_args(stage, ref, tiny_root, tiny_frames, model_file))
     target = tmp_path / "killed.h5"
     args = _stage_args(stage, target, tiny_root, tiny_frames, model_file)
-    _kill_loop(args, target, SCHEMAS[stage], t_ref, kills, seed=hash(stage) % 1000)
+    _kill_loop(args, target, SCHEMAS[stage], t_ref, kills, seed=zlib.crc32(stage.encode()))
     if not target.exists():
         _, err = _run(args)
     assert _valid_or_absent(target, SCHEMAS[stage])
