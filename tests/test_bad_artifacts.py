@@ -71,6 +71,22 @@ CONSUMERS: dict[str, tuple[str, Callable[[dict[str, Path], Path], list[str]]]] =
 }
 
 
+#: What each consumer's command needs beside the damaged file (nothing more: e.g. a skeleton file
+#: beside a frames file would be picked up by `plan` and fail first, naming itself).
+NEEDS = {"frames": ["frames"], "skeleton": ["frames", "skeleton"], "plans": ["plans"], "maps": ["frames", "maps"],
+         "model": ["model", "frames"]}  # fmt: skip
+
+
+def _copies(artifacts: dict[str, Path], kind: str, tmp_path: Path) -> dict[str, Path]:
+    local = {k: tmp_path / artifacts[k].name for k in NEEDS[kind]}
+    for k, p in local.items():
+        shutil.copy(artifacts[k], p)
+    if kind == "maps":  # the maps file names its frames file: point it at the copy
+        with h5py.File(local["maps"], "a") as f:
+            f.attrs["frames_file"] = str(local["frames"])
+    return local
+
+
 def _run(args: list) -> tuple[int, str]:
     res = runner.invoke(app, [str(a) for a in args], env={"COLUMNS": "250"})
     return res.exit_code, res.output
@@ -89,12 +105,7 @@ def test_damaged_artifact_is_refused_in_one_line(kind, mutation, artifacts, tmp_
     dataset, command = CONSUMERS[kind]
     if kind == "model" and mutation in ("wrong shape", "wrong dtype", "damaged chunk", "missing dataset"):
         dataset = _first_weight(artifacts["model"])
-    local = {k: tmp_path / p.name for k, p in artifacts.items()}
-    for k, p in artifacts.items():
-        shutil.copy(p, local[k])
-    if kind == "maps":  # the maps file names its frames file: point it at the copy
-        with h5py.File(local["maps"], "a") as f:
-            f.attrs["frames_file"] = str(local["frames"])
+    local = _copies(artifacts, kind, tmp_path)
     f = h5py.File(local[kind], "a")
     try:
         MUTATIONS[mutation](f, dataset)
@@ -116,9 +127,7 @@ def _first_weight(model: Path) -> str:
 @pytest.mark.parametrize("kind", list(CONSUMERS))
 def test_truncated_and_foreign_files_are_refused(kind, artifacts, tmp_path):
     _, command = CONSUMERS[kind]
-    local = {k: tmp_path / p.name for k, p in artifacts.items()}
-    for k, p in artifacts.items():
-        shutil.copy(p, local[k])
+    local = _copies(artifacts, kind, tmp_path)
     raw = local[kind].read_bytes()
     for damaged in (raw[: len(raw) * 3 // 5], b"not an HDF5 file at all" * 100):
         local[kind].write_bytes(damaged)

@@ -293,13 +293,13 @@ class CheckedDataset(h5py.Dataset):
     def __getitem__(self, args: Any, new_dtype: Any = None) -> Any:
         try:
             return super().__getitem__(args, new_dtype=new_dtype)
-        except (OSError, RuntimeError) as err:
+        except (OSError, RuntimeError, TypeError) as err:  # TypeError: a damaged datatype message
             raise self._damaged(err) from None
 
     def read_direct(self, dest: np.ndarray, source_sel: Any = None, dest_sel: Any = None) -> None:
         try:
             super().read_direct(dest, source_sel, dest_sel)  # also what np.asarray(dataset) calls
-        except (OSError, RuntimeError) as err:
+        except (OSError, RuntimeError, TypeError) as err:  # TypeError: a damaged datatype message
             raise self._damaged(err) from None
 
 

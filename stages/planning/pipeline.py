@@ -219,8 +219,28 @@ class _SkeletonCache:
             self.f.close()
             raise InputError(path, f"was made from another version of {src.path.name}; run `occplan skeletonize` again")
         self.rows = {int(v): i for i, v in enumerate(self.f["frame"][...])}
-        self.layers = set(json.loads(self.f.attrs["layers"]))
+        try:
+            self.layers = set(json.loads(self.f.attrs["layers"]))
+        except (ValueError, TypeError):
+            self.f.close()
+            raise InputError(path, "is damaged: its layers attribute is not a JSON list") from None
+        try:
+            self._check(path, len(self.rows), src.geom.size_px)
+        except BaseException:
+            self.f.close()
+            raise
         self._ragged: dict[tuple[str, str], list[np.ndarray]] = {}
+
+    def _check(self, path: Path, n: int, size: int) -> None:
+        """Every layer's per-frame datasets: the right dtype and one entry per frame."""
+        want = {"drivable": (np.uint8, (n, size, size)), "skeleton": (np.uint8, (n, size, size)),
+                "branch_count": (np.int32, (n,))}  # fmt: skip
+        for layer in self.layers:
+            for name, (dtype, shape) in want.items():
+                ds = self.f[f"{layer}/{name}"]
+                if ds.dtype != dtype or ds.shape != shape:
+                    raise InputError(path, f"dataset '{layer}/{name}' is {ds.dtype} {ds.shape}, expected "
+                                     f"{np.dtype(dtype)} {shape}")  # fmt: skip
 
     def get(self, layer: str, frame: int) -> FrameSkeleton | None:
         if layer not in self.layers or frame not in self.rows:
