@@ -14,25 +14,28 @@ VOLATILE_ATTRS = ("created_utc",)
 NEUTRAL_PARAMS = ("workers",)
 
 
-def _attrs(obj: h5py.HLObject, root: bool) -> dict:
+def _attrs(obj: h5py.HLObject, root: bool, ignore: tuple[str, ...] = ()) -> dict:
     out = {}
     for k, v in obj.attrs.items():
-        if root and k in VOLATILE_ATTRS:
+        if root and (k in VOLATILE_ATTRS or k in ignore):
             continue
         if root and k == "params":
             v = json.dumps({p: x for p, x in json.loads(v).items() if p not in NEUTRAL_PARAMS}, sort_keys=True)
-        out[k] = v.tolist() if isinstance(v, np.ndarray) else v
+        out[k] = repr(v.tolist() if isinstance(v, np.ndarray) else v)  # repr: NaN equals NaN
     return out
 
 
-def artifact_differences(a: str | Path, b: str | Path, ignore_datasets: tuple[str, ...] = ()) -> list[str]:
+def artifact_differences(
+    a: str | Path, b: str | Path, ignore_datasets: tuple[str, ...] = (), ignore_attrs: tuple[str, ...] = ()
+) -> list[str]:
     """Names of what differs between files ``a`` and ``b`` (empty when the content is the same).
 
-    ``ignore_datasets``: base names of datasets that hold measured times (e.g. ``ms``).
+    ``ignore_datasets``: base names of datasets that hold measured times (e.g. ``ms``);
+    ``ignore_attrs``: root attributes to skip (e.g. ``inputs`` when the inputs are two runs' files).
     """
     diffs: list[str] = []
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
-        if _attrs(fa, True) != _attrs(fb, True):
+        if _attrs(fa, True, ignore_attrs) != _attrs(fb, True, ignore_attrs):
             diffs.append("/ (attributes)")
         names_a, names_b = [], []
         fa.visit(names_a.append)

@@ -54,7 +54,8 @@ def test_plan_and_score_are_identical_across_runs_and_thread_counts(tiny_frames,
         _cli(["score", "--plans", d / "plan.h5", "--out", d / "results", "--split", "all"], threads=threads)
     assert artifact_differences(tmp_path / "a" / "plan.h5", tmp_path / "b" / "plan.h5", ("ms",)) == []
     ra, rb = tmp_path / "a" / "results", tmp_path / "b" / "results"
-    assert artifact_differences(ra / "score.h5", rb / "score.h5") == []
+    # The inputs are the two runs' plan files, which differ in their timestamps and timings only.
+    assert artifact_differences(ra / "score.h5", rb / "score.h5", ignore_attrs=("inputs",)) == []
     for name in ("table1.md", "table1.csv", "table2.md"):
         assert (ra / name).read_text() == (rb / name).read_text(), name
 

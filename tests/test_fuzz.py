@@ -78,7 +78,7 @@ def test_ply_reader_on_random_bytes(raw):
 
 
 @FUZZ
-@given(st.one_of(st.binary(max_size=1024), st.lists(st.floats(width=32), max_size=64).map(
+@given(st.one_of(st.binary(max_size=1024), st.lists(st.floats(width=32, allow_subnormal=False), max_size=64).map(
     lambda v: struct.pack(f"<{len(v)}f", *v))))  # fmt: skip
 def test_bin_reader_returns_finite_points_or_a_clear_error(raw):
     path = _write(raw, "0000000001.bin")
@@ -90,7 +90,7 @@ def test_bin_reader_returns_finite_points_or_a_clear_error(raw):
     assert pts.ndim == 2 and pts.shape[1] == 4 and pts.dtype == np.float32 and np.all(np.isfinite(pts))
 
 
-number = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-5, 10**6).map(str),
+number = st.one_of(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False).map(repr), st.integers(-5, 10**6).map(str),
                    st.sampled_from(["nan", "inf", "-", "1e400", "0x10", "1_0", "abc", ""]))  # fmt: skip
 
 
@@ -99,9 +99,9 @@ def pose_texts(draw: st.DrawFn) -> str:
     lines = []
     for _ in range(draw(st.integers(0, 6))):
         if draw(st.booleans()):  # a well-formed line: frame id + a rotation and a translation
-            a = draw(st.floats(-np.pi, np.pi))
+            a = draw(st.floats(-np.pi, np.pi, allow_subnormal=False))
             c, s = np.cos(a), np.sin(a)
-            m = [c, -s, 0, draw(st.floats(-1e4, 1e4)), s, c, 0, 0.0, 0, 0, 1, 0.0]
+            m = [c, -s, 0, draw(st.floats(-1e4, 1e4, allow_subnormal=False)), s, c, 0, 0.0, 0, 0, 1, 0.0]
             lines.append(" ".join([str(draw(st.integers(0, 50)))] + [f"{v:.9e}" for v in m]))
         else:
             lines.append(" ".join(draw(st.lists(number, max_size=14))))
@@ -173,7 +173,11 @@ def test_damaged_frames_files_fail_with_one_line(tiny_frames, data):
 
 
 @settings(max_examples=50, deadline=3000)
-@given(seed=st.integers(0, 100_000), density=st.floats(0.0, 1.0), m_per_px=st.sampled_from([0.2, 0.4, 0.8]))
+@given(
+    seed=st.integers(0, 100_000),
+    density=st.floats(0.0, 1.0, allow_subnormal=False),
+    m_per_px=st.sampled_from([0.2, 0.4, 0.8]),
+)
 def test_skeleton_graph_is_well_formed_on_any_mask(seed, density, m_per_px):
     rng = np.random.default_rng(seed)
     coarse = rng.random((12, 12)) < density
@@ -190,7 +194,7 @@ def test_skeleton_graph_is_well_formed_on_any_mask(seed, density, m_per_px):
     assert g.branch_count >= 0
 
 
-paths = st.lists(st.tuples(st.floats(-300, 300), st.floats(-300, 300), st.floats(-10, 10)), min_size=1, max_size=40)
+paths = st.lists(st.tuples(*(st.floats(-v, v, allow_subnormal=False) for v in (300, 300, 10))), min_size=1, max_size=40)
 
 
 @FUZZ

@@ -98,6 +98,29 @@ def _target_lock(target: Path) -> Iterator[None]:
 
 
 @contextlib.contextmanager
+def memory_h5(path: Path) -> Iterator[h5py.File]:
+    """A new HDF5 file built in memory and written to ``path`` (then fsync'ed) when the block ends.
+
+    HDF5 does not survive a failed write: after the disk fills up, closing the file or even
+    exiting the interpreter can crash the process. So HDF5 never writes to disk here; the
+    finished image is written with plain Python I/O, where a full disk is an ordinary
+    ``OSError`` (ENOSPC / EFBIG). The cost is memory of the size of the compressed file
+    (a 1,000-frame frames file is ~9 MB).
+    """
+    f = h5py.File(f"{path}.memory", "w", driver="core", backing_store=False, libver="latest")
+    try:
+        yield f
+        f.flush()
+        image = f.id.get_file_image()
+    finally:
+        f.close()
+    with open(path, "wb") as fh:
+        fh.write(image)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+@contextlib.contextmanager
 def create_artifact(
     target: str | Path,
     schema: str,
@@ -133,7 +156,7 @@ def create_artifact(
         with contextlib.suppress(FileNotFoundError):
             partial.unlink()  # a leftover of a crashed run; we hold the lock, so it is stale
         try:
-            with h5py.File(partial, "w", libver="latest") as f:
+            with memory_h5(partial) as f:
                 f.attrs["schema"] = schema
                 f.attrs["schema_version"] = SCHEMA_VERSIONS[schema]
                 f.attrs["occplan_version"] = __version__
@@ -146,7 +169,6 @@ def create_artifact(
                         f.attrs[key] = value
                 yield f
                 f.attrs["complete"] = True
-                f.flush()
             os.replace(partial, target)
         except BaseException as err:
             with contextlib.suppress(FileNotFoundError):

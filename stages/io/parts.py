@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 
 from stages import __version__
-from stages.io.artifacts import create_frame_dataset
+from stages.io.artifacts import create_frame_dataset, memory_h5
 
 
 def run_key(params: Mapping[str, Any]) -> str:
@@ -95,7 +95,7 @@ class FrameParts:
         final = self._path(start, stop)
         partial = final.with_name(final.name + ".partial")
         try:
-            with h5py.File(partial, "w") as f:
+            with memory_h5(partial) as f:
                 f.attrs["key"] = self.key
                 for name, (dtype, shape) in self.datasets.items():
                     data = np.asarray(arrays[name])

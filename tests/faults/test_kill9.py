@@ -134,11 +134,12 @@ def test_kill9_eight_times(stage, tmp_path, tiny_root, tiny_frames, model_file):
 def test_second_process_writing_the_same_target_is_refused(tiny_root, tmp_path):
     target = tmp_path / "busy.h5"
     first = _start(["render", "--root", tiny_root, "--seq", "0", "--out", target, *GEOM_ARGS])
-    partial = target.with_name(target.name + ".partial")  # created once the write lock is held
+    lock = target.with_name(target.name + ".lock")
     deadline = time.time() + 120
-    while not partial.exists() and time.time() < deadline and first.poll() is None:
+    while not lock.exists() and time.time() < deadline and first.poll() is None:
         time.sleep(0.01)
-    assert partial.exists(), "the first render never started writing"
+    assert lock.exists(), "the first render never took the write lock"
+    time.sleep(0.2)  # the lock file is created just before it is locked
     first.send_signal(signal.SIGSTOP)  # hold it inside its write, however fast this machine is
     second = _start(["render", "--root", tiny_root, "--seq", "0", "--out", target, *GEOM_ARGS])
     try:
