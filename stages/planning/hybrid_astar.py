@@ -476,5 +476,10 @@ def hybrid_astar(
         cost_px += float(sum(b for _, b in shot))
     dense = _sample_segments(sx, sy, sth, segs)
     path = _resample(dense, cfg.path_spacing_m / m_per_px)
+    # The search checks arcs every 0.5 px, which can step over the corner of an unsafe pixel,
+    # and the reported path is sampled elsewhere. Never report a success the margin does not
+    # hold for (hypothesis found such a map, seed 615): check every point handed out.
+    if not all(_safe_at(safe, float(x), float(y)) for x, y in path[:, :2]):
+        return fail(NO_PATH, int(exps))
     out = np.stack([path[:, 0], -path[:, 1], (path[:, 2] + math.pi) % (2 * math.pi) - math.pi], axis=1)
     return PlanResult(out, True, "ok", cost_px * m_per_px, int(exps), 1000 * (time.perf_counter() - t0))
