@@ -142,20 +142,39 @@ def test_calibration_readers_return_rigid_transforms_or_a_clear_error(rows):
 # ------------------------------------------------------------------ artifact readers
 
 
+def _chunk_spans(path: Path) -> list[tuple[int, int]]:
+    """(offset, size) of every stored chunk of the per-frame image datasets."""
+    import h5py
+
+    spans = []
+    with h5py.File(path, "r") as f:
+        for name in ("lidar", "gt"):
+            ds = f[name]
+            for i in range(ds.id.get_num_chunks()):
+                info = ds.id.get_chunk_info(i)
+                spans.append((int(info.byte_offset), int(info.size)))
+    return spans
+
+
 @settings(max_examples=40, deadline=5000, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_damaged_frames_files_fail_with_one_line(tiny_frames, data):
+    """Truncation anywhere, and damage anywhere inside the image data (a bad disk block in the
+    bulk of the file). Damage inside HDF5's own metadata is not fuzzed here: libhdf5 itself can
+    loop forever on some corrupted attribute heaps (found by this test; see docs/reliability.md)."""
     from stages.io.frames import FRAMES_DATASETS, open_frames
 
     raw = bytearray(tiny_frames.read_bytes())
     how = data.draw(st.sampled_from(["truncate", "flip", "zero-run"]))
-    at = data.draw(st.integers(0, len(raw) - 1))
     if how == "truncate":
-        raw = raw[:at]
-    elif how == "flip":
-        raw[at] ^= data.draw(st.integers(1, 255))
+        raw = raw[: data.draw(st.integers(0, len(raw) - 1))]
     else:
-        raw[at : at + 512] = bytes(len(raw[at : at + 512]))
+        offset, size = data.draw(st.sampled_from(_chunk_spans(tiny_frames)))
+        at = offset + data.draw(st.integers(0, size - 1))
+        if how == "flip":
+            raw[at] ^= data.draw(st.integers(1, 255))
+        else:
+            raw[at : at + 512] = bytes(len(raw[at : at + 512]))
     path = _write(bytes(raw), "frames.h5")
     try:
         with open_frames(path) as f:
@@ -165,8 +184,8 @@ def test_damaged_frames_files_fail_with_one_line(tiny_frames, data):
     except InputError as err:
         assert str(err).startswith(str(path)) and "\n" not in str(err)
         return
-    # Read without complaint: then the bytes hit were not data (or the checksums vouch for it).
-    assert np.all(np.isfinite(pose))
+    # Read without complaint: only possible for truncation past the end of the data.
+    assert how == "truncate" and np.all(np.isfinite(pose))
 
 
 # ------------------------------------------------------------------ planning and metrics
