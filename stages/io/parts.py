@@ -126,10 +126,6 @@ class FrameParts:
                     else:
                         dst[a:b] = src[...]
 
-    def read(self, start: int, stop: int, name: str) -> np.ndarray:
-        with h5py.File(self._path(start, stop), "r") as f:
-            return f[name][...]
-
     def remove(self) -> None:
         """Delete the parts (after the target is in place)."""
         shutil.rmtree(self.dir, ignore_errors=True)
