@@ -30,7 +30,7 @@ demo: $(STAMP)
 
 ## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)
 reproduce-table1: $(STAMP)
-	$(BIN)/python -m occplan_cli.reproduce --preset $(PRESET) --workers $(WORKERS) \
+	$(BIN)/occplan reproduce --preset $(PRESET) --workers $(WORKERS) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)

@@ -53,7 +53,7 @@ def _load_cases(files: list[Path]) -> tuple[list[dict], BevGeometry]:
 def _run_plans(items: list[tuple[np.ndarray, tuple, tuple]], geom: BevGeometry, profile: str) -> list[dict]:
     out = []
     for drivable, start, goal in items:
-        r = hybrid_astar(drivable, start, goal, m_per_px=geom.m_per_px, profile=profile)
+        r = hybrid_astar(drivable, start, goal, m_per_px=geom.m_per_px, cfg=profile_config(profile, geom.m_per_px))
         out.append({"ms": r.ms, "ok": r.success, "exp": r.expansions, "cost": r.cost})
     return out
 

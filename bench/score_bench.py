@@ -2,9 +2,11 @@
 
 Usage: python bench/score_bench.py [--frames 10000]
 
-Writes synthetic plan files (GT paths ~60 m at 0.4 m/px = ~75 nodes; other layers are GT
-paths perturbed, cut short or failed) with the real plan-file writer, then times the whole
-``score_plans`` call (reading, resampling, Frechet, AAD, tables, figures). Target: < 10 s.
+Writes a frames file (GT maps: a road strip on sidewalk, buildings beside it) and synthetic
+plan files (GT paths ~60 m at 0.4 m/px = ~75 nodes; other layers are GT paths perturbed, cut
+short or failed) with the real writers, then times the whole ``score_plans`` call (reading,
+Frechet, AAD, safety against the GT maps, 2,000 bootstrap replicates, tables, figures), and
+the safety step alone per frame. Target: < 20 s for 10,000 frames.
 """
 
 from __future__ import annotations
@@ -17,9 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+from stages import labels as L
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.frames import FRAME_META
 from stages.metrics.pipeline import score_plans
+from stages.metrics.safety import footprint_hits, gt_nondrivable
 from stages.planning.pipeline import write_frame_meta, write_plan_layer
 
 
@@ -34,17 +39,40 @@ def _gt_paths(n: int, rng: np.random.Generator) -> list[np.ndarray]:
     return out
 
 
+def _meta(frame: np.ndarray) -> dict[str, np.ndarray]:
+    n = len(frame)
+    hard = frame % 300 < 50  # a turn window every 300 frames
+    return {"goal_px": np.zeros((n, 2)), "split": np.full(n, 2), "turn_id": np.where(hard, frame // 300, -1),
+            "difficulty": hard.astype(np.uint8), "goal_turn_deg": np.where(hard, 90.0, 0.0),
+            "route_s_m": frame.astype(np.float64)}  # fmt: skip
+
+
+def _write_frames(path: Path, frame: np.ndarray) -> None:
+    """A frames file whose GT maps are a 10 m road on sidewalk between buildings."""
+    n, geom = len(frame), BevGeometry()
+    gt = np.full((256, 256), L.SIDEWALK, np.uint8)
+    gt[:, 116:141] = L.ROAD
+    gt[:, :90] = L.BUILDING
+    with A.create_artifact(path, "occplan.frames", stage="bench", params={}, geometry=geom) as f:
+        for name in ("lidar", "gt"):
+            ds = A.create_frame_dataset(f, name, n, (256, 256), np.uint8)
+            for i in range(n):
+                ds[i] = gt if name == "gt" else 0
+        A.create_checked_dataset(f, "pose", np.tile(np.eye(4), (n, 1, 1)))
+        A.create_checked_dataset(f, "frame", frame.astype(np.int32))
+        for k, v in _meta(frame).items():
+            A.create_checked_dataset(f, k, v.astype(FRAME_META[k]))
+
+
 def _write(
-    path: Path, layers: dict[str, list[np.ndarray]], frame: np.ndarray, model: str, fps: float, sha: str
+    path: Path, layers: dict[str, list[np.ndarray]], frame: np.ndarray, model: str, fps: float, frames: Path
 ) -> None:
     n = len(frame)
     rng = np.random.default_rng(1)
     with A.create_artifact(path, "occplan.plans", stage="bench", params={}, geometry=BevGeometry()) as f:
-        hard = frame % 300 < 50  # a turn window every 300 frames
         write_frame_meta(
-            f, frame=frame, goal_px=np.zeros((n, 2)), split=np.full(n, 2), turn_id=np.where(hard, frame // 300, -1),
-            difficulty=hard.astype(np.uint8), layers=list(layers), source_file="bench", source_schema="bench",
-            frames_sha256=sha, model=model, fps=fps,
+            f, frame=frame, meta=_meta(frame), layers=list(layers), source_file=str(frames), source_schema="bench",
+            frames_sha256=A.sha256_file(frames), model=model, fps=fps,
         )  # fmt: skip
         f.attrs["start"] = np.array([128.0, 128.0, math.pi / 2])
         for layer, paths in layers.items():
@@ -78,21 +106,30 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
+        frames = Path(tmp) / "frames.h5"
+        _write_frames(frames, frame)
         files = [Path(tmp) / "frames.plan.h5"]
-        _write(files[0], {"lidar": variant(0.3, 2.0, 0.05), "gt": gt}, frame, "", math.nan, "bench")
+        _write(files[0], {"lidar": variant(0.3, 2.0, 0.05), "gt": gt}, frame, "", math.nan, frames)
         for k, name in enumerate(["DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours"]):
             files.append(Path(tmp) / f"{name}.plan.h5")
-            _write(files[-1], {"pred": variant(0.5 + 0.1 * k, 1.5 - 0.3 * k, 0.02)}, frame, name, 30.0, "bench")
-        print(f"wrote {len(files)} plan files of {n} frames in {time.perf_counter() - t:.1f} s")
+            _write(files[-1], {"pred": variant(0.5 + 0.1 * k, 1.5 - 0.3 * k, 0.02)}, frame, name, 30.0, frames)
+        print(f"wrote a frames file and {len(files)} plan files of {n} frames in {time.perf_counter() - t:.1f} s")
+        geom = BevGeometry()
+        g = np.full((256, 256), L.SIDEWALK, np.uint8)
+        g[:, 116:141] = L.ROAD
+        t = time.perf_counter()
+        for _ in range(50):
+            footprint_hits(gt_nondrivable(g, geom), 2.5)
+        print(f"safety: {1000 * (time.perf_counter() - t) / 50:.2f} ms per frame (GT non-drivable + distance map)")
         times = []
         for rep in range(3):
             t = time.perf_counter()
             s = score_plans(files, Path(tmp) / f"out{rep}", split="all")
             times.append(time.perf_counter() - t)
-        layers = len(s.table1) - 1
+        layers = len(s.scores.table1) - 1
         print(
             f"score_plans: {n} frames x {layers} layers vs GT: "
-            f"median {np.median(times):.2f} s of 3 runs (target < 10 s)"
+            f"median {np.median(times):.2f} s of 3 runs (target < 20 s)"
         )
         print(s.markdown1)
 

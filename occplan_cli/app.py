@@ -2,14 +2,41 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 import typer
 
-from occplan_cli.common import SYNTHETIC_ROOT, clear_errors, console, fail, progress_bar, resolve_root
+from occplan_cli.common import (
+    SYNTHETIC_ROOT,
+    clear_errors,
+    console,
+    fail,
+    frames_path,
+    progress_bar,
+    resolve_root,
+    synth_spec,
+)
 from stages import __version__
+from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY, PRESET_NAMES
+from stages.planning.hybrid_astar import PROFILES
+from stages.render.split import SPLIT_CHOICES
+
+
+def _choices(name: str, values: list[str] | tuple[str, ...]) -> type[Enum]:
+    """A str Enum of ``values``: Typer lists them in ``--help`` and refuses anything else."""
+    return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
+
+
+SplitChoice = _choices("SplitChoice", SPLIT_CHOICES)
+ProfileChoice = _choices("ProfileChoice", PROFILES)
+ModelChoice = _choices("ModelChoice", list(MODEL_DISPLAY))
+PresetChoice = _choices("PresetChoice", PRESET_NAMES)
+FillChoice = _choices("FillChoice", list(FILL_DISPLAY))
+FigureChoice = Enum("FigureChoice", {"1": 1, "3": 3})
+DeviceChoice = _choices("DeviceChoice", ("auto", "cpu", "cuda"))
 
 app = typer.Typer(
     name="occplan",
@@ -48,17 +75,9 @@ Force = Annotated[bool, typer.Option("--force", help="Replace an existing output
 
 
 def _synth(root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None) -> None:
-    from dataclasses import replace
+    from stages.synth.generate import generate_sequence
 
-    from stages.synth.generate import default_spec, generate_sequence
-
-    spec = default_spec(seq)
-    if frames is not None:
-        spec = replace(spec, n_frames=frames)
-    if seed is not None:
-        spec = replace(spec, seed=seed)
-    if azimuth_res_deg is not None:
-        spec = replace(spec, lidar=replace(spec.lidar, azimuth_res_deg=azimuth_res_deg))
+    spec = synth_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg)
     with progress_bar(f"synth seq {seq}", spec.n_frames, "scans") as update:
         s = generate_sequence(root, seq, spec, progress=update)
     console.print(
@@ -161,14 +180,14 @@ def render(
     from stages.render.sequence import RenderConfig
     from stages.synth.generate import is_complete
 
-    data_root, source = resolve_root(root, seq)
+    data_root, source = resolve_root(root)
     if source == "synthetic" and not is_complete(data_root, seq):
         console.print(
             "no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
             f"generating the synthetic town's sequence {seq} in {data_root} first"
         )
         _synth(data_root, seq, None, None, None)
-    out = out or Path(f"data/frames_seq{seq:02d}.h5")
+    out = out or frames_path(seq)
     if out.exists() and not force:
         fail(f"{out}: already exists; pass --force to replace it")
     geom = BevGeometry(size_px=size_px, m_per_px=m_per_px)
@@ -217,17 +236,19 @@ def show(
         ),
     ] = None,
     figure: Annotated[
-        int,
+        FigureChoice,
         typer.Option("--figure", help="With --plan: 3 = the grid of every layer; 1 = OL and the first model (Fig. 1)."),
-    ] = 3,
+    ] = "3",  # type: ignore[assignment]
 ) -> None:
     """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked.
 
     With `--plan`, draw the paper's figure instead: a column per planned layer, rows = semantic
     map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
     """
+    from stages.figures import plan_picture
     from stages.io.artifacts import geometry_of
     from stages.io.frames import open_frames
+    from stages.render.events import DIFFICULTY_NAMES
     from stages.render.split import SPLIT_NAMES
     from stages.viz import frame_pair_figure, write_png
 
@@ -251,15 +272,14 @@ def show(
         geom = geometry_of(f)
         split = SPLIT_NAMES.get(int(f["split"][i]), "?")
         turn = int(f["turn_id"][i])
+        kind = DIFFICULTY_NAMES.get(int(f["difficulty"][i]), "?")
         title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (
-            f"turn {turn} (hard)" if turn >= 0 else "straight (easy)"
+            f"turn {turn} ({kind})" if turn >= 0 else kind
         )
         if not plan_file:
             img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
-        elif figure not in (1, 3):
-            fail("--figure must be 1 or 3")
         else:
-            img = _plan_picture(plan_file, int(ids[i]), title, scale, figure)
+            img = plan_picture(plan_file, int(ids[i]), title, scale, figure.value)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
@@ -271,13 +291,7 @@ MapFile = Annotated[
 Layers = Annotated[
     list[str] | None, typer.Option("--layer", help="Layer to process (repeatable). Default: every layer of the file.")
 ]
-SplitOpt = Annotated[str, typer.Option("--split", help="Frames to process: all, train, val or test.")]
-
-
-def _check_split(split: str) -> str | None:
-    if split not in ("all", "train", "val", "test"):
-        fail(f"--split must be all, train, val or test, not {split!r}")
-    return None if split == "all" else split
+SplitOpt = Annotated[SplitChoice, typer.Option("--split", help="Frames to process (all = every frame).")]
 
 
 @app.command()
@@ -285,7 +299,7 @@ def _check_split(split: str) -> str | None:
 def skeletonize(
     map_file: MapFile,
     layer: Layers = None,
-    split: SplitOpt = "all",
+    split: SplitOpt = "all",  # type: ignore[assignment]
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.skeleton.h5 beside the map.")
     ] = None,
@@ -304,9 +318,7 @@ def skeletonize(
     if out.exists() and not force:
         fail(f"{out}: already exists; pass --force to replace it")
     with progress_bar("skeletonize", 1, "maps") as update:
-        mean_branches = skeletonize_file(
-            map_file, out, layers=layer, split=_check_split(split), force=force, progress=update
-        )
+        mean_branches = skeletonize_file(map_file, out, layers=layer, split=split.value, force=force, progress=update)
     per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_branches.items())
     console.print(f"skeletons -> {out}\n  mean branch count per frame: {per_layer}")
 
@@ -316,15 +328,15 @@ def skeletonize(
 def plan(
     map_file: MapFile,
     layer: Layers = None,
-    split: SplitOpt = "all",
+    split: SplitOpt = "all",  # type: ignore[assignment]
     profile: Annotated[
-        str,
+        ProfileChoice,
         typer.Option(
             "--profile",
             help="default (5.5 m turning radius, 2 m wide car, Dijkstra+Dubins heuristic) "
             "or paper (the authors' constants).",
         ),
-    ] = "default",
+    ] = "default",  # type: ignore[assignment]
     skeleton: Annotated[
         Path | None,
         typer.Option(
@@ -342,11 +354,8 @@ def plan(
     (image centre, heading up). A failed plan is recorded with its status (no_path,
     start_blocked, goal_blocked, no_road, node_limit), never an error.
     """
-    from stages.planning.hybrid_astar import PROFILES
     from stages.planning.pipeline import default_out, plan_file
 
-    if profile not in PROFILES:
-        fail(f"--profile must be one of {', '.join(PROFILES)}, not {profile!r}")
     out = out or default_out(map_file, "plan")
     if out.exists() and not force:
         fail(f"{out}: already exists; pass --force to replace it")
@@ -358,12 +367,12 @@ def plan(
             out,
             layers=layer,
             skeleton_file=skeleton,
-            profile=profile,
-            split=_check_split(split),
+            profile=profile.value,
+            split=split.value,
             force=force,
             progress=update,
         )
-    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile} profile) -> {out}"]
+    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile.value} profile) -> {out}"]
     if s.used_skeleton_file:
         lines.append(f"  skeletons from {skeleton}")
     for name, counts in s.layers.items():
@@ -383,42 +392,49 @@ def score(
         list[Path] | None, typer.Argument(help="More plan files (after --plans).", show_default=False)
     ] = None,
     out: Annotated[
-        Path, typer.Option("--out", help="Folder for score.h5, table1/2 (.md .csv .json .tex), figures/.")
+        Path, typer.Option("--out", help="Folder for table1/2 (.md .csv .json .tex), differences, score.h5, figures/.")
     ] = Path("results"),
-    split: SplitOpt = "test",
+    name: Annotated[
+        str | None,
+        typer.Option("--name", help="Prefix the outputs NAME. (e.g. heldout.table1.md) and add a NAME.md report."),
+    ] = None,
+    reference: Annotated[
+        str | None,
+        typer.Option("--reference", help="Row the differences are taken to (default: Ours, else the first model)."),
+    ] = None,
+    split: SplitOpt = "test",  # type: ignore[assignment]
     force: Force = False,
 ) -> None:
     """Score each layer's paths against the GT paths of the same frames: the paper's Tables 1 and 2.
 
-    Metrics: discrete Frechet distance (px), average angle difference (deg), branch accuracy
-    (raw and capped at 100 %), frames planned ahead per turn, path length (%), failed plans,
-    and the model's inference FPS. A failed plan is scored as the start pose alone. Writes
-    per-frame scores, both tables in four formats, and a figure per turn event.
+    Every cell carries a 95 % cluster-bootstrap interval (turn events and location chunks
+    resampled); differences to the reference row come with paired intervals. Metrics, and the
+    rules that keep them honest (a failure never scores better than a success, bounded
+    accuracies beside the paper's ratios, unsafe plans), are in docs/metrics.md.
     """
     from rich.table import Table
 
-    from stages.metrics.pipeline import TABLE1_COLS, score_plans
-    from stages.metrics.score import COLUMNS
-    from stages.metrics.tables import table_cells
+    from stages.metrics.pipeline import output_names, score_plans
+    from stages.metrics.registry import in_table
+    from stages.metrics.tables import table_text
 
-    if (out / "score.h5").exists() and not force:
-        fail(f"{out / 'score.h5'}: already exists; pass --force to replace it")
-    s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force)
-    _, cells = table_cells(s.table1, TABLE1_COLS, False)
-    short = ["Model", "Frechet px", "AAD deg", "Branch %", "Branch<=100 %", "Ahead #", "Length %", "Failed %", "FPS"]
-    table = Table(title=f"Table 1 ({split} split)", show_lines=False)
-    for h in short:
+    target = output_names(out, name)["score"]
+    if target.exists() and not force:
+        fail(f"{target}: already exists; pass --force to replace it")
+    s = score_plans([*plans, *(more_plans or [])], out, split=split.value, force=force, name=name, reference=reference)
+    metrics = in_table("table1")
+    _, cells = table_text([s.scores.table1], metrics)
+    c = s.scores.counts
+    table = Table(title=f"Table 1 ({c['frames']} {split.value} frames, {c['turn_events']} turn events; ± 95 %)")
+    for h in ["Model"] + [m.short for m in metrics]:
         table.add_column(h, justify="right" if h != "Model" else "left")
     for row in cells:
         table.add_row(*[f"[bold]{t}[/]" if b else t for t, b in row])
     console.print(table)
     for note in s.notes:
         console.print(f"[yellow]note:[/] {note}")
-    n_ev = s.table1.get("GT", {}).get("turn_events", 0)
-    console.print(
-        f"wrote {out}/score.h5, table1 and table2 (.md .csv .json .tex), {len(s.figures)} turn figures "
-        f"({n_ev} turn events; '{COLUMNS['ahead_frames'][0]}' for GT is the upper bound)"
-    )
+    console.print(f"wrote {target.parent}/{target.name.removesuffix('score.h5')}{{table1,table2,differences}}.*, "
+                  f"{target.name} and {len(s.figures)} turn figures")  # fmt: skip
 
 
 def _epoch_line(entry: dict, total: int) -> None:
@@ -434,7 +450,7 @@ def _epoch_line(entry: dict, total: int) -> None:
 @app.command()
 @clear_errors
 def train(
-    model: Annotated[str, typer.Option("--model", help="ours, pix2pix, pix2pixhd or deepfillv2.")],
+    model: Annotated[ModelChoice, typer.Option("--model", help="Which model to train.")],
     frames: Annotated[
         list[Path],
         typer.Option("--frames", help="occplan.frames files to train on (their train split; val for validation)."),
@@ -444,15 +460,18 @@ def train(
     ] = None,
     out: Annotated[Path, typer.Option("--out", help="The occplan.model file to write.")] = Path("models/model.h5"),
     preset: Annotated[
-        str, typer.Option("--preset", help="quick (CPU-sized, 128 px, 6 epochs) or paper (200 epochs, 256 px).")
-    ] = "quick",
+        PresetChoice,
+        typer.Option(
+            "--preset", help="quick (CPU-sized networks at 128 px) or paper (200 epochs at 256 px, a GPU job)."
+        ),
+    ] = "quick",  # type: ignore[assignment]
     epochs: Annotated[
         int | None, typer.Option("--epochs", min=1, help="Epochs (half constant lr, half linear decay).")
     ] = None,
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", min=1, help="Images per step (per process).")
     ] = None,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue from the run directory's last checkpoint.")
     ] = False,
@@ -475,16 +494,12 @@ def train(
     `--force` starts over. Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
     """
     from stages.models.pipeline import train_model
-    from stages.models.registry import MODELS, PRESETS
 
-    if model not in MODELS:
-        fail(f"--model must be one of {', '.join(MODELS)}, not {model!r}")
-    if preset not in PRESETS:
-        fail(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
     files = [*frames, *(more_frames or [])]
-    with progress_bar(f"train {model}", 1, "images") as update:
+    with progress_bar(f"train {model.value}", 1, "images") as update:
         s = train_model(
-            model, files, out, preset=preset, epochs=epochs, batch_size=batch_size, device=device, resume=resume,
+            model.value, files, out, preset=preset.value, epochs=epochs, batch_size=batch_size, device=device.value,
+            resume=resume,
             run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line,
             checkpoint_every_s=60.0 * checkpoint_minutes,
             on_resumed=lambda p: console.print(f"continuing from the checkpoint {p}"),
@@ -493,8 +508,8 @@ def train(
         val = s.last.get("val_road_iou_unknown", float("nan"))
         miou = s.last.get("val_miou_unknown", float("nan"))
         console.print(
-            f"trained {model} ({s.params:,} generator parameters) on {s.train_frames} frames for {s.epochs_run} epochs "
-            f"in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s) -> {s.out}\n"
+            f"trained {model.value} ({s.params:,} generator parameters) on {s.train_frames} frames for "
+            f"{s.epochs_run} epochs in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s) -> {s.out}\n"
             f"  val (pixels unknown to the scan): road IoU {val:.3f}, mIoU {miou:.3f}"
         )
 
@@ -502,11 +517,15 @@ def train(
 @app.command()
 @clear_errors
 def inpaint(
-    model: Annotated[Path, typer.Option("--model", help="An occplan.model file (from `occplan train`).")],
     frames: Annotated[Path, typer.Option("--frames", help="The occplan.frames file to inpaint.")],
+    model: Annotated[Path | None, typer.Option("--model", help="An occplan.model file (from `occplan train`).")] = None,
+    fill: Annotated[
+        FillChoice | None,
+        typer.Option("--fill", help="Instead of a model: a non-learned fill of the scan (the floor row of Table 1)."),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", help="The occplan.maps file to write.")] = Path("inpainted.h5"),
-    split: SplitOpt = "test",
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    split: SplitOpt = "test",  # type: ignore[assignment]
+    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
     bf16: Annotated[
         bool,
         typer.Option(
@@ -519,20 +538,26 @@ def inpaint(
 
     Also measures the inference speed (batch 1, warm-up excluded) on this device; `occplan score`
     reports it in Table 1. An interrupted run resumes from its finished ranges of 256 frames
-    (kept in `<out>.parts/` until the file is complete).
+    (kept in `<out>.parts/` until the file is complete). `--fill nearest` writes the same kind
+    of file from a non-learned fill (each unknown pixel takes the nearest seen class within 3 m).
     """
+    if (model is None) == (fill is None):
+        fail("give exactly one of --model FILE or --fill METHOD")
+    if fill is not None:
+        from stages.fill import fill_file
+
+        if out.exists() and not force:
+            fail(f"{out}: already exists; pass --force to replace it")
+        with progress_bar(f"fill {fill.value}", 1, "frames") as update:
+            n, fps = fill_file(frames, out, method=fill.value, split=split.value, force=force, progress=update)
+        console.print(f"filled {n} frames ({fill.value}) -> {out} ({fps:.0f} FPS)")
+        return
     from stages.models.pipeline import inpaint_file
 
+    assert model is not None
     with progress_bar("inpaint", 1, "frames") as update:
         s = inpaint_file(
-            model,
-            frames,
-            out,
-            split=_check_split(split) or "all",
-            device=device,
-            bf16=bf16,
-            force=force,
-            progress=update,
+            model, frames, out, split=split.value, device=device.value, bf16=bf16, force=force, progress=update
         )
     note = ""
     if s.resumed_frames:
@@ -542,27 +567,61 @@ def inpaint(
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
 
 
-def _plan_picture(plan_files: list[Path], frame_id: int, title: str, scale: int, figure: int) -> np.ndarray:
-    """Fig. 3: a column per layer of every plan file (OL, GT, then models). Fig. 1: lidar BEV,
-    the first model's map, its skeleton with waypoints, its path (GT stands in without a model)."""
-    from stages.planning.pipeline import plan_panels
-    from stages.viz import figure1, plan_figure
+@app.command()
+@clear_errors
+def reproduce(
+    preset: Annotated[
+        str, typer.Option("--preset", help="auto (paper with CUDA, else quick), quick or paper.")
+    ] = "auto",
+    kitti360: Annotated[
+        Path | None, typer.Option("--kitti360", help="A real KITTI-360 root (default: the synthetic town).")
+    ] = None,
+    data: Annotated[Path, typer.Option("--data", help="Folder for frames, maps and plan files.")] = Path("data"),
+    models: Annotated[Path, typer.Option("--models", help="Folder for the trained models.")] = Path("models"),
+    results: Annotated[Path, typer.Option("--results", help="Folder for tables, figures and README.")] = Path(
+        "results"
+    ),
+    workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Render worker processes.")] = 2,
+    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    synth_frames: Annotated[
+        int | None, typer.Option("--synth-frames", min=10, help="Scans per synthetic sequence (default: the preset's).")
+    ] = None,
+    heldout_frames: Annotated[
+        int | None, typer.Option("--heldout-frames", min=10, help="Scans of the held-out synthetic sequence.")
+    ] = None,
+    azimuth_res_deg: Annotated[
+        float | None, typer.Option("--azimuth-res-deg", min=0.05, max=5.0, help="Synthetic lidar azimuth step (deg).")
+    ] = None,
+    size_px: Annotated[int, typer.Option("--size-px", min=32, max=2048, help="BEV image side (px).")] = 256,
+    m_per_px: Annotated[float, typer.Option("--m-per-px", min=0.05, max=2.0, help="BEV resolution (m/px).")] = 0.4,
+    epochs: Annotated[int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")] = None,
+    fps_runs: Annotated[int, typer.Option("--fps-runs", min=1, help="Single-frame runs timed for FPS.")] = 20,
+    force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
+) -> None:
+    """The paper's experiment end to end (what `make reproduce-table1` runs).
 
-    panels, geom = [], None
-    for pf in plan_files:
-        got, geom = plan_panels(pf, frame_id)
-        if got is None:
-            fail(f"{pf}: has no plan for frame {frame_id}")
-        panels += got
-    order = {"lidar": 0, "gt": 1}
-    panels.sort(key=lambda p: order.get(p.layer, 2))
-    if figure == 3:
-        return plan_figure(panels, geom, title, scale)
-    models = [p for p in panels if p.layer == "pred"] or [p for p in panels if p.layer == "gt"]
-    lidar = [p for p in panels if p.layer == "lidar"]
-    if not lidar or not models:
-        fail("--figure 1 needs the frames' plan file (OL) and a model's (or the GT) plan")
-    return figure1(lidar[0], models[0], geom, title, scale)
+    synth (without KITTI-360) -> render seqs 0, 2, 3 and the held-out seq 9 -> train every
+    model -> inpaint the test splits (and seq 9), plus the non-learned fill -> plan every row
+    -> score -> `results/` (Tables 1 and 2 with intervals, differences, figures, `heldout.md`,
+    and a README naming machine, preset, seeds, data, commit and the time of each stage).
+    Each step is skipped when what it wrote is still what the same call on the same inputs
+    writes, so an interrupted run resumes.
+    """
+    from occplan_cli.reproduce import ReproduceOptions, run_reproduce
+
+    if preset not in ("auto", *PRESET_NAMES):
+        fail(f"--preset must be auto, {', '.join(PRESET_NAMES)}, not {preset!r}")
+    if preset == "auto":
+        import torch
+
+        preset = "paper" if torch.cuda.is_available() else "quick"
+    run_reproduce(
+        ReproduceOptions(
+            preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
+            device=device.value, synth_frames=synth_frames, heldout_frames=heldout_frames,
+            azimuth_res_deg=azimuth_res_deg, size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs,
+        )
+    )  # fmt: skip
 
 
 def main() -> None:

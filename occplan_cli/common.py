@@ -7,8 +7,9 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -16,6 +17,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColum
 from rich.text import Text
 
 from stages.errors import InputError, OutputError, first_line, is_no_room
+
+if TYPE_CHECKING:
+    from stages.synth.generate import SequenceSpec
 
 console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
@@ -85,7 +89,29 @@ def progress_bar(description: str, total: int, unit: str = "frames") -> Iterator
         yield update
 
 
-def resolve_root(root: Path | None, seq: int) -> tuple[Path, str]:
+def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
+    """Where `render` writes a sequence's frames file by default: ``data/frames_seqNN.h5``."""
+    return data_dir / f"frames_seq{seq:02d}.h5"
+
+
+def synth_spec(
+    seq: int, *, frames: int | None = None, seed: int | None = None, azimuth_res_deg: float | None = None
+) -> SequenceSpec:
+    """The synthetic sequence `synth` (and `render`, `reproduce`) generates for ``seq``: the
+    embedded default with the user's overrides."""
+    from stages.synth.generate import default_spec
+
+    spec = default_spec(seq)
+    if frames is not None:
+        spec = replace(spec, n_frames=frames)
+    if seed is not None:
+        spec = replace(spec, seed=seed)
+    if azimuth_res_deg is not None:
+        spec = replace(spec, lidar=replace(spec.lidar, azimuth_res_deg=azimuth_res_deg))
+    return spec
+
+
+def resolve_root(root: Path | None) -> tuple[Path, str]:
     """The KITTI-360 copy to read: ``--root``, else ``$KITTI360_DATASET``, else ``data/KITTI-360``,
     else the synthetic town. Returns (root, "kitti360" | "synthetic")."""
     if root is not None:

@@ -142,3 +142,32 @@ def invert_rigid(t: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -np.einsum("...ij,...j->...i", r_t, t[..., :3, 3])
     out[..., 3, 3] = 1.0
     return out
+
+
+def resample_path(path: np.ndarray, spacing: float) -> np.ndarray:
+    """Poses every ``spacing`` along a path, both ends kept.
+
+    Parameters
+    ----------
+    path : (N, 3) float
+        ``x, y, theta`` (any length unit, radians); consecutive headings may wrap.
+    spacing : float
+        Distance between output poses, in the unit of ``x, y``.
+
+    Returns
+    -------
+    (K, 3) float64
+        Positions interpolated along the arc length, headings interpolated unwrapped (so
+        they may leave [-pi, pi)). A path of zero length gives its first pose alone.
+    """
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 3)
+    if len(path) < 2:
+        return path.copy()
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])
+    if s[-1] <= 0:
+        return path[:1].copy()
+    q = np.arange(0.0, s[-1], spacing)
+    if s[-1] - q[-1] > 1e-9:
+        q = np.append(q, s[-1])
+    th = np.unwrap(path[:, 2])
+    return np.stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1]), np.interp(q, s, th)], axis=1)

@@ -10,6 +10,7 @@ import pytest
 from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
+from tests.sealing import edited, reseal
 
 
 def _write(path, value=1, force=False):
@@ -70,7 +71,10 @@ def test_schema_and_version_checks(tmp_path):
         A.open_artifact(p, "occplan.model")
     with h5py.File(p, "a") as f:
         f.attrs["schema_version"] = 99
-    with pytest.raises(InputError, match="version 99"):
+    with pytest.raises(InputError, match="damaged"):  # any edit breaks the seal ...
+        A.open_artifact(p, "occplan.frames")
+    reseal(p)
+    with pytest.raises(InputError, match="version 99"):  # ... and behind it the version is checked
         A.open_artifact(p, "occplan.frames")
 
 
@@ -88,7 +92,7 @@ def test_dataset_checks(tmp_path):
 def test_not_hdf5_and_truncated(tmp_path):
     p = tmp_path / "a.h5"
     p.write_bytes(b"hello")
-    with pytest.raises(InputError, match="not a readable HDF5"):
+    with pytest.raises(InputError, match="not a sealed occplan artifact"):
         A.open_artifact(p, "occplan.frames")
     q = tmp_path / "b.h5"
     _write(q)
@@ -103,7 +107,7 @@ def test_not_hdf5_and_truncated(tmp_path):
 def test_incomplete_file_is_refused(tmp_path):
     p = tmp_path / "a.h5"
     _write(p)
-    with h5py.File(p, "a") as f:
+    with edited(p) as f:
         del f.attrs["complete"]
     with pytest.raises(InputError, match="incomplete"):
         A.open_artifact(p, "occplan.frames")

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from occplan_cli.app import app
+from tests.sealing import edited, reseal
 
 runner = CliRunner()
 
@@ -82,7 +83,7 @@ def _copies(artifacts: dict[str, Path], kind: str, tmp_path: Path) -> dict[str, 
     for k, p in local.items():
         shutil.copy(artifacts[k], p)
     if kind == "maps":  # the maps file names its frames file: point it at the copy
-        with h5py.File(local["maps"], "a") as f:
+        with edited(local["maps"]) as f:
             f.attrs["frames_file"] = str(local["frames"])
     return local
 
@@ -99,9 +100,12 @@ def _check_refused(code: int, output: str, damaged: Path, out: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.parametrize("sealed_again", [False, True], ids=["as damaged", "resealed"])
 @pytest.mark.parametrize("kind", list(CONSUMERS))
 @pytest.mark.parametrize("mutation", list(MUTATIONS))
-def test_damaged_artifact_is_refused_in_one_line(kind, mutation, artifacts, tmp_path):
+def test_damaged_artifact_is_refused_in_one_line(kind, mutation, sealed_again, artifacts, tmp_path):
+    """Any edit breaks the seal; resealed, the same edit must still be caught by the checks
+    behind it (schema, version, completeness, datasets, chunk checksums)."""
     dataset, command = CONSUMERS[kind]
     if kind == "model" and mutation in ("wrong shape", "wrong dtype", "damaged chunk", "missing dataset"):
         dataset = _first_weight(artifacts["model"])
@@ -112,9 +116,12 @@ def test_damaged_artifact_is_refused_in_one_line(kind, mutation, artifacts, tmp_
     finally:
         if f.id.valid:
             f.close()
+    if sealed_again:
+        reseal(local[kind])
     out = tmp_path / "out"
     code, output = _run(command(local, out))
     _check_refused(code, output, local[kind], out)
+    assert ("seal" in output or "checksum" in output or "damaged" in output) or sealed_again, output
 
 
 def _first_weight(model: Path) -> str:
@@ -140,7 +147,7 @@ def test_truncated_and_foreign_files_are_refused(kind, artifacts, tmp_path):
 def test_non_finite_poses_are_refused(value, artifacts, tmp_path):
     frames = tmp_path / "frames.h5"
     shutil.copy(artifacts["frames"], frames)
-    with h5py.File(frames, "a") as f:
+    with edited(frames) as f:
         f["pose"][3, 0, 3] = value
     code, output = _run(["plan", "--map", frames, "--out", tmp_path / "out"])
     _check_refused(code, output, frames, tmp_path / "out")
@@ -151,7 +158,7 @@ def test_nan_weights_are_refused(artifacts, tmp_path):
     model = tmp_path / "model.h5"
     shutil.copy(artifacts["model"], model)
     name = _first_weight(model)
-    with h5py.File(model, "a") as f:
+    with edited(model) as f:
         f[name][...] = np.nan
     code, output = _run(["inpaint", "--model", model, "--frames", artifacts["frames"], "--out", tmp_path / "o"])
     _check_refused(code, output, model, tmp_path / "o")

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from occplan_cli.app import app
 from tests.handmade import write_fixture
+from tests.sealing import edited
 
 runner = CliRunner()
 
@@ -237,7 +238,7 @@ def test_stale_skeleton_file_is_refused(tiny_frames, tmp_path):
     frames = tmp_path / "frames.h5"
     shutil.copy(tiny_frames, frames)
     assert _run("skeletonize", "--map", frames).exit_code == 0
-    with h5py.File(frames, "a") as f:  # the map file changes after skeletonize
+    with edited(frames) as f:  # the map file changes after skeletonize
         f.attrs["note"] = "edited"
     res = _run("plan", "--map", frames)
     assert res.exit_code == 2 and "run `occplan skeletonize` again" in " ".join(res.output.split())
@@ -284,8 +285,10 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     t1 = json.loads((out / "table1.json").read_text())["rows"]
     assert list(t1) == ["OL", "Ours", "GT"]
     # A model that predicts the GT plans exactly the GT paths.
-    assert t1["Ours"]["frechet_px"] == 0.0 and t1["Ours"]["length_pct"] == 100.0 and t1["Ours"]["fps"] == 12.5
-    assert t1["OL"]["fps"] is None and 0 <= t1["OL"]["failure_pct"] <= 100
+    ours = {k: v["all"]["value"] for k, v in t1["Ours"].items()}
+    assert ours["frechet_px"] == 0.0 and ours["length_acc_pct"] == 100.0 and ours["fps"] == 12.5
+    assert ours["unsafe_plans_pct"] == 0.0 and ours["branch_acc_pct"] == 100.0
+    assert t1["OL"]["fps"]["all"]["value"] is None and 0 <= t1["OL"]["failed_pct"]["all"]["value"] <= 100
     for stem in ("table1", "table2"):
         for ext in ("md", "csv", "json", "tex"):
             assert (out / f"{stem}.{ext}").stat().st_size > 50

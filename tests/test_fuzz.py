@@ -6,6 +6,7 @@ naming the file); nothing hangs (hypothesis deadlines) and nothing returns garba
 
 from __future__ import annotations
 
+import math
 import struct
 import tempfile
 from pathlib import Path
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 from stages.errors import InputError
 from stages.io import kitti360 as K
 from stages.metrics.paths import average_angle_difference, discrete_frechet, path_length, resample_xy
-from stages.planning.skeleton import END, JUNCTION, skeleton_graph
+from stages.planning.skeleton import END, JUNCTION, SkeletonConfig, fill_small_holes, skeleton_graph
 
 FUZZ = settings(max_examples=60, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 
@@ -203,7 +204,9 @@ def test_skeleton_graph_is_well_formed_on_any_mask(seed, density, m_per_px):
     road = np.kron(coarse, np.ones((8, 8), bool))  # blobs and corridors, not salt and pepper
     g = skeleton_graph(road, m_per_px=m_per_px)
     assert g.skeleton.shape == road.shape and g.skeleton.dtype == bool
-    assert not np.any(g.skeleton & ~road)  # the skeleton lies on the road
+    # The skeleton lies on the road, or on holes no car could drive around (the loop rule fills them).
+    filled = fill_small_holes(road, m_per_px=m_per_px, max_hole_m2=math.pi * SkeletonConfig().loop_radius_m ** 2)
+    assert not np.any(g.skeleton & ~filled)
     k = len(g.waypoints)
     assert g.waypoints.shape == (k, 2) and np.all(np.isfinite(g.waypoints))
     assert set(np.unique(g.kinds)) <= {END, JUNCTION}

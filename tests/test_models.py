@@ -29,6 +29,7 @@ from stages.models.pix2pix import PatchGan, PatchGanConfig, UnetConfig, UnetGene
 from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator
 from stages.models.registry import MODELS, TrainConfig, build_model, model_config
 from stages.models.training import lr_factor, train, unknown_pixel_iou
+from tests.sealing import edited
 
 TINY = {
     "ours": {"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 1, "nce_patches": 16},
@@ -250,7 +251,7 @@ def test_inpaint_refuses_other_geometry_and_pickled_weights(tiny_frames, tmp_pat
     render_sequence(tiny_root, 0, other, geom=BevGeometry(size_px=64, m_per_px=1.6))
     res = _run_cli("inpaint", "--model", out, "--frames", other, "--out", tmp_path / "x.h5")
     assert res.returncode == 2 and "was trained on 128 px" in res.stderr and "Traceback" not in res.stderr
-    with h5py.File(out, "a") as f:  # a pickle payload where a weight should be
+    with edited(out) as f:  # a pickle payload where a weight should be
         import pickle
 
         names = []
@@ -282,7 +283,7 @@ def test_model_file_must_match_the_class_table(tmp_path, tiny_frames):
     assert (
         _run_cli("train", "--model", "pix2pix", "--frames", tiny_frames, "--out", out, "--epochs", "1").returncode == 0
     )
-    with h5py.File(out, "a") as f:
+    with edited(out) as f:
         f.attrs["classes"] = "[]"
     with pytest.raises(InputError, match="another class set"):
         read_model(out)

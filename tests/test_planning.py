@@ -91,7 +91,7 @@ def test_hand_made_maps_are_solved(make, profile):
     if profile == "paper" and make in (l_turn, t_junction, four_way):
         pytest.skip("the paper's 48 px turning radius does not fit a 20 px road turn at this scale")
     cfg = profile_config(profile, M)
-    res = hybrid_astar(free, START, goal, m_per_px=M, profile=profile)
+    res = hybrid_astar(free, START, goal, m_per_px=M, cfg=cfg)
     check_path(res, free, START, goal, cfg)
 
 
@@ -100,7 +100,7 @@ def test_paper_profile_turns_on_a_map_scaled_for_it():
     m = np.zeros((256, 256), bool)
     m[60:256, 100:160] = True
     m[60:120, :160] = True
-    res = hybrid_astar(m, (130.0, 250.0, UP), (10.0, 90.0), m_per_px=M, profile="paper")
+    res = hybrid_astar(m, (130.0, 250.0, UP), (10.0, 90.0), m_per_px=M, cfg=profile_config("paper", M))
     check_path(res, m, (130.0, 250.0, UP), (10.0, 90.0), profile_config("paper", M))
 
 
@@ -129,13 +129,13 @@ def test_unsolvable_maps_fail_fast_with_the_right_status():
 
 def test_node_limit():
     free, goal = s_curve()
-    res = hybrid_astar(free, START, goal, m_per_px=M, max_expansions=3, analytic=False)
+    res = hybrid_astar(free, START, goal, m_per_px=M, cfg=PlannerConfig(max_expansions=3, analytic=False))
     assert res.status == "node_limit" and res.expansions >= 3
 
 
 def test_reverse_option_finds_a_path_behind():
     free, _ = straight()
-    res = hybrid_astar(free, START, (64.0, 126.0), m_per_px=M, reverse=True)
+    res = hybrid_astar(free, START, (64.0, 126.0), m_per_px=M, cfg=PlannerConfig(reverse=True))
     assert res.success and res.path[-1, 1] > START[1]
 
 
@@ -175,7 +175,7 @@ def test_random_maps_never_return_an_infeasible_path(seed, profile):
     start = (48.0, 90.0, UP)
     goal = (float(rng.uniform(5, 90)), float(rng.uniform(5, 60)))
     cfg = profile_config(profile, M)
-    res = hybrid_astar(free, start, goal, m_per_px=M, profile=profile)
+    res = hybrid_astar(free, start, goal, m_per_px=M, cfg=cfg)
     assert res.status in ("ok", "no_path", "start_blocked", "goal_blocked", "node_limit")
     assert res.ms < 5000
     if res.success:

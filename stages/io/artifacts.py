@@ -10,8 +10,12 @@ moved onto the target with :func:`os.replace` only when the ``with`` block ends 
 so a crash or Ctrl-C never leaves a half-written file at the target and never harms an
 existing one. A second process writing the same target is refused.
 
-Readers go through :func:`open_artifact`, which checks schema, version and the presence,
-dtype and shape of datasets and fails with one sentence naming the file.
+Every file occplan writes is *sealed*: its first :data:`SEAL_BYTES` bytes (which HDF5 skips
+as a user block) hold the SHA-256 of the HDF5 image that follows (:func:`seal_header`).
+Readers go through :func:`open_artifact`, which verifies the seal before HDF5 parses a single
+byte (:func:`verify_seal`), so a damaged file is one sentence naming it, never a traceback
+or a hang inside libhdf5; then it checks schema, version and the presence, dtype and shape
+of datasets.
 """
 
 from __future__ import annotations
@@ -36,12 +40,12 @@ from stages.geometry import BevGeometry
 
 #: Current version of each schema. Bump on any incompatible change and say why in docs.
 SCHEMA_VERSIONS: dict[str, int] = {
-    "occplan.frames": 1,
-    "occplan.maps": 1,
-    "occplan.skeleton": 1,
-    "occplan.plans": 1,
-    "occplan.scores": 1,
-    "occplan.model": 1,
+    "occplan.frames": 2,  # 2: difficulty 2 = neither; goal_turn_deg, route_s_m; sealed
+    "occplan.maps": 2,  # 2: sealed
+    "occplan.skeleton": 2,  # 2: goal_turn_deg, route_s_m in the frame metadata; sealed
+    "occplan.plans": 2,  # 2: as skeleton
+    "occplan.scores": 2,  # 2: the metric registry's columns, intervals
+    "occplan.model": 2,  # 2: sealed
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}
@@ -51,13 +55,107 @@ class ArtifactBusyError(InputError):
     """Another process holds the write lock of the target."""
 
 
-def sha256_file(path: str | Path, chunk_bytes: int = 1 << 22) -> str:
-    """Hex SHA-256 of a file's content, read in chunks (constant memory)."""
-    h = hashlib.sha256()
+#: Size of the seal in front of the HDF5 image (a valid HDF5 user block size).
+SEAL_BYTES = 512
+_SEAL_MAGIC = b"occplan-artifact seal v1\n"
+
+
+def seal_header(image_sha256: str, image_bytes: int) -> bytes:
+    """The :data:`SEAL_BYTES` bytes written in front of an HDF5 image of ``image_bytes`` bytes.
+
+    Parameters
+    ----------
+    image_sha256 : str
+        Hex SHA-256 of the HDF5 image.
+    image_bytes : int
+        Length of the image.
+
+    Returns
+    -------
+    bytes
+        Magic line, ``sha256 <hex>`` and ``bytes <n>`` lines, zero padding.
+    """
+    text = _SEAL_MAGIC + f"sha256 {image_sha256}\nbytes {image_bytes}\n".encode()
+    return text + b"\0" * (SEAL_BYTES - len(text))
+
+
+def _parse_seal(head: bytes) -> tuple[str, int] | None:
+    if len(head) != SEAL_BYTES or not head.startswith(_SEAL_MAGIC):
+        return None
+    text, _, pad = head[len(_SEAL_MAGIC) :].partition(b"\n\0")
+    lines = text.split(b"\n")
+    if pad.strip(b"\0") or len(lines) != 2 or not lines[0].startswith(b"sha256 ") or not lines[1].startswith(b"bytes "):
+        return None
+    digest, size = lines[0][7:].decode("ascii", "replace"), lines[1][6:]
+    if len(digest) != 64 or not size.isdigit():
+        return None
+    return digest, int(size)
+
+
+#: (path, size, mtime, inode) -> (SHA-256 of the whole file, seal problem or None).
+_DIGESTS: dict[tuple[str, int, int, int], tuple[str, str | None]] = {}
+
+
+def _digest(path: Path, chunk_bytes: int = 1 << 22) -> tuple[str, str | None]:
+    """One pass over the file: its SHA-256 and what is wrong with its seal (None: intact).
+
+    Cached by path, size, modification time and inode, so the many readers of one input in a
+    run (provenance records, up-to-date checks, the reader itself) hash it once.
+    """
+    st = path.stat()
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    whole, body = hashlib.sha256(), hashlib.sha256()
     with open(path, "rb") as fh:
+        head = fh.read(SEAL_BYTES)
+        whole.update(head)
+        n = 0
         while block := fh.read(chunk_bytes):
-            h.update(block)
-    return h.hexdigest()
+            whole.update(block)
+            body.update(block)
+            n += len(block)
+    seal = _parse_seal(head)
+    if seal is None:
+        problem: str | None = (
+            "is not a sealed occplan artifact (written by another program, or its first bytes are damaged)"
+        )
+    elif seal[1] != n:
+        problem = f"is damaged or truncated: it holds {n} bytes of data, its seal says {seal[1]}"
+    elif seal[0] != body.hexdigest():
+        problem = "is damaged: its content does not match its checksum (a changed or corrupted byte)"
+    else:
+        problem = None
+    _DIGESTS[key] = (whole.hexdigest(), problem)
+    return _DIGESTS[key]
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file's content (read once per version of the file in a process)."""
+    return _digest(Path(path))[0]
+
+
+def verify_seal(path: str | Path) -> None:
+    """Refuse a file whose seal is missing or does not match its content.
+
+    Raises
+    ------
+    InputError
+        One sentence naming the file: missing, unsealed, truncated or damaged.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    problem = _digest(path)[1]
+    if problem is not None:
+        raise InputError(path, problem)
+
+
+def open_sealed(path: str | Path) -> h5py.File:
+    """A plain read-only :class:`h5py.File` of a file whose seal was verified first (for the
+    io package's internal files, e.g. resumable parts; artifacts use :func:`open_artifact`)."""
+    verify_seal(path)
+    return h5py.File(path, "r")
 
 
 def input_record(path: str | Path) -> dict[str, str]:
@@ -105,7 +203,7 @@ def memory_h5(path: Path) -> Iterator[h5py.File]:
     exiting the interpreter can crash the process. So HDF5 never writes to disk here; the
     finished image is written with plain Python I/O, where a full disk is an ordinary
     ``OSError`` (ENOSPC / EFBIG). The cost is memory of the size of the compressed file
-    (a 1,000-frame frames file is ~9 MB).
+    (a 1,000-frame frames file is ~9 MB). The file is sealed (:func:`seal_header`).
     """
     f = h5py.File(f"{path}.memory", "w", driver="core", backing_store=False, libver="latest")
     try:
@@ -115,6 +213,7 @@ def memory_h5(path: Path) -> Iterator[h5py.File]:
     finally:
         f.close()
     with open(path, "wb") as fh:
+        fh.write(seal_header(hashlib.sha256(image).hexdigest(), len(image)))
         fh.write(image)
         fh.flush()
         os.fsync(fh.fileno())
@@ -347,8 +446,7 @@ def open_artifact(
             incomplete, or a required dataset missing or of the wrong dtype or rank.
     """
     path = Path(path)
-    if not path.exists():
-        raise InputError(path, "no such file")
+    verify_seal(path)
     try:
         f = CheckedFile(path, "r")
     except OSError:
@@ -382,17 +480,31 @@ def open_artifact(
     return f
 
 
+def artifact_schema(path: str | Path) -> str:
+    """The ``schema`` of a sealed artifact, whatever it is (for readers that accept several).
+
+    Raises
+    ------
+    InputError
+        The file is missing, unsealed, damaged or names no schema.
+    """
+    path = Path(path)
+    verify_seal(path)
+    try:
+        with CheckedFile(path, "r") as f:
+            f._artifact_path = path
+            got = f.attrs["schema"]
+    except OSError:
+        raise InputError(path, "is not a readable HDF5 file (truncated or not an occplan artifact)") from None
+    return got.decode() if isinstance(got, bytes) else str(got)
+
+
 def geometry_of(f: h5py.File) -> BevGeometry:
     """The BEV geometry stored in an artifact's root attributes."""
     try:
         return BevGeometry(size_px=int(f.attrs["size_px"]), m_per_px=float(f.attrs["m_per_px"]))
     except (KeyError, ValueError) as err:
         raise InputError(_file_of(f), f"has no valid BEV geometry attributes ({err})") from None
-
-
-def params_of(f: h5py.File) -> dict[str, Any]:
-    """The ``params`` JSON of an artifact."""
-    return json.loads(f.attrs.get("params", "{}"))
 
 
 def is_up_to_date(target: str | Path, schema: str, inputs: Sequence[str | Path], params: Mapping[str, Any]) -> bool:

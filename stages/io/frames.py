@@ -20,6 +20,20 @@ FRAMES_DATASETS: dict[str, tuple[type, int]] = {
     "turn_id": (np.int32, 1),
     "difficulty": (np.uint8, 1),
     "goal_px": (np.float32, 2),
+    "goal_turn_deg": (np.float32, 1),
+    "route_s_m": (np.float64, 1),
+}
+
+
+#: Per-frame metadata that travels from a frames file into the skeleton and plan files made
+#: from it (name -> dtype): what scoring needs besides the paths.
+FRAME_META: dict[str, type] = {
+    "goal_px": np.float32,
+    "split": np.uint8,
+    "turn_id": np.int32,
+    "difficulty": np.uint8,
+    "goal_turn_deg": np.float32,
+    "route_s_m": np.float64,
 }
 
 

@@ -29,7 +29,8 @@ import h5py
 import numpy as np
 
 from stages import __version__
-from stages.io.artifacts import create_frame_dataset, memory_h5
+from stages.errors import InputError
+from stages.io.artifacts import create_frame_dataset, memory_h5, open_sealed
 
 
 def run_key(params: Mapping[str, Any]) -> str:
@@ -63,14 +64,14 @@ class FrameParts:
 
     def _valid(self, path: Path, start: int, stop: int) -> bool:
         try:
-            with h5py.File(path, "r") as f:
+            with open_sealed(path) as f:
                 if f.attrs.get("key") != self.key or not bool(f.attrs.get("complete", False)):
                     return False
                 for name, (dtype, shape) in self.datasets.items():
                     ds = f.get(name)
                     if not isinstance(ds, h5py.Dataset) or ds.dtype != dtype or ds.shape != (stop - start, *shape):
                         return False
-        except (OSError, KeyError, ValueError):
+        except (InputError, OSError, KeyError, ValueError):
             return False
         return True
 
@@ -116,7 +117,7 @@ class FrameParts:
         share chunking and filters, which :func:`create_frame_dataset` guarantees for images.
         """
         for a, b in ranges:
-            with h5py.File(self._path(a, b), "r") as f:
+            with open_sealed(self._path(a, b)) as f:
                 for name in self.datasets:
                     src, dst = f[name], out[name]
                     if src.ndim > 1 and src.chunks == dst.chunks == (1, *src.shape[1:]):

@@ -122,31 +122,6 @@ def resample_xy(path: np.ndarray, spacing: float = 1.0) -> np.ndarray:
     return _resample_xy(xy, float(spacing))
 
 
-def resample(path: np.ndarray, spacing: float = 1.0) -> np.ndarray:
-    """Resample a path (N, 2 or 3) to even ``spacing`` along its length, keeping both ends.
-
-    Headings (column 2) are interpolated unwrapped. A single point stays a single point.
-    """
-    path = np.asarray(path, dtype=np.float64)
-    if len(path) < 2:
-        return path.copy()
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))])
-    if s[-1] <= 0:
-        return path[:1].copy()
-    q = np.arange(0.0, s[-1], spacing)
-    if s[-1] - q[-1] > 1e-9:
-        q = np.append(q, s[-1])
-    cols = [np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])]
-    if path.shape[1] > 2:
-        cols.append(np.interp(q, s, np.unwrap(path[:, 2])))
-    return np.stack(cols, axis=1)
-
-
-def wrap_deg(a: np.ndarray) -> np.ndarray:
-    """Wrap degrees to [-180, 180)."""
-    return (np.asarray(a) + 180.0) % 360.0 - 180.0
-
-
 def average_angle_difference(path: np.ndarray, gt_path: np.ndarray) -> float:
     """The paper's Eq. 5: mean over the path's nodes of |theta - theta_gt| (degrees, wrapped),
     theta_gt being the heading of the xy-closest GT node.
@@ -191,11 +166,3 @@ def _net_turn(th):  # noqa: ANN001, ANN202
         d = th[i] - th[i - 1]
         total += (d + math.pi) % (2.0 * math.pi) - math.pi
     return total
-
-
-def makes_the_turn(path_change_deg: float, gt_change_deg: float, gt_turn_deg: float = 30.0) -> bool | None:
-    """Whether a path already makes the GT path's turn: same direction and at least half of its
-    heading change. None when the GT path does not turn (|change| < ``gt_turn_deg``)."""
-    if abs(gt_change_deg) < gt_turn_deg:
-        return None
-    return bool(np.sign(path_change_deg) == np.sign(gt_change_deg) and abs(path_change_deg) >= 0.5 * abs(gt_change_deg))

@@ -1,9 +1,13 @@
-"""``occplan score``: plan files -> per-frame scores (``occplan.scores``) and Tables 1 and 2.
+"""``occplan score``: plan files -> per-frame scores (``occplan.scores``), Tables 1 and 2 with
+intervals, paired differences and per-turn figures.
 
-Plan files are grouped by the frames file they were planned from (its content hash, recorded
-in every plan file): each group needs the plan file of that frames file (layers ``lidar`` =
-OL and ``gt`` = GT) and may hold one plan file per model (layer ``pred``). Rows of the same
-model from several groups (sequences) are pooled.
+Four steps, each a function: :func:`load_plan_file` reads one plan file; :func:`group_plan_files`
+groups them by the frames file they were planned from (its content hash, recorded in every
+plan file: each group needs the plan file of that frames file, layers ``lidar`` = OL and
+``gt`` = GT, and may hold one plan file per model); :func:`score_groups` aligns every row's
+plans with GT's frame by frame and measures safety against the GT maps of the frames file;
+:func:`aggregate` turns the per-frame values into cells with bootstrap intervals. Rows of the
+same model from several groups (sequences) are pooled.
 """
 
 from __future__ import annotations
@@ -17,243 +21,381 @@ import numpy as np
 
 from stages.errors import InputError
 from stages.io import artifacts as A
-from stages.metrics.paths import frechet_many, heading_change_deg, resample_xy
-from stages.metrics.score import aggregate, frames_ahead, score_frame
-from stages.metrics.tables import finite_or_none, write_table
-from stages.render.split import SPLIT_NAMES
-
-SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
-TABLE1_COLS = [
-    "frechet_px",
-    "aad_deg",
-    "branch_pct",
-    "branch_capped_pct",
-    "ahead_frames",
-    "length_pct",
-    "failure_pct",
-    "fps",
-]
-TABLE2_COLS = ["frechet_px", "aad_deg", "branch_pct", "ahead_frames", "length_pct"]
+from stages.io.frames import FRAME_META, open_frames
+from stages.metrics.paths import heading_change_deg
+from stages.metrics.registry import METRICS, STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
+from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.score import (
+    Cell,
+    Clusters,
+    Difference,
+    frame_clusters,
+    paired_differences,
+    per_frame_values,
+    replicate_weights,
+    table_cells,
+)
+from stages.metrics.tables import differences_markdown, finite_or_none, write_table
+from stages.planning.pipeline import PLANS_DATASETS
+from stages.render.events import DIFFICULTY_NAMES, EASY, HARD, NEITHER
+from stages.render.split import split_rows
 
 
 @dataclass
-class _Plans:
+class PlanFile:
+    """What scoring needs from one ``occplan.plans`` file."""
+
     path: Path
     frames_sha: str
+    source_file: Path
     layers: list[str]
     model: str
     fps: float
     frame: np.ndarray
-    split: np.ndarray
-    turn_id: np.ndarray
-    difficulty: np.ndarray
-    start: np.ndarray
+    meta: dict[str, np.ndarray]
     data: dict[str, dict[str, object]] = field(default_factory=dict)
 
 
-def _load(path: Path) -> _Plans:
-    with A.open_artifact(path, "occplan.plans", datasets={"frame": (np.int32, 1), "split": (np.uint8, 1)}) as f:
+def load_plan_file(path: str | Path) -> PlanFile:
+    """Read a plan file through the checked contract (one line naming it when it is unusable)."""
+    path = Path(path)
+    with A.open_artifact(path, "occplan.plans", datasets=PLANS_DATASETS) as f:
         try:
             layers = json.loads(f.attrs["layers"])
         except ValueError:
             raise InputError(path, "is damaged: its layers attribute is not valid JSON") from None
         if not isinstance(layers, list) or not all(isinstance(x, str) for x in layers):
             raise InputError(path, "is damaged: its layers attribute is not a list of layer names")
-        p = _Plans(
-            path, str(f.attrs.get("frames_sha256", "")), layers, str(f.attrs.get("model", "")),
-            float(f.attrs.get("fps", math.nan)), f["frame"][...], f["split"][...], f["turn_id"][...],
-            f["difficulty"][...], np.asarray(f.attrs["start"], dtype=np.float64),
+        p = PlanFile(
+            path, str(f.attrs.get("frames_sha256", "")), Path(str(f.attrs.get("source_file", ""))), layers,
+            str(f.attrs.get("model", "")), float(f.attrs.get("fps", math.nan)), f["frame"][...],
+            {k: f[k][...] for k in FRAME_META},
         )  # fmt: skip
         if not p.frames_sha:
             raise InputError(path, "does not record which frames file it was planned from; plan it again")
+        n = len(p.frame)
         for layer in layers:
             g = f[layer]
-            p.data[layer] = {
-                "path": A.read_ragged(g, "path"),
-                "success": g["success"][...].astype(bool),
-                "branch_count": g["branch_count"][...],
-            }
+            d = {"path": A.read_ragged(g, "path"), "success": g["success"][...].astype(bool),
+                 "branch_count": g["branch_count"][...]}  # fmt: skip
+            if len(d["path"]) != n or len(d["success"]) != n or len(d["branch_count"]) != n:
+                raise InputError(path, f"layer {layer!r} does not hold one plan per frame")
+            p.data[layer] = d
     return p
 
 
 @dataclass
+class Group:
+    """The plan files of one frames file: its own (``ref``, with GT) and the models'."""
+
+    ref: PlanFile
+    members: list[PlanFile]
+
+
+def group_plan_files(files: list[PlanFile]) -> list[Group]:
+    """Group plan files by the frames file they were planned from."""
+    by_sha: dict[str, list[PlanFile]] = {}
+    for p in files:
+        by_sha.setdefault(p.frames_sha, []).append(p)
+    groups = []
+    for members in by_sha.values():
+        refs = [p for p in members if "gt" in p.layers]
+        if not refs:
+            names = ", ".join(p.path.name for p in members)
+            why = f"has no GT to compare with: give the plan file of its frames file too (group: {names})"
+            raise InputError(members[0].path, why)
+        if len(refs) > 1:
+            raise InputError(refs[1].path, f"plans the same frames as {refs[0].path.name}; give one of them")
+        groups.append(Group(refs[0], members))
+    return groups
+
+
+def row_name(plans: PlanFile, layer: str) -> str:
+    """Table row of a layer: OL, GT, or the model's display name."""
+    return {"lidar": "OL", "gt": "GT"}.get(layer) or plans.model or plans.path.stem
+
+
+@dataclass
+class ScoredFrames:
+    """Every row over the scored frames of every group, aligned frame by frame.
+
+    ``present[row]`` marks the frames a row's plan file holds (a partial file is scored on
+    those); ``subset`` is the score-time subset (easy frames whose GT path turns, or whose GT
+    plan failed, are moved to NEITHER).
+    """
+
+    rows: dict[str, RowFrames]
+    present: dict[str, np.ndarray]
+    frame: np.ndarray
+    group: np.ndarray
+    turn_id: np.ndarray
+    route_s_m: np.ndarray
+    subset: np.ndarray
+    split: str
+    notes: list[str]
+
+
+def _frames_of(ref: PlanFile) -> Path:
+    frames = ref.source_file
+    if not frames.exists():
+        raise InputError(ref.path, f"was planned on {frames}, which score needs for the safety column: not found")
+    if A.sha256_file(frames) != ref.frames_sha:
+        raise InputError(frames, f"has changed since {ref.path.name} was planned from it; plan it again")
+    return frames
+
+
+def _safety(frames: Path, rows: np.ndarray, paths: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    """Share of each row's path nodes on GT-known non-drivable pixels, frame by frame."""
+    out = {name: np.full(len(rows), np.nan) for name in paths}
+    with open_frames(frames) as f:
+        geom = A.geometry_of(f)
+        half = CAR_HALF_WIDTH_M / geom.m_per_px
+        for a in range(0, len(rows), 256):
+            gts = f["gt"][np.sort(rows[a : a + 256])] if len(rows[a : a + 256]) else []
+            order = np.argsort(np.argsort(rows[a : a + 256]))
+            for k, i in enumerate(range(a, min(a + 256, len(rows)))):
+                hits = footprint_hits(gt_nondrivable(gts[order[k]], geom), half)
+                for name, ps in paths.items():
+                    if len(ps[i]):
+                        out[name][i] = unsafe_share(ps[i], hits)
+    return out
+
+
+@dataclass
+class _Aligned:
+    """One row of one group, aligned with the group's scored frames."""
+
+    paths: list[np.ndarray]
+    ok: np.ndarray
+    branches: np.ndarray
+    present: np.ndarray
+    fps: float
+    unsafe: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict, dict[str, _Aligned]]:
+    """The frame columns of one group's scored frames and every row aligned with them."""
+    ref = g.ref
+    rows = split_rows(ref.meta["split"], split)
+    if len(rows) == 0:
+        raise InputError(ref.path, f"has no {split} frames")
+    ids = ref.frame[rows]
+    gt = ref.data["gt"]
+    gt_paths = [np.asarray(gt["path"][r], np.float64) for r in rows]
+    gt_ok = gt["success"][rows]
+    subset = ref.meta["difficulty"][rows].copy()
+    gt_turn = np.array([abs(heading_change_deg(p)) if ok else np.inf for p, ok in zip(gt_paths, gt_ok, strict=True)])
+    subset[(subset == EASY) & (gt_turn >= STRAIGHT_MAX_TURN_DEG)] = NEITHER
+    aligned: dict[str, _Aligned] = {}
+    for p in g.members:
+        index = {int(v): i for i, v in enumerate(p.frame)}
+        at = np.array([index.get(int(v), -1) for v in ids])
+        if not (at >= 0).any():
+            raise InputError(p.path, f"shares no {split} frames with {ref.path.name}")
+        if p is not ref and (at < 0).any():
+            notes.append(f"{p.path.name}: {int((at >= 0).sum())} of the {len(ids)} {split} frames of {ref.path.name}")
+        for layer in p.layers:
+            name = row_name(p, layer)
+            if name in aligned:
+                raise InputError(p.path, f"gives the row {name!r} a second time for the frames of {ref.path.name}")
+            d = p.data[layer]
+            aligned[name] = _Aligned(
+                [np.asarray(d["path"][i], np.float64) if i >= 0 else np.zeros((0, 3)) for i in at],
+                np.array([bool(d["success"][i]) if i >= 0 else False for i in at]),
+                np.array([int(d["branch_count"][i]) if i >= 0 else 0 for i in at]),
+                at >= 0, p.fps if p.model else math.nan,
+            )  # fmt: skip
+    unsafe = _safety(_frames_of(ref), rows, {name: a.paths for name, a in aligned.items()})
+    for name, a in aligned.items():
+        a.unsafe = unsafe[name]
+    frame_cols = {
+        "frame": ids, "group": np.full(len(ids), gi), "turn_id": ref.meta["turn_id"][rows],
+        "route_s_m": ref.meta["route_s_m"][rows], "subset": subset, "goal_turn_deg": ref.meta["goal_turn_deg"][rows],
+        "gt_paths": gt_paths, "gt_ok": gt_ok, "gt_branches": gt["branch_count"][rows],
+    }  # fmt: skip
+    return frame_cols, aligned
+
+
+def _absent(n: int) -> _Aligned:
+    return _Aligned([np.zeros((0, 3))] * n, np.zeros(n, bool), np.zeros(n, int), np.zeros(n, bool), math.nan,
+                    np.full(n, np.nan))  # fmt: skip
+
+
+def score_groups(groups: list[Group], split: str) -> ScoredFrames:
+    """Align every row with GT over the ``split`` frames of every group (rows: OL, models in the
+    order given, GT last). A row missing from a group is absent on that group's frames."""
+    notes: list[str] = []
+    per_group = [_score_group(g, gi, split, notes) for gi, g in enumerate(groups)]
+    cols = {k: [c[k] for c, _ in per_group] for k in per_group[0][0]}
+    gt_paths = sum(cols.pop("gt_paths"), [])
+    frame_cols = {k: np.concatenate(v) for k, v in cols.items()}
+    names: list[str] = []
+    for _, aligned in per_group:
+        names += [k for k in aligned if k not in names]
+    order = (["OL"] if "OL" in names else []) + [k for k in names if k not in ("OL", "GT")] + ["GT"]
+    rows, present = {}, {}
+    for name in order:
+        parts = [aligned.get(name) or _absent(len(c["frame"])) for c, aligned in per_group]
+        missing = sum(name not in a for _, a in per_group)
+        if missing:
+            notes.append(f"{name}: absent from {missing} of the {len(groups)} frames files' frames")
+        fps = [a.fps for a in parts if math.isfinite(a.fps)]
+        rows[name] = RowFrames(
+            sum((a.paths for a in parts), []), gt_paths, np.concatenate([a.ok for a in parts]), frame_cols["gt_ok"],
+            np.concatenate([a.branches for a in parts]), frame_cols["gt_branches"],
+            np.concatenate([a.unsafe for a in parts]), frame_cols["subset"], frame_cols["goal_turn_deg"],
+            float(np.mean(fps)) if fps else math.nan,
+        )  # fmt: skip
+        present[name] = np.concatenate([a.present for a in parts])
+    return ScoredFrames(rows, present, frame_cols["frame"], frame_cols["group"], frame_cols["turn_id"],
+                        frame_cols["route_s_m"], frame_cols["subset"], split, notes)  # fmt: skip
+
+
+@dataclass
+class Scores:
+    """Tables 1 and 2 with intervals, and the paired differences to the reference row."""
+
+    table1: dict[str, dict[str, Cell]]
+    table2: dict[str, dict[str, dict[str, Cell]]]  # part ("hard", "easy") -> row -> key -> Cell
+    differences: dict[str, dict[str, Difference]]
+    reference: str | None
+    counts: dict[str, int]
+    values: dict[str, dict[str, np.ndarray]]
+    clusters: Clusters
+
+
+def aggregate(scored: ScoredFrames, reference: str | None = None) -> Scores:
+    """Cells of both tables, paired differences to ``reference`` (default: "Ours" when scored,
+    else the first model row), and the frame and event counts."""
+    values = per_frame_values(scored.rows)
+    for name, have in scored.present.items():
+        for key in values[name]:
+            values[name][key] = np.where(have, values[name][key], np.nan)
+    clusters = frame_clusters(scored.group, scored.turn_id, scored.subset, scored.route_s_m)
+    weights = replicate_weights(clusters)
+    t1 = table_cells(values, in_table("table1"), scored.subset, "all", clusters, weights)
+    t2 = {part: table_cells(values, in_table("table2"), scored.subset, part, clusters, weights)
+          for part in ("hard", "easy")}  # fmt: skip
+    models = [r for r in scored.rows if r not in ("OL", "GT")]
+    if reference is None:
+        reference = "Ours" if "Ours" in models else (models[0] if models else None)
+    elif reference not in scored.rows:
+        raise InputError(None, f"--reference {reference!r} is not a scored row ({', '.join(scored.rows)})")
+    comparable = {k: {m.key: c[m.key] for m in in_table("table1") if m.aggregate != "constant"} for k, c in t1.items()}
+    diffs = paired_differences(comparable, reference) if reference else {}
+    ahead = next(m for m in METRICS if m.key == "ahead_frames")
+    counts = {f"{DIFFICULTY_NAMES[s]}_frames": int(np.sum(scored.subset == s)) for s in (HARD, EASY, NEITHER)}
+    counts["frames"] = len(scored.frame)
+    counts["turn_events"] = int(t2["hard"]["GT"][ahead.key].n)
+    counts["easy_events"] = int(t2["easy"]["GT"][ahead.key].n)
+    counts["clusters"] = clusters.n
+    return Scores(t1, t2, diffs, reference, counts, values, clusters)
+
+
+@dataclass
 class ScoreSummary:
-    table1: dict[str, dict[str, float]]
-    table2: dict[str, dict[str, float]]
+    scores: Scores
     markdown1: str
     notes: list[str]
     out_dir: Path
     figures: list[Path]
 
 
-def _row_name(plans: _Plans, layer: str) -> str:
-    if layer == "lidar":
-        return "OL"
-    if layer == "gt":
-        return "GT"
-    return plans.model or plans.path.stem
+def output_names(out_dir: Path, name: str | None) -> dict[str, Path]:
+    """Where ``score`` writes: ``table1``, ``table2``, ``differences``, ``score.h5`` and
+    ``figures/`` in ``out_dir``, each prefixed ``NAME.`` when a name is given (plus ``NAME.md``)."""
+    pre = f"{name}." if name else ""
+    out = {k: out_dir / f"{pre}{k}" for k in ("table1", "table2", "differences", "figures")}
+    out["score"] = out_dir / f"{pre}score.h5"
+    if name:
+        out["report"] = out_dir / f"{name}.md"
+    return out
 
 
 def score_plans(
-    plan_files: list[Path], out_dir: Path, *, split: str = "test", force: bool = False, figures_on: bool = True
-) -> ScoreSummary:
-    """Score every layer of the plan files against the GT layer of the same frames."""
-    if split != "all" and split not in SPLIT_IDS:
-        raise ValueError(f"unknown split {split!r}")
-    loaded = [_load(Path(p)) for p in plan_files]
-    groups: dict[str, list[_Plans]] = {}
-    for p in loaded:
-        groups.setdefault(p.frames_sha, []).append(p)
-    notes: list[str] = []
-    rows_order: list[str] = ["OL"]
-    per_row: dict[str, dict[str, list[np.ndarray]]] = {}
-    fps: dict[str, float] = {}
-    for sha, members in groups.items():
-        refs = [p for p in members if "gt" in p.layers]
-        if not refs:
-            names = ", ".join(p.path.name for p in members)
-            raise InputError(
-                members[0].path,
-                f"has no GT to compare with: give the plan file of its frames file too (group: {names})",
-            )
-        if len(refs) > 1:
-            raise InputError(refs[1].path, f"plans the same frames as {refs[0].path.name}; give one of them")
-        ref = refs[0]
-        gt_1px: dict[int, np.ndarray] = {}
-        keep = np.ones(len(ref.frame), bool) if split == "all" else ref.split == SPLIT_IDS[split]
-        index = {int(v): i for i, v in enumerate(ref.frame)}
-        for p in members:
-            shared = np.array([int(v) in index and keep[index[int(v)]] for v in p.frame])
-            if not shared.any():
-                raise InputError(p.path, f"shares no {split} frames with {ref.path.name}")
-            if p is not ref and shared.sum() < keep.sum():
-                notes.append(
-                    f"{p.path.name}: {int(shared.sum())} of the {int(keep.sum())} {split} frames of {ref.path.name}"
-                )
-            for layer in p.layers:
-                name = _row_name(p, layer)
-                if name not in rows_order and name != "GT":
-                    rows_order.append(name)
-                if p.model:
-                    fps[name] = p.fps
-                acc = per_row.setdefault(name, {})
-                rows = np.nonzero(shared)[0]
-                ref_rows = np.array([index[int(p.frame[r])] for r in rows], dtype=np.int64)
-                d = p.data[layer]
-                gd = ref.data["gt"]
-                cols: dict[str, list[float]] = {
-                    k: []
-                    for k in ("frechet_px", "aad_deg", "length_pct", "branch_pct", "heading_change_deg", "gt_change")
-                }
-                pairs: list[tuple[int, np.ndarray, np.ndarray]] = []
-                for r, q in zip(rows, ref_rows, strict=True):
-                    gt_ok = bool(gd["success"][q])
-                    n_gt = int(gd["branch_count"][q])
-                    if gt_ok:
-                        if q not in gt_1px:
-                            gt_1px[q] = resample_xy(gd["path"][q], 1.0)
-                        s = score_frame(
-                            d["path"][r], gd["path"][q], ref.start, int(d["branch_count"][r]), n_gt, with_frechet=False
-                        )
-                        pairs.append((len(cols["frechet_px"]), s.path_1px, gt_1px[q]))
-                        vals = (s.frechet_px, s.aad_deg, s.length_pct, s.branch_pct, s.heading_change_deg)
-                        gt_change = heading_change_deg(gd["path"][q])
-                    else:
-                        vals = (np.nan, np.nan, np.nan, 100.0 * d["branch_count"][r] / n_gt if n_gt else np.nan, np.nan)
-                        gt_change = np.nan
-                    for k, v in zip(
-                        ("frechet_px", "aad_deg", "length_pct", "branch_pct", "heading_change_deg"), vals, strict=True
-                    ):
-                        cols[k].append(float(v))
-                    cols["gt_change"].append(float(gt_change))
-                if pairs:  # the Frechet distances of this layer, in parallel
-                    dist = frechet_many([p1 for _, p1, _ in pairs], [g1 for _, _, g1 in pairs])
-                    for (at, _, _), v in zip(pairs, dist, strict=True):
-                        cols["frechet_px"][at] = float(v)
-                add = {
-                    **{k: np.array(v) for k, v in cols.items()},
-                    "gt_ok": gd["success"][ref_rows],
-                    "success": d["success"][rows],
-                    "turn_id": np.where(
-                        ref.turn_id[ref_rows] >= 0, ref.turn_id[ref_rows] + 100_000 * list(groups).index(sha), -1
-                    ),
-                    "difficulty": ref.difficulty[ref_rows],
-                    "frame": ref.frame[ref_rows],
-                    "group": np.full(len(rows), list(groups).index(sha)),
-                }
-                for k, v in add.items():
-                    acc.setdefault(k, []).append(np.asarray(v))
-    if "OL" not in per_row:
-        rows_order.remove("OL")
-    rows_order.append("GT")
-    merged = {name: {k: np.concatenate(v) for k, v in per_row[name].items()} for name in rows_order}
-    table1: dict[str, dict[str, float]] = {}
-    table2: dict[str, dict[str, float]] = {}
-    for name in rows_order:
-        m = merged[name]
-        all_rows = np.arange(len(m["frame"]))
-        hard, easy = all_rows[m["difficulty"] == 1], all_rows[m["difficulty"] == 0]
-        ahead, bound, n_events = frames_ahead(m["turn_id"], m["heading_change_deg"], m["gt_change"], m["gt_ok"])
-        t1 = aggregate(m, all_rows)
-        t1["ahead_frames"] = bound if name == "GT" else ahead
-        t1["fps"] = fps.get(name, math.nan)
-        t1["turn_events"] = n_events
-        table1[name] = t1
-        th, te = aggregate(m, hard), aggregate(m, easy)
-        t2 = {f"{k}_hard": th[k] for k in th} | {f"{k}_easy": te[k] for k in te}
-        t2["ahead_frames_hard"] = t1["ahead_frames"]
-        t2["ahead_frames_easy"] = math.nan  # defined on turn windows only
-        table2[name] = t2
+    plan_files: list[Path], out_dir: Path, *, split: str = "test", force: bool = False, figures_on: bool = True,
+    name: str | None = None, reference: str | None = None,
+) -> ScoreSummary:  # fmt: skip
+    """Score every layer of the plan files against the GT layer of the same frames; write the
+    tables, differences, ``score.h5`` and figures (:func:`output_names`)."""
+    loaded = [load_plan_file(p) for p in plan_files]
+    scored = score_groups(group_plan_files(loaded), split)
+    scores = aggregate(scored, reference)
     out_dir = Path(out_dir)
-    _write_scores(out_dir / "score.h5", merged, table1, table2, loaded, split, force)
-    n_frames = len(merged["GT"]["frame"])
-    cap1 = f"Table 1: task planning evaluation ({n_frames} {split} frames, GT = reference)."
-    cap2 = "Table 2: hard (turn windows) / easy (straight road) subsets."
-    md1 = write_table(out_dir, "table1", table1, TABLE1_COLS, False, cap1)
-    write_table(out_dir, "table2", table2, TABLE2_COLS, True, cap2)
-    figures = _turn_figures(merged, out_dir / "figures") if figures_on else []
-    return ScoreSummary(table1, table2, md1, notes, out_dir, figures)
+    where = output_names(out_dir, name)
+    _write_scores(where["score"], scored, scores, loaded, force)
+    c = scores.counts
+    frames_line = (
+        f"{c['frames']} {split} frames ({c['hard_frames']} hard, {c['easy_frames']} easy, {c['neither_frames']} "
+        f"neither), {c['turn_events']} turn events, {c['easy_events']} easy events"
+    )
+    cap1 = f"Table 1: task planning evaluation, {frames_line}; ± = half the 95 % cluster-bootstrap interval."
+    cap2 = "Table 2: hard (turn windows) / easy (straight road) subsets; ± = half the 95 % interval."
+    extra = {"counts": c, "split": split, "reference": scores.reference}
+    md1 = write_table(out_dir, where["table1"].name, {"all": scores.table1}, in_table("table1"), cap1, extra)
+    md2 = write_table(out_dir, where["table2"].name, scores.table2, in_table("table2"), cap2, extra)
+    md_diff = _write_differences(where["differences"], scores)
+    if "report" in where:
+        where["report"].write_text(f"# {name}\n\n{cap1}\n\n{md1}\n{cap2}\n\n{md2}\n{md_diff}")
+    figures = _turn_figures(scored, scores.values, where["figures"]) if figures_on else []
+    return ScoreSummary(scores, md1, scored.notes, out_dir, figures)
 
 
-_PLOTTED = (("frechet_px", "Frechet distance", "px"), ("aad_deg", "Average angle difference", "deg"),
-            ("branch_pct", "Branch accuracy", "%"), ("length_pct", "Path length", "%"))  # fmt: skip
+def _write_differences(stem: Path, scores: Scores) -> str:
+    if not scores.reference:
+        return ""
+    keys = [m.key for m in in_table("table1") if m.aggregate != "constant"]
+    md = (f"Paired differences to {scores.reference} (Table 1 metrics): row - {scores.reference}, 95 % interval "
+          f"from the same bootstrap draws; * = the interval excludes 0.\n\n"
+          + differences_markdown(scores.differences, scores.reference, keys))  # fmt: skip
+    stem.with_name(stem.name + ".md").write_text(md)
+    doc = {"reference": scores.reference,
+           "rows": {r: {k: {"value": d.value, "low": d.low, "high": d.high, "outside_interval": d.outside_interval}
+                        for k, d in row.items()} for r, row in scores.differences.items()}}  # fmt: skip
+    stem.with_name(stem.name + ".json").write_text(json.dumps(finite_or_none(doc), indent=1))
+    return md
 
 
-def _turn_figures(merged: dict[str, dict[str, np.ndarray]], fig_dir: Path) -> list[Path]:
-    """One PNG per turn event: each metric over the frames of its window, one line per layer."""
+def _turn_figures(scored: ScoredFrames, values: dict[str, dict[str, np.ndarray]], fig_dir: Path) -> list[Path]:
+    """One PNG per turn event: each per-frame metric of Table 2 over the event's frames, one
+    line per row (GT left out: it is the reference)."""
     from stages.viz import grid, line_plot, write_png
 
+    plotted = [m for m in in_table("table2") if m.aggregate == "mean" and m.best is not None][:4]
     fig_dir.mkdir(parents=True, exist_ok=True)
-    ref = merged["GT"]
     out = []
-    for event in np.unique(ref["turn_id"][ref["turn_id"] >= 0]):
+    hard = scored.subset == HARD
+    for g, t in sorted({(int(a), int(b)) for a, b in zip(scored.group[hard], scored.turn_id[hard], strict=True)}):
+        sel = hard & (scored.group == g) & (scored.turn_id == t)
         panels = []
-        for key, title, unit in _PLOTTED:
-            series = {}
-            for name, m in merged.items():
-                if name == "GT":
-                    continue
-                sel = m["turn_id"] == event
-                series[name] = (m["frame"][sel].astype(float), m[key][sel])
-            group, turn = divmod(int(event), 100_000)
-            panels.append(line_plot(series, f"{title}, turn {turn}", "frame", unit))
-        path = fig_dir / f"turn_g{group}_{turn:03d}.png"
+        for m in plotted:
+            series = {r: (scored.frame[sel].astype(float), v[m.key][sel]) for r, v in values.items() if r != "GT"}
+            panels.append(line_plot(series, f"{m.name}, turn {t}", "frame", m.unit))
+        path = fig_dir / f"turn_g{g}_{t:03d}.png"
         write_png(str(path), grid(panels, 2))
         out.append(path)
     return out
 
 
-def _write_scores(
-    path: Path, merged: dict, table1: dict, table2: dict, loaded: list[_Plans], split: str, force: bool
-) -> None:
+def _write_scores(path: Path, scored: ScoredFrames, scores: Scores, loaded: list[PlanFile], force: bool) -> None:
     inputs = [A.input_record(p.path) for p in loaded]
+    doc1 = {r: {k: c.as_json() for k, c in row.items()} for r, row in scores.table1.items()}
+    doc2 = {part: {r: {k: c.as_json() for k, c in row.items()} for r, row in t.items()}
+            for part, t in scores.table2.items()}  # fmt: skip
     with A.create_artifact(
-        path, "occplan.scores", stage="score", params={"split": split}, inputs=inputs, force=force
-    ) as f:
-        f.attrs["rows"] = json.dumps(list(merged))
-        f.attrs["table1"] = json.dumps(finite_or_none(table1))
-        f.attrs["table2"] = json.dumps(finite_or_none(table2))
-        for name, m in merged.items():
+        path, "occplan.scores", stage="score", params={"split": scored.split, "reference": scores.reference},
+        inputs=inputs, force=force,
+    ) as f:  # fmt: skip
+        f.attrs["rows"] = json.dumps(list(scored.rows))
+        f.attrs["table1"] = json.dumps(finite_or_none(doc1))
+        f.attrs["table2"] = json.dumps(finite_or_none(doc2))
+        f.attrs["counts"] = json.dumps(scores.counts)
+        for key, v in (("frame", scored.frame), ("group", scored.group), ("turn_id", scored.turn_id),
+                       ("subset", scored.subset), ("cluster", scores.clusters.code)):  # fmt: skip
+            A.create_checked_dataset(f, key, v)
+        for name, vals in scores.values.items():
             g = f.create_group(f"rows/{name}")
-            for k, v in m.items():
-                g.create_dataset(k, data=v)
+            A.create_checked_dataset(g, "ok", scored.rows[name].ok.astype(np.uint8))
+            A.create_checked_dataset(g, "present", scored.present[name].astype(np.uint8))
+            for k, v in vals.items():
+                A.create_checked_dataset(g, k, v)

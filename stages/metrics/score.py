@@ -1,20 +1,11 @@
-"""Per-frame metrics and their aggregation into the paper's Tables 1 and 2 (arrays in, dicts out).
+"""Per-frame values -> table cells with 95 % bootstrap intervals (arrays in, dicts out).
 
-Definitions (docs/metrics.md):
-
-* Frechet: discrete Frechet distance (px) between the layer's and the GT's path, both
-  resampled to 1 px spacing.
-* AAD: :func:`~stages.metrics.paths.average_angle_difference` (deg).
-* Path length: 100 x L_layer / L_gt (%).
-* Branch accuracy: 100 x N_layer / N_gt over frames with N_gt > 0 (%), raw (can exceed 100,
-  as the paper's) and capped at 100 per frame.
-* Frames planned ahead: per turn event, the frames of its window in which the layer's path
-  makes the GT path's turn (:func:`~stages.metrics.paths.makes_the_turn`); frames whose GT
-  path does not turn yet are not counted; averaged over events. The GT row counts the frames
-  whose GT path turns (the upper bound).
-* A failed plan is scored, not dropped: its path is the start pose alone (length 0, a
-  Frechet distance as far as the GT path reaches, the start heading for AAD). Frames whose GT
-  plan failed have no reference and are left out of the path metrics (counted separately).
+Neighbouring frames are not independent (they see the same street), so intervals come from a
+*cluster bootstrap*: a cluster is a turn event (the hard frames of one turn window) or a
+location chunk (the other frames within one ``CHUNK_M`` stretch of the drive); hard events and
+location chunks are resampled with replacement, each within its own stratum, the same draws
+for every row (so rows are compared paired). Every cell is a ratio estimator
+``sum(num_c) / sum(den_c)`` over clusters, so a bootstrap replicate is two dot products.
 """
 
 from __future__ import annotations
@@ -23,103 +14,198 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.metrics.paths import (
-    average_angle_difference,
-    discrete_frechet,
-    heading_change_deg,
-    makes_the_turn,
-    path_length,
-    resample_xy,
-)
+from stages.metrics.registry import METRICS, Metric, RowFrames
+from stages.render.events import EASY, HARD, NEITHER
+
+#: Length of the location chunks that cluster frames outside turn windows (m of driving).
+CHUNK_M = 20.0
+#: An easy event (the easy frames of one chunk) needs this many scored frames.
+EASY_EVENT_MIN_FRAMES = 5
+#: Bootstrap replicates and their seed.
+N_BOOT = 2000
+BOOT_SEED = 0
+#: Subsets a cell can be computed over.
+SUBSETS = {"all": (EASY, HARD, NEITHER), "hard": (HARD,), "easy": (EASY,)}
 
 
 @dataclass
-class FrameScore:
-    frechet_px: float  # NaN when asked not to compute it (see score_frame)
-    aad_deg: float
-    length_pct: float
-    branch_pct: float  # NaN when N_gt == 0
-    heading_change_deg: float
-    path_1px: np.ndarray  # the scored path resampled to 1 px (what Frechet compares)
+class Clusters:
+    """Cluster of each scored frame.
 
-
-def scored_path(path: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """The path to score: the planned one, or the start pose alone for a failed plan."""
-    path = np.asarray(path, dtype=np.float64).reshape(-1, 3)
-    return path if len(path) else np.asarray(start, dtype=np.float64).reshape(1, 3)
-
-
-def score_frame(
-    path: np.ndarray, gt_path: np.ndarray, start: np.ndarray, n_layer: int, n_gt: int, *, with_frechet: bool = True
-) -> FrameScore:
-    """Metrics of one layer's plan against the GT plan of the same frame (GT plan succeeded).
-
-    ``with_frechet=False`` leaves the Frechet distance NaN, for callers that batch it
-    (:func:`stages.metrics.paths.frechet_many`) over ``path_1px`` and the GT's.
+    Attributes
+    ----------
+    code : (N,) int64
+        Cluster index of each frame, 0..C-1.
+    is_event : (C,) bool
+        Stratum of each cluster: a turn event (True) or a location chunk.
     """
-    p = scored_path(path, start)
-    g = np.asarray(gt_path, dtype=np.float64)
-    l_gt = path_length(g)
-    p1 = resample_xy(p, 1.0)
-    return FrameScore(
-        frechet_px=discrete_frechet(p1, resample_xy(g, 1.0)) if with_frechet else np.nan,
-        aad_deg=average_angle_difference(p, g),
-        length_pct=100.0 * path_length(p) / l_gt if l_gt > 0 else np.nan,
-        branch_pct=100.0 * n_layer / n_gt if n_gt > 0 else np.nan,
-        heading_change_deg=heading_change_deg(p),
-        path_1px=p1,
-    )
+
+    code: np.ndarray
+    is_event: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.is_event)
 
 
-METRICS = ("frechet_px", "aad_deg", "branch_pct", "branch_capped_pct", "ahead_frames", "length_pct")
-#: Column titles as in the paper, and which value is best: "min", "max", or "near100" (a ratio
-#: to GT, where 120 % is as wrong as 80 %; the paper bolds the highest, its values being < 100).
-COLUMNS: dict[str, tuple[str, str]] = {
-    "frechet_px": ("Frechet distance (px)", "min"),
-    "aad_deg": ("Average angle difference (deg)", "min"),
-    "branch_pct": ("Branch accuracy (%)", "near100"),
-    "branch_capped_pct": ("Branch accuracy, capped (%)", "max"),
-    "ahead_frames": ("Frames planned ahead (#)", "max"),
-    "length_pct": ("Path length (%)", "near100"),
-    "failure_pct": ("Failed plans (%)", "min"),
-    "fps": ("Inference (FPS)", "max"),
-}
+def frame_clusters(group: np.ndarray, turn_id: np.ndarray, subset: np.ndarray, route_s_m: np.ndarray) -> Clusters:
+    """Clusters of frames from their group (sequence), turn event, subset and route position."""
+    hard = np.asarray(subset) == HARD
+    chunk = np.floor(np.asarray(route_s_m, float) / CHUNK_M).astype(np.int64)
+    keys = np.stack([np.asarray(group, np.int64), hard.astype(np.int64), np.where(hard, turn_id, chunk)], axis=1)
+    uniq, code = np.unique(keys, axis=0, return_inverse=True)
+    return Clusters(code.reshape(-1).astype(np.int64), uniq[:, 1].astype(bool))
 
 
-def frames_ahead(
-    turn_id: np.ndarray, layer_change: np.ndarray, gt_change: np.ndarray, gt_ok: np.ndarray, gt_turn_deg: float = 30.0
-) -> tuple[float, float, int]:
-    """Mean over turn events of the frames where the layer makes the GT path's turn.
+def replicate_weights(clusters: Clusters, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> np.ndarray:
+    """(n_boot, C) float: how often each cluster is drawn in each replicate, per stratum."""
+    rng = np.random.default_rng(seed)
+    w = np.zeros((n_boot, clusters.n))
+    for stratum in (True, False):
+        idx = np.nonzero(clusters.is_event == stratum)[0]
+        if len(idx):
+            w[:, idx] = rng.multinomial(len(idx), np.full(len(idx), 1.0 / len(idx)), size=n_boot)
+    return w
 
-    Returns (layer mean, GT upper-bound mean, number of events with a turning GT frame).
+
+def cluster_terms(
+    metric: Metric, values: np.ndarray, gt_values: np.ndarray, sel: np.ndarray, clusters: Clusters
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cluster numerator and denominator of ``metric`` over the frames ``sel``.
+
+    Parameters
+    ----------
+    values, gt_values : (N,) float
+        The row's and GT's per-frame values (NaN = not scored).
+    sel : (N,) bool
+        Frames of the subset.
     """
-    counts, bounds = [], []
-    for event in np.unique(turn_id[turn_id >= 0]):
-        rows = np.nonzero((turn_id == event) & gt_ok)[0]
-        verdicts = [makes_the_turn(layer_change[r], gt_change[r], gt_turn_deg) for r in rows]
-        turning = [v for v in verdicts if v is not None]
-        if not turning:
+    c = clusters.n
+    valid = sel & np.isfinite(values)
+    v = np.where(valid, values, 0.0)
+    num = np.bincount(clusters.code, v, minlength=c)
+    count = np.bincount(clusters.code, valid, minlength=c)
+    if metric.aggregate in ("mean", "constant"):
+        return num, count
+    enough = count >= np.where(clusters.is_event, 1, EASY_EVENT_MIN_FRAMES)
+    if metric.aggregate == "events":
+        return np.where(enough, num, 0.0), enough.astype(float)
+    gv = np.where(valid & np.isfinite(gt_values), gt_values, 0.0)
+    gt_num = np.bincount(clusters.code, gv, minlength=c)
+    ok = enough & (gt_num > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(ok, 100.0 * num / gt_num, 0.0), ok.astype(float)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> float:
+    d = float(den.sum())
+    return float(num.sum()) / d if d > 0 else float("nan")
+
+
+def _replicates(num: np.ndarray, den: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (weights @ num) / (weights @ den)
+
+
+@dataclass
+class Cell:
+    """One table cell: the value, its 95 % interval, the frames (or events) behind it and the
+    bootstrap replicates (kept for paired differences between rows)."""
+
+    value: float
+    low: float
+    high: float
+    n: int
+    replicates: np.ndarray
+
+    def as_json(self) -> dict[str, float | int | None]:
+        f = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
+        return {"value": f(self.value), "low": f(self.low), "high": f(self.high), "n": int(self.n)}
+
+
+def _interval(reps: np.ndarray) -> tuple[float, float]:
+    good = reps[np.isfinite(reps)]
+    if len(good) < 0.9 * len(reps) or len(good) == 0:
+        return float("nan"), float("nan")
+    lo, hi = np.percentile(good, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def metric_cell(
+    metric: Metric, values: np.ndarray, gt_values: np.ndarray, subset: np.ndarray, which: str,
+    clusters: Clusters, weights: np.ndarray,
+) -> Cell:  # fmt: skip
+    """A cell of ``metric`` over the subset ``which`` ("all", "hard", "easy").
+
+    Table 1's ``events`` cell is the paper's composition: hard events' mean + easy events' mean.
+    A ``constant`` metric has no interval.
+    """
+    if metric.aggregate == "constant":
+        finite = values[np.isfinite(values)]
+        v = float(finite[0]) if len(finite) else float("nan")
+        return Cell(v, float("nan"), float("nan"), int(len(values)), np.full(len(weights), v))
+    parts = ("hard", "easy") if (metric.aggregate == "events" and which == "all") else (which,)
+    value, reps, n = 0.0, np.zeros(len(weights)), 0
+    for part in parts:
+        sel = np.isin(subset, SUBSETS[part])
+        num, den = cluster_terms(metric, values, gt_values, sel, clusters)
+        value += _ratio(num, den)
+        reps = reps + _replicates(num, den, weights)
+        n += int(den.sum()) if metric.aggregate != "mean" else int(np.sum(sel & np.isfinite(values)))
+    lo, hi = _interval(reps)
+    return Cell(value, lo, hi, n, reps)
+
+
+def per_frame_values(rows: dict[str, RowFrames]) -> dict[str, dict[str, np.ndarray]]:
+    """Every metric's per-frame values for every row: ``{row: {metric key: (N,)}}``."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, r in rows.items():
+        cache: dict[object, np.ndarray] = {}
+        out[name] = {}
+        for m in METRICS:
+            if m.per_frame not in cache:
+                cache[m.per_frame] = np.asarray(m.per_frame(r), dtype=np.float64)
+            out[name][m.key] = cache[m.per_frame]
+    return out
+
+
+def table_cells(
+    values: dict[str, dict[str, np.ndarray]], metrics: list[Metric], subset: np.ndarray, which: str,
+    clusters: Clusters, weights: np.ndarray, gt_row: str = "GT",
+) -> dict[str, dict[str, Cell]]:  # fmt: skip
+    """``{row: {metric key: Cell}}`` of one table column set over the subset ``which``."""
+    return {
+        name: {
+            m.key: metric_cell(m, vals[m.key], values[gt_row][m.key], subset, which, clusters, weights) for m in metrics
+        }
+        for name, vals in values.items()
+    }
+
+
+@dataclass
+class Difference:
+    """Row minus the reference row on one metric: the value and its paired 95 % interval."""
+
+    value: float
+    low: float
+    high: float
+
+    @property
+    def outside_interval(self) -> bool:
+        """Whether 0 lies outside the interval (the difference is not resampling noise)."""
+        return bool(np.isfinite(self.low) and (self.low > 0 or self.high < 0))
+
+
+def paired_differences(cells: dict[str, dict[str, Cell]], reference: str) -> dict[str, dict[str, Difference]]:
+    """``{row: {metric: row - reference}}`` with intervals from the shared bootstrap draws."""
+    out: dict[str, dict[str, Difference]] = {}
+    for name, row in cells.items():
+        if name == reference:
             continue
-        counts.append(sum(turning))
-        bounds.append(len(turning))
-    if not counts:
-        return np.nan, np.nan, 0
-    return float(np.mean(counts)), float(np.mean(bounds)), len(counts)
-
-
-def aggregate(per_frame: dict[str, np.ndarray], rows: np.ndarray) -> dict[str, float]:
-    """Table values of one layer over the frames ``rows`` (indices into the per-frame arrays)."""
-    out: dict[str, float] = {}
-    ok = per_frame["gt_ok"][rows]
-    sel = rows[ok]
-    for name in ("frechet_px", "aad_deg", "length_pct"):
-        v = per_frame[name][sel]
-        v = v[np.isfinite(v)]
-        out[name] = float(v.mean()) if len(v) else np.nan
-    b = per_frame["branch_pct"][rows]
-    b = b[np.isfinite(b)]
-    out["branch_pct"] = float(b.mean()) if len(b) else np.nan
-    out["branch_capped_pct"] = float(np.minimum(b, 100.0).mean()) if len(b) else np.nan
-    out["failure_pct"] = float(100.0 * (1 - per_frame["success"][rows].mean())) if len(rows) else np.nan
-    out["frames"] = int(len(rows))
+        out[name] = {}
+        for key, cell in row.items():
+            ref = cells[reference][key]
+            reps = cell.replicates - ref.replicates
+            lo, hi = _interval(reps)
+            out[name][key] = Difference(cell.value - ref.value, lo, hi)
     return out

@@ -1,4 +1,9 @@
-"""Tables 1 and 2 as Markdown, CSV, JSON and LaTeX (booktabs, best per column in bold)."""
+"""Tables 1 and 2 as Markdown, CSV, JSON and LaTeX, read off the metric registry.
+
+A cell shows ``value ± half-width`` of its 95 % interval (the JSON holds the bounds); the
+best row of a column (GT excluded, ``best`` of the metric) is bold. Table 2 shows
+``hard / easy`` in each cell.
+"""
 
 from __future__ import annotations
 
@@ -10,48 +15,48 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.metrics.score import COLUMNS
+from stages.metrics.registry import BY_KEY, Metric
+from stages.metrics.score import Cell, Difference
+
+#: Rows that are references, never bold.
+REFERENCE_ROWS = ("GT",)
 
 
-def _fmt(v: float | None, digits: int = 2) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
+def fmt_cell(cell: Cell | None, digits: int) -> str:
+    """``12.34 ± 0.56``, ``12.34`` without an interval, ``N/A`` without a value."""
+    if cell is None or not math.isfinite(cell.value):
         return "N/A"
-    return f"{v:.{digits}f}"
+    if not (math.isfinite(cell.low) and math.isfinite(cell.high)):
+        return f"{cell.value:.{digits}f}"
+    return f"{cell.value:.{digits}f} ± {(cell.high - cell.low) / 2:.{digits}f}"
 
 
-def _best(rows: dict[str, dict[str, float]], col: str, skip: tuple[str, ...]) -> float | None:
-    vals = [
-        r[col] for name, r in rows.items() if name not in skip and r.get(col) is not None and not math.isnan(r[col])
-    ]
-    if not vals:
+def _best_value(rows: dict[str, dict[str, Cell]], m: Metric) -> float | None:
+    vals = [r[m.key].value for name, r in rows.items() if name not in REFERENCE_ROWS and m.key in r]
+    vals = [v for v in vals if math.isfinite(v)]
+    if m.best is None or not vals:
         return None
-    rule = COLUMNS[col][1]
-    if rule == "near100":
-        return min(vals, key=lambda v: abs(v - 100.0))
-    return min(vals) if rule == "min" else max(vals)
+    return min(vals) if m.best == "min" else max(vals)
 
 
-def table_cells(
-    rows: dict[str, dict[str, float]], cols: list[str], split: bool
+def table_text(
+    columns: list[dict[str, dict[str, Cell]]], metrics: list[Metric], sep: str = " / "
 ) -> tuple[list[str], list[list[tuple[str, bool]]]]:
-    """Header and cells ``(text, is_best)``; with ``split`` each column shows ``hard / easy``.
-
-    GT is the reference row: it is shown but never marked best.
-    """
-    header = ["Model"] + [COLUMNS[c][0] + (" (hard / easy)" if split else "") for c in cols]
+    """Header and cells ``(text, bold)`` of a table. ``columns`` holds one ``{row: {key: Cell}}``
+    per part of a cell (Table 1: one; Table 2: hard, easy); a cell is bold when every part is
+    the best of its column."""
+    header = ["Model"] + [m.title + (" (hard / easy)" if len(columns) > 1 else "") for m in metrics]
+    best = [{m.key: _best_value(col, m) for m in metrics} for col in columns]
     out = []
-    for name, r in rows.items():
+    for name in columns[0]:
         line = [(name, False)]
-        for c in cols:
-            if split:
-                bh = _best({k: {c: v[c + "_hard"]} for k, v in rows.items()}, c, ("GT",))
-                be = _best({k: {c: v[c + "_easy"]} for k, v in rows.items()}, c, ("GT",))
-                h, e = r[c + "_hard"], r[c + "_easy"]
-                best = name != "GT" and h == bh and e == be
-                line.append((f"{_fmt(h)} / {_fmt(e)}", best))
-            else:
-                best = name != "GT" and r.get(c) is not None and r[c] == _best(rows, c, ("GT",))
-                line.append((_fmt(r.get(c), 0 if c == "fps" else 2), best))
+        for m in metrics:
+            parts = [col[name].get(m.key) for col in columns]
+            text = sep.join(fmt_cell(c, m.digits) for c in parts)
+            bold = name not in REFERENCE_ROWS and all(
+                c is not None and b[m.key] is not None and c.value == b[m.key] for c, b in zip(parts, best, strict=True)
+            )
+            line.append((text, bold))
         out.append(line)
     return header, out
 
@@ -72,15 +77,18 @@ def to_csv(header: list[str], cells: list[list[tuple[str, bool]]]) -> str:
     return buf.getvalue()
 
 
+def _tex(s: str) -> str:
+    return s.replace("%", r"\%").replace("#", r"\#").replace("_", r"\_").replace("±", r"$\pm$")
+
+
 def to_latex(header: list[str], cells: list[list[tuple[str, bool]]], caption: str, label: str) -> str:
-    esc = lambda s: s.replace("%", r"\%").replace("#", r"\#").replace("_", r"\_")  # noqa: E731
     lines = [
-        r"\begin{table}[t]", r"\centering", rf"\caption{{{esc(caption)}}}", rf"\label{{{label}}}",
+        r"\begin{table}[t]", r"\centering", rf"\caption{{{_tex(caption)}}}", rf"\label{{{label}}}",
         r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}", r"\toprule",
-        " & ".join(esc(h) for h in header) + r" \\", r"\midrule",
+        " & ".join(_tex(h) for h in header) + r" \\", r"\midrule",
     ]  # fmt: skip
     for row in cells:
-        lines.append(" & ".join(rf"\textbf{{{esc(t)}}}" if b else esc(t) for t, b in row) + r" \\")
+        lines.append(" & ".join(rf"\textbf{{{_tex(t)}}}" if b else _tex(t) for t, b in row) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
     return "\n".join(lines) + "\n"
 
@@ -89,6 +97,8 @@ def finite_or_none(obj: object) -> object:
     """JSON-safe copy: NaN and infinities become None (JSON has no NaN)."""
     if isinstance(obj, dict):
         return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
     if isinstance(obj, (float, np.floating)):
         return float(obj) if math.isfinite(obj) else None
     if isinstance(obj, (int, np.integer)):
@@ -97,14 +107,45 @@ def finite_or_none(obj: object) -> object:
 
 
 def write_table(
-    out_dir: Path, stem: str, rows: dict[str, dict[str, float]], cols: list[str], split: bool, caption: str
-) -> str:
-    """Write ``stem.md``, ``.csv``, ``.json`` and ``.tex``; returns the Markdown."""
-    header, cells = table_cells(rows, cols, split)
+    out_dir: Path, stem: str, columns: dict[str, dict[str, dict[str, Cell]]], metrics: list[Metric], caption: str,
+    extra: dict | None = None,
+) -> str:  # fmt: skip
+    """Write ``stem.md``, ``.csv``, ``.json`` and ``.tex`` of a table; returns the Markdown.
+
+    ``columns`` maps a part name ("all", or "hard" and "easy") to ``{row: {key: Cell}}``; the
+    JSON holds ``rows -> metric -> part -> {value, low, high, n}`` and ``extra``.
+    """
+    header, cells = table_text(list(columns.values()), metrics)
     md = to_markdown(header, cells)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / f"{stem}.md").write_text(f"{caption}\n\n{md}")
     (out_dir / f"{stem}.csv").write_text(to_csv(header, cells))
-    (out_dir / f"{stem}.json").write_text(json.dumps({"caption": caption, "rows": finite_or_none(rows)}, indent=1))
-    (out_dir / f"{stem}.tex").write_text(to_latex(header, cells, caption, f"tab:{stem}"))
+    first = next(iter(columns.values()))
+    rows = {
+        name: {m.key: {part: col[name][m.key].as_json() for part, col in columns.items()} for m in metrics}
+        for name in first
+    }
+    doc = {"caption": caption, "metrics": {m.key: m.title for m in metrics}, "rows": rows, **(extra or {})}
+    (out_dir / f"{stem}.json").write_text(json.dumps(finite_or_none(doc), indent=1))
+    (out_dir / f"{stem}.tex").write_text(to_latex(header, cells, caption, f"tab:{stem.replace('.', '-')}"))
     return md
+
+
+def differences_markdown(diffs: dict[str, dict[str, Difference]], reference: str, keys: list[str]) -> str:
+    """Row - reference per metric with its paired 95 % interval; an asterisk marks a difference
+    whose interval excludes 0."""
+    header = ["Row - " + reference] + [BY_KEY[k].title for k in keys]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, row in diffs.items():
+        cells = []
+        for k in keys:
+            d, digits = row[k], BY_KEY[k].digits
+            if not math.isfinite(d.value):
+                cells.append("N/A")
+            elif math.isfinite(d.low):
+                star = " *" if d.outside_interval else ""
+                cells.append(f"{d.value:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}]{star}")
+            else:
+                cells.append(f"{d.value:+.{digits}f}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

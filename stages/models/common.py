@@ -126,7 +126,7 @@ class PatchNCEHeads(nn.Module):
         """Mean PatchNCE over layers; ``n_patches`` locations are sampled per layer (same for q and k)."""
         losses = []
         for head, fq, fk in zip(self.heads, feats_q, feats_k, strict=True):
-            b, c, h, w = fq.shape
+            h, w = fq.shape[-2:]
             flat_q = fq.flatten(2).transpose(1, 2)  # (B, HW, C)
             flat_k = fk.flatten(2).transpose(1, 2)
             n = min(n_patches, h * w)

@@ -13,9 +13,7 @@ from stages.geometry import BevGeometry
 from stages.io.artifacts import geometry_of
 from stages.io.frames import open_frames
 from stages.labels import to_compact
-from stages.render.split import SPLIT_NAMES
-
-SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
+from stages.render.split import split_rows
 
 
 def pool_classes(compact: np.ndarray, factor: int) -> np.ndarray:
@@ -51,7 +49,7 @@ def load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray,
                 raise InputError(path, f"has BEV geometry {g}, the other frames files have {geom}")
             if g.size_px % work_px:
                 raise InputError(path, f"frames of {g.size_px} px cannot be pooled to {work_px} px")
-            rows = np.nonzero(f["split"][...] == SPLIT_IDS[split])[0]
+            rows = split_rows(f["split"][...], split)
             if len(rows) == 0:
                 continue
             factor = g.size_px // work_px

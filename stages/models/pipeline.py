@@ -19,10 +19,11 @@ from stages.io.frames import open_frames
 from stages.io.maps import create_maps
 from stages.io.model_artifact import read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
-from stages.models.data import SPLIT_IDS, load_pairs
+from stages.models.data import load_pairs
 from stages.models.inference import inpaint_all, measure_fps, predict_maps
 from stages.models.registry import DISPLAY, PRESETS, TrainConfig, build_model, config_from_dict, model_config
 from stages.models.training import init_distributed, train
+from stages.render.split import split_rows
 
 
 def resolve_device(name: str) -> torch.device:
@@ -214,7 +215,7 @@ def inpaint_file(
                 model_file, f"was trained on {model_geom.size_px} px at {model_geom.m_per_px} m/px BEV images, "
                 f"{frames_file} has {geom.size_px} px at {geom.m_per_px} m/px",
             )  # fmt: skip
-        rows = np.arange(len(f["frame"])) if split == "all" else np.nonzero(f["split"][...] == SPLIT_IDS[split])[0]
+        rows = split_rows(f["split"][...], split)
         if len(rows) == 0:
             raise InputError(frames_file, f"has no {split} frames")
         ids = f["frame"][...][rows]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from stages.catalog import MODEL_DISPLAY, PRESET_NAMES
 from stages.models.base import InpaintModel
 from stages.models.deepfillv2 import DeepFillV2Config, DeepFillV2Model
 from stages.models.ours import OursConfig, OursModel
@@ -18,7 +19,8 @@ MODELS: dict[str, tuple[type, type[InpaintModel]]] = {
     "deepfillv2": (DeepFillV2Config, DeepFillV2Model),
 }
 #: Row names in the tables.
-DISPLAY = {"ours": "Ours", "pix2pix": "Pix2Pix", "pix2pixhd": "Pix2PixHD", "deepfillv2": "DeepFillv2"}
+DISPLAY = MODEL_DISPLAY
+assert set(MODELS) == set(MODEL_DISPLAY), "stages/catalog.py must list every model of MODELS"
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,7 @@ PRESETS: dict[str, Preset] = {
         },
     ),
 }
+assert set(PRESETS) == set(PRESET_NAMES), "stages/catalog.py must list every preset of PRESETS"
 #: The Adam learning rate of DeepFillv2 in its paper is 1e-4; occplan trains every baseline with
 #: the same schedule as ours, as the paper did ("the same ... lr, Adam optimizer, epochs").
 

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from stages.geometry import BevGeometry
-from stages.planning.hybrid_astar import PlanResult, hybrid_astar, profile_config, safe_mask
+from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask
 from stages.planning.skeleton import SkeletonConfig, SkeletonGraph, component_at, drivable_mask, skeleton_graph
 
 #: Which closing sizes a layer gets: the sparse scan, or a dense map (GT, inpainted).
@@ -100,21 +100,20 @@ def plan_frame(
     graph: SkeletonGraph,
     goal_px: np.ndarray,
     geom: BevGeometry,
+    cfg: PlannerConfig,
     *,
-    profile: str = "default",
     snap_m: float = 6.0,
-    **overrides: object,
 ) -> tuple[np.ndarray | None, PlanResult]:
     """Plan from the ego to the local goal on the drivable mask.
 
-    Returns the local goal (None when no waypoint qualifies) and the result; a frame without
-    waypoints gets status ``no_road``.
+    Returns
+    -------
+    local_goal : (2,) float64 or None
+        None when no waypoint qualifies (status ``no_road``, ``start_blocked`` or ``goal_blocked``).
+    result : PlanResult
     """
-    cfg = profile_config(profile, geom.m_per_px, **overrides)
     prob = plan_problem(drivable, graph, goal_px, geom, half_width_m=cfg.half_width_m, snap_m=snap_m)
     if prob.goal is None:
         return None, PlanResult(np.zeros((0, 3)), False, prob.failure or "no_path", math.inf, 0, 0.0)
     goal = prob.goal
-    return goal, hybrid_astar(
-        drivable, prob.start, (goal[0], goal[1]), m_per_px=geom.m_per_px, profile=profile, safe=prob.safe, **overrides
-    )
+    return goal, hybrid_astar(drivable, prob.start, (goal[0], goal[1]), m_per_px=geom.m_per_px, cfg=cfg, safe=prob.safe)

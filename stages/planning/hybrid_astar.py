@@ -32,16 +32,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from stages.geometry import resample_path
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 
 STATUSES = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit")
 OK, NO_PATH, START_BLOCKED, GOAL_BLOCKED, NO_ROAD, NODE_LIMIT = range(6)
+#: The largest factor by which an 8-connected grid distance exceeds the Euclidean one.
 OCTILE_OVER_EUCLID = 1.0824
 
 
@@ -96,15 +98,16 @@ def paper_profile(m_per_px: float) -> PlannerConfig:
 PROFILES = ("default", "paper")
 
 
-def profile_config(profile: str, m_per_px: float, **overrides: object) -> PlannerConfig:
-    """The config of a named profile with keyword overrides."""
+def profile_config(profile: str, m_per_px: float) -> PlannerConfig:
+    """The :class:`PlannerConfig` of a named profile (:data:`PROFILES`) at a BEV resolution.
+
+    Change single fields of the result with :func:`dataclasses.replace`.
+    """
     if profile == "default":
-        cfg = PlannerConfig()
-    elif profile == "paper":
-        cfg = paper_profile(m_per_px)
-    else:
-        raise ValueError(f"unknown planner profile {profile!r}; choose from {', '.join(PROFILES)}")
-    return replace(cfg, **overrides) if overrides else cfg
+        return PlannerConfig()
+    if profile == "paper":
+        return paper_profile(m_per_px)
+    raise ValueError(f"unknown planner profile {profile!r}; choose from {', '.join(PROFILES)}")
 
 
 @dataclass
@@ -238,7 +241,7 @@ def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # 
     grid = h2d[r, c]
     if not np.isfinite(grid):
         return np.inf
-    lower = max(grid / 1.0824 - 1.0, 0.0)
+    lower = max(grid / OCTILE_OVER_EUCLID - 1.0, 0.0)
     euclid = math.hypot(gx - x, gy - y)
     free = euclid
     if use_dubins:
@@ -380,42 +383,38 @@ def _sample_segments(x: float, y: float, th: float, segs: list[tuple[float, floa
     return np.array(pts)
 
 
-def _resample(dense: np.ndarray, spacing: float) -> np.ndarray:
-    seg = np.hypot(*np.diff(dense[:, :2], axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0:
-        return dense[:1]
-    q = np.arange(0.0, s[-1], spacing)
-    q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-9 else q
-    th = np.unwrap(dense[:, 2])
-    return np.stack([np.interp(q, s, dense[:, 0]), np.interp(q, s, dense[:, 1]), np.interp(q, s, th)], axis=1)
-
-
 def hybrid_astar(
     free: np.ndarray,
     start: tuple[float, float, float],
     goal: tuple[float, float] | tuple[float, float, float],
     *,
     m_per_px: float,
-    profile: str = "default",
+    cfg: PlannerConfig = PlannerConfig(),  # noqa: B008 (frozen)
     safe: np.ndarray | None = None,
-    **overrides: object,
 ) -> PlanResult:
     """Plan a curvature-bounded path on a BEV free-space mask.
 
-    Args:
-        free: (H, W) bool, True where the car may drive (e.g. the closed road mask).
-        start: (px, py, theta) in pixels and radians (theta 0 = image right, CCW on screen).
-        goal: (px, py) or (px, py, theta).
-        m_per_px: metres per pixel.
-        profile: ``"default"`` or ``"paper"``; ``overrides`` replace :class:`PlannerConfig` fields.
-        safe: :func:`safe_mask` of ``free`` for this profile's half-width, when the caller has it.
+    Parameters
+    ----------
+    free : (H, W) bool
+        True where the car may drive (e.g. the closed road mask).
+    start : (px, py, theta)
+        Pixels and radians (theta 0 = image right, CCW on screen).
+    goal : (px, py) or (px, py, theta)
+        The goal position, optionally with a heading.
+    m_per_px : float
+        Metres per pixel.
+    cfg : PlannerConfig
+        Planner options (:func:`profile_config` gives the named profiles).
+    safe : (H, W) bool, optional
+        :func:`safe_mask` of ``free`` for ``cfg.half_width_m``, when the caller has it.
 
-    Returns:
-        :class:`PlanResult`; a failure is a status, never an exception.
+    Returns
+    -------
+    PlanResult
+        A failure is a status, never an exception.
     """
     t0 = time.perf_counter()
-    cfg = profile_config(profile, m_per_px, **overrides)
     free = np.asarray(free, dtype=bool)
 
     def fail(status: int, expansions: int = 0) -> PlanResult:
@@ -475,7 +474,7 @@ def hybrid_astar(
         segs += [(float(a), float(b)) for a, b in shot if b > 0]
         cost_px += float(sum(b for _, b in shot))
     dense = _sample_segments(sx, sy, sth, segs)
-    path = _resample(dense, cfg.path_spacing_m / m_per_px)
+    path = resample_path(dense, cfg.path_spacing_m / m_per_px)
     # The search checks arcs every 0.5 px, which can step over the corner of an unsafe pixel,
     # and the reported path is sampled elsewhere. Never report a success the margin does not
     # hold for (hypothesis found such a map, seed 615): check every point handed out.

@@ -19,14 +19,12 @@ import numpy as np
 from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
-from stages.io.frames import open_frames
+from stages.io.frames import FRAME_META, open_frames
 from stages.io.maps import linked_frames_file, open_maps
 from stages.planning.frame import FrameSkeleton, plan_frame, skeletonize_frame, start_pose
-from stages.planning.hybrid_astar import STATUSES, profile_config
+from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
 from stages.planning.skeleton import SkeletonGraph
-from stages.render.split import SPLIT_NAMES
-
-SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
+from stages.render.split import split_rows
 
 
 @dataclass
@@ -37,14 +35,19 @@ class LayerSource:
     schema: str
     layers: dict[str, h5py.Dataset]
     frame: np.ndarray
-    goal_px: np.ndarray
-    split: np.ndarray
-    turn_id: np.ndarray
-    difficulty: np.ndarray
+    meta: dict[str, np.ndarray]  # FRAME_META of every row
     geom: BevGeometry
     frames_sha256: str  # content hash of the frames file the rows come from
     model: str  # "" for a frames file
     fps: float  # the model's measured inference FPS (NaN for a frames file)
+
+    @property
+    def goal_px(self) -> np.ndarray:
+        return self.meta["goal_px"]
+
+    @property
+    def split(self) -> np.ndarray:
+        return self.meta["split"]
 
 
 def default_out(map_file: str | Path, suffix: str) -> Path:
@@ -58,11 +61,7 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
     """Open an ``occplan.frames`` or ``occplan.maps`` file (schema detected) with its frame metadata."""
     path = Path(map_file)
     with ExitStack() as stack:
-        try:
-            with h5py.File(path, "r") as probe:
-                schema = str(probe.attrs.get("schema", ""))
-        except (OSError, FileNotFoundError):
-            schema = ""
+        schema = A.artifact_schema(path)  # verified: a damaged file fails here, in one line
         if schema == "occplan.maps":
             maps = stack.enter_context(open_maps(path))
             frames = stack.enter_context(open_frames(linked_frames_file(maps)))
@@ -77,7 +76,7 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
             geom = A.geometry_of(maps)
             if geom != A.geometry_of(frames):
                 raise InputError(path, "has another BEV geometry than its frames file")
-            meta = {k: frames[k][...][rows] for k in ("goal_px", "split", "turn_id", "difficulty")}
+            meta = {k: frames[k][...][rows] for k in FRAME_META}
             frame = want
             recorded = json.loads(maps.attrs.get("inputs", "[]"))
             frames_sha = recorded[0]["sha256"] if recorded else A.sha256_file(linked_frames_file(maps))
@@ -86,22 +85,15 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
             frames = stack.enter_context(open_frames(path))  # a wrong schema fails here, naming the file
             layers = {"lidar": frames["lidar"], "gt": frames["gt"]}
             geom = A.geometry_of(frames)
-            meta = {k: frames[k][...] for k in ("goal_px", "split", "turn_id", "difficulty")}
+            meta = {k: frames[k][...] for k in FRAME_META}
             frame = frames["frame"][...]
             schema = "occplan.frames"
             frames_sha, model, fps = A.sha256_file(path), "", float("nan")
-        yield LayerSource(
-            path, schema, layers, frame, meta["goal_px"], meta["split"], meta["turn_id"], meta["difficulty"], geom,
-            frames_sha, model, fps,
-        )  # fmt: skip
+        yield LayerSource(path, schema, layers, frame, meta, geom, frames_sha, model, fps)
 
 
 def select_rows(src: LayerSource, split: str | None) -> np.ndarray:
-    if split in (None, "all"):
-        return np.arange(len(src.frame))
-    if split not in SPLIT_IDS:
-        raise ValueError(f"unknown split {split!r}")
-    return np.nonzero(src.split == SPLIT_IDS[split])[0]
+    return split_rows(src.split, split)
 
 
 def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
@@ -113,11 +105,11 @@ def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
 
 
 def write_frame_meta(
-    f: h5py.File, *, frame: np.ndarray, goal_px: np.ndarray, split: np.ndarray, turn_id: np.ndarray,
-    difficulty: np.ndarray, layers: list[str], source_file: str, source_schema: str, frames_sha256: str,
-    model: str = "", fps: float = float("nan"),
+    f: h5py.File, *, frame: np.ndarray, meta: dict[str, np.ndarray], layers: list[str], source_file: str,
+    source_schema: str, frames_sha256: str, model: str = "", fps: float = float("nan"),
 ) -> None:  # fmt: skip
-    """The frame metadata and provenance that skeleton and plan files share."""
+    """The frame ids, :data:`~stages.io.frames.FRAME_META` and provenance that skeleton and plan
+    files share (docs/artifacts.md)."""
     f.attrs["layers"] = json.dumps(layers)
     f.attrs["source_file"] = source_file
     f.attrs["source_schema"] = source_schema
@@ -125,17 +117,15 @@ def write_frame_meta(
     f.attrs["model"] = model
     f.attrs["fps"] = fps
     A.create_checked_dataset(f, "frame", np.asarray(frame, dtype=np.int32))
-    A.create_checked_dataset(f, "goal_px", np.asarray(goal_px, dtype=np.float32))
-    A.create_checked_dataset(f, "split", np.asarray(split, dtype=np.uint8))
-    A.create_checked_dataset(f, "turn_id", np.asarray(turn_id, dtype=np.int32))
-    A.create_checked_dataset(f, "difficulty", np.asarray(difficulty, dtype=np.uint8))
+    for name, dtype in FRAME_META.items():
+        A.create_checked_dataset(f, name, np.asarray(meta[name], dtype=dtype))
 
 
 def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
     write_frame_meta(
-        f, frame=src.frame[rows], goal_px=src.goal_px[rows], split=src.split[rows], turn_id=src.turn_id[rows],
-        difficulty=src.difficulty[rows], layers=layers, source_file=str(src.path), source_schema=src.schema,
-        frames_sha256=src.frames_sha256, model=src.model, fps=src.fps,
+        f, frame=src.frame[rows], meta={k: v[rows] for k, v in src.meta.items()}, layers=layers,
+        source_file=str(src.path), source_schema=src.schema, frames_sha256=src.frames_sha256, model=src.model,
+        fps=src.fps,
     )  # fmt: skip
 
 
@@ -275,19 +265,23 @@ def plan_file(
     layers: list[str] | None = None,
     skeleton_file: str | Path | None = None,
     profile: str = "default",
+    planner: PlannerConfig | None = None,
     split: str | None = None,
     force: bool = False,
     progress: Callable[[int, int], None] | None = None,
-    **overrides: object,
 ) -> PlanSummary:
-    """Plan every chosen frame and layer; a failed plan is a recorded status, never an error."""
+    """Plan every chosen frame and layer; a failed plan is a recorded status, never an error.
+
+    The planner is configured once here: ``planner`` when given (its ``profile`` name is
+    recorded as given), else the named ``profile`` at the file's resolution.
+    """
     with open_layers(map_file) as src:
         chosen = check_layers(src, layers)
         rows = select_rows(src, split)
-        cfg = profile_config(profile, src.geom.m_per_px, **overrides)
+        cfg = planner if planner is not None else profile_config(profile, src.geom.m_per_px)
         cache = _SkeletonCache(Path(skeleton_file), src) if skeleton_file is not None else None
         n = len(rows)
-        params = {"layers": chosen, "split": split, "profile": profile, "overrides": overrides}
+        params = {"layers": chosen, "split": split, "profile": profile, "planner": asdict(cfg)}
         inputs = [A.input_record(src.path)] + ([A.input_record(skeleton_file)] if skeleton_file else [])
         counts: dict[str, dict[str, int]] = {}
         med: dict[str, float] = {}
@@ -312,9 +306,7 @@ def plan_file(
                         fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
                         if fs is None:
                             fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
-                        goal, res = plan_frame(
-                            fs.drivable, fs.graph, src.goal_px[r], src.geom, profile=profile, **overrides
-                        )
+                        goal, res = plan_frame(fs.drivable, fs.graph, src.goal_px[r], src.geom, cfg)
                         paths.append(res.path.astype(np.float32))
                         if goal is not None:
                             local[k] = goal
@@ -336,40 +328,19 @@ def plan_file(
     return PlanSummary(n, counts, med, cache is not None)
 
 
+#: Datasets every reader of ``occplan.plans`` (and ``occplan.skeleton``) may rely on.
+PLANS_DATASETS = {"frame": (np.int32, 1), **{k: (v, 2 if k == "goal_px" else 1) for k, v in FRAME_META.items()}}
+
+
 def open_plans(path: str | Path) -> h5py.File:
-    f = A.open_artifact(path, "occplan.plans", datasets={"frame": (np.int32, 1), "goal_px": (np.float32, 2)})
+    """Open and check an ``occplan.plans`` file (schema, version, frame metadata)."""
+    f = A.open_artifact(path, "occplan.plans", datasets=PLANS_DATASETS)
+    try:
+        n = f["frame"].shape[0]
+        for name in PLANS_DATASETS:
+            if f[name].shape[0] != n:
+                raise InputError(path, f"dataset {name!r} has {f[name].shape[0]} frames, 'frame' has {n}")
+    except BaseException:
+        f.close()
+        raise
     return f
-
-
-def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list | None, BevGeometry]:
-    """Figure panels (:class:`stages.viz.PlanPanel`) of every layer of a plan file for one frame."""
-    from stages.viz import PlanPanel
-
-    with open_plans(plan_path) as p:
-        rows = np.nonzero(p["frame"][...] == frame_id)[0]
-        geom = A.geometry_of(p)
-        if len(rows) == 0:
-            return None, geom
-        k = int(rows[0])
-        layers = json.loads(p.attrs["layers"])
-        source = Path(str(p.attrs["source_file"]))
-        model = str(p.attrs.get("model", "")) or "IM"
-        planned = {
-            name: (A.read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
-            for name in layers
-        }
-        goal_px = p["goal_px"][k]
-    panels = []
-    with open_layers(source) as src:
-        r = int(np.nonzero(src.frame == frame_id)[0][0])
-        for name in layers:
-            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
-            path, local, status = planned[name]
-            label = {"lidar": "OL", "gt": "GT"}.get(name, model)
-            panels.append(
-                PlanPanel(
-                    label, name, src.layers[name][r], fs.drivable, fs.graph.skeleton, fs.graph.waypoints, path,
-                    start_pose(src.geom), None if np.isnan(local).any() else local, goal_px, status,
-                )
-            )  # fmt: skip
-    return panels, geom

@@ -15,18 +15,28 @@ Steps, each a small function:
    border (a road leaving the view is not noise).
 
 **Branches.** The paper counts "the number of different turns that can be taken at an
-intersection". occplan's definition: at each junction waypoint with ``d`` incident skeleton
-edges (after pruning), a car arriving along one of them can take ``d - 1`` different turns;
-``branch_count`` is the sum of ``d - 1`` over the junctions in view. A straight road has 0,
-a T-junction 2, a 4-way crossing 3.
+intersection". At each junction waypoint with ``d`` incident skeleton edges (after pruning),
+a car arriving along one of them can take ``d - 1`` different turns; ``branch_count`` is the
+sum of ``d - 1`` over the junctions in view (a straight road 0, a T-junction 2, a 4-way
+crossing 3). Two artefacts of skeletonising a ragged mask are not intersections, and the
+same rules remove them from GT and from every layer alike:
+
+* a *spur* (an end joined to a junction) shorter than the road is wide at its junction
+  (twice the junction's distance to the mask edge), or than ``spur_m``, is pruned; a spur
+  that leaves the image is kept (a road leaving the view);
+* a *loop* around a hole a car could not drive around -- an enclosed non-road area smaller
+  than a disc of the car's minimum turning radius ``loop_radius_m`` -- is filled before
+  skeletonising (the road mask the planner drives on keeps the hole).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from skimage.morphology import skeletonize
@@ -34,7 +44,6 @@ from skimage.morphology import skeletonize
 from stages import labels as L
 
 JUNCTION, END = 1, 2
-KIND_NAMES = {JUNCTION: "junction", END: "end"}
 
 #: (dilate_m, erode_m) for sparse lidar scans and for dense maps (GT, inpainted).
 CLOSING_M: dict[str, tuple[float, float]] = {"scan": (3.2, 2.6), "map": (2.0, 2.0)}
@@ -44,10 +53,24 @@ _NEIGHBOURS = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)
 
 @dataclass(frozen=True)
 class SkeletonConfig:
-    """Options of :func:`skeleton_graph` (lengths in metres)."""
+    """Options of :func:`skeleton_graph`.
+
+    Attributes
+    ----------
+    merge_m : float
+        Waypoints closer than this (m) are merged.
+    spur_m : float
+        Spurs shorter than this (m) are pruned whatever the road width.
+    loop_radius_m : float
+        Holes smaller than a disc of this radius (m, the planner's minimum turning radius)
+        are filled before skeletonising: no car drives a loop around them.
+    border_px : int
+        A waypoint this close to the image border is "on the border".
+    """
 
     merge_m: float = 4.0
     spur_m: float = 6.0
+    loop_radius_m: float = 5.5
     border_px: int = 2
 
 
@@ -95,7 +118,7 @@ def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: f
 def fill_small_holes(mask: np.ndarray, *, m_per_px: float, max_hole_m2: float) -> np.ndarray:
     """Fill enclosed non-road areas smaller than ``max_hole_m2`` (lidar shadows, not blocks)."""
     holes = ~mask
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
     h, w = mask.shape
     max_px = max_hole_m2 / (m_per_px * m_per_px)
     x, y, bw, bh, area = (stats[:, i] for i in range(5))
@@ -120,7 +143,7 @@ def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0
     return lab == lab[rr[k], cc[k]] if d[k] <= search_px else np.zeros_like(mask, dtype=bool)
 
 
-def drivable_mask(
+def drivable_area(
     class_map: np.ndarray,
     *,
     m_per_px: float,
@@ -130,12 +153,11 @@ def drivable_mask(
     max_hole_m2: float = 25.0,
     ego_free_radius_m: float = 4.0,
 ) -> np.ndarray:
-    """The road the car can reach, (H, W) bool.
+    """Every drivable pixel, reachable or not, (H, W) bool.
 
     Free classes, plus a disc of ``ego_free_radius_m`` around the ego (the car stands on the
     road; an HDL-64E at 1.73 m sees no ground within ~3.7 m), closed with the
-    :data:`CLOSING_M` sizes of ``kind`` ("scan" or "map"), holes under ``max_hole_m2`` filled,
-    and only the connected part under (or nearest to) the ego kept.
+    :data:`CLOSING_M` sizes of ``kind`` ("scan" or "map"), holes under ``max_hole_m2`` filled.
     """
     dilate_m, erode_m = CLOSING_M[kind]
     road = road_mask(class_map, free_ids)
@@ -143,12 +165,20 @@ def drivable_mask(
         yy, xx = np.ogrid[: road.shape[0], : road.shape[1]]
         road = road | ((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= (ego_free_radius_m / m_per_px) ** 2)
     closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m)
-    filled = fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
-    return component_at(filled, ego_px[0], ego_px[1], search_px=4.0 / m_per_px)
+    return fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
+
+
+def drivable_mask(class_map: np.ndarray, *, m_per_px: float, kind: str, ego_px: tuple[float, float],
+                  **area_options: object) -> np.ndarray:  # fmt: skip
+    """The road the car can reach, (H, W) bool: the part of :func:`drivable_area` connected to
+    (or nearest to, within 4 m) the ego."""
+    area = drivable_area(class_map, m_per_px=m_per_px, kind=kind, ego_px=ego_px, **area_options)  # type: ignore[arg-type]
+    return component_at(area, ego_px[0], ego_px[1], search_px=4.0 / m_per_px)
 
 
 def zhang_skeleton(mask: np.ndarray, pad_px: int = 8) -> np.ndarray:
-    """Zhang skeleton of a bool mask, padded with edge values so border-crossing roads keep their ends."""
+    """Zhang skeleton of a bool mask, padded with ``pad_px`` of edge values so border-crossing
+    roads keep their ends (the pad must exceed the widest road's half-width)."""
     padded = np.pad(mask, pad_px, mode="edge")
     return skeletonize(padded)[pad_px:-pad_px, pad_px:-pad_px]
 
@@ -157,8 +187,8 @@ def _neighbour_count(skel: np.ndarray) -> np.ndarray:
     return cv2.filter2D(skel.astype(np.uint8), -1, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT).astype(np.int32) * skel
 
 
-def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Waypoints, kinds, edges and the node-id image of a skeleton (vectorised over pixels)."""
+def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Waypoints, kinds and edges of a skeleton (vectorised over pixels)."""
     nbr = _neighbour_count(skel)
     node_px = (nbr == 1) | (nbr >= 3)
     # Node clusters: touching node pixels form one node, at their centroid.
@@ -196,7 +226,7 @@ def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, n
             if len(ends) == 2:
                 rows.append((ends[0], ends[1], length[s_id]))
         edges = np.array(rows, dtype=np.float64).reshape(-1, 3)
-    return _merge(wp, kinds, edges, merge_px) + (node_lab,)
+    return _merge(wp, kinds, edges, merge_px)
 
 
 def _merge(
@@ -226,38 +256,62 @@ def _on_border(p: np.ndarray, shape: tuple[int, int], border_px: int) -> bool:
 
 
 def skeleton_graph(road: np.ndarray, *, m_per_px: float, cfg: SkeletonConfig = SkeletonConfig()) -> SkeletonGraph:  # noqa: B008
-    """Skeleton and waypoint graph of a (closed) road mask.
+    """Skeleton and waypoint graph of a (closed) road mask, with the branch rules of the module.
 
-    Args:
-        road: (H, W) bool road mask (already closed with :func:`close_mask`).
-        m_per_px: metres per pixel (for ``merge_m`` and ``spur_m``).
-        cfg: merge and pruning lengths.
+    Parameters
+    ----------
+    road : (H, W) bool
+        Road mask, already closed (:func:`drivable_mask`).
+    m_per_px : float
+        Metres per pixel (for the lengths of ``cfg``).
+    cfg : SkeletonConfig
+        Merge, pruning and loop sizes.
+
+    Returns
+    -------
+    SkeletonGraph
     """
-    skel = zhang_skeleton(road)
+    road = fill_small_holes(road, m_per_px=m_per_px, max_hole_m2=math.pi * cfg.loop_radius_m**2)
+    pad = max(road.shape) // 4
+    inscribed = distance_transform_edt(np.pad(road, pad, mode="edge"))[pad:-pad, pad:-pad]
+    skel = zhang_skeleton(road, pad_px=int(inscribed.max()) + 8)
     merge_px = cfg.merge_m / m_per_px
     spur_px = cfg.spur_m / m_per_px
     for _ in range(4):  # prune, then look again: pruning can expose new short spurs
-        wp, kinds, edges, node_lab = _graph(skel, merge_px)
-        degree = (
-            np.bincount(edges[:, :2].astype(int).ravel(), minlength=len(wp)) if len(edges) else np.zeros(len(wp), int)
-        )
-        spurs = [
-            int(b if kinds[int(b)] == END and degree[int(b)] == 1 else a)
-            for a, b, length in edges
-            if length < spur_px
-            and ((kinds[int(a)] == END and degree[int(a)] == 1) ^ (kinds[int(b)] == END and degree[int(b)] == 1))
-        ]
-        spurs = [s for s in spurs if not _on_border(wp[s], road.shape, cfg.border_px)]
+        wp, kinds, edges = _graph(skel, merge_px)
+        spurs = _spurs_to_prune(wp, kinds, edges, inscribed, spur_px, road.shape, cfg.border_px)
         if not spurs:
             break
         skel = skel.copy()
         for s in spurs:
             # Remove the end's pixels and its segment: a few thinning passes of ends.
-            _erase_spur(skel, wp[s], int(np.ceil(spur_px)) + 2)
+            _erase_spur(skel, wp[s], int(np.ceil(max(spur_px, 2 * inscribed.max()))) + 2)
     wp, kinds, edges, degree = _drop_pass_through(wp, kinds, edges)
     junction_deg = degree[kinds == JUNCTION]
     branch_count = int(np.sum(np.maximum(junction_deg - 1, 0)[junction_deg >= 3]))
     return SkeletonGraph(skel, wp.astype(np.float32), kinds, edges.astype(np.float32), branch_count)
+
+
+def _spurs_to_prune(
+    wp: np.ndarray, kinds: np.ndarray, edges: np.ndarray, inscribed: np.ndarray, spur_px: float,
+    shape: tuple[int, int], border_px: int,
+) -> list[int]:  # fmt: skip
+    """End waypoints of the spurs that are artefacts: shorter than ``spur_px`` or than the road
+    is wide at their junction, unless they leave the image (a road leaving the view)."""
+    degree = np.bincount(edges[:, :2].astype(int).ravel(), minlength=len(wp)) if len(edges) else np.zeros(len(wp))
+    h, w = shape
+    out = []
+    for a, b, length in edges:
+        a, b = int(a), int(b)
+        a_end, b_end = kinds[a] == END and degree[a] == 1, kinds[b] == END and degree[b] == 1
+        if a_end == b_end:
+            continue  # a whole road (end to end) or a link between junctions
+        end, junction = (a, b) if a_end else (b, a)
+        jc, jr = np.clip(np.round(wp[junction]).astype(int), 0, (w - 1, h - 1))
+        radius = float(inscribed[jr, jc])
+        if not _on_border(wp[end], shape, border_px) and length < max(spur_px, 2.0 * radius):
+            out.append(end)
+    return out
 
 
 def _drop_pass_through(

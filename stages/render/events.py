@@ -6,7 +6,10 @@ evaluation *window* is the run of consecutive frames that ends at the last frame
 car reaches the turn's entry (after that the car is already turning, so the turn can no
 longer be planned ahead) and starts at the first frame from which the turn's exit point has
 stayed inside the BEV view (the turn enters the GT view).
-Frames in a window are *hard*; all others are *easy*.
+Frames in a window are *hard*. A frame outside every window is *easy* (straight road) when
+the route from it to its goal turns by less than ``easy_max_turn_deg`` and it is not inside a
+turn (between a turn's entry and exit); every other frame (inside a turn, after its window,
+or approaching a bend that is no event) is *neither*, counted but in neither subset.
 
 The evaluation *goal* of a frame is the car's own future position ``beyond_m`` past the
 exit of the turn it approaches, or ``straight_m`` ahead when it approaches none. A goal
@@ -41,6 +44,12 @@ class EventConfig:
     beyond_m: float = 40.0
     straight_m: float = 40.0
     margin_px: float = 2.0
+    easy_max_turn_deg: float = 20.0
+
+
+#: ``difficulty`` values of a frame.
+EASY, HARD, NEITHER = 0, 1, 2
+DIFFICULTY_NAMES = {EASY: "easy", HARD: "hard", NEITHER: "neither"}
 
 
 def _resampled(xy: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -92,18 +101,29 @@ def find_turns(s_m: np.ndarray, heading_rad: np.ndarray, cfg: EventConfig) -> li
 class FrameEvents:
     """Per-frame outputs (N frames) and the events.
 
-    Attributes:
-        turn_id: (N,) int32, -1 outside turn windows.
-        difficulty: (N,) uint8, 1 = hard (in a turn window), 0 = easy.
-        goal_px: (N, 2) float32 goal in each frame's BEV (px, py).
-        goal_clipped: (N,) bool, whether the goal was clipped to the window.
-        events: the turn events.
+    Attributes
+    ----------
+    turn_id : (N,) int32
+        The turn event whose window holds the frame, -1 outside windows.
+    difficulty : (N,) uint8
+        :data:`HARD` (in a turn window), :data:`EASY` (straight road) or :data:`NEITHER`.
+    goal_px : (N, 2) float32
+        Goal in each frame's BEV (px, py).
+    goal_clipped : (N,) bool
+        Whether the goal was clipped to the window.
+    goal_turn_deg : (N,) float32
+        Heading change of the route from the frame to its goal (deg, left positive).
+    route_s_m : (N,) float64
+        Distance driven since the first frame (m).
+    events : list of TurnEvent
     """
 
     turn_id: np.ndarray
     difficulty: np.ndarray
     goal_px: np.ndarray
     goal_clipped: np.ndarray
+    goal_turn_deg: np.ndarray
+    route_s_m: np.ndarray
     events: list[TurnEvent]
 
 
@@ -148,6 +168,8 @@ def frame_events(world_from_ego: np.ndarray, geom: BevGeometry, cfg: EventConfig
         target_s[first : last + 1][free] = exit_ + cfg.beyond_m
     goal_px = np.zeros((n, 2), dtype=np.float32)
     clipped = np.zeros(n, dtype=bool)
+    goal_turn = np.zeros(n, dtype=np.float32)
+    route_heading = np.interp(q, s_frames, np.unwrap(heading)) if n > 1 else np.unwrap(heading)
     for i in range(n):
         ahead = (q >= s_frames[i]) & (q <= target_s[i])
         pts = route[ahead] if ahead.any() else xy[i : i + 1]
@@ -156,4 +178,11 @@ def frame_events(world_from_ego: np.ndarray, geom: BevGeometry, cfg: EventConfig
         clipped[i] = not ok.all() or q[ahead][-1] < target_s[i] - 0.5 if ahead.any() else True
         ego = transform_points(ego_from_world[i], np.r_[pts[k], 0.0][None])[0]
         goal_px[i] = geom.ego_to_px(ego[:2])
-    return FrameEvents(turn_id, (turn_id >= 0).astype(np.uint8), goal_px, clipped, events)
+        if ahead.any():
+            goal_turn[i] = np.degrees(route_heading[ahead][k] - np.interp(s_frames[i], q, route_heading))
+    inside_turn = np.zeros(n, dtype=bool)
+    for entry, exit_, _ in turns:
+        inside_turn |= (s_frames >= entry) & (s_frames <= exit_)
+    easy = (np.abs(goal_turn) < cfg.easy_max_turn_deg) & ~inside_turn
+    difficulty = np.where(turn_id >= 0, HARD, np.where(easy, EASY, NEITHER)).astype(np.uint8)
+    return FrameEvents(turn_id, difficulty, goal_px, clipped, goal_turn, s_frames.astype(np.float64), events)

@@ -19,7 +19,7 @@ import numpy as np
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.parts import FrameParts, frame_ranges, run_key
-from stages.render.events import EventConfig, frame_events
+from stages.render.events import HARD, EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
 from stages.render.split import SPLIT_NAMES, SplitConfig, assign_splits
 
@@ -127,18 +127,16 @@ def render_sequence(
         f.attrs["frames_without_pose"] = len(plan.no_pose)
         f.attrs["frames_without_scan"] = len(plan.no_scan)
         turns = f.create_group("turns")
-        turns.create_dataset("id", data=np.array([e.id for e in ev.events], dtype=np.int32))
-        turns.create_dataset(
-            "first_frame", data=np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32)
-        )
-        turns.create_dataset(
-            "last_frame", data=np.array([plan.frames[e.last_frame_index] for e in ev.events], dtype=np.int32)
-        )
-        turns.create_dataset(
-            "heading_change_deg", data=np.array([e.heading_change_deg for e in ev.events], dtype=np.float32)
-        )
-        turns.create_dataset("entry_s_m", data=np.array([e.entry_s_m for e in ev.events], dtype=np.float32))
-        turns.create_dataset("exit_s_m", data=np.array([e.exit_s_m for e in ev.events], dtype=np.float32))
+        turn_columns = {
+            "id": np.array([e.id for e in ev.events], dtype=np.int32),
+            "first_frame": np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32),
+            "last_frame": np.array([plan.frames[e.last_frame_index] for e in ev.events], dtype=np.int32),
+            "heading_change_deg": np.array([e.heading_change_deg for e in ev.events], dtype=np.float32),
+            "entry_s_m": np.array([e.entry_s_m for e in ev.events], dtype=np.float32),
+            "exit_s_m": np.array([e.exit_s_m for e in ev.events], dtype=np.float32),
+        }
+        for name, column in turn_columns.items():
+            A.create_checked_dataset(turns, name, column)
         A.create_checked_dataset(f, "pose", plan.world_from_ego.astype(np.float64))
         A.create_checked_dataset(f, "frame", plan.frames.astype(np.int32))
         A.create_checked_dataset(f, "split", split.astype(np.uint8))
@@ -146,6 +144,8 @@ def render_sequence(
         A.create_checked_dataset(f, "difficulty", ev.difficulty.astype(np.uint8))
         A.create_checked_dataset(f, "goal_px", ev.goal_px.astype(np.float32))
         A.create_checked_dataset(f, "goal_clipped", ev.goal_clipped.astype(np.uint8))
+        A.create_checked_dataset(f, "goal_turn_deg", ev.goal_turn_deg.astype(np.float32))
+        A.create_checked_dataset(f, "route_s_m", ev.route_s_m.astype(np.float64))
 
         # Frames are rendered range by range into <out>.parts/, so a killed run resumes there.
         key = run_key({**{k: v for k, v in params.items() if k != "workers"}, "files": sequence.paths.fingerprint()})
@@ -157,14 +157,13 @@ def render_sequence(
                        progress, resumed, n)  # fmt: skip
         A.create_frame_dataset(f, "lidar", n, (size, size), np.uint8)
         A.create_frame_dataset(f, "gt", n, (size, size), np.uint8)
-        f.create_dataset("scan_points", shape=(n,), dtype=np.int32)
-        f.create_dataset("labelled_fraction", shape=(n,), dtype=np.float32)
+        A.create_frame_dataset(f, "scan_points", n, (), np.int32)
+        A.create_frame_dataset(f, "labelled_fraction", n, (), np.float32)
         parts.copy_into(f, ranges)
     parts.remove()
     counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
-    return RenderSummary(
-        n, len(plan.no_pose), len(plan.no_scan), len(ev.events), int(ev.difficulty.sum()), counts, str(out), resumed
-    )
+    hard = int((ev.difficulty == HARD).sum())
+    return RenderSummary(n, len(plan.no_pose), len(plan.no_scan), len(ev.events), hard, counts, str(out), resumed)
 
 
 def _render_ranges(

@@ -1,0 +1,98 @@
+"""Figures drawn from artifacts: the paper's Figures 1 and 3 for one frame of some plan files.
+
+:mod:`stages.viz` draws arrays; this module reads the plan files (and the map files they
+were planned on) through the checked readers and hands :mod:`stages.viz` the panels. It is
+what ``occplan show --plan`` and ``occplan reproduce`` both draw with.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.planning.frame import skeletonize_frame, start_pose
+from stages.planning.hybrid_astar import STATUSES
+from stages.planning.pipeline import open_layers, open_plans
+from stages.viz import PlanPanel, figure1, plan_figure
+
+#: Column order of Figure 3: OL, GT, then models in the order given.
+_LAYER_ORDER = {"lidar": 0, "gt": 1}
+
+
+def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list[PlanPanel] | None, BevGeometry]:
+    """One :class:`~stages.viz.PlanPanel` per layer of a plan file for one frame.
+
+    Returns
+    -------
+    panels : list of PlanPanel, or None
+        None when the plan file has no plan for ``frame_id``.
+    geom : BevGeometry
+        The plan file's BEV geometry.
+    """
+    with open_plans(plan_path) as p:
+        rows = np.nonzero(p["frame"][...] == frame_id)[0]
+        geom = A.geometry_of(p)
+        if len(rows) == 0:
+            return None, geom
+        k = int(rows[0])
+        try:
+            layers = json.loads(p.attrs["layers"])
+        except ValueError:
+            raise InputError(plan_path, "is damaged: its layers attribute is not valid JSON") from None
+        source = Path(str(p.attrs["source_file"]))
+        model = str(p.attrs.get("model", "")) or "IM"
+        planned = {
+            name: (A.read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
+            for name in layers
+        }
+        goal_px = p["goal_px"][k]
+    panels = []
+    with open_layers(source) as src:
+        hit = np.nonzero(src.frame == frame_id)[0]
+        if len(hit) == 0:
+            raise InputError(source, f"has no frame {frame_id}, which {Path(plan_path).name} planned")
+        r = int(hit[0])
+        for name in layers:
+            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
+            path, local, status = planned[name]
+            label = {"lidar": "OL", "gt": "GT"}.get(name, model)
+            panels.append(
+                PlanPanel(
+                    label, name, src.layers[name][r], fs.drivable, fs.graph.skeleton, fs.graph.waypoints, path,
+                    start_pose(src.geom), None if np.isnan(local).any() else local, goal_px, status,
+                )
+            )  # fmt: skip
+    return panels, geom
+
+
+def plan_picture(plan_files: list[Path], frame_id: int, title: str, scale: int = 2, figure: int = 3) -> np.ndarray:
+    """Figure 3 (a column per layer of every plan file: OL, GT, then the models in the order
+    given) or Figure 1 (lidar BEV, the first model's map, its skeleton, its path; the GT stands
+    in when no model is given), as an (H, W, 3) uint8 RGB image.
+
+    Raises
+    ------
+    InputError
+        A plan file has no plan for the frame, or Figure 1 lacks the OL layer.
+    """
+    panels: list[PlanPanel] = []
+    geom = None
+    for pf in plan_files:
+        got, geom = plan_panels(pf, frame_id)
+        if got is None:
+            raise InputError(pf, f"has no plan for frame {frame_id}")
+        panels += got
+    panels.sort(key=lambda p: _LAYER_ORDER.get(p.layer, 2))  # stable: models keep their order
+    assert geom is not None
+    if figure == 3:
+        return plan_figure(panels, geom, title, scale)
+    models = [p for p in panels if p.layer == "pred"] or [p for p in panels if p.layer == "gt"]
+    lidar = [p for p in panels if p.layer == "lidar"]
+    if not lidar or not models:
+        raise InputError(plan_files[0], "Figure 1 needs the frames' plan file (OL) and a model's (or the GT) plan")
+    return figure1(lidar[0], models[0], geom, title, scale)

@@ -1,0 +1,70 @@
+"""Safety: does a planned path cross what the GT map knows is not drivable?
+
+A map that invents road lets the planner cut across blocks; Frechet distance and angle
+difference cannot see that when the local goal sits near the GT path's end. This module
+measures it against the GT class map of the same frame.
+
+*GT-known non-drivable* pixels are pixels the GT map knows (class id > 0) that lie outside
+GT's drivable area (:func:`~stages.planning.skeleton.drivable_area`: road and the ego's disc,
+closed and small holes filled, reachable or not). Unknown GT pixels are never counted: GT
+does not know them.
+
+The car's footprint is its swept width: a disc of :data:`CAR_HALF_WIDTH_M` around every node
+of the path (nodes are 0.8 m apart, closer than the disc's radius, so the discs overlap). A
+node is *unsafe* when a GT-known non-drivable pixel lies within that radius of the pixel the
+node falls in -- the same rule the planner applies to its own map (pixel centres, Euclidean
+distance), so a path planned on GT is never unsafe against GT.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from stages.geometry import BevGeometry
+from stages.planning.skeleton import drivable_area
+
+#: Half the width of the car whose swept footprint is checked (m): a 2 m wide car.
+CAR_HALF_WIDTH_M = 1.0
+
+
+def gt_nondrivable(gt: np.ndarray, geom: BevGeometry) -> np.ndarray:
+    """(H, W) bool: pixels the GT class map ``gt`` (H, W) uint8 knows, outside its drivable area."""
+    area = drivable_area(gt, m_per_px=geom.m_per_px, kind="map", ego_px=geom.ego_px)
+    return (gt > 0) & ~area
+
+
+def footprint_hits(nondrivable: np.ndarray, half_width_px: float) -> np.ndarray:
+    """(H, W) bool: pixels within ``half_width_px`` (strictly, between pixel centres) of a
+    non-drivable pixel -- where a footprint centred on that pixel touches one.
+
+    A dilation by the footprint's disc: the same answer as thresholding the Euclidean distance
+    transform, at a tenth of its cost.
+    """
+    r = int(np.ceil(half_width_px))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    disc = ((xx**2 + yy**2) < half_width_px**2).astype(np.uint8)
+    return cv2.dilate(nondrivable.astype(np.uint8), disc, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+
+
+def unsafe_share(path: np.ndarray, hits: np.ndarray) -> float:
+    """Share of a path's nodes whose footprint touches a GT-known non-drivable pixel.
+
+    Parameters
+    ----------
+    path : (K, >=2) float
+        Nodes ``px, py`` (pixels), evenly spaced along the path.
+    hits : (H, W) bool
+        :func:`footprint_hits` of the frame's GT.
+
+    Returns
+    -------
+    float
+        In [0, 1]; NaN for an empty path (a failed plan is not scored for safety).
+    """
+    if len(path) == 0:
+        return float("nan")
+    h, w = hits.shape
+    c = np.clip(np.floor(np.asarray(path)[:, 0] + 0.5).astype(int), 0, w - 1)
+    r = np.clip(np.floor(np.asarray(path)[:, 1] + 0.5).astype(int), 0, h - 1)
+    return float(np.mean(hits[r, c]))
