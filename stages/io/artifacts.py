@@ -92,19 +92,21 @@ def _parse_seal(head: bytes) -> tuple[str, int] | None:
     return digest, int(size)
 
 
-#: (path, size, mtime, inode) -> (SHA-256 of the whole file, seal problem or None).
-_DIGESTS: dict[tuple[str, int, int, int], tuple[str, str | None]] = {}
+#: (path, size, mtime, ctime, inode) -> (SHA-256 of the whole file, seal problem or None).
+_DIGESTS: dict[tuple[str, int, int, int, int], tuple[str, str | None]] = {}
 
 
-def _digest(path: Path, chunk_bytes: int = 1 << 22) -> tuple[str, str | None]:
+def _digest(path: Path, *, cached: bool, chunk_bytes: int = 1 << 22) -> tuple[str, str | None]:
     """One pass over the file: its SHA-256 and what is wrong with its seal (None: intact).
 
-    Cached by path, size, modification time and inode, so the many readers of one input in a
-    run (provenance records, up-to-date checks, the reader itself) hash it once.
+    With ``cached`` a result for the same path, size, modification and change times and inode
+    is reused (provenance records and up-to-date checks of one input in a run). Verification
+    never uses it: file times tick at the kernel's coarse clock (a few ms), so a file rewritten
+    in place within one tick would look unchanged.
     """
     st = path.stat()
-    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
-    if key in _DIGESTS:
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    if cached and key in _DIGESTS:
         return _DIGESTS[key]
     whole, body = hashlib.sha256(), hashlib.sha256()
     with open(path, "rb") as fh:
@@ -132,7 +134,7 @@ def _digest(path: Path, chunk_bytes: int = 1 << 22) -> tuple[str, str | None]:
 
 def sha256_file(path: str | Path) -> str:
     """Hex SHA-256 of a file's content (read once per version of the file in a process)."""
-    return _digest(Path(path))[0]
+    return _digest(Path(path), cached=True)[0]
 
 
 def verify_seal(path: str | Path) -> None:
@@ -146,7 +148,7 @@ def verify_seal(path: str | Path) -> None:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "no such file")
-    problem = _digest(path)[1]
+    problem = _digest(path, cached=False)[1]
     if problem is not None:
         raise InputError(path, problem)
 
