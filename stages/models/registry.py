@@ -27,10 +27,19 @@ assert set(MODELS) == set(MODEL_DISPLAY), "stages/catalog.py must list every mod
 class TrainConfig:
     """Schedule and data options shared by every model.
 
-    Attributes:
-        epochs_constant / epochs_decay: lr constant, then linear to 0 (the paper: 100 + 100).
-        work_px: side the networks see; frames are pooled down to it (class-aware) and
-            predictions are expanded back to the frames' size.
+    Attributes
+    ----------
+    epochs_constant, epochs_decay : int
+        lr constant, then linear to 0 (the paper: 100 + 100).
+    work_px : int
+        Side the networks see; frames are pooled down to it (class-aware) and predictions
+        are expanded back to the frames' size.
+    images_per_epoch : int
+        Images an epoch visits (a fresh random subset each epoch); 0 = every train frame.
+        Lets the quick preset train for a fixed time however many frames the data has.
+    cpu_bf16 : bool
+        bfloat16 autocast on the CPU (where the CPU has AMX / AVX-512 BF16 it runs the
+        quick models ~1.6x faster; docs/models.md has the agreement check).
     """
 
     epochs_constant: int = 100
@@ -41,6 +50,8 @@ class TrainConfig:
     beta2: float = 0.999
     work_px: int = 256
     seed: int = 0
+    images_per_epoch: int = 0
+    cpu_bf16: bool = False
 
     @property
     def epochs(self) -> int:

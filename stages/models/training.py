@@ -140,6 +140,78 @@ def epoch_order(dataset: PairDataset, epoch: int, seed: int, dd: Dist) -> list[i
     return torch.randperm(len(dataset), generator=g).tolist()
 
 
+@dataclass
+class _Run:
+    """The mutable state of one training run: what a checkpoint holds."""
+
+    model: InpaintModel
+    opt_g: torch.optim.Optimizer
+    opt_d: torch.optim.Optimizer
+    log: list[dict]
+    start_epoch: int = 0
+    start_step: int = 0
+    sums: dict[str, float] | None = None
+
+    def state(self, epoch: int, batches_done: int) -> dict:
+        return {"model": self.model.state_dict(), "opt_g": self.opt_g.state_dict(), "opt_d": self.opt_d.state_dict(),
+                "epoch": epoch, "batches_done": batches_done, "sums": json.dumps(self.sums or {}),
+                "log": json.dumps(self.log), "rng": _rng_state()}  # fmt: skip
+
+    def restore(self, path: Path, device: torch.device) -> None:
+        """Continue from a checkpoint: mid-epoch (same batch order, the rest of the epoch) or
+        after a finished epoch."""
+        state = torch.load(path, map_location=device, weights_only=True)
+        self.model.load_state_dict(state["model"])
+        self.opt_g.load_state_dict(state["opt_g"])
+        self.opt_d.load_state_dict(state["opt_d"])
+        self.log = json.loads(state["log"])
+        if int(state.get("batches_done", 0)) > 0:
+            self.start_epoch, self.start_step = state["epoch"], int(state["batches_done"])
+            self.sums = json.loads(state["sums"])
+        else:
+            self.start_epoch = state["epoch"] + 1
+        _set_rng_state(state["rng"])
+
+
+def _save_checkpoint(ckpt: Path, state: dict) -> None:
+    """Write ``last.pt`` atomically; a failed write leaves the previous checkpoint."""
+    tmp = ckpt.with_name("last.pt.partial")
+    try:
+        torch.save(state, tmp)
+    except (OSError, RuntimeError) as err:  # torch reports a failed write as "file write failed"
+        tmp.unlink(missing_ok=True)
+        why = "the disk is full" if is_no_room(err) else "the disk may be full or not writable"
+        raise OutputError(ckpt, f"could not be written ({first_line(err)}): {why}; the previous checkpoint "
+                          "is untouched and rerunning the command continues from it") from None  # fmt: skip
+    os.replace(tmp, ckpt)
+
+
+class _Stepper:
+    """One optimisation step of G then D, with autocast (CUDA: fp16/bf16 with a scaler; CPU:
+    bf16 when the config asks for it, no scaler needed)."""
+
+    def __init__(self, net: torch.nn.Module, run: _Run, device: torch.device, cpu_bf16: bool) -> None:
+        self.net, self.run, self.device = net, run, device
+        cuda = device.type == "cuda"
+        self.enabled = cuda or cpu_bf16
+        self.dtype = torch.bfloat16 if (not cuda or torch.cuda.is_bf16_supported()) else torch.float16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=cuda and self.dtype == torch.float16)
+
+    def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> dict[str, float]:
+        with torch.autocast(self.device.type, dtype=self.dtype, enabled=self.enabled):
+            loss_g, parts_g, fake = self.net("g", xb, yb)
+        self.run.opt_g.zero_grad(set_to_none=True)
+        self.scaler.scale(loss_g).backward()
+        self.scaler.step(self.run.opt_g)
+        with torch.autocast(self.device.type, dtype=self.dtype, enabled=self.enabled):
+            loss_d, parts_d = self.net("d", xb, yb, fake)
+        self.run.opt_d.zero_grad(set_to_none=True)
+        self.scaler.scale(loss_d).backward()
+        self.scaler.step(self.run.opt_d)
+        self.scaler.update()
+        return {"g": float(loss_g.detach()), "d": float(loss_d.detach()), **parts_g, **parts_d}
+
+
 def train(
     model: InpaintModel,
     train_xy: tuple[np.ndarray, np.ndarray],
@@ -159,6 +231,7 @@ def train(
     A checkpoint is written at the end of every epoch and, within an epoch, after the first
     step that ends ``checkpoint_every_s`` seconds after the previous one; ``resume`` continues
     from it (mid-epoch: the same batch order, the rest of the epoch), bit for bit on CPU.
+    An epoch visits ``cfg.images_per_epoch`` images (all of them when 0).
     """
     dd = init_distributed(device)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -169,109 +242,75 @@ def train(
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[dd.local_rank] if device.type == "cuda" else None, find_unused_parameters=True
         )
-    opt_g = torch.optim.Adam(model.generator_parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
-    opt_d = torch.optim.Adam(model.discriminator_parameters(), lr=cfg.lr, betas=(cfg.beta1, cfg.beta2))
-    use_amp = device.type == "cuda"
-    amp_dtype = torch.bfloat16 if use_amp and torch.cuda.is_bf16_supported() else torch.float16
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp and amp_dtype == torch.float16)
-    dataset = PairDataset(*train_xy)
-    log: list[dict] = []
-    start_epoch, start_step, sums = 0, 0, {}
+    betas = (cfg.beta1, cfg.beta2)
+    run = _Run(model, torch.optim.Adam(model.generator_parameters(), lr=cfg.lr, betas=betas),
+               torch.optim.Adam(model.discriminator_parameters(), lr=cfg.lr, betas=betas), [])  # fmt: skip
     ckpt = run_dir / "last.pt"
     if resume and ckpt.exists():
-        state = torch.load(ckpt, map_location=device, weights_only=True)
-        model.load_state_dict(state["model"])
-        opt_g.load_state_dict(state["opt_g"])
-        opt_d.load_state_dict(state["opt_d"])
-        log = json.loads(state["log"])
-        if int(state.get("batches_done", 0)) > 0:  # a mid-epoch checkpoint
-            start_epoch, start_step = state["epoch"], int(state["batches_done"])
-            sums = json.loads(state["sums"])
-        else:
-            start_epoch = state["epoch"] + 1
-        _set_rng_state(state["rng"])
+        run.restore(ckpt, device)
+    step_fn = _Stepper(net, run, device, cfg.cpu_bf16)
+    dataset = PairDataset(*train_xy)
     csv_path = run_dir / "losses.csv"
     if dd.main:
-        _write_csv(csv_path, log)  # the losses of exactly the epochs the checkpoint holds
+        _write_csv(csv_path, run.log)  # the losses of exactly the epochs the checkpoint holds
     tb = _tensorboard(run_dir) if dd.main else None
-
-    def save(epoch: int, batches_done: int) -> None:
-        if not dd.main:
-            return
-        tmp = ckpt.with_name("last.pt.partial")
-        try:
-            torch.save(
-                {"model": model.state_dict(), "opt_g": opt_g.state_dict(), "opt_d": opt_d.state_dict(),
-                 "epoch": epoch, "batches_done": batches_done, "sums": json.dumps(sums), "log": json.dumps(log),
-                 "rng": _rng_state()},
-                tmp,
-            )  # fmt: skip
-        except (OSError, RuntimeError) as err:  # torch reports a failed write as "file write failed"
-            tmp.unlink(missing_ok=True)
-            why = "the disk is full" if is_no_room(err) else "the disk may be full or not writable"
-            raise OutputError(ckpt, f"could not be written ({first_line(err)}): {why}; the previous checkpoint "
-                              "is untouched and rerunning the command continues from it") from None  # fmt: skip
-        os.replace(tmp, ckpt)
-
     t0 = last_save = time.perf_counter()
     images = 0
-    for epoch in range(start_epoch, total_epochs):
-        for opt in (opt_g, opt_d):
+    per_epoch = epoch_images(len(dataset), cfg)
+    for epoch in range(run.start_epoch, total_epochs):
+        for opt in (run.opt_g, run.opt_d):
             for group in opt.param_groups:
                 group["lr"] = cfg.lr * lr_factor(epoch, cfg)
-        order = epoch_order(dataset, epoch, cfg.seed, dd)
-        first = start_step if epoch == start_epoch else 0
-        if epoch != start_epoch:
-            sums = {}
+        order = epoch_order(dataset, epoch, cfg.seed, dd)[: per_epoch // dd.world]
+        first = run.start_step if epoch == run.start_epoch else 0
+        if epoch != run.start_epoch or run.sums is None:
+            run.sums = {}
         n_steps = math.ceil(len(order) / cfg.batch_size)
         for step in range(first, n_steps):
             idx = torch.tensor(order[step * cfg.batch_size : (step + 1) * cfg.batch_size])
-            xb, yb = dataset.x[idx].long().to(device), dataset.y[idx].long().to(device)
-            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
-                loss_g, parts_g, fake = net("g", xb, yb)
-            opt_g.zero_grad(set_to_none=True)
-            scaler.scale(loss_g).backward()
-            scaler.step(opt_g)
-            with torch.autocast(device.type, dtype=amp_dtype, enabled=use_amp):
-                loss_d, parts_d = net("d", xb, yb, fake)
-            opt_d.zero_grad(set_to_none=True)
-            scaler.scale(loss_d).backward()
-            scaler.step(opt_d)
-            scaler.update()
-            images += len(xb) * dd.world
-            for k, v in {"g": float(loss_g.detach()), "d": float(loss_d.detach()), **parts_g, **parts_d}.items():
-                sums[k] = sums.get(k, 0.0) + v
+            parts = step_fn(dataset.x[idx].long().to(device), dataset.y[idx].long().to(device))
+            images += len(idx) * dd.world
+            for k, v in parts.items():
+                run.sums[k] = run.sums.get(k, 0.0) + v
             if progress is not None and dd.main:  # in images, so the bar shows images/s
-                seen = min((step + 1) * cfg.batch_size * dd.world, len(dataset))
-                progress(epoch * len(dataset) + seen, total_epochs * len(dataset), {"epoch": epoch})
+                seen = min((step + 1) * cfg.batch_size * dd.world, per_epoch)
+                progress(epoch * per_epoch + seen, total_epochs * per_epoch, {"epoch": epoch})
             # Rank 0 alone decides and saves: model and optimiser states are the same on every rank.
-            if step + 1 < n_steps and time.perf_counter() - last_save >= checkpoint_every_s:
-                save(epoch, step + 1)
+            if dd.main and step + 1 < n_steps and time.perf_counter() - last_save >= checkpoint_every_s:
+                _save_checkpoint(ckpt, run.state(epoch, step + 1))
                 last_save = time.perf_counter()
-        entry = {
-            "epoch": epoch,
-            "lr": cfg.lr * lr_factor(epoch, cfg),
-            **{k: v / max(n_steps, 1) for k, v in sums.items()},
-        }
+        entry = {"epoch": epoch, "lr": cfg.lr * lr_factor(epoch, cfg),
+                 **{k: v / max(n_steps, 1) for k, v in run.sums.items()}}  # fmt: skip
         if dd.main and val_xy is not None and len(val_xy[0]):
             entry |= evaluate(model, val_xy[0], val_xy[1], device)
-        log.append(entry)
-        if dd.main and on_epoch is not None:
-            on_epoch(entry, total_epochs)
+        run.log.append(entry)
         if dd.main:
-            if tb is not None:
-                for k, v in entry.items():
-                    if k != "epoch" and isinstance(v, float) and math.isfinite(v):
-                        tb.add_scalar(k, v, epoch)
-            save(epoch, 0)
+            if on_epoch is not None:
+                on_epoch(entry, total_epochs)
+            _log_epoch(tb, entry, epoch)
+            _save_checkpoint(ckpt, run.state(epoch, 0))
             last_save = time.perf_counter()
-            _write_csv(csv_path, log)
+            _write_csv(csv_path, run.log)
         if dd.world > 1:
             dist.barrier()
     dt = time.perf_counter() - t0
     if tb is not None:
         tb.close()
-    return TrainResult(log, total_epochs - start_epoch, dt, images / dt if dt > 0 else 0.0)
+    return TrainResult(run.log, total_epochs - run.start_epoch, dt, images / dt if dt > 0 else 0.0)
+
+
+def epoch_images(n_frames: int, cfg: TrainConfig) -> int:
+    """Images one epoch visits: ``cfg.images_per_epoch`` (a random subset each epoch, so the
+    time of an epoch does not grow with the data), or every frame when that is 0 or more."""
+    return n_frames if cfg.images_per_epoch <= 0 else min(cfg.images_per_epoch, n_frames)
+
+
+def _log_epoch(tb: object | None, entry: dict, epoch: int) -> None:
+    if tb is None:
+        return
+    for k, v in entry.items():
+        if k != "epoch" and isinstance(v, float) and math.isfinite(v):
+            tb.add_scalar(k, v, epoch)  # type: ignore[attr-defined]
 
 
 def _write_csv(path: Path, log: list[dict]) -> None:

@@ -161,113 +161,100 @@ def _hit_sphere(ox, oy, oz, dx, dy, dz, sp):  # noqa: ANN001, ANN202
     return t if t > 0.0 else 1e30
 
 
+@numba.njit(cache=True, inline="always")
+def _ground_hit(ox, oy, oz, dx, dy, dz, t_best, ground, g_origin, g_res):  # noqa: ANN001, ANN202
+    """Distance and label where the ray meets the plane z = 0, if nearer than ``t_best``."""
+    if dz >= -1e-9:
+        return t_best, np.uint8(0)
+    tg = -oz / dz
+    if tg >= t_best:
+        return t_best, np.uint8(0)
+    gh, gw = ground.shape
+    gx = int((ox + tg * dx - g_origin[0]) / g_res)
+    gy = int((oy + tg * dy - g_origin[1]) / g_res)
+    lab = ground[gy, gx] if (0 <= gx < gw and 0 <= gy < gh) else np.uint8(22)
+    return tg, lab
+
+
+@numba.njit(cache=True, inline="always")
+def _item_hit(ox, oy, oz, dx, dy, dz, item, boxes, cyls, sph):  # noqa: ANN001, ANN202
+    kind = item >> 32
+    idx = item & 0xFFFFFFFF
+    if kind == 0:
+        return _hit_box(ox, oy, oz, dx, dy, dz, boxes[idx])
+    if kind == 1:
+        return _hit_cylinder(ox, oy, oz, dx, dy, dz, cyls[idx])
+    return _hit_sphere(ox, oy, oz, dx, dy, dz, sph[idx])
+
+
+@numba.njit(cache=True, inline="always")
+def _objects_hit(ox, oy, oz, dx, dy, dz, t_best, lab, scene_arrays, grid):  # noqa: ANN001, ANN202
+    """The nearest primitive the ray hits before ``t_best``: a DDA walk over the 2D grid cells
+    the ray crosses, testing the primitives bucketed in each (:func:`index_scene`)."""
+    boxes, box_lab, cyls, cyl_lab, sph, sph_lab = scene_arrays
+    cell_m, grid_origin, ny, nx, cell_start, cell_items = grid
+    fx = (ox - grid_origin[0]) / cell_m
+    fy = (oy - grid_origin[1]) / cell_m
+    cx = int(math.floor(fx))
+    cy = int(math.floor(fy))
+    step_x = 1 if dx > 0 else -1
+    step_y = 1 if dy > 0 else -1
+    inv_x = abs(cell_m / dx) if abs(dx) > 1e-12 else 1e30
+    inv_y = abs(cell_m / dy) if abs(dy) > 1e-12 else 1e30
+    t_x = ((cx + 1 - fx) if dx > 0 else (fx - cx)) * inv_x
+    t_y = ((cy + 1 - fy) if dy > 0 else (fy - cy)) * inv_y
+    if math.sqrt(dx * dx + dy * dy) < 1e-9:  # straight up or down: only the start cell
+        t_x = 1e30
+        t_y = 1e30
+    t_cell = 0.0
+    while t_cell < t_best:
+        if 0 <= cx < nx and 0 <= cy < ny:
+            c = cy * nx + cx
+            for k in range(cell_start[c], cell_start[c + 1]):
+                item = cell_items[k]
+                t = _item_hit(ox, oy, oz, dx, dy, dz, item, boxes, cyls, sph)
+                if t < t_best:
+                    t_best = t
+                    kind, idx = item >> 32, item & 0xFFFFFFFF
+                    lab = box_lab[idx] if kind == 0 else (cyl_lab[idx] if kind == 1 else sph_lab[idx])
+        elif (cx < 0 and dx <= 0) or (cx >= nx and dx >= 0) or (cy < 0 and dy <= 0) or (cy >= ny and dy >= 0):
+            break  # outside the grid and moving away from it
+        if t_x < t_y:
+            t_cell = t_x
+            t_x += inv_x
+            cx += step_x
+        else:
+            t_cell = t_y
+            t_y += inv_y
+            cy += step_y
+    return t_best, lab
+
+
 @numba.njit(cache=True, parallel=True)
-def _cast(  # noqa: ANN001, ANN202, PLR0913
-    origin,
-    rot,
-    elev_rad,
-    n_az,
-    max_range,
-    min_range,
-    noise,
-    dropout,
-    seed,
-    boxes,
-    box_lab,
-    cyls,
-    cyl_lab,
-    sph,
-    sph_lab,
-    ground,
-    g_origin,
-    g_res,
-    cell_m,
-    grid_origin,
-    ny,
-    nx,
-    cell_start,
-    cell_items,
-):
+def _cast(origin, rot, elev_rad, n_az, ranges, noise, dropout, seed, scene_arrays, ground, g_origin, g_res, grid):  # noqa: ANN001, ANN202
+    """Every ray of one scan, in parallel over azimuth columns: the first hit among the ground
+    and the primitives, its label, Gaussian range noise and random dropout.
+
+    Returns (n_az, n_el, 3) float32 points in the sensor frame, their labels and a validity mask.
+    """
+    max_range, min_range = ranges
     n_el = elev_rad.shape[0]
     out_xyz = np.empty((n_az, n_el, 3), np.float32)
     out_lab = np.zeros((n_az, n_el), np.uint8)
     out_ok = np.zeros((n_az, n_el), np.bool_)
     ox, oy, oz = origin[0], origin[1], origin[2]
-    gh, gw = ground.shape
     for a in numba.prange(n_az):
         np.random.seed(seed * 7919 + a)
         az = 2.0 * math.pi * a / n_az
         for e in range(n_el):
             ce = math.cos(elev_rad[e])
-            vx = ce * math.cos(az)
-            vy = ce * math.sin(az)
-            vz = math.sin(elev_rad[e])
+            vx, vy, vz = ce * math.cos(az), ce * math.sin(az), math.sin(elev_rad[e])
             dx = rot[0, 0] * vx + rot[0, 1] * vy + rot[0, 2] * vz
             dy = rot[1, 0] * vx + rot[1, 1] * vy + rot[1, 2] * vz
             dz = rot[2, 0] * vx + rot[2, 1] * vy + rot[2, 2] * vz
-            t_best = max_range
-            lab = np.uint8(0)
-            if dz < -1e-9:
-                tg = -oz / dz
-                if tg < t_best:
-                    t_best = tg
-                    gx = int((ox + tg * dx - g_origin[0]) / g_res)
-                    gy = int((oy + tg * dy - g_origin[1]) / g_res)
-                    if 0 <= gx < gw and 0 <= gy < gh:
-                        lab = ground[gy, gx]
-                    else:
-                        lab = np.uint8(22)
-            # DDA over the 2D grid, from the sensor to the current best hit.
-            fx = (ox - grid_origin[0]) / cell_m
-            fy = (oy - grid_origin[1]) / cell_m
-            cx = int(math.floor(fx))
-            cy = int(math.floor(fy))
-            hxy = math.sqrt(dx * dx + dy * dy)
-            step_x = 1 if dx > 0 else -1
-            step_y = 1 if dy > 0 else -1
-            inv_x = abs(cell_m / dx) if abs(dx) > 1e-12 else 1e30
-            inv_y = abs(cell_m / dy) if abs(dy) > 1e-12 else 1e30
-            t_x = ((cx + 1 - fx) if dx > 0 else (fx - cx)) * inv_x
-            t_y = ((cy + 1 - fy) if dy > 0 else (fy - cy)) * inv_y
-            if hxy < 1e-9:
-                t_x = 1e30
-                t_y = 1e30
-            t_cell = 0.0
-            while t_cell < t_best:
-                if 0 <= cx < nx and 0 <= cy < ny:
-                    c = cy * nx + cx
-                    for k in range(cell_start[c], cell_start[c + 1]):
-                        item = cell_items[k]
-                        kind = item >> 32
-                        idx = item & 0xFFFFFFFF
-                        if kind == 0:
-                            t = _hit_box(ox, oy, oz, dx, dy, dz, boxes[idx])
-                            if t < t_best:
-                                t_best = t
-                                lab = box_lab[idx]
-                        elif kind == 1:
-                            t = _hit_cylinder(ox, oy, oz, dx, dy, dz, cyls[idx])
-                            if t < t_best:
-                                t_best = t
-                                lab = cyl_lab[idx]
-                        else:
-                            t = _hit_sphere(ox, oy, oz, dx, dy, dz, sph[idx])
-                            if t < t_best:
-                                t_best = t
-                                lab = sph_lab[idx]
-                elif (cx < 0 and dx <= 0) or (cx >= nx and dx >= 0) or (cy < 0 and dy <= 0) or (cy >= ny and dy >= 0):
-                    break
-                if t_x < t_y:
-                    t_cell = t_x
-                    t_x += inv_x
-                    cx += step_x
-                else:
-                    t_cell = t_y
-                    t_y += inv_y
-                    cy += step_y
-            if t_best >= max_range or t_best < min_range:
-                continue
-            if np.random.random() < dropout:
+            t_best, lab = _ground_hit(ox, oy, oz, dx, dy, dz, max_range, ground, g_origin, g_res)
+            t_best, lab = _objects_hit(ox, oy, oz, dx, dy, dz, t_best, lab, scene_arrays, grid)
+            if t_best >= max_range or t_best < min_range or np.random.random() < dropout:
                 continue
             r = t_best + noise * np.random.standard_normal()
             out_xyz[a, e, 0] = vx * r
@@ -297,32 +284,15 @@ def simulate_scan(
     """
     sc = index.scene
     elev = np.radians(cfg.elevations_deg())
+    scene_arrays = (sc.boxes, sc.box_labels, sc.cylinders, sc.cylinder_labels, sc.spheres, sc.sphere_labels)
+    grid = (index.cell_m, index.grid_origin, index.grid_shape[0], index.grid_shape[1], index.cell_start,
+            index.cell_items)  # fmt: skip
     xyz, lab, ok = _cast(
         np.ascontiguousarray(world_from_velo[:3, 3], dtype=np.float64),
         np.ascontiguousarray(world_from_velo[:3, :3], dtype=np.float64),
-        elev,
-        cfg.n_azimuth(),
-        cfg.max_range_m,
-        cfg.min_range_m,
-        cfg.range_noise_m,
-        cfg.dropout,
-        seed,
-        sc.boxes,
-        sc.box_labels,
-        sc.cylinders,
-        sc.cylinder_labels,
-        sc.spheres,
-        sc.sphere_labels,
-        sc.ground,
-        np.asarray(sc.ground_origin, dtype=np.float64),
-        sc.ground_res_m,
-        index.cell_m,
-        index.grid_origin,
-        index.grid_shape[0],
-        index.grid_shape[1],
-        index.cell_start,
-        index.cell_items,
-    )
+        elev, cfg.n_azimuth(), (cfg.max_range_m, cfg.min_range_m), cfg.range_noise_m, cfg.dropout, seed,
+        scene_arrays, sc.ground, np.asarray(sc.ground_origin, dtype=np.float64), sc.ground_res_m, grid,
+    )  # fmt: skip
     xyz, lab = xyz[ok], lab[ok]
     rng = np.random.default_rng(seed)
     intensity = np.clip(_INTENSITY[lab] + rng.normal(0.0, 0.03, len(lab)).astype(np.float32), 0.0, 1.0)
