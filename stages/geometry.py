@@ -25,9 +25,12 @@ ORIENTATION = "heading-up"
 class BevGeometry:
     """A square ego-centred, heading-up BEV window.
 
-    Attributes:
-        size_px: image side in pixels (H = W = size_px).
-        m_per_px: metres per pixel.
+    Attributes
+    ----------
+    size_px
+        image side in pixels (H = W = size_px).
+    m_per_px
+        metres per pixel.
     """
 
     size_px: int = 256
@@ -106,11 +109,14 @@ def yaw_of(rotation: np.ndarray) -> np.ndarray:
 def ego_from_sensor(world_from_sensor: np.ndarray) -> np.ndarray:
     """Level ego frames from sensor poses: keep position and yaw, drop roll and pitch.
 
-    Args:
-        world_from_sensor: (..., 4, 4) float rigid transforms (sensor +x = forward, +z = up).
+    Parameters
+    ----------
+    world_from_sensor
+        (..., 4, 4) float rigid transforms (sensor +x = forward, +z = up).
 
-    Returns:
-        (..., 4, 4) float64 world_from_ego transforms, rotation about world +z only.
+    Returns
+    -------
+    (..., 4, 4) float64 world_from_ego transforms, rotation about world +z only.
     """
     t = np.asarray(world_from_sensor, dtype=np.float64)
     yaw = yaw_of(t[..., :3, :3])

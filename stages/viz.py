@@ -58,13 +58,18 @@ def frame_pair_figure(
 ) -> np.ndarray:
     """OL | GT side by side in the KITTI-360 palette, ego and goal marked, with a legend.
 
-    Args:
-        lidar, gt: (H, W) uint8 KITTI-360 ids.
-        goal_px: (2,) goal (px, py) or None.
-        scale: integer upscaling (nearest) so single pixels stay visible.
+    Parameters
+    ----------
+    lidar, gt
+        (H, W) uint8 KITTI-360 ids.
+    goal_px
+        (2,) goal (px, py) or None.
+    scale
+        integer upscaling (nearest) so single pixels stay visible.
 
-    Returns:
-        (H', W', 3) uint8 RGB.
+    Returns
+    -------
+    (H', W', 3) uint8 RGB.
     """
     panels = []
     for name, ids in (("OL: lidar scan", lidar), ("GT: aggregated map", gt)):

@@ -234,17 +234,27 @@ def create_artifact(
 ) -> Iterator[h5py.File]:
     """Open ``<target>.partial`` for writing; on a clean exit, move it onto ``target``.
 
-    Args:
-        target: final path of the artifact.
-        schema: one of :data:`SCHEMA_VERSIONS`.
-        stage: the CLI stage that writes it (e.g. ``"render"``).
-        params: the options used, stored as JSON.
-        inputs: :func:`input_record` of each input artifact.
-        geometry: BEV geometry stored as root attributes.
-        force: replace an existing target (only once the new file is complete).
+    Parameters
+    ----------
+    target
+        final path of the artifact.
+    schema
+        one of :data:`SCHEMA_VERSIONS`.
+    stage
+        the CLI stage that writes it (e.g. ``"render"``).
+    params
+        the options used, stored as JSON.
+    inputs
+        :func:`input_record` of each input artifact.
+    geometry
+        BEV geometry stored as root attributes.
+    force
+        replace an existing target (only once the new file is complete).
 
-    Raises:
-        InputError: the target exists and ``force`` is false, or another process writes it.
+    Raises
+    ------
+    InputError
+        the target exists and ``force`` is false, or another process writes it.
     """
     if schema not in SCHEMA_VERSIONS:
         raise ValueError(f"unknown schema {schema!r}")
@@ -438,14 +448,20 @@ def open_artifact(
 ) -> h5py.File:
     """Open an artifact read-only after checking it; the caller closes it (use ``with``).
 
-    Args:
-        path: the artifact.
-        schema: the schema it must have.
-        datasets: required datasets, ``name -> (dtype, ndim)`` (``ndim`` None = any).
+    Parameters
+    ----------
+    path
+        the artifact.
+    schema
+        the schema it must have.
+    datasets
+        required datasets, ``name -> (dtype, ndim)`` (``ndim`` None = any).
 
-    Raises:
-        InputError: one sentence naming the file: missing, not HDF5, wrong schema or version,
-            incomplete, or a required dataset missing or of the wrong dtype or rank.
+    Raises
+    ------
+    InputError
+        one sentence naming the file: missing, not HDF5, wrong schema or version,
+        incomplete, or a required dataset missing or of the wrong dtype or rank.
     """
     path = Path(path)
     verify_seal(path)

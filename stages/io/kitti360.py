@@ -174,9 +174,12 @@ def _parse_floats(path: Path, tokens: list[str], lineno: int) -> np.ndarray:
 def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read ``poses.txt``.
 
-    Returns:
-        frames: (K,) int64 frame ids, strictly increasing.
-        world_from_pose: (K, 4, 4) float64.
+    Returns
+    -------
+    frames
+        (K,) int64 frame ids, strictly increasing.
+    world_from_pose
+        (K, 4, 4) float64.
     """
     path = Path(path)
     frames: list[int] = []
@@ -372,11 +375,14 @@ def _ply_header(path: Path, raw: bytes) -> tuple[str, int, list[tuple[str, str]]
 def read_ply(path: str | Path, fields: tuple[str, ...] = REQUIRED_STATIC_FIELDS) -> dict[str, np.ndarray]:
     """Read named vertex fields of a binary PLY file (any property order and scalar types).
 
-    Returns:
-        ``field -> (N,)`` arrays in native byte order.
+    Returns
+    -------
+    ``field -> (N,)`` arrays in native byte order.
 
-    Raises:
-        InputError: not a binary PLY, a required field missing, or truncated data.
+    Raises
+    ------
+    InputError
+        not a binary PLY, a required field missing, or truncated data.
     """
     path = Path(path)
     try:

@@ -47,10 +47,14 @@ def frame_ranges(n: int, size: int) -> list[tuple[int, int]]:
 class FrameParts:
     """The finished ranges of one run writing ``target``.
 
-    Args:
-        target: the artifact being written; parts live in ``<target>.parts/``.
-        key: :func:`run_key` of the run's parameters.
-        datasets: what each range holds, ``name -> (dtype, per-frame shape)``.
+    Parameters
+    ----------
+    target
+        the artifact being written; parts live in ``<target>.parts/``.
+    key
+        :func:`run_key` of the run's parameters.
+    datasets
+        what each range holds, ``name -> (dtype, per-frame shape)``.
     """
 
     def __init__(self, target: str | Path, key: str, datasets: Mapping[str, tuple[Any, tuple[int, ...]]]) -> None:

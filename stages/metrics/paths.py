@@ -66,9 +66,12 @@ def discrete_frechet(p: np.ndarray, q: np.ndarray) -> float:
     Dynamic programme over the (N, M) coupling table, one row at a time (O(N M) time, O(M)
     memory, no recursion). Units are those of the inputs (pixels here).
 
-    Args:
-        p: (N, >=2) vertices; only the first two columns are used.
-        q: (M, >=2) vertices.
+    Parameters
+    ----------
+    p
+        (N, >=2) vertices; only the first two columns are used.
+    q
+        (M, >=2) vertices.
     """
     p = np.ascontiguousarray(np.asarray(p, dtype=np.float64)[:, :2])
     q = np.ascontiguousarray(np.asarray(q, dtype=np.float64)[:, :2])
@@ -126,9 +129,12 @@ def average_angle_difference(path: np.ndarray, gt_path: np.ndarray) -> float:
     """The paper's Eq. 5: mean over the path's nodes of |theta - theta_gt| (degrees, wrapped),
     theta_gt being the heading of the xy-closest GT node.
 
-    Args:
-        path: (N, 3) px, py, theta (rad).
-        gt_path: (M, 3) px, py, theta (rad).
+    Parameters
+    ----------
+    path
+        (N, 3) px, py, theta (rad).
+    gt_path
+        (M, 3) px, py, theta (rad).
     """
     path = np.ascontiguousarray(np.asarray(path, dtype=np.float64))
     gt = np.ascontiguousarray(np.asarray(gt_path, dtype=np.float64))

@@ -77,9 +77,12 @@ def inpainting_l1(probs: torch.Tensor, x_compact: torch.Tensor) -> torch.Tensor:
     """The paper's inpainting-targeted L1 (Eq. 2): L1 between G(x) and x over the input's
     non-zero (observed) pixels only, normalised by their count, averaged over the batch.
 
-    Args:
-        probs: (B, N_KNOWN, H, W) generator probabilities.
-        x_compact: (B, H, W) input compact classes (0 = unknown).
+    Parameters
+    ----------
+    probs
+        (B, N_KNOWN, H, W) generator probabilities.
+    x_compact
+        (B, H, W) input compact classes (0 = unknown).
     """
     x_onehot, known = encode_target(x_compact)
     per_pixel = (probs - x_onehot).abs().sum(dim=1, keepdim=True) * known

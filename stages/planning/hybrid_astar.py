@@ -114,14 +114,21 @@ def profile_config(profile: str, m_per_px: float) -> PlannerConfig:
 class PlanResult:
     """Outcome of one plan.
 
-    Attributes:
-        path: (K, 3) float64 ``px, py, theta`` (rad), spaced ``path_spacing_m`` apart; start
-            pose first. Empty (0, 3) when the plan failed.
-        success: whether a path reached the goal.
-        status: one of :data:`STATUSES`.
-        cost: path length in metres (reverse weighted), inf on failure.
-        expansions: nodes expanded.
-        ms: wall time of the call.
+    Attributes
+    ----------
+    path
+        (K, 3) float64 ``px, py, theta`` (rad), spaced ``path_spacing_m`` apart; start
+        pose first. Empty (0, 3) when the plan failed.
+    success
+        whether a path reached the goal.
+    status
+        one of :data:`STATUSES`.
+    cost
+        path length in metres (reverse weighted), inf on failure.
+    expansions
+        nodes expanded.
+    ms
+        wall time of the call.
     """
 
     path: np.ndarray

@@ -78,12 +78,18 @@ class SkeletonConfig:
 class SkeletonGraph:
     """A skeleton and its waypoint graph.
 
-    Attributes:
-        skeleton: (H, W) bool skeleton pixels (after spur pruning).
-        waypoints: (K, 2) float32 waypoint positions (px = col, py = row).
-        kinds: (K,) uint8, :data:`JUNCTION` or :data:`END`.
-        edges: (E, 3) float32 rows ``(a, b, length_px)`` between waypoint indices.
-        branch_count: sum over junctions of (incident edges - 1).
+    Attributes
+    ----------
+    skeleton
+        (H, W) bool skeleton pixels (after spur pruning).
+    waypoints
+        (K, 2) float32 waypoint positions (px = col, py = row).
+    kinds
+        (K,) uint8, :data:`JUNCTION` or :data:`END`.
+    edges
+        (E, 3) float32 rows ``(a, b, length_px)`` between waypoint indices.
+    branch_count
+        sum over junctions of (incident edges - 1).
     """
 
     skeleton: np.ndarray

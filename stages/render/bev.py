@@ -47,9 +47,12 @@ def _raster_range(xyz, lab, start, stop, c, s, tx, ty, tz, inv_m, cx, cy, keep, 
 class BevCanvas:
     """An image being rasterised from one or more point sets around one ego pose.
 
-    Args:
-        geom: the BEV window.
-        world_from_ego: (4, 4) level ego pose; identity when points are already in the ego frame.
+    Parameters
+    ----------
+    geom
+        the BEV window.
+    world_from_ego
+        (4, 4) level ego pose; identity when points are already in the ego frame.
     """
 
     def __init__(self, geom: BevGeometry, world_from_ego: np.ndarray | None = None) -> None:
@@ -81,13 +84,18 @@ class BevCanvas:
 def bev_from_points(xyz_ego: np.ndarray, labels: np.ndarray, geom: BevGeometry) -> np.ndarray:
     """BEV class image of labelled points.
 
-    Args:
-        xyz_ego: (N, 3) float, metres in the level ego frame (x fwd, y left, z up).
-        labels: (N,) uint8 KITTI-360 ids.
-        geom: the BEV window.
+    Parameters
+    ----------
+    xyz_ego
+        (N, 3) float, metres in the level ego frame (x fwd, y left, z up).
+    labels
+        (N,) uint8 KITTI-360 ids.
+    geom
+        the BEV window.
 
-    Returns:
-        (size_px, size_px) uint8 KITTI-360 ids; 0 where no point fell (unknown).
+    Returns
+    -------
+    (size_px, size_px) uint8 KITTI-360 ids; 0 where no point fell (unknown).
     """
     canvas = BevCanvas(geom)
     canvas.add(np.asarray(xyz_ego, dtype=np.float64), labels)

@@ -130,9 +130,12 @@ class FrameEvents:
 def frame_events(world_from_ego: np.ndarray, geom: BevGeometry, cfg: EventConfig = EventConfig()) -> FrameEvents:  # noqa: B008
     """Turn windows and goals for consecutive frames of one drive.
 
-    Args:
-        world_from_ego: (N, 4, 4) level ego poses in driving order.
-        geom: the BEV window (for "in view" and clipping).
+    Parameters
+    ----------
+    world_from_ego
+        (N, 4, 4) level ego poses in driving order.
+    geom
+        the BEV window (for "in view" and clipping).
     """
     n = len(world_from_ego)
     xy = world_from_ego[:, :2, 3]

@@ -25,15 +25,22 @@ def nearest_labels(
 ) -> np.ndarray:
     """Label of the nearest point over several maps (static windows), within ``radius_m``.
 
-    Args:
-        query_xyz: (N, 3) float world coordinates, metres.
-        trees: a k-d tree per map.
-        tree_labels: (M_i,) uint8 labels of each tree's points.
-        radius_m: the distance threshold.
-        settled_m: matches this close in an earlier map are final.
+    Parameters
+    ----------
+    query_xyz
+        (N, 3) float world coordinates, metres.
+    trees
+        a k-d tree per map.
+    tree_labels
+        (M_i,) uint8 labels of each tree's points.
+    radius_m
+        the distance threshold.
+    settled_m
+        matches this close in an earlier map are final.
 
-    Returns:
-        (N,) uint8 labels, 0 where no map point lies within ``radius_m``.
+    Returns
+    -------
+    (N,) uint8 labels, 0 where no map point lies within ``radius_m``.
     """
     n = len(query_xyz)
     best_d = np.full(n, np.inf)

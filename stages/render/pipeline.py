@@ -96,8 +96,10 @@ def render_sequence(
 ) -> RenderSummary:
     """Render sequence ``seq`` of the KITTI-360 copy at ``root`` into ``out``.
 
-    Raises:
-        InputError: missing or malformed input files, or an existing ``out`` without ``force``.
+    Raises
+    ------
+    InputError
+        missing or malformed input files, or an existing ``out`` without ``force``.
     """
     sequence = Kitti360Sequence(root, seq)
     plan = sequence.plan(first, last)

@@ -127,9 +127,12 @@ class _Window:
 class RenderConfig:
     """Options of the frame renderer.
 
-    Attributes:
-        label_radius_m: a scan point takes the label of the nearest aggregated point within this.
-        cache_windows: static windows kept in memory at once.
+    Attributes
+    ----------
+    label_radius_m
+        a scan point takes the label of the nearest aggregated point within this.
+    cache_windows
+        static windows kept in memory at once.
     """
 
     label_radius_m: float = 0.5

@@ -25,13 +25,20 @@ from stages.synth.town import Scene
 class LidarConfig:
     """HDL-64E model.
 
-    Attributes:
-        azimuth_res_deg: azimuth step; 0.1728 deg is the real sensor at 10 Hz (2083 columns).
-        max_range_m: farthest return.
-        min_range_m: returns closer than this are dropped (the car body).
-        range_noise_m: standard deviation of the Gaussian range noise.
-        dropout: probability that a return is lost.
-        mount_height_m: lidar height above the ground.
+    Attributes
+    ----------
+    azimuth_res_deg
+        azimuth step; 0.1728 deg is the real sensor at 10 Hz (2083 columns).
+    max_range_m
+        farthest return.
+    min_range_m
+        returns closer than this are dropped (the car body).
+    range_noise_m
+        standard deviation of the Gaussian range noise.
+    dropout
+        probability that a return is lost.
+    mount_height_m
+        lidar height above the ground.
     """
 
     azimuth_res_deg: float = 0.1728
@@ -278,9 +285,12 @@ def simulate_scan(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One 360-degree scan from the sensor pose ``world_from_velo`` (4, 4).
 
-    Returns:
-        points: (N, 4) float32 x, y, z (m, velodyne frame), intensity in [0, 1].
-        labels: (N,) uint8 KITTI-360 ids of what each ray hit (the simulator's truth).
+    Returns
+    -------
+    points
+        (N, 4) float32 x, y, z (m, velodyne frame), intensity in [0, 1].
+    labels
+        (N,) uint8 KITTI-360 ids of what each ray hit (the simulator's truth).
     """
     sc = index.scene
     elev = np.radians(cfg.elevations_deg())

@@ -49,16 +49,26 @@ class TownConfig:
 class Scene:
     """3D primitives and the ground raster, as flat arrays for the ray caster.
 
-    Attributes:
-        boxes: (Nb, 8) float64 ``cx, cy, cos_yaw, sin_yaw, half_len, half_wid, z0, z1``.
-        box_labels: (Nb,) uint8 KITTI-360 ids.
-        cylinders: (Nc, 5) float64 ``cx, cy, radius, z0, z1``.
-        cylinder_labels: (Nc,) uint8.
-        spheres: (Ns, 4) float64 ``cx, cy, cz, radius``.
-        sphere_labels: (Ns,) uint8.
-        ground: (H, W) uint8 ground label raster; row 0 is the southmost row.
-        ground_origin: (x, y) world position of the corner of ground cell (0, 0).
-        ground_res_m: metres per ground cell.
+    Attributes
+    ----------
+    boxes
+        (Nb, 8) float64 ``cx, cy, cos_yaw, sin_yaw, half_len, half_wid, z0, z1``.
+    box_labels
+        (Nb,) uint8 KITTI-360 ids.
+    cylinders
+        (Nc, 5) float64 ``cx, cy, radius, z0, z1``.
+    cylinder_labels
+        (Nc,) uint8.
+    spheres
+        (Ns, 4) float64 ``cx, cy, cz, radius``.
+    sphere_labels
+        (Ns,) uint8.
+    ground
+        (H, W) uint8 ground label raster; row 0 is the southmost row.
+    ground_origin
+        (x, y) world position of the corner of ground cell (0, 0).
+    ground_res_m
+        metres per ground cell.
     """
 
     boxes: np.ndarray
