@@ -20,7 +20,7 @@ from occplan_cli.common import (
     synth_spec,
 )
 from stages import __version__
-from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY, PRESET_NAMES
+from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY, PRESET_NAMES, TOWN_STYLE_NAMES
 from stages.planning.hybrid_astar import PROFILES
 from stages.render.split import SPLIT_CHOICES
 
@@ -35,6 +35,7 @@ ProfileChoice = _choices("ProfileChoice", PROFILES)
 ModelChoice = _choices("ModelChoice", list(MODEL_DISPLAY))
 PresetChoice = _choices("PresetChoice", PRESET_NAMES)
 FillChoice = _choices("FillChoice", list(FILL_DISPLAY))
+StyleChoice = _choices("StyleChoice", TOWN_STYLE_NAMES)
 FigureChoice = Enum("FigureChoice", {"1": 1, "3": 3})
 DeviceChoice = _choices("DeviceChoice", ("auto", "cpu", "cuda"))
 
@@ -74,10 +75,12 @@ Seq = Annotated[
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing output (only once the new one is complete).")]
 
 
-def _synth(root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None) -> None:
+def _synth(
+    root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None, style: str | None
+) -> None:
     from stages.synth.generate import generate_sequence
 
-    spec = synth_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg)
+    spec = synth_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg, style=style)
     with progress_bar(f"synth seq {seq}", spec.n_frames, "scans") as update:
         s = generate_sequence(root, seq, spec, progress=update)
     console.print(
@@ -110,19 +113,30 @@ def synth(
             help="Lidar azimuth step in degrees (0.1728 = a real HDL-64E at 10 Hz).",
         ),
     ] = None,
+    style: Annotated[
+        StyleChoice | None,
+        typer.Option(
+            "--style",
+            help="Town style: mixed (each street inner-city or suburb; the default), inner-city (parked cars "
+            "lining wide streets, closed facades) or suburb (narrower streets, houses behind front gardens).",
+        ),
+    ] = None,
     force: Force = False,
 ) -> None:
     """Generate the synthetic town as a KITTI-360 copy (calibration, poses, scans, static windows).
 
-    A procedural town (roads 6-12 m wide with curves, T- and 4-way junctions and dead ends,
-    buildings, walls, fences, poles, signs, trees, parked cars) is scanned by a simulated
-    Velodyne HDL-64E along a route that turns left and right. Deterministic for a seed.
+    A procedural town in the image of KITTI-360's Karlsruhe (streets with curves, T- and 4-way
+    junctions and dead ends; parked cars, vans and trucks along the curbs; facades at the back
+    of the sidewalk, seen through their windows; front gardens, trees, hedges, walls, fences,
+    poles, signs) is scanned by a simulated Velodyne HDL-64E along a route that turns left and
+    right. Street widths, parking, facades, setbacks, curvature and the sensor (height, tilt,
+    dead beams, dropout, noise) are drawn from ranges (docs/data.md). Deterministic for a seed.
     """
     from stages.synth.generate import is_complete
 
     if is_complete(out, seq) and not force:
         fail(f"{out}: synthetic sequence {seq} already exists; pass --force to generate it again")
-    _synth(out, seq, frames, seed, azimuth_res_deg)
+    _synth(out, seq, frames, seed, azimuth_res_deg, style.value if style else None)
 
 
 @app.command()
@@ -186,7 +200,7 @@ def render(
             "no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
             f"generating the synthetic town's sequence {seq} in {data_root} first"
         )
-        _synth(data_root, seq, None, None, None)
+        _synth(data_root, seq, None, None, None, None)
     out = out or frames_path(seq)
     if out.exists() and not force:
         fail(f"{out}: already exists; pass --force to replace it")
@@ -283,6 +297,53 @@ def show(
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
+
+
+@app.command()
+@clear_errors
+def stats(
+    frames_file: Annotated[Path, typer.Argument(help="An occplan.frames file (synthetic or real KITTI-360).")],
+    split: Annotated[SplitChoice, typer.Option("--split", help="Frames to count (all = every frame).")] = "all",  # type: ignore[assignment]
+    every: Annotated[
+        int, typer.Option("--every", min=1, help="Count every N-th frame (neighbours are near copies).")
+    ] = 1,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write the fractions as JSON here.")] = None,
+) -> None:
+    """Class fractions of the aggregated map (GT) and the scan (OL), next to real KITTI-360.
+
+    Each fraction is a class's share of the BEV window's pixels, averaged over frames. The
+    reference column is real KITTI-360 (seq 0, one street, the 15 public frames) in the same
+    window; `band` is what the synthetic default town is kept within (docs/data.md). Run it
+    on a render of your own KITTI-360 copy to compare.
+    """
+    import json
+
+    from rich.table import Table
+
+    from stages.render.stats import BANDS, GROUPS, KITTI360_SEQ0, frames_statistics
+
+    with progress_bar("stats", 1, "frames") as update:
+        fractions, n = frames_statistics(frames_file, split=split.value, every=every, progress=update)
+    table = Table(title=f"{frames_file.name}: class fractions over {n} frames ({split.value}); GT = aggregated map")
+    for h in ("layer", "class", "fraction", "KITTI-360 seq 0", "band"):
+        table.add_column(h, justify="left" if h in ("layer", "class") else "right")
+    for layer, name in (("gt", "GT"), ("lidar", "OL")):
+        for group in [*GROUPS, "other"]:
+            v = fractions[layer][group]
+            ref = KITTI360_SEQ0.get((layer, group))
+            band = BANDS.get((layer, group))
+            out_of_band = band is not None and not band[0] <= v <= band[1]
+            table.add_row(
+                name, group, f"[red]{v:.3f}[/]" if out_of_band else f"{v:.3f}", "" if ref is None else f"{ref:.3f}",
+                "" if band is None else f"{band[0]:.3f}-{band[1]:.3f}",
+            )  # fmt: skip
+    console.print(table)
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(
+            json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions}, indent=1)
+        )
+        console.print(f"wrote {json_out}")
 
 
 MapFile = Annotated[

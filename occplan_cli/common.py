@@ -95,13 +95,14 @@ def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
 
 
 def synth_spec(
-    seq: int, *, frames: int | None = None, seed: int | None = None, azimuth_res_deg: float | None = None
-) -> SequenceSpec:
+    seq: int, *, frames: int | None = None, seed: int | None = None, azimuth_res_deg: float | None = None,
+    style: str | None = None,
+) -> SequenceSpec:  # fmt: skip
     """The synthetic sequence `synth` (and `render`, `reproduce`) generates for ``seq``: the
     embedded default with the user's overrides."""
     from stages.synth.generate import default_spec
 
-    spec = default_spec(seq)
+    spec = default_spec(seq, style=style)
     if frames is not None:
         spec = replace(spec, n_frames=frames)
     if seed is not None:

@@ -17,3 +17,5 @@ MODEL_DISPLAY: dict[str, str] = {
 PRESET_NAMES: tuple[str, ...] = ("quick", "paper")
 #: Non-learned fills of the scan (:mod:`stages.models.fill`): CLI name -> table row name.
 FILL_DISPLAY: dict[str, str] = {"nearest": "Nearest fill"}
+#: Town styles of ``occplan synth --style`` (:data:`stages.synth.town.TOWN_STYLES`).
+TOWN_STYLE_NAMES: tuple[str, ...] = ("mixed", "inner-city", "suburb")

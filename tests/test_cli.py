@@ -155,7 +155,7 @@ def test_render_generates_the_synthetic_town_when_nothing_is_configured(tmp_path
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("KITTI360_DATASET", raising=False)
-    monkeypatch.setattr(gen, "default_spec", lambda seq: TINY_SPEC)
+    monkeypatch.setattr(gen, "default_spec", lambda seq, style=None: TINY_SPEC)
     res = _run("render", "--seq", 0, "--size-px", 64)
     assert res.exit_code == 0, res.output
     text = " ".join(res.output.split())

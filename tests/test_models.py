@@ -191,7 +191,7 @@ def test_overfit_eight_frames_reaches_road_iou_09(tiny_frames):
     model = build_model("ours", model_config("ours", "quick"))
     og = torch.optim.Adam(model.generator_parameters(), lr=1e-3, betas=(0.5, 0.999))
     od = torch.optim.Adam(model.discriminator_parameters(), lr=1e-3, betas=(0.5, 0.999))
-    for _ in range(60):
+    for _ in range(90):  # the street scenes (parked cars on the road) take longer to fit than a lawn town
         loss, _, fake = model("g", x, y)
         og.zero_grad()
         loss.backward()

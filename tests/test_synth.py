@@ -1,18 +1,19 @@
+import json
 import math
 
 import numpy as np
 
 from stages import labels as L
 from stages.io import kitti360 as K
-from stages.synth.generate import VoxelAccumulator, generate_sequence, window_ranges
+from stages.synth.generate import VoxelAccumulator, generate_sequence, marker_path, window_ranges
 from stages.synth.lidar import LidarConfig, index_scene, simulate_scan
-from stages.synth.town import Scene, TownConfig, make_road_graph, make_town
+from stages.synth.town import STYLES, Scene, TownConfig, make_road_graph, make_route, make_town
 from tests.conftest import TINY_SPEC
 
 
 def _flat_scene(boxes=()):
     ground = np.full((400, 400), L.ROAD, dtype=np.uint8)
-    b = np.array([bx for bx, _ in boxes], dtype=np.float64).reshape(-1, 8)
+    b = np.array([(*bx, 0.0)[:9] for bx, _ in boxes], dtype=np.float64).reshape(-1, 9)
     lab = np.array([lb for _, lb in boxes], dtype=np.uint8)
     return Scene(
         b,
@@ -76,29 +77,54 @@ def test_scan_size_and_dropout():
 
 
 def test_town_has_what_the_issue_asks_for():
-    cfg = TownConfig()
-    town = make_town(cfg, seed=1000)
-    g = town.graph
+    town = make_town(TownConfig(grid_nodes=(5, 5)), seed=1000)
+    g, sc = town.graph, town.scene
     degrees = np.array([g.degree(n) for n in range(len(g.nodes))])
     assert (degrees == 1).any() and (degrees == 3).any() and (degrees == 4).any()
-    assert min(g.widths_m) >= 6.0 and max(g.widths_m) <= 12.0
+    assert {s.style for s in g.streets} == {"inner-city", "suburb"}  # "mixed": per street
+    for st in g.streets:  # every street within its style's ranges
+        style = STYLES[st.style]
+        assert style.road_width_m[0] <= st.width_m <= style.road_width_m[1]
+        assert style.sidewalk_m[0] <= st.sidewalk_m <= style.sidewalk_m[1]
+    # Parked cars line most curbs: vehicles whose long side runs along a street, near its curb.
+    vehicles = np.isin(sc.box_labels, (L.CAR, L.TRUCK)) & (sc.boxes[:, 6] == 0.0)
+    parked_sides = sum(st.parking[0] + st.parking[1] for st in g.streets)
+    assert parked_sides >= 1.2 * len(g.streets)
+    assert vehicles.sum() > 3 * parked_sides  # several vehicles per parking lane
+    lengths = 2 * sc.boxes[vehicles, 4]
+    assert (lengths > 4.9).any() and (lengths > 6.5).any() and np.median(lengths) < 4.9  # vans, trucks, mostly cars
+    # Facades: buildings have windows the lidar sees through, and balconies above the sidewalk.
+    buildings = sc.box_labels == L.BUILDING
+    assert (sc.boxes[buildings, 8] > 0).mean() > 0.5 and (sc.boxes[buildings, 6] > 2.0).any()
+    heights = sc.boxes[buildings & (sc.boxes[:, 6] == 0), 7]
+    assert heights.min() >= 6.0 and heights.max() <= 22.0
+    present = set(sc.box_labels.tolist()) | set(sc.cylinder_labels.tolist()) | set(sc.sphere_labels.tolist())
+    assert {L.BUILDING, L.WALL, L.FENCE, L.POLE, L.TRAFFIC_SIGN, L.VEGETATION, L.CAR, L.TRUCK} <= present
+    ground, counts = np.unique(sc.ground, return_counts=True)
+    share = dict(zip(ground.tolist(), counts / counts.sum(), strict=True))
+    assert {L.ROAD, L.SIDEWALK, L.GROUND, L.VEGETATION} <= set(share)
+    assert share.get(L.TERRAIN, 0.0) < 0.01  # little bare terrain: gardens are vegetation
 
-    def bulge(p):
-        d, r = p[-1] - p[0], p - p[0]
-        return np.max(np.abs(d[0] * r[:, 1] - d[1] * r[:, 0])) / np.hypot(*d)
 
-    curved = [p for p in g.polylines if bulge(p) > 3.0]
-    assert curved
-    present = (
-        set(town.scene.box_labels.tolist())
-        | set(town.scene.cylinder_labels.tolist())
-        | set(town.scene.sphere_labels.tolist())
-    )
-    assert {L.BUILDING, L.WALL, L.FENCE, L.POLE, L.TRAFFIC_SIGN, L.VEGETATION, L.CAR} <= present
-    heights = town.scene.boxes[town.scene.box_labels == L.BUILDING][:, 7]
-    assert heights.min() >= 6.0 and heights.max() <= 25.0
-    ground = set(np.unique(town.scene.ground).tolist())
-    assert {L.ROAD, L.SIDEWALK, L.TERRAIN, L.PARKING} <= ground
+def test_styles_differ_the_way_their_names_say():
+    inner = make_town(TownConfig(grid_nodes=(4, 4), style="inner-city"), seed=7)
+    suburb = make_town(TownConfig(grid_nodes=(4, 4), style="suburb"), seed=7)
+    assert {s.style for s in inner.graph.streets} == {"inner-city"}
+    assert np.mean(inner.graph.widths_m) > np.mean(suburb.graph.widths_m)
+    assert np.mean([s.setback_m for s in suburb.graph.streets]) > np.mean([s.setback_m for s in inner.graph.streets])
+    cars = lambda t: int((t.scene.box_labels == L.CAR).sum())  # noqa: E731
+    assert cars(inner) > cars(suburb)
+
+
+def test_route_keeps_clear_of_parked_cars():
+    town = make_town(TownConfig(grid_nodes=(4, 4), style="inner-city"), seed=3)
+    route = make_route(town.graph, 800.0, np.random.default_rng(0))
+    b = town.scene.boxes[np.isin(town.scene.box_labels, (L.CAR, L.TRUCK))]
+    rel = route.xy[::2, None, :] - b[None, :, :2]
+    lx = rel[..., 0] * b[None, :, 2] + rel[..., 1] * b[None, :, 3]  # in each vehicle's own frame
+    ly = -rel[..., 0] * b[None, :, 3] + rel[..., 1] * b[None, :, 2]
+    d = np.hypot(np.maximum(np.abs(lx) - b[None, :, 4], 0), np.maximum(np.abs(ly) - b[None, :, 5], 0))
+    assert d.min() > 1.0  # the ego's centre stays more than its half-width (0.9 m) from every parked vehicle
 
 
 def test_graph_is_deterministic():
@@ -117,12 +143,22 @@ def test_window_ranges_overlap_and_cover():
 
 
 def test_voxel_accumulator_keeps_one_point_per_voxel():
-    acc = VoxelAccumulator(0.5)
-    pts = np.array([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [0.7, 0.1, 0.1], [-0.1, 0.0, 0.0]])
-    acc.add(pts, np.array([7, 8, 9, 10], np.uint8))
-    acc.add(pts + 0.01, np.array([1, 1, 1, 1], np.uint8))
+    acc = VoxelAccumulator(0.5, capacity=8)  # small: it must grow (and keep what it had)
+    pts = np.array([[0.1, 0.1, 0.1], [0.2, 0.2, 0.2], [0.7, 0.1, 0.1], [-0.1, 0.0, 0.0]], np.float32)
+    acc.add(np.eye(4), pts, np.array([7, 8, 9, 10], np.uint8))
+    acc.add(np.eye(4), pts + 0.01, np.array([1, 1, 1, 1], np.uint8))
+    shifted = np.eye(4)
+    shifted[0, 3] = 10.0  # the same points seen from a pose 10 m along x: new voxels, in the world frame
+    acc.add(shifted, pts, np.array([2, 2, 2, 2], np.uint8))
     xyz, lab = acc.result()
-    assert len(xyz) == 3 and sorted(lab.tolist()) == [7, 9, 10]
+    assert lab.tolist() == [7, 9, 10, 2, 2, 2]  # first seen, in order
+    assert np.allclose(xyz[3], [10.1, 0.1, 0.1])
+    rng = np.random.default_rng(0)
+    many = rng.uniform(0, 20, (5000, 3)).astype(np.float32)
+    acc = VoxelAccumulator(0.5, capacity=16)
+    acc.add(np.eye(4), many, np.ones(5000, np.uint8))
+    voxels = {tuple(v) for v in np.floor(many / 0.5).astype(int).tolist()}
+    assert acc.result()[0].shape == (len(voxels), 3)
 
 
 def test_generated_layout(tiny_root):
@@ -143,7 +179,9 @@ def test_generated_layout(tiny_root):
     cams = K.read_calib_cam_to_pose(p.calib_cam_to_pose)
     assert set(cams) == {"image_00", "image_01", "image_02", "image_03"}
     wfv = K.world_from_velodyne(poses, cams["image_00"], K.read_calib_cam_to_velo(p.calib_cam_to_velo))
-    assert np.allclose(wfv[:, 2, 3], 1.73, atol=0.01)  # the lidar rides 1.73 m above the ground
+    sensor = json.loads(marker_path(tiny_root, 0).read_text())["sensor"]["lidar"]
+    assert 1.65 <= sensor["mount_height_m"] <= 1.85  # drawn from the seed (domain randomisation) ...
+    assert np.allclose(wfv[:, 2, 3], sensor["mount_height_m"], atol=0.01)  # ... and in the calibration files
     tilt = np.degrees(np.arccos(np.clip(wfv[:, 2, 2], -1, 1)))
     assert (tilt < 1.0).all() and (tilt > 0.05).all()  # a real calibration is never exactly level
 

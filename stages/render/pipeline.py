@@ -107,7 +107,7 @@ def render_sequence(
         raise A.InputError(Path(root), f"sequence {seq} has no frame with both a pose and a scan in the range asked")
     split_cfg = split_cfg or SplitConfig(seed=seq)
     ev = frame_events(plan.world_from_ego, geom, events_cfg)
-    split = assign_splits(plan.world_from_ego[:, :2, 3], split_cfg)
+    split = assign_splits(plan.world_from_ego[:, :2, 3], split_cfg, turn_id=ev.turn_id)
     n = len(plan.frames)
     size = geom.size_px
     params = {

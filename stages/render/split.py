@@ -2,8 +2,11 @@
 
 1. The drive is cut into chunks of ``chunk_m`` of driving (shorter for short drives, so
    every split gets frames); each block of ten consecutive chunks gives eight to train and
-   two neighbouring ones to val then test, at a position drawn from ``seed`` (neighbours, so
-   that a block has only two train / held-out borders to buffer).
+   two neighbouring ones to val then test (neighbours, so that a block has only two train /
+   held-out borders to buffer). Given the frames' turn events, the test chunk of a block is
+   the one holding the most turn windows (ties drawn from ``seed``): the evaluation is about
+   turns, and a test split of 10 % of a drive otherwise holds too few of them to rank models.
+   Without events the position is drawn from ``seed``.
 2. Revisits: a frame within ``revisit_m`` of a frame driven at least ``revisit_gap_m``
    earlier (along the route) takes the split of the nearest such frame (in driving order, so
    it carries over), so a place seen again later stays in the split where it was first seen.
@@ -48,7 +51,7 @@ def split_rows(split_column: np.ndarray, split: str | None) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SplitConfig:
-    chunk_m: float = 100.0
+    chunk_m: float = 80.0
     revisit_m: float = 10.0
     revisit_gap_m: float = 50.0
     buffer_m: float = 10.0
@@ -81,12 +84,33 @@ def _split_for(
     return out
 
 
-def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates: int = 16) -> np.ndarray:  # noqa: B008
+def _block_positions(chunk: np.ndarray, turn_id: np.ndarray | None, n_chunks: int,
+                     rng: np.random.Generator) -> list[int]:  # fmt: skip
+    """Per block of ten chunks, where its val chunk goes (test follows it)."""
+    out = []
+    for block in range(0, n_chunks, 10):
+        size = min(10, n_chunks - block)
+        choices = np.arange(max(1, size - 1))
+        if turn_id is None:
+            out.append(int(rng.choice(choices)))
+            continue
+        events = np.array([len(np.unique(turn_id[(chunk == block + at + 1) & (turn_id >= 0)])) for at in choices])
+        best = choices[events == events.max()]
+        out.append(int(rng.choice(best)))
+    return out
+
+
+def assign_splits(
+    xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates: int = 48, turn_id: np.ndarray | None = None,  # noqa: B008
+) -> np.ndarray:  # fmt: skip
     """Split of each frame (N,) uint8 from ego positions (N, 2) in driving order.
 
     ``candidates`` placements of the val/test chunks are drawn from ``seed``; the one whose
     final split (after revisits and buffers) is closest to 80/10/10 is kept, so a drive that
-    often returns to the same places still gets val and test frames.
+    often returns to the same places still gets val and test frames. With ``turn_id`` (N,)
+    (the turn event of each frame, -1 none) each block's test chunk is one holding the most
+    turn windows, and among placements about as balanced the one with more test events wins
+    (0.1 x the share of events in test, against a balance cost in fractions of frames).
     """
     n = len(xy_m)
     if n == 0:
@@ -101,10 +125,9 @@ def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates
     best, best_cost = None, np.inf
     for _ in range(max(1, candidates)):
         chunk_split = np.zeros(n_chunks, dtype=np.uint8)
-        for block in range(0, n_chunks, 10):
+        for block, at in zip(range(0, n_chunks, 10), _block_positions(chunk, turn_id, n_chunks, rng), strict=True):
             size = min(10, n_chunks - block)
             pattern = np.full(10, TRAIN, dtype=np.uint8)
-            at = int(rng.integers(0, max(1, min(size, 10) - 1)))
             pattern[at : at + 2] = (VAL, TEST)
             chunk_split[block : block + size] = pattern[:size]
         if n_chunks >= 3:  # short drives still get a val and a test chunk
@@ -115,6 +138,9 @@ def assign_splits(xy_m: np.ndarray, cfg: SplitConfig = SplitConfig(), candidates
         used = split != BUFFER
         frac = np.array([np.mean(split[used] == k) for k in (TRAIN, VAL, TEST)]) if used.any() else np.ones(3)
         cost = float(np.abs(frac - (0.8, 0.1, 0.1)).sum()) + float(np.mean(~used))
+        if turn_id is not None and (turn_id >= 0).any():  # among balanced placements, more test turns
+            in_test = len(np.unique(turn_id[(split == TEST) & (turn_id >= 0)]))
+            cost -= 0.1 * in_test / len(np.unique(turn_id[turn_id >= 0]))
         if cost < best_cost:
             best, best_cost = split, cost
     assert best is not None

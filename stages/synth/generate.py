@@ -19,48 +19,84 @@ import os
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from stages import labels as L
-from stages.geometry import transform_points
 from stages.io import kitti360 as K
 from stages.synth.lidar import LidarConfig, index_scene, simulate_scan
 from stages.synth.town import TownConfig, frame_positions, make_route, make_town
 
-SYNTH_FORMAT_VERSION = 1
+SYNTH_FORMAT_VERSION = 2
+
+
+@dataclass(frozen=True)
+class SensorRanges:
+    """Ranges (low, high) the sensor of a sequence is drawn from (domain randomisation).
+
+    Attributes
+    ----------
+    mount_height_m : (float, float)
+        Lidar above the ground (KITTI-360: ~1.73 m).
+    tilt_deg : float
+        Roll and pitch of the lidar on its mount are drawn from +-tilt_deg (written into the
+        calibration, which render must undo).
+    dead_beams : (int, int)
+        How many of the 64 beams return nothing in this sequence.
+    dropout : (float, float)
+        Chance a return is lost.
+    range_noise_m : (float, float)
+        Standard deviation of the range noise.
+    """
+
+    mount_height_m: tuple[float, float] = (1.65, 1.85)
+    tilt_deg: float = 0.6
+    dead_beams: tuple[int, int] = (0, 3)
+    dropout: tuple[float, float] = (0.02, 0.10)
+    range_noise_m: tuple[float, float] = (0.01, 0.04)
 
 
 @dataclass(frozen=True)
 class SequenceSpec:
     """What to generate for one sequence.
 
-    The default frame counts are the paper's Table 3 totals divided by 10
-    (10,483 / 11,227 / 988 images for routes 0, 2, 3).
+    The default frame counts of sequences 0, 2 and 3 are about the paper's Table 3 totals
+    (10,483 / 11,227 / 988 images; 0 and 2 are 5 % longer so that their test splits hold at
+    least 2,000 frames after the frames without a pose), each in its own town; sequence 9 is
+    the held-out town, from a seed no training sequence uses. With ``sensor`` set, the lidar's height, tilt, dead beams,
+    dropout and noise are drawn from the seed (``lidar`` gives the rest). The static windows
+    accumulate every ``map_every``-th scan (scans are 1 m apart: the map hardly changes, and
+    accumulating is half the generator's time).
     """
 
     n_frames: int
     town: TownConfig = field(default_factory=TownConfig)
     seed: int = 0
     lidar: LidarConfig = field(default_factory=LidarConfig)
+    sensor: SensorRanges | None = field(default_factory=SensorRanges)
     voxel_m: float = 0.15
+    map_every: int = 2
     window_m: float = 200.0
     window_overlap_m: float = 10.0
     missing_pose_fraction: float = 0.015
 
 
 DEFAULT_SEQUENCES: dict[int, SequenceSpec] = {
-    0: SequenceSpec(1048, TownConfig(grid_nodes=(5, 5)), seed=1000),
-    2: SequenceSpec(1123, TownConfig(grid_nodes=(6, 5), block_m=(55.0, 100.0), curve_prob=0.35), seed=2002),
-    3: SequenceSpec(99, TownConfig(grid_nodes=(3, 3), block_m=(50.0, 75.0)), seed=3003),
+    0: SequenceSpec(11000, TownConfig(grid_nodes=(10, 10)), seed=1000),
+    2: SequenceSpec(11800, TownConfig(grid_nodes=(11, 10), block_m=(55.0, 100.0), curve_prob=0.35), seed=2002),
+    3: SequenceSpec(988, TownConfig(grid_nodes=(4, 4), block_m=(50.0, 80.0)), seed=3003),
+    9: SequenceSpec(1500, TownConfig(grid_nodes=(6, 6)), seed=9009),
 }
 
 
-def default_spec(seq: int) -> SequenceSpec:
-    """The embedded default for a sequence; sequences other than 0, 2, 3 get a mid-size town."""
-    return DEFAULT_SEQUENCES.get(seq, SequenceSpec(500, TownConfig(grid_nodes=(4, 4)), seed=1000 + 1001 * seq))
+def default_spec(seq: int, style: str | None = None) -> SequenceSpec:
+    """The embedded default for a sequence (other sequences get a mid-size town of their own
+    seed); ``style`` replaces its town style (:data:`~stages.synth.town.TOWN_STYLES`)."""
+    spec = DEFAULT_SEQUENCES.get(seq, SequenceSpec(1000, TownConfig(grid_nodes=(6, 6)), seed=1000 + 1001 * seq))
+    return replace(spec, town=replace(spec.town, style=style)) if style is not None else spec
 
 
 # --------------------------------------------------------------- the sensor rig
@@ -87,17 +123,25 @@ def _rigid(r: np.ndarray, t: tuple[float, float, float]) -> np.ndarray:
 #: IMU/pose frame as in KITTI-360: x forward, y right, z down; mounted 0.93 m above the ground.
 POSE_HEIGHT_M = 0.93
 _POSE_AXES = np.diag([1.0, -1.0, -1.0])
-# Velodyne (x fwd, y left, z up) in the pose frame: 0.80 m above the IMU, slightly tilted,
-# as a real calibration is; the render must chain the files to undo it.
-POSE_FROM_VELO = _rigid(_POSE_AXES @ _rot("x", 0.3) @ _rot("y", -0.4) @ _rot("z", 0.6), (0.06, 0.0, -0.80))
 # cam0 (x right, y down, z forward) in the velodyne frame.
 _VELO_AXES_FROM_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 VELO_FROM_CAM0 = _rigid(_rot("z", -0.25) @ _VELO_AXES_FROM_CAM @ _rot("x", 0.2), (0.27, -0.01, -0.08))
 
 
-def rig_calibration() -> tuple[dict[str, np.ndarray], np.ndarray]:
+def pose_from_velo(mount_height_m: float = 1.73, roll_deg: float = 0.3, pitch_deg: float = -0.4) -> np.ndarray:
+    """The Velodyne (x fwd, y left, z up) in the pose frame: ``mount_height_m`` above the ground,
+    slightly tilted, as a real calibration is; the render must chain the files to undo it."""
+    tilt = _rot("x", roll_deg) @ _rot("y", pitch_deg) @ _rot("z", 0.6)
+    return _rigid(_POSE_AXES @ tilt, (0.06, 0.0, -(mount_height_m - POSE_HEIGHT_M)))
+
+
+#: The rig of the fixed (not randomised) sensor: 1.73 m, 0.3 / -0.4 deg.
+POSE_FROM_VELO = pose_from_velo()
+
+
+def rig_calibration(pose_from_velo_: np.ndarray = POSE_FROM_VELO) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """``calib_cam_to_pose`` (image_00..03) and ``calib_cam_to_velo`` of the synthetic car."""
-    pose_from_cam0 = POSE_FROM_VELO @ VELO_FROM_CAM0
+    pose_from_cam0 = pose_from_velo_ @ VELO_FROM_CAM0
     cams = {
         "image_00": pose_from_cam0,
         "image_01": pose_from_cam0 @ _rigid(np.eye(3), (0.60, 0.0, 0.0)),  # stereo partner, 60 cm right
@@ -105,6 +149,21 @@ def rig_calibration() -> tuple[dict[str, np.ndarray], np.ndarray]:
         "image_03": pose_from_cam0 @ _rigid(_rot("y", 90.0), (1.00, 0.0, 0.50)),  # right fisheye
     }
     return cams, VELO_FROM_CAM0
+
+
+def draw_sensor(spec: SequenceSpec, rng: np.random.Generator) -> tuple[LidarConfig, np.ndarray]:
+    """The lidar settings and its ``pose_from_velo`` for a sequence: drawn from ``spec.sensor``
+    (domain randomisation) or the fixed rig when it is None."""
+    if spec.sensor is None:
+        return spec.lidar, POSE_FROM_VELO
+    r = spec.sensor
+    u = lambda lo_hi: float(rng.uniform(*lo_hi))  # noqa: E731
+    dead = tuple(sorted(int(b) for b in rng.choice(64, size=int(rng.integers(r.dead_beams[0], r.dead_beams[1] + 1)),
+                                                   replace=False)))  # fmt: skip
+    lidar = replace(spec.lidar, dropout=u(r.dropout), range_noise_m=u(r.range_noise_m), dead_beams=dead,
+                    mount_height_m=u(r.mount_height_m))  # fmt: skip
+    tilt = rng.uniform(-r.tilt_deg, r.tilt_deg, 2)
+    return lidar, pose_from_velo(lidar.mount_height_m, float(tilt[0]), float(tilt[1]))
 
 
 def world_from_pose(xy: np.ndarray, yaw_rad: np.ndarray) -> np.ndarray:
@@ -134,47 +193,63 @@ def window_ranges(s_m: np.ndarray, window_m: float, overlap_m: float) -> list[tu
         start = max(start, out[-1][0] + 1)
 
 
+@numba.njit(cache=True)
+def _voxel_insert(slot_key, xyz_out, lab_out, n, world_from_sensor, pts, labels, voxel_m):  # noqa: ANN001, ANN202
+    """Transform ``pts`` to the world and keep each one whose voxel is new (open addressing,
+    linear probing, key 0 = empty: real keys have their high bits set); returns the new number
+    of kept points. Memory-bound: one random access per point into the table."""
+    mask = slot_key.shape[0] - 1
+    r = world_from_sensor
+    for i in range(pts.shape[0]):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        wx = r[0, 0] * x + r[0, 1] * y + r[0, 2] * z + r[0, 3]
+        wy = r[1, 0] * x + r[1, 1] * y + r[1, 2] * z + r[1, 3]
+        wz = r[2, 0] * x + r[2, 1] * y + r[2, 2] * z + r[2, 3]
+        vx = np.int64(math.floor(wx / voxel_m)) + (1 << 20)
+        vy = np.int64(math.floor(wy / voxel_m)) + (1 << 20)
+        vz = np.int64(math.floor(wz / voxel_m)) + (1 << 20)
+        key = (vx << 42) | (vy << 21) | vz
+        slot = ((key * np.int64(-7046029254386353131)) >> 20) & mask  # multiplicative hashing
+        while True:
+            k = slot_key[slot]
+            if k == key:
+                break
+            if k == 0:
+                slot_key[slot] = key
+                xyz_out[n, 0], xyz_out[n, 1], xyz_out[n, 2] = wx, wy, wz
+                lab_out[n] = labels[i]
+                n += 1
+                break
+            slot = (slot + 1) & mask
+    return n
+
+
 class VoxelAccumulator:
-    """Keeps one labelled point per voxel of ``voxel_m`` (the first seen), in bounded memory."""
+    """Keeps one labelled world point per voxel of ``voxel_m`` (the first seen), in a compiled
+    hash set of voxels that doubles when it is half full."""
 
-    def __init__(self, voxel_m: float) -> None:
+    def __init__(self, voxel_m: float, capacity: int = 1 << 22) -> None:
         self.voxel_m = voxel_m
-        self._keys: list[np.ndarray] = []
-        self._xyz: list[np.ndarray] = []
-        self._lab: list[np.ndarray] = []
-        self._pending = 0
+        self._alloc(capacity)
+        self.n = 0
 
-    @staticmethod
-    def _key(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
-        v = np.floor(xyz / voxel_m).astype(np.int64) + (1 << 20)
-        return (v[:, 0] << 42) | (v[:, 1] << 21) | v[:, 2]
+    def _alloc(self, capacity: int) -> None:
+        self.slot_key = np.zeros(capacity, np.int64)
+        self.xyz = np.zeros((capacity // 2 + 1, 3), np.float32)
+        self.lab = np.zeros(capacity // 2 + 1, np.uint8)
 
-    def add(self, xyz_world: np.ndarray, labels: np.ndarray) -> None:
-        keys = self._key(xyz_world, self.voxel_m)
-        keys, first = np.unique(keys, return_index=True)
-        self._keys.append(keys)
-        self._xyz.append(xyz_world[first].astype(np.float32))
-        self._lab.append(labels[first])
-        self._pending += 1
-        if self._pending >= 24:
-            self._compact()
-
-    def _compact(self) -> None:
-        if not self._keys:
-            return
-        keys = np.concatenate(self._keys)
-        keys, first = np.unique(keys, return_index=True)
-        self._keys = [keys]
-        self._xyz = [np.concatenate(self._xyz)[first]]
-        self._lab = [np.concatenate(self._lab)[first]]
-        self._pending = 0
+    def add(self, world_from_sensor: np.ndarray, pts_sensor: np.ndarray, labels: np.ndarray) -> None:
+        """Add a scan's points (N, >=3) given in the sensor frame, with their labels (N,)."""
+        while self.n + len(pts_sensor) > len(self.slot_key) // 2:
+            xyz, lab = self.result()
+            self._alloc(2 * len(self.slot_key))
+            self.n = _voxel_insert(self.slot_key, self.xyz, self.lab, 0, np.eye(4), xyz, lab, self.voxel_m)
+        pose = np.ascontiguousarray(world_from_sensor, np.float64)
+        self.n = _voxel_insert(self.slot_key, self.xyz, self.lab, self.n, pose, pts_sensor, labels, self.voxel_m)
 
     def result(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M, 3) float32 world points and (M,) uint8 labels."""
-        self._compact()
-        if not self._keys:
-            return np.zeros((0, 3), np.float32), np.zeros(0, np.uint8)
-        return self._xyz[0], self._lab[0]
+        """(M, 3) float32 world points and (M,) uint8 labels, in the order first seen."""
+        return self.xyz[: self.n].copy(), self.lab[: self.n].copy()
 
 
 def _static_fields(xyz: np.ndarray, lab: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -238,13 +313,14 @@ def generate_sequence(
     rng = np.random.default_rng(spec.seed)
     town = make_town(spec.town, spec.seed)
     index = index_scene(town.scene)
+    lidar, rig = draw_sensor(spec, np.random.default_rng(spec.seed + 17))
     need_m = spec.n_frames * 1.05 + 80.0
-    route = make_route(town.graph, need_m, rng)
+    route = make_route(town.graph, need_m, rng, straight_prob=spec.town.route_straight_prob)
     s_frames = frame_positions(route, spec.n_frames)
     xy = np.stack([np.interp(s_frames, route.s_m, route.xy[:, i]) for i in range(2)], axis=1)
     yaw = np.interp(s_frames, route.s_m, np.unwrap(route.heading_rad))
     poses = world_from_pose(xy, yaw)
-    cams, velo_from_cam0 = rig_calibration()
+    cams, velo_from_cam0 = rig_calibration(rig)
     pose_from_velo = cams["image_00"] @ np.linalg.inv(velo_from_cam0)
 
     # KITTI-360 lacks poses for the first frames and for short gaps; so does the synthetic town.
@@ -264,16 +340,15 @@ def generate_sequence(
     next_window = 0
     for f in range(spec.n_frames):
         world_from_velo = poses[f] @ pose_from_velo
-        pts, lab = simulate_scan(index, world_from_velo, spec.lidar, seed=spec.seed * 100003 + f)
+        pts, lab = simulate_scan(index, world_from_velo, lidar, seed=spec.seed * 100003 + f)
         K.write_velodyne_bin(paths.velodyne_bin(f), pts)
         n_points += len(pts)
         while next_window < len(windows) and windows[next_window][0] <= f:
             open_acc[next_window] = VoxelAccumulator(spec.voxel_m)
             next_window += 1
-        if has_pose[f]:
-            xyz_world = transform_points(world_from_velo, pts[:, :3])
+        if has_pose[f] and f % spec.map_every == 0:
             for acc in open_acc.values():
-                acc.add(xyz_world, lab)
+                acc.add(world_from_velo, pts, lab)
         for w in [w for w in open_acc if windows[w][1] == f]:
             xyz_w, lab_w = open_acc.pop(w).result()
             start, end = windows[w]
@@ -307,7 +382,8 @@ def generate_sequence(
     )
     m = marker_path(root, seq)
     m.parent.mkdir(parents=True, exist_ok=True)
-    info = {"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec), "summary": asdict(summary)}
+    info = {"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec), "summary": asdict(summary),
+            "sensor": {"lidar": asdict(lidar), "pose_from_velo": rig.tolist()}}  # fmt: skip
     tmp = m.with_name(m.name + ".partial")
     tmp.write_text(json.dumps(info, indent=1, default=str))
     os.replace(tmp, m)

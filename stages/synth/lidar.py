@@ -38,7 +38,9 @@ class LidarConfig:
     dropout
         probability that a return is lost.
     mount_height_m
-        lidar height above the ground.
+        lidar height above the ground (the rig's calibration places the sensor; this records it).
+    dead_beams
+        indices (0 = top) of beams that return nothing, as a worn sensor's do.
     """
 
     azimuth_res_deg: float = 0.1728
@@ -47,6 +49,7 @@ class LidarConfig:
     range_noise_m: float = 0.02
     dropout: float = 0.05
     mount_height_m: float = 1.73
+    dead_beams: tuple[int, ...] = ()
 
     def elevations_deg(self) -> np.ndarray:
         """The 64 beam elevations, top to bottom (deg)."""
@@ -70,7 +73,7 @@ class SceneIndex:
 
 def _footprints(scene: Scene) -> list[tuple[int, int, float, float, float, float]]:
     out = []
-    for i, (cx, cy, c, s, hl, hw, _z0, _z1) in enumerate(scene.boxes):
+    for i, (cx, cy, c, s, hl, hw, _z0, _z1, _room) in enumerate(scene.boxes):
         ex = abs(c) * hl + abs(s) * hw
         ey = abs(s) * hl + abs(c) * hw
         out.append((0, i, cx - ex, cy - ey, cx + ex, cy + ey))
@@ -103,8 +106,34 @@ def index_scene(scene: Scene, cell_m: float = 4.0) -> SceneIndex:
 
 
 @numba.njit(cache=True, inline="always")
+def _room_depth(u, z, room_m):  # noqa: ANN001, ANN202
+    """How far a ray entering a facade at (``u`` along the wall, height ``z``) travels before it
+    meets something inside: 0 for wall, else 0.6..``room_m`` m for a window (deterministic in
+    the position, so every pose sees the same rooms behind the same windows).
+
+    Windows 1.5 m wide every 2.7 m; the ground floor glazed from 0.7 to 2.5 m (shop fronts),
+    upper floors every 3.1 m from 3.2 m, glazed from 0.9 to 2.3 m above the floor.
+    """
+    bay = math.floor(u / 2.7)
+    if u / 2.7 - bay >= 0.55 or z < 0.7:
+        return 0.0
+    if z >= 2.5:
+        if z < 3.2:
+            return 0.0
+        floor_z = (z - 3.2) % 3.1
+        if floor_z < 0.9 or floor_z > 2.3:
+            return 0.0
+    level = math.floor((z + 0.4) / 3.1)
+    h = (np.int64(bay) * np.int64(73856093)) ^ (np.int64(level) * np.int64(19349663))
+    h = (h * np.int64(-7046029254386353131)) >> 40
+    return 0.6 + (h & 1023) / 1023.0 * (room_m - 0.6)
+
+
+@numba.njit(cache=True, inline="always")
 def _hit_box(ox, oy, oz, dx, dy, dz, b):  # noqa: ANN001, ANN202
-    cx, cy, c, s, hl, hw, z0, z1 = b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]
+    """Distance to an oriented vertical box (slab method); a box with a room depth (column 8,
+    buildings) lets rays through its windows into the rooms behind (:func:`_room_depth`)."""
+    cx, cy, c, s, hl, hw, z0, z1, room = b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8]
     lx = (ox - cx) * c + (oy - cy) * s
     ly = -(ox - cx) * s + (oy - cy) * c
     ldx = dx * c + dy * s
@@ -124,7 +153,16 @@ def _hit_box(ox, oy, oz, dx, dy, dz, b):  # noqa: ANN001, ANN202
             tmax = min(tmax, t2)
             if tmin > tmax:
                 return 1e30
-    return tmin if tmin > 0.0 else 1e30
+    if tmin <= 0.0:
+        return 1e30
+    if room > 0.0:
+        ex, ey, ez = lx + tmin * ldx, ly + tmin * ldy, oz + tmin * dz
+        if ez < z1 - 1e-6:  # a wall, not the roof: along it, u runs over the other axis
+            u = ey + hw if abs(abs(ex) - hl) < abs(abs(ey) - hw) else ex + hl
+            extra = _room_depth(u, ez - z0, room)
+            if extra > 0.0:
+                return min(tmin + extra, tmax - 1e-3)
+    return tmin
 
 
 @numba.njit(cache=True, inline="always")
@@ -238,15 +276,18 @@ def _objects_hit(ox, oy, oz, dx, dy, dz, t_best, lab, scene_arrays, grid):  # no
 
 
 @numba.njit(cache=True, parallel=True)
-def _cast(origin, rot, elev_rad, n_az, ranges, noise, dropout, seed, scene_arrays, ground, g_origin, g_res, grid):  # noqa: ANN001, ANN202
+def _cast(origin, rot, elev_rad, n_az, ranges, noise, dropout, seed, scene_arrays, ground, g_origin, g_res, grid,  # noqa: ANN001, ANN202
+          intensity):  # fmt: skip
     """Every ray of one scan, in parallel over azimuth columns: the first hit among the ground
-    and the primitives, its label, Gaussian range noise and random dropout.
+    and the primitives, its label, Gaussian range noise, random dropout, and an intensity
+    from the class (``intensity[label]``) with noise.
 
-    Returns (n_az, n_el, 3) float32 points in the sensor frame, their labels and a validity mask.
+    Returns (n_az, n_el, 4) float32 points x, y, z, intensity in the sensor frame, their
+    labels and a validity mask.
     """
     max_range, min_range = ranges
     n_el = elev_rad.shape[0]
-    out_xyz = np.empty((n_az, n_el, 3), np.float32)
+    out_xyz = np.empty((n_az, n_el, 4), np.float32)
     out_lab = np.zeros((n_az, n_el), np.uint8)
     out_ok = np.zeros((n_az, n_el), np.bool_)
     ox, oy, oz = origin[0], origin[1], origin[2]
@@ -267,6 +308,7 @@ def _cast(origin, rot, elev_rad, n_az, ranges, noise, dropout, seed, scene_array
             out_xyz[a, e, 0] = vx * r
             out_xyz[a, e, 1] = vy * r
             out_xyz[a, e, 2] = vz * r
+            out_xyz[a, e, 3] = min(max(intensity[lab] + 0.03 * np.random.standard_normal(), 0.0), 1.0)
             out_lab[a, e] = lab
             out_ok[a, e] = True
     return out_xyz, out_lab, out_ok
@@ -293,7 +335,7 @@ def simulate_scan(
         (N,) uint8 KITTI-360 ids of what each ray hit (the simulator's truth).
     """
     sc = index.scene
-    elev = np.radians(cfg.elevations_deg())
+    elev = np.delete(np.radians(cfg.elevations_deg()), list(cfg.dead_beams))
     scene_arrays = (sc.boxes, sc.box_labels, sc.cylinders, sc.cylinder_labels, sc.spheres, sc.sphere_labels)
     grid = (index.cell_m, index.grid_origin, index.grid_shape[0], index.grid_shape[1], index.cell_start,
             index.cell_items)  # fmt: skip
@@ -301,9 +343,6 @@ def simulate_scan(
         np.ascontiguousarray(world_from_velo[:3, 3], dtype=np.float64),
         np.ascontiguousarray(world_from_velo[:3, :3], dtype=np.float64),
         elev, cfg.n_azimuth(), (cfg.max_range_m, cfg.min_range_m), cfg.range_noise_m, cfg.dropout, seed,
-        scene_arrays, sc.ground, np.asarray(sc.ground_origin, dtype=np.float64), sc.ground_res_m, grid,
+        scene_arrays, sc.ground, np.asarray(sc.ground_origin, dtype=np.float64), sc.ground_res_m, grid, _INTENSITY,
     )  # fmt: skip
-    xyz, lab = xyz[ok], lab[ok]
-    rng = np.random.default_rng(seed)
-    intensity = np.clip(_INTENSITY[lab] + rng.normal(0.0, 0.03, len(lab)).astype(np.float32), 0.0, 1.0)
-    return np.concatenate([xyz, intensity[:, None]], axis=1).astype(np.float32), lab
+    return xyz[ok], lab[ok]

@@ -1,14 +1,20 @@
-"""Procedural town: a road graph, a labelled ground raster and 3D primitives.
+"""Procedural town in the image of KITTI-360's Karlsruhe: a road graph, a labelled ground
+raster and 3D primitives.
 
-The town is a jittered grid of intersections joined by straight and curved roads (widths
-6-12 m) with some links removed, which leaves T-junctions, corners and dead ends. Along the
-roads stand sidewalks, buildings (6-25 m high) with gaps and driveways, walls, fences,
-hedges, poles, traffic signs, trees whose canopies overhang the road, parked cars, a few
-trucks and parking lots. Everything is made of three primitives that the lidar ray caster
-intersects exactly: vertical oriented boxes, vertical cylinders and spheres; the ground is
-the plane z = 0 labelled by a raster.
+The town is a jittered grid of intersections joined by straight and curved streets with some
+links removed (T-junctions, corners, dead ends). Each street draws its own character from a
+*style* (:data:`STYLES`: ``inner-city`` or ``suburb``; ``mixed`` draws the style per street):
+road and sidewalk widths, parking lanes along one or both curbs and how full they are (cars,
+vans, a few trucks, realistic gaps), how continuous its facades are, their setback and
+height, balconies and bays that make a facade a thick band, front gardens and trees
+(vegetation, which render drops), hedges, walls and fences in the gaps between houses,
+driveways and courtyards, lamp poles, signs and a few parking lots. Little bare terrain: what
+is not street or building is garden (vegetation) or courtyard (ground). These ranges are
+the domain randomisation of the synthetic data; docs/data.md lists them and why.
 
-All lengths are metres, world frame x east, y north, z up.
+Everything is made of three primitives that the lidar ray caster intersects exactly:
+vertical oriented boxes, vertical cylinders and spheres; the ground is the plane z = 0
+labelled by a raster. All lengths are metres, world frame x east, y north, z up.
 """
 
 from __future__ import annotations
@@ -20,29 +26,144 @@ import cv2
 import numpy as np
 
 from stages import labels as L
+from stages.catalog import TOWN_STYLE_NAMES
+
+
+@dataclass(frozen=True)
+class StreetStyle:
+    """The ranges (low, high) one street's character is drawn from (uniformly).
+
+    Attributes
+    ----------
+    road_width_m, sidewalk_m : (float, float)
+        Carriageway (curb to curb) and each sidewalk.
+    parking_prob : float
+        Chance that a curb has a parking lane (where the road is wide enough: one lane from
+        6.5 m, two from 9 m).
+    parking_fill : (float, float)
+        Share of a parking lane's slots holding a vehicle.
+    van_share, truck_share : float
+        Of the parked vehicles.
+    continuity : (float, float)
+        Chance that the next building is attached to the last (a closed facade).
+    setback_m : (float, float)
+        From the back of the sidewalk to the facade (a front garden when > 1.5 m).
+    building_height_m, building_front_m, building_depth_m : (float, float)
+        Building sizes.
+    balcony_share : (float, float)
+        Share of buildings with balconies or bays protruding up to 1.6 m from the facade.
+    room_m : (float, float)
+        How deep the lidar sees into a building through its windows (shops, rooms): why an
+        aggregated map shows facades as thick bands.
+    tree_prob : float
+        Chance that a sidewalk has a row of trees.
+    """
+
+    road_width_m: tuple[float, float]
+    sidewalk_m: tuple[float, float]
+    parking_prob: float
+    parking_fill: tuple[float, float]
+    van_share: float
+    truck_share: float
+    continuity: tuple[float, float]
+    setback_m: tuple[float, float]
+    building_height_m: tuple[float, float]
+    building_front_m: tuple[float, float]
+    building_depth_m: tuple[float, float]
+    balcony_share: tuple[float, float]
+    room_m: tuple[float, float]
+    tree_prob: float
+
+
+#: Street styles. Inner city: wide streets lined with parked cars and closed facades at the
+#: back of the sidewalk; suburb: narrower streets, detached houses behind front gardens.
+STYLES: dict[str, StreetStyle] = {
+    "inner-city": StreetStyle(
+        road_width_m=(8.5, 12.5), sidewalk_m=(2.0, 3.5), parking_prob=0.95, parking_fill=(0.85, 1.0),
+        van_share=0.15, truck_share=0.04, continuity=(0.75, 0.95), setback_m=(0.0, 0.6),
+        building_height_m=(12.0, 22.0), building_front_m=(10.0, 24.0), building_depth_m=(10.0, 16.0),
+        balcony_share=(0.3, 0.8), room_m=(3.0, 8.0), tree_prob=0.3,
+    ),
+    "suburb": StreetStyle(
+        road_width_m=(6.5, 9.5), sidewalk_m=(1.5, 2.2), parking_prob=0.75, parking_fill=(0.6, 0.9),
+        van_share=0.12, truck_share=0.02, continuity=(0.1, 0.5), setback_m=(2.0, 7.0),
+        building_height_m=(6.0, 12.0), building_front_m=(8.0, 16.0), building_depth_m=(8.0, 14.0),
+        balcony_share=(0.0, 0.3), room_m=(1.5, 4.0), tree_prob=0.5,
+    ),
+}  # fmt: skip
+#: Town styles for ``occplan synth --style``: weights of the street styles.
+TOWN_STYLES: dict[str, dict[str, float]] = {
+    "mixed": {"inner-city": 0.6, "suburb": 0.4},
+    "inner-city": {"inner-city": 1.0},
+    "suburb": {"suburb": 1.0},
+}
+assert tuple(TOWN_STYLES) == TOWN_STYLE_NAMES, "stages/catalog.py must list every town style"
 
 
 @dataclass(frozen=True)
 class TownConfig:
-    """Parameters of one town. Ranges are (low, high), drawn uniformly."""
+    """Parameters of one town. Ranges are (low, high), drawn uniformly.
+
+    Attributes
+    ----------
+    grid_nodes : (int, int)
+        Intersections along x and y.
+    block_m : (float, float)
+        Distance between neighbouring intersections.
+    style : str
+        A key of :data:`TOWN_STYLES`.
+    curve_prob, bend : float, (float, float)
+        Chance that a street is curved, and how much (control-point offset / length).
+    route_straight_prob : float
+        Chance that the route goes straight on at a junction where it may turn.
+    """
 
     grid_nodes: tuple[int, int] = (5, 5)
-    block_m: tuple[float, float] = (60.0, 105.0)
-    jitter_m: float = 7.0
-    drop_edge_prob: float = 0.22
-    curve_prob: float = 0.3
+    block_m: tuple[float, float] = (50.0, 95.0)
+    jitter_m: float = 6.0
+    drop_edge_prob: float = 0.15
+    curve_prob: float = 0.25
+    bend: tuple[float, float] = (0.12, 0.25)
     stub_prob: float = 0.35
-    road_width_m: tuple[float, float] = (6.0, 12.0)
-    sidewalk_m: tuple[float, float] = (1.8, 3.5)
-    building_height_m: tuple[float, float] = (6.0, 25.0)
-    building_front_m: tuple[float, float] = (8.0, 30.0)
-    building_depth_m: tuple[float, float] = (8.0, 20.0)
-    building_gap_m: tuple[float, float] = (1.0, 10.0)
-    parked_car_prob: float = 0.45
-    truck_prob: float = 0.06
-    tree_prob: float = 0.35
+    style: str = "mixed"
+    lot_prob: float = 0.04
+    route_straight_prob: float = 0.2
     ground_res_m: float = 0.1
     margin_m: float = 70.0
+
+
+@dataclass(frozen=True)
+class Street:
+    """One street's drawn character (see :class:`StreetStyle`); ``parking`` is (left, right) of
+    the direction from its first node to its second."""
+
+    style: str
+    width_m: float
+    sidewalk_m: float
+    parking: tuple[bool, bool]
+    parking_fill: float
+    continuity: float
+    setback_m: float
+    balcony_share: float
+    trees: tuple[bool, bool]
+
+
+#: Width of a parking lane: the widest parked vehicle (a 2.5 m truck) and its gap to the curb, m.
+PARKING_LANE_M = 2.65
+
+
+def draw_street(style: StreetStyle, name: str, rng: np.random.Generator) -> Street:
+    """One street's character from a style's ranges."""
+    u = lambda r: float(rng.uniform(*r))  # noqa: E731
+    width = u(style.road_width_m)
+    sides = [bool(rng.random() < style.parking_prob) for _ in range(2)]
+    if width < 9.0 and all(sides):
+        sides[int(rng.integers(2))] = False  # one lane only: the carriageway must stay drivable
+    if width < 6.5:
+        sides = [False, False]
+    return Street(name, width, u(style.sidewalk_m), (sides[0], sides[1]), u(style.parking_fill), u(style.continuity),
+                  u(style.setback_m), u(style.balcony_share),
+                  (bool(rng.random() < style.tree_prob), bool(rng.random() < style.tree_prob)))  # fmt: skip
 
 
 @dataclass
@@ -52,7 +173,9 @@ class Scene:
     Attributes
     ----------
     boxes
-        (Nb, 8) float64 ``cx, cy, cos_yaw, sin_yaw, half_len, half_wid, z0, z1``.
+        (Nb, 9) float64 ``cx, cy, cos_yaw, sin_yaw, half_len, half_wid, z0, z1, room_m``;
+        ``room_m`` > 0 gives a box windows the lidar sees through, into rooms up to that deep
+        (buildings), 0 = solid.
     box_labels
         (Nb,) uint8 KITTI-360 ids.
     cylinders
@@ -84,17 +207,25 @@ class Scene:
 
 @dataclass
 class RoadGraph:
-    """Nodes (N, 2) metres; edges as (i, j); a centreline polyline and width per edge."""
+    """Nodes (N, 2) metres; edges as (i, j); per edge a centreline polyline and a :class:`Street`."""
 
     nodes: np.ndarray
     edges: list[tuple[int, int]]
     polylines: list[np.ndarray]
-    widths_m: list[float]
-    sidewalks_m: list[float]
+    streets: list[Street]
     adjacency: dict[int, list[int]] = field(default_factory=dict)  # node -> edge ids
+
+    @property
+    def widths_m(self) -> list[float]:
+        return [s.width_m for s in self.streets]
 
     def degree(self, node: int) -> int:
         return len(self.adjacency.get(node, []))
+
+    def clearance_m(self, node: int) -> float:
+        """How far from a junction centre curb-side objects keep: the widest street there."""
+        streets = [self.streets[e] for e in self.adjacency.get(node, [])]
+        return max((s.width_m / 2 + s.sidewalk_m for s in streets), default=0.0) + 3.0
 
 
 @dataclass
@@ -136,7 +267,8 @@ def _bezier(p0: np.ndarray, p1: np.ndarray, bend: float, step_m: float = 1.0) ->
 
 
 def make_road_graph(cfg: TownConfig, rng: np.random.Generator) -> RoadGraph:
-    """A jittered grid of intersections with links removed, curved links and dead-end stubs."""
+    """A jittered grid of intersections with links removed, curved links, dead-end stubs, and a
+    character drawn for every street (:func:`draw_street`)."""
     nx, ny = cfg.grid_nodes
     xs = np.concatenate([[0.0], np.cumsum(rng.uniform(*cfg.block_m, size=nx - 1))])
     ys = np.concatenate([[0.0], np.cumsum(rng.uniform(*cfg.block_m, size=ny - 1))])
@@ -144,16 +276,14 @@ def make_road_graph(cfg: TownConfig, rng: np.random.Generator) -> RoadGraph:
     idx = lambda i, j: j * nx + i  # noqa: E731
     edges = [(idx(i, j), idx(i + 1, j)) for j in range(ny) for i in range(nx - 1)]
     edges += [(idx(i, j), idx(i, j + 1)) for j in range(ny - 1) for i in range(nx)]
-    order = rng.permutation(len(edges))
     kept = list(edges)
-    for k in order:
+    for k in rng.permutation(len(edges)):
         if rng.random() < cfg.drop_edge_prob:
             trial = [e for e in kept if e != edges[k]]
             if _connected(len(nodes), trial):
                 kept = trial
-    nodes_list = [p for p in nodes]
-    # Dead-end stubs pointing out of the grid from border nodes.
-    centre = nodes.mean(axis=0)
+    nodes_list = list(nodes)
+    centre = nodes.mean(axis=0)  # dead-end stubs pointing out of the grid from border nodes
     for n_id in range(len(nodes)):
         i, j = n_id % nx, n_id // nx
         if (i in (0, nx - 1) or j in (0, ny - 1)) and rng.random() < cfg.stub_prob:
@@ -165,24 +295,30 @@ def make_road_graph(cfg: TownConfig, rng: np.random.Generator) -> RoadGraph:
             nodes_list.append(nodes[n_id] + direction * rng.uniform(25.0, 45.0))
             kept.append((n_id, len(nodes_list) - 1))
     nodes = np.array(nodes_list)
-    polylines, widths, sidewalks = [], [], []
+    weights = TOWN_STYLES[cfg.style]
+    names = list(weights)
+    probs = np.array([weights[k] for k in names]) / sum(weights.values())
+    polylines, streets = [], []
     for a, b in kept:
-        bend = rng.uniform(0.12, 0.25) * rng.choice([-1.0, 1.0]) if rng.random() < cfg.curve_prob else 0.0
+        curved = rng.random() < cfg.curve_prob
+        bend = rng.uniform(*cfg.bend) * rng.choice([-1.0, 1.0]) if curved else 0.0
         polylines.append(_bezier(nodes[a], nodes[b], bend))
-        widths.append(float(rng.uniform(*cfg.road_width_m)))
-        sidewalks.append(float(rng.uniform(*cfg.sidewalk_m)))
+        name = names[int(rng.choice(len(names), p=probs))]
+        streets.append(draw_street(STYLES[name], name, rng))
     adjacency: dict[int, list[int]] = {}
     for e, (a, b) in enumerate(kept):
         adjacency.setdefault(a, []).append(e)
         adjacency.setdefault(b, []).append(e)
-    return RoadGraph(nodes, kept, polylines, widths, sidewalks, adjacency)
+    return RoadGraph(nodes, kept, polylines, streets, adjacency)
 
 
 # ------------------------------------------------------------------ scene
 
 
 class _SceneBuilder:
-    def __init__(self, cfg: TownConfig, graph: RoadGraph) -> None:
+    """Collects primitives and draws the ground raster; keeps solid footprints from overlapping."""
+
+    def __init__(self, cfg: TownConfig, graph: RoadGraph, ground_label: int) -> None:
         self.cfg = cfg
         lo = graph.nodes.min(axis=0) - cfg.margin_m
         hi = graph.nodes.max(axis=0) + cfg.margin_m
@@ -190,7 +326,7 @@ class _SceneBuilder:
         self.res = cfg.ground_res_m
         w = int(math.ceil((hi[0] - lo[0]) / self.res))
         h = int(math.ceil((hi[1] - lo[1]) / self.res))
-        self.ground = np.full((h, w), L.TERRAIN, dtype=np.uint8)
+        self.ground = np.full((h, w), ground_label, dtype=np.uint8)
         # Occupancy of solid objects at 0.5 m, to keep buildings and lots from overlapping.
         self.occ_res = 0.5
         self.occupied = np.zeros((int(h * self.res / self.occ_res) + 1, int(w * self.res / self.occ_res) + 1), np.uint8)
@@ -218,25 +354,47 @@ class _SceneBuilder:
     def fill_rect_ground(self, corners: np.ndarray, label: int) -> None:
         cv2.fillPoly(self.ground, [self.to_cells(corners, self.res)], int(label), cv2.LINE_8, 3)
 
+    def _window(self, corners: np.ndarray) -> tuple[np.ndarray, int, int, int, int] | None:
+        """The occupancy cells under a rectangle, as a local mask and its window."""
+        cells = (np.asarray(corners) - np.array(self.origin)) / self.occ_res
+        c0, r0 = np.floor(cells.min(axis=0)).astype(int) - 1
+        c1, r1 = np.ceil(cells.max(axis=0)).astype(int) + 2
+        h, w = self.occupied.shape
+        c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, w), min(r1, h)
+        if c1 <= c0 or r1 <= r0:
+            return None
+        mask = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        local = np.round((cells - [c0, r0]) * 8).astype(np.int32)
+        cv2.fillPoly(mask, [local], 1, cv2.LINE_8, 3)
+        return mask, r0, r1, c0, c1
+
     def footprint_free(self, corners: np.ndarray, forbidden: tuple[int, ...]) -> bool:
         """True when the rectangle touches no forbidden ground label and no occupied cell."""
-        mask = np.zeros_like(self.occupied)
-        cv2.fillPoly(mask, [self.to_cells(corners, self.occ_res)], 1, cv2.LINE_8, 3)
-        if np.any(self.occupied & mask):
+        win = self._window(corners)
+        if win is None:
+            return False
+        mask, r0, r1, c0, c1 = win
+        if np.any(self.occupied[r0:r1, c0:c1] & mask):
             return False
         rows, cols = np.nonzero(mask)
         if rows.size == 0:
             return False
         scale = self.occ_res / self.res
-        gr = np.clip((rows * scale).astype(np.int64), 0, self.ground.shape[0] - 1)
-        gc = np.clip((cols * scale).astype(np.int64), 0, self.ground.shape[1] - 1)
+        gr = np.clip(((rows + r0) * scale).astype(np.int64), 0, self.ground.shape[0] - 1)
+        gc = np.clip(((cols + c0) * scale).astype(np.int64), 0, self.ground.shape[1] - 1)
         return not np.isin(self.ground[gr, gc], forbidden).any()
 
     def occupy(self, corners: np.ndarray) -> None:
-        cv2.fillPoly(self.occupied, [self.to_cells(corners, self.occ_res)], 1, cv2.LINE_8, 3)
+        win = self._window(corners)
+        if win is not None:
+            mask, r0, r1, c0, c1 = win
+            self.occupied[r0:r1, c0:c1] |= mask
 
-    def add_box(self, cx: float, cy: float, yaw: float, hl: float, hw: float, z0: float, z1: float, label: int) -> None:
-        self.boxes.append((cx, cy, math.cos(yaw), math.sin(yaw), hl, hw, z0, z1))
+    def add_box(
+        self, cx: float, cy: float, yaw: float, hl: float, hw: float, z0: float, z1: float, label: int,
+        room_m: float = 0.0,
+    ) -> None:  # fmt: skip
+        self.boxes.append((cx, cy, math.cos(yaw), math.sin(yaw), hl, hw, z0, z1, room_m))
         self.box_labels.append(label)
 
     def add_cyl(self, cx: float, cy: float, r: float, z0: float, z1: float, label: int) -> None:
@@ -252,16 +410,10 @@ class _SceneBuilder:
             return np.array(rows, dtype=np.float64).reshape(-1, width)
 
         return Scene(
-            arr(self.boxes, 8),
-            np.array(self.box_labels, np.uint8),
-            arr(self.cyls, 5),
-            np.array(self.cyl_labels, np.uint8),
-            arr(self.spheres, 4),
-            np.array(self.sphere_labels, np.uint8),
-            self.ground,
-            self.origin,
-            self.res,
-        )
+            arr(self.boxes, 9), np.array(self.box_labels, np.uint8), arr(self.cyls, 5),
+            np.array(self.cyl_labels, np.uint8), arr(self.spheres, 4), np.array(self.sphere_labels, np.uint8),
+            self.ground, self.origin, self.res,
+        )  # fmt: skip
 
 
 def _walk(poly: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -278,156 +430,267 @@ def _walk(poly: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray, np.n
     return pos, tan, q
 
 
+@dataclass
+class _Side:
+    """One side of one street, sampled every ``step`` m: where curb-side objects may go."""
+
+    street: Street
+    pos: np.ndarray  # (K, 2) centreline
+    tan: np.ndarray  # (K, 2) unit direction of travel first -> second node
+    out: np.ndarray  # (K, 2) unit normal towards this side
+    s: np.ndarray  # (K,) arc length
+    free: np.ndarray  # (K,) bool: away from every junction's clearance
+    parking: bool
+    trees: bool
+    step: float
+
+    def yaw(self, k: int) -> float:
+        return math.atan2(self.tan[k, 1], self.tan[k, 0])
+
+    def at(self, s_m: float) -> int:
+        return int(min(max(np.searchsorted(self.s, s_m), 0), len(self.s) - 1))
+
+
+def _sides(graph: RoadGraph, e: int, step: float = 0.5) -> list[_Side]:
+    """Both sides of street ``e`` (left, right of its first -> second node)."""
+    poly, st = graph.polylines[e], graph.streets[e]
+    pos, tan, s = _walk(poly, step)
+    normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+    near = np.zeros(len(pos), bool)
+    for n in range(len(graph.nodes)):
+        d = np.hypot(*(pos - graph.nodes[n]).T)
+        if d.min() < 80.0:
+            near |= d < graph.clearance_m(n)
+    return [_Side(st, pos, tan, normal * sign, s, ~near, st.parking[k], st.trees[k], step)
+            for k, sign in enumerate((1.0, -1.0))]  # fmt: skip
+
+
 def make_town(cfg: TownConfig, seed: int) -> Town:
     """Build a deterministic town for ``seed``."""
     rng = np.random.default_rng(seed)
     graph = make_road_graph(cfg, rng)
-    b = _SceneBuilder(cfg, graph)
-    # Ground: patches of bare ground in the terrain, sidewalks, then roads on top.
-    for _ in range(int(b.ground.size * b.res**2 / 12000)):
-        cx, cy = (
-            b.origin[0] + rng.uniform(0, b.ground.shape[1] * b.res),
-            b.origin[1] + rng.uniform(0, b.ground.shape[0] * b.res),
-        )
-        b.fill_rect_ground(b.rect_corners(cx, cy, 1.0, 0.0, rng.uniform(3, 9), rng.uniform(3, 9)), L.GROUND)
-    for poly, w, sw in zip(graph.polylines, graph.widths_m, graph.sidewalks_m, strict=True):
-        b.draw_polyline(poly, w + 2 * sw, L.SIDEWALK)
-    for poly, w in zip(graph.polylines, graph.widths_m, strict=True):
-        b.draw_polyline(poly, w, L.ROAD)
-    road_like = (L.ROAD, L.SIDEWALK, L.PARKING)
-    # Keep-out zone around intersections for curb-side objects.
-    near_node = lambda p: np.min(np.hypot(*(graph.nodes - p).T)) < 16.0  # noqa: E731
-
-    for _e, (poly, w, sw) in enumerate(zip(graph.polylines, graph.widths_m, graph.sidewalks_m, strict=True)):
-        pos, tan, s = _walk(poly, 0.5)
-        if len(pos) < 4:
+    b = _SceneBuilder(cfg, graph, L.VEGETATION)  # off the street: gardens and greenery (render drops them)
+    _ground_patches(b, rng)
+    for poly, st in zip(graph.polylines, graph.streets, strict=True):
+        b.draw_polyline(poly, st.width_m + 2 * st.sidewalk_m, L.SIDEWALK)
+    for poly, st in zip(graph.polylines, graph.streets, strict=True):
+        b.draw_polyline(poly, st.width_m, L.ROAD)
+    for e in range(len(graph.edges)):
+        sides = _sides(graph, e)
+        if len(sides[0].pos) < 8:
             continue
-        normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)  # left of travel a -> b
-        for side in (-1.0, 1.0):
-            _line_of_objects(b, rng, cfg, graph, pos, tan, normal * side, s, w, sw, road_like, near_node)
-        # Traffic signs near both ends, on the right-hand side of traffic entering the node.
-        for end, sign in ((0, -1.0), (len(pos) - 1, 1.0)):
-            if rng.random() < 0.6 and len(pos) > 40:
-                k = min(max(end - int(sign * 20), 0), len(pos) - 1)
-                off = -sign * (w / 2 + 0.5)
-                p = pos[k] + normal[k] * off
-                b.add_cyl(p[0], p[1], 0.05, 0.0, 2.8, L.POLE)
-                yaw = math.atan2(tan[k, 1], tan[k, 0])
-                b.add_box(p[0], p[1], yaw + math.pi / 2, 0.35, 0.03, 2.0, 2.7, L.TRAFFIC_SIGN)
+        for side in sides:
+            _parking_lane(b, rng, side)
+            _facade_row(b, rng, side, cfg)
+            _sidewalk_furniture(b, rng, side)
+        _traffic_signs(b, rng, sides[0])
     return Town(graph, b.scene())
 
 
-def _line_of_objects(
-    b: _SceneBuilder,
-    rng: np.random.Generator,
-    cfg: TownConfig,
-    graph: RoadGraph,
-    pos: np.ndarray,
-    tan: np.ndarray,
-    out: np.ndarray,
-    s: np.ndarray,
-    w: float,
-    sw: float,
-    road_like: tuple[int, ...],
-    near_node: object,
-) -> None:
-    """Objects along one side of one road: curb (cars, trucks), sidewalk (poles, trees), lots."""
-    n = len(pos)
-    step = s[1] - s[0]
-    yaw_at = lambda k: math.atan2(tan[k, 1], tan[k, 0])  # noqa: E731
-    # Parked cars and trucks at the curb, on wide roads only (the ego lane stays clear).
-    k = int(rng.uniform(5, 15) / step)
-    parking_on = w >= 10.0 and rng.random() < cfg.parked_car_prob
-    while parking_on and k < n:
-        p_ctr = pos[k]
-        if not near_node(p_ctr):  # type: ignore[operator]
-            if rng.random() < cfg.truck_prob:
-                hl, hw, hz, lab = rng.uniform(3.5, 5.0), 1.25, rng.uniform(3.0, 3.8), L.TRUCK
-            else:
-                hl, hw, hz, lab = rng.uniform(2.0, 2.45), rng.uniform(0.85, 0.95), rng.uniform(1.4, 1.7), L.CAR
-            p = p_ctr + out[k] * (w / 2 - hw - 0.1)
-            if rng.random() < 0.75:
-                b.add_box(p[0], p[1], yaw_at(k), hl, hw, 0.0, hz, lab)
-            k += int((2 * hl + rng.uniform(0.8, 3.0)) / step)
-        else:
-            k += int(4.0 / step)
-        if rng.random() < 0.08:
-            k += int(rng.uniform(10, 40) / step)
-    # Poles and trees on the outer part of the sidewalk.
-    k = int(rng.uniform(3, 20) / step)
-    while k < n:
-        p = pos[k] + out[k] * (w / 2 + min(0.6, sw * 0.4))
-        if not near_node(pos[k]):  # type: ignore[operator]
-            b.add_cyl(p[0], p[1], 0.12, 0.0, rng.uniform(6.0, 8.5), L.POLE)
-        k += int(rng.uniform(22, 38) / step)
-    if rng.random() < cfg.tree_prob:
-        k = int(rng.uniform(2, 10) / step)
-        while k < n:
-            p = pos[k] + out[k] * (w / 2 + sw * 0.6)
-            r = rng.uniform(2.5, 4.2)
-            b.add_cyl(p[0], p[1], 0.2, 0.0, 4.2, L.VEGETATION)
-            b.add_sphere(p[0], p[1], rng.uniform(5.2, 6.8), r, L.VEGETATION)
-            k += int(rng.uniform(8, 15) / step)
-    # Building frontage, with gaps filled by walls, fences, hedges, driveways and lots.
-    k = int(rng.uniform(0, 8) / step)
-    back = w / 2 + sw
-    while k < n:
-        front = rng.uniform(*cfg.building_front_m)
-        k_mid = min(n - 1, k + int(front / 2 / step))
-        yaw = yaw_at(k_mid)
+def _ground_patches(b: _SceneBuilder, rng: np.random.Generator) -> None:
+    """Courtyards and yards (bare ground) and a few small lawns (terrain) off the streets."""
+    area = b.ground.size * b.res**2
+    w_m, h_m = b.ground.shape[1] * b.res, b.ground.shape[0] * b.res
+    for label, per_m2, size in ((L.GROUND, 1 / 4000, (3.0, 10.0)), (L.TERRAIN, 1 / 25000, (2.0, 6.0))):
+        for _ in range(int(area * per_m2)):
+            cx, cy = b.origin[0] + rng.uniform(0, w_m), b.origin[1] + rng.uniform(0, h_m)
+            b.fill_rect_ground(b.rect_corners(cx, cy, 1.0, 0.0, rng.uniform(*size), rng.uniform(*size)), label)
+
+
+#: Parked vehicles: (label, length, width, height ranges in m). Vans are cars in KITTI-360.
+_VEHICLES = {
+    "car": (L.CAR, (4.1, 4.9), (1.75, 1.95), (1.40, 1.65)),
+    "van": (L.CAR, (4.9, 5.6), (1.95, 2.10), (1.90, 2.50)),
+    "truck": (L.TRUCK, (6.5, 9.0), (2.30, 2.50), (3.00, 3.80)),
+}
+
+
+def _parking_lane(b: _SceneBuilder, rng: np.random.Generator, side: _Side) -> None:
+    """Vehicles along the curb, nose to tail with gaps of 0.5-2.2 m, some longer gaps
+    (driveways, hydrants), none near junctions; each slot filled with the street's fill rate."""
+    if not side.parking:
+        return
+    st = side.street
+    style = STYLES[st.style]
+    curb = st.width_m / 2 - 0.15
+    s_cur = float(side.s[0]) + rng.uniform(0.0, 3.0)
+    while s_cur < side.s[-1]:
+        if rng.random() < 0.05:
+            s_cur += rng.uniform(5.0, 12.0)
+            continue
         roll = rng.random()
-        if roll < 0.08 and not near_node(pos[k_mid]):  # type: ignore[operator]
-            # Parking lot behind the sidewalk with rows of cars.
-            depth = rng.uniform(14.0, 24.0)
-            ctr = pos[k_mid] + out[k_mid] * (back + 0.3 + depth / 2)
-            c, sn = math.cos(yaw), math.sin(yaw)
-            corners = b.rect_corners(ctr[0], ctr[1], c, sn, front / 2, depth / 2)
-            if b.footprint_free(corners, (L.ROAD, L.SIDEWALK, L.PARKING)):
-                b.fill_rect_ground(corners, L.PARKING)
-                b.occupy(corners)
-                u, v = np.array([c, sn]), out[k_mid]
-                for along in np.arange(-front / 2 + 1.5, front / 2 - 1.0, 2.7):
-                    for row in (depth * 0.25, depth * 0.75):
-                        if rng.random() < 0.6:
-                            p = pos[k_mid] + out[k_mid] * (back + 0.3) + u * along + v * row
-                            b.add_box(p[0], p[1], yaw + math.pi / 2, 2.2, 0.9, 0.0, rng.uniform(1.4, 1.6), L.CAR)
+        kind = "truck" if roll < style.truck_share else ("van" if roll < style.truck_share + style.van_share else "car")
+        label, lr, wr, hr = _VEHICLES[kind]
+        length, width, height = rng.uniform(*lr), rng.uniform(*wr), rng.uniform(*hr)
+        k0, k1, k = side.at(s_cur), side.at(s_cur + length), side.at(s_cur + length / 2)
+        if side.free[k0] and side.free[k1] and rng.random() < st.parking_fill:
+            p = side.pos[k] + side.out[k] * (curb - width / 2)
+            b.add_box(p[0], p[1], side.yaw(k), length / 2, width / 2, 0.0, height, label)
+        s_cur += length + rng.uniform(0.4, 1.6)
+
+
+def _facade_row(b: _SceneBuilder, rng: np.random.Generator, side: _Side, cfg: TownConfig) -> None:
+    """Buildings along the back of the sidewalk (or behind a front garden), attached to each
+    other with the street's continuity; the gaps hold driveways, courtyards, hedges, walls,
+    fences or, rarely, a parking lot."""
+    st = side.street
+    style = STYLES[st.style]
+    back = st.width_m / 2 + st.sidewalk_m
+    s_cur = float(side.s[0]) - rng.uniform(0.0, 8.0)
+    while s_cur < side.s[-1]:
+        if rng.random() < cfg.lot_prob:
+            s_cur += _parking_lot(b, rng, side, s_cur, back)
+            continue
+        front = rng.uniform(*style.building_front_m)
+        k = side.at(s_cur + front / 2)
+        # No junction clearance: facades run to the corner, where the footprint check stops them
+        # at the crossing street's sidewalk.
+        if _building(b, rng, side, k, front, back, style) and st.setback_m > 1.5:
+            _front_garden(b, rng, side, k, front, back)
+        if rng.random() < st.continuity:
+            gap = rng.uniform(0.0, 0.3)
         else:
-            # A building; when it does not fit, try smaller ones before giving up the slot.
-            depth = rng.uniform(*cfg.building_depth_m)
-            setback = rng.uniform(1.0, 5.0)
-            c, sn = math.cos(yaw), math.sin(yaw)
-            for shrink in (1.0, 0.75, 0.55):
-                ctr = pos[k_mid] + out[k_mid] * (back + setback + depth * shrink / 2)
-                corners = b.rect_corners(ctr[0], ctr[1], c, sn, front * shrink / 2, depth * shrink / 2)
-                if b.footprint_free(corners, road_like):
-                    b.occupy(corners)
-                    height = rng.uniform(*cfg.building_height_m)
-                    b.add_box(ctr[0], ctr[1], yaw, front * shrink / 2, depth * shrink / 2, 0.0, height, L.BUILDING)
-                    break
-        gap = rng.uniform(*cfg.building_gap_m)
-        k_gap = min(n - 1, k + int((front + gap / 2) / step))
-        kind = int(rng.choice([L.WALL, L.FENCE, L.VEGETATION, L.GROUND, 0], p=[0.2, 0.25, 0.2, 0.15, 0.2]))
-        if kind and gap > 2.0:
-            yaw_g = yaw_at(k_gap)
-            c, sn = math.cos(yaw_g), math.sin(yaw_g)
-            if kind == L.GROUND:
-                # A driveway: bare ground from the sidewalk to the back of the plot.
-                drive = b.rect_corners(*(pos[k_gap] + out[k_gap] * (back + 6.5)), c, sn, min(1.8, gap / 2), 6.0)
-                if b.footprint_free(drive, road_like):
-                    b.fill_rect_ground(drive, L.GROUND)
-            else:
-                thick = 0.5 if kind == L.VEGETATION else 0.15
-                ctr = pos[k_gap] + out[k_gap] * (back + 0.9)
-                corners = b.rect_corners(ctr[0], ctr[1], c, sn, gap / 2, thick)
-                if b.footprint_free(corners, road_like):
-                    b.occupy(corners)
-                    height = {
-                        L.WALL: rng.uniform(1.5, 3.0),
-                        L.FENCE: rng.uniform(1.0, 2.2),
-                        L.VEGETATION: rng.uniform(1.0, 1.9),
-                    }[kind]
-                    b.add_box(ctr[0], ctr[1], yaw_g, gap / 2, thick, 0.0, height, kind)
-        k += int((front + rng.uniform(*cfg.building_gap_m)) / step)
+            gap = rng.uniform(2.5, 9.0)
+            _gap(b, rng, side, side.at(s_cur + front + gap / 2), gap, back)
+        s_cur += front + gap
+
+
+_OFF_STREET = (L.ROAD, L.SIDEWALK, L.PARKING)
+
+
+def _building(b: _SceneBuilder, rng: np.random.Generator, side: _Side, k: int, front: float, back: float,
+              style: StreetStyle) -> bool:  # fmt: skip
+    """A building box whose facade faces the street, with balconies and bays. When it does not
+    fit (block corners, where the crossing street's buildings stand, and curves) shallower,
+    then narrower sizes are tried: a perimeter block keeps its facade and loses depth.
+    Returns whether one was placed."""
+    st = side.street
+    depth, height, yaw = rng.uniform(*style.building_depth_m), rng.uniform(*style.building_height_m), side.yaw(k)
+    c, s = math.cos(yaw), math.sin(yaw)
+    for f_scale, d_scale in ((1.0, 1.0), (1.0, 0.55), (0.75, 0.55), (0.5, 0.55), (0.5, 0.35)):
+        f, d = front * f_scale, depth * d_scale
+        ctr = side.pos[k] + side.out[k] * (back + st.setback_m + d / 2)
+        corners = b.rect_corners(ctr[0], ctr[1], c, s, f / 2, d / 2)
+        # Checked inside its outline (0.5 m deep, 0.6 m at the sides): a facade on the sidewalk's
+        # back edge touches it, and an attached neighbour touches its sides, at the 0.5 m grid.
+        inner = b.rect_corners(*(ctr + side.out[k] * 0.25), c, s, f / 2 - 0.6, d / 2 - 0.25)
+        if b.footprint_free(inner, _OFF_STREET):
+            b.occupy(corners)
+            room = min(rng.uniform(*style.room_m), d - 0.5)
+            b.add_box(ctr[0], ctr[1], yaw, f / 2, d / 2, 0.0, height, L.BUILDING, room_m=room)
+            if rng.random() < st.balcony_share:
+                _balconies(b, rng, side, k, f, back + st.setback_m, height, st.setback_m + st.sidewalk_m)
+            return True
+    return False
+
+
+def _balconies(b: _SceneBuilder, rng: np.random.Generator, side: _Side, k: int, front: float, facade: float,
+               height: float, room_m: float) -> None:  # fmt: skip
+    """Stacks of balconies or bays protruding from a facade: seen from the street at every
+    height, they make the facade a band 1-2 m thick in the aggregated map, as in KITTI-360."""
+    yaw = side.yaw(k)
+    u = np.array([math.cos(yaw), math.sin(yaw)])
+    along = -front / 2 + rng.uniform(1.0, 2.5)
+    while along < front / 2 - 1.5:
+        width, depth = rng.uniform(2.0, 3.4), min(rng.uniform(0.8, 1.6), max(room_m - 0.6, 0.3))
+        p = side.pos[k] + u * (along + width / 2) + side.out[k] * (facade - depth / 2)
+        z0 = rng.uniform(2.8, 3.6)
+        b.add_box(p[0], p[1], yaw, width / 2, depth / 2, z0, max(z0 + 1.0, height - rng.uniform(0.3, 2.0)), L.BUILDING)
+        along += width + rng.uniform(1.0, 3.5)
+
+
+def _front_garden(b: _SceneBuilder, rng: np.random.Generator, side: _Side, k: int, front: float, back: float) -> None:
+    """A hedge, fence or low wall along the back of the sidewalk in front of a house."""
+    roll = rng.random()
+    if roll > 0.7:
+        return
+    label, thick, height = (
+        (L.VEGETATION, 0.6, rng.uniform(0.9, 1.8)) if roll < 0.4 else
+        (L.FENCE, 0.08, rng.uniform(0.9, 1.6)) if roll < 0.6 else (L.WALL, 0.25, rng.uniform(0.6, 1.2))
+    )  # fmt: skip
+    p = side.pos[k] + side.out[k] * (back + 0.3 + thick / 2)
+    corners = b.rect_corners(p[0], p[1], math.cos(side.yaw(k)), math.sin(side.yaw(k)), front / 2 - 0.8, thick / 2)
+    if b.footprint_free(corners, _OFF_STREET):
+        b.occupy(corners)
+        b.add_box(p[0], p[1], side.yaw(k), front / 2 - 0.8, thick / 2, 0.0, height, label)
+
+
+def _gap(b: _SceneBuilder, rng: np.random.Generator, side: _Side, k: int, gap: float, back: float) -> None:
+    """Between two buildings: a driveway or courtyard entry (bare ground), or a wall, fence or
+    hedge across the gap, or nothing."""
+    c, s = math.cos(side.yaw(k)), math.sin(side.yaw(k))
+    roll = rng.random()
+    if roll < 0.35:
+        p = side.pos[k] + side.out[k] * (back + 7.0)
+        drive = b.rect_corners(p[0], p[1], c, s, min(2.5, gap / 2), 7.0)
+        if b.footprint_free(drive, _OFF_STREET):
+            b.fill_rect_ground(drive, L.GROUND)
+        return
+    if roll > 0.85:
+        return
+    label = L.WALL if roll < 0.55 else (L.FENCE if roll < 0.72 else L.VEGETATION)
+    thick = 0.5 if label == L.VEGETATION else 0.15
+    p = side.pos[k] + side.out[k] * (back + 0.9)
+    corners = b.rect_corners(p[0], p[1], c, s, gap / 2, thick)
+    if b.footprint_free(corners, _OFF_STREET):
+        b.occupy(corners)
+        height = {L.WALL: rng.uniform(1.5, 3.0), L.FENCE: rng.uniform(1.0, 2.2), L.VEGETATION: rng.uniform(1.0, 1.9)}
+        b.add_box(p[0], p[1], side.yaw(k), gap / 2, thick, 0.0, height[label], label)
+
+
+def _parking_lot(b: _SceneBuilder, rng: np.random.Generator, side: _Side, s_cur: float, back: float) -> float:
+    """A parking area behind the sidewalk with rows of cars; returns the frontage it used."""
+    front, depth = rng.uniform(15.0, 30.0), rng.uniform(14.0, 24.0)
+    k = side.at(s_cur + front / 2)
+    if not side.free[k]:
+        return front
+    yaw = side.yaw(k)
+    c, s = math.cos(yaw), math.sin(yaw)
+    ctr = side.pos[k] + side.out[k] * (back + 0.3 + depth / 2)
+    corners = b.rect_corners(ctr[0], ctr[1], c, s, front / 2, depth / 2)
+    if b.footprint_free(corners, _OFF_STREET):
+        b.fill_rect_ground(corners, L.PARKING)
+        b.occupy(corners)
+        u = np.array([c, s])
+        for along in np.arange(-front / 2 + 1.5, front / 2 - 1.0, 2.7):
+            for row in (depth * 0.25, depth * 0.75):
+                if rng.random() < 0.65:
+                    p = side.pos[k] + side.out[k] * (back + 0.3 + row) + u * along
+                    b.add_box(p[0], p[1], yaw + math.pi / 2, 2.25, 0.9, 0.0, rng.uniform(1.4, 1.6), L.CAR)
+    return front + rng.uniform(2.0, 6.0)
+
+
+def _sidewalk_furniture(b: _SceneBuilder, rng: np.random.Generator, side: _Side) -> None:
+    """Lamp poles at the curb every 22-38 m; a row of trees (trunk and canopy: vegetation) when
+    the street has one on this side."""
+    st = side.street
+    k = int(rng.uniform(3, 20) / side.step)
+    while k < len(side.pos):
+        if side.free[k]:
+            p = side.pos[k] + side.out[k] * (st.width_m / 2 + min(0.6, st.sidewalk_m * 0.4))
+            b.add_cyl(p[0], p[1], 0.12, 0.0, rng.uniform(6.0, 8.5), L.POLE)
+        k += int(rng.uniform(22, 38) / side.step)
+    if not side.trees:
+        return
+    k = int(rng.uniform(2, 10) / side.step)
+    while k < len(side.pos):
+        if side.free[k]:
+            p = side.pos[k] + side.out[k] * (st.width_m / 2 + st.sidewalk_m * 0.55)
+            b.add_cyl(p[0], p[1], 0.2, 0.0, 4.2, L.VEGETATION)
+            b.add_sphere(p[0], p[1], rng.uniform(5.2, 6.8), rng.uniform(2.2, 3.8), L.VEGETATION)
+        k += int(rng.uniform(8, 15) / side.step)
+
+
+def _traffic_signs(b: _SceneBuilder, rng: np.random.Generator, side: _Side) -> None:
+    """Signs near both ends, on the right-hand side of traffic entering the junction."""
+    w = side.street.width_m
+    n = len(side.pos)
+    for end, sign in ((0, -1.0), (n - 1, 1.0)):
+        if rng.random() < 0.6 and n > 40:
+            k = min(max(end - int(sign * 20), 0), n - 1)
+            p = side.pos[k] + side.out[k] * (-sign * (w / 2 + 0.5))
+            b.add_cyl(p[0], p[1], 0.05, 0.0, 2.8, L.POLE)
+            b.add_box(p[0], p[1], side.yaw(k) + math.pi / 2, 0.35, 0.03, 2.0, 2.7, L.TRAFFIC_SIGN)
 
 
 # ------------------------------------------------------------------ route
@@ -442,11 +705,13 @@ class Route:
     s_m: np.ndarray
 
 
-def make_route(graph: RoadGraph, length_m: float, rng: np.random.Generator, straight_prob: float = 0.4) -> Route:
-    """Drive through the graph on the right-hand lane, turning left and right at intersections.
+def make_route(graph: RoadGraph, length_m: float, rng: np.random.Generator, straight_prob: float = 0.25) -> Route:
+    """Drive through the graph on the right-hand lane, turning left and right at intersections
+    (straight on with ``straight_prob`` where it may turn).
 
     Dead ends are never entered and a walk that would need a U-turn is started again from
     another edge, so the route has no U-turns (a last resort on a graph too small for that).
+    The lane keeps clear of a parking lane on its right (:data:`PARKING_LANE_M` plus 1.2 m).
     """
     for _ in range(50):
         route = _walk_route(graph, length_m, rng, straight_prob, allow_u_turn=False)
@@ -468,11 +733,17 @@ def _walk_route(
         a, b = b, a
     pieces: list[np.ndarray] = []
     widths: list[float] = []
+    max_lane: list[float] = []
+    visits: dict[int, int] = {e: 1}
     total = 0.0
     while total < length_m + 60.0:
-        poly = graph.polylines[e] if graph.edges[e][0] == a else graph.polylines[e][::-1]
+        forward = graph.edges[e][0] == a
+        poly = graph.polylines[e] if forward else graph.polylines[e][::-1]
         pieces.append(poly if not pieces else poly[1:])
-        widths.append(graph.widths_m[e])
+        st = graph.streets[e]
+        widths.append(st.width_m)
+        parked_right = st.parking[1] if forward else st.parking[0]  # parking = (left, right) of first -> second
+        max_lane.append(max(st.width_m / 2 - PARKING_LANE_M - 1.2, 0.0) if parked_right else 2.2)
         total += float(np.sum(np.hypot(*np.diff(poly, axis=0).T)))
         # Choose the next edge at node b.
         d_in = poly[-1] - poly[-4]
@@ -494,11 +765,15 @@ def _walk_route(
             a, b = b, a
             continue
         options.sort()
-        if options[0][0] < math.radians(30) and (rng.random() < straight_prob or len(options) == 1):
-            _, e, nxt = options[0]
-        else:
-            turning = [o for o in options if o[0] >= math.radians(30)] or options
-            _, e, nxt = turning[int(rng.integers(len(turning)))]
+        # Straight on with straight_prob, else one of the turns; streets driven before weigh
+        # 0.1 per earlier drive, so the route explores the town as a recorded drive does.
+        straight = [o for o in options if o[0] < math.radians(30)][:1]
+        turning = [o for o in options if o[0] >= math.radians(30)] or options
+        cands = straight + [o for o in turning if o not in straight]
+        w = np.array([(straight_prob if o in straight else (1 - straight_prob) / len(turning)) for o in cands])
+        w = w * 0.1 ** np.array([visits.get(o[1], 0) for o in cands], float)
+        _, e, nxt = cands[int(rng.choice(len(cands), p=w / w.sum()))]
+        visits[e] = visits.get(e, 0) + 1
         a, b = b, nxt
     centre = np.concatenate(pieces)
     # Resample, smooth the corners (the car cuts them on a ~6-10 m radius), offset to the lane.
@@ -514,10 +789,11 @@ def _walk_route(
     tan = np.gradient(xy, axis=0)
     tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-9)[:, None]
     right = np.stack([tan[:, 1], -tan[:, 0]], axis=1)
-    w_per_sample = np.interp(
-        q, np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1], widths
-    )
-    lane = np.minimum(0.22 * w_per_sample, 2.2)
+    starts = np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1]
+    piece = np.clip(np.searchsorted(starts, q, side="right") - 1, 0, len(pieces) - 1)
+    # The lane offset follows the street, blended over the corner smoothing so it does not jump.
+    lane_raw = np.minimum(0.22 * np.asarray(widths)[piece], np.asarray(max_lane)[piece])
+    lane = np.convolve(np.pad(lane_raw, 3 * sigma, mode="edge"), kernel, mode="valid")
     xy = xy + right * lane[:, None]
     seg = np.hypot(*np.diff(xy, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])

@@ -1,0 +1,105 @@
+"""Class statistics of BEV frames: what a model sees, compared with real KITTI-360.
+
+The fractions are per-frame shares of the whole window's pixels, averaged over frames, for
+the aggregated map (GT) and the single scan (OL). :data:`KITTI360_SEQ0` holds the same
+figures measured on real KITTI-360 (sequence 0, one street, the 15 public frames of the
+authors' repository, in occplan's 256 px @ 0.4 m/px heading-up window); :data:`BANDS` are
+the ranges the synthetic town's defaults must stay in (docs/data.md says how they were set:
+one street is not a city, so they are a direction, not numbers to hit).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from stages import labels as L
+
+#: Class groups reported: name -> KITTI-360 ids.
+GROUPS: dict[str, tuple[int, ...]] = {
+    "unknown": (L.UNLABELED,),
+    "road": (L.ROAD,),
+    "sidewalk": (L.SIDEWALK,),
+    "parking": (L.PARKING,),
+    "building": (L.BUILDING, 34),  # garage is a building in KITTI-360's train classes
+    "wall/fence": (L.WALL, L.FENCE, 35),
+    "terrain": (L.TERRAIN,),
+    "ground": (L.GROUND,),
+    "car": (L.CAR,),
+    "other vehicle": (L.TRUCK, 28, 29, 30, 43),
+    "pole/sign": (L.POLE, 19, L.TRAFFIC_SIGN, 37),
+}
+
+#: Real KITTI-360, sequence 0 (issue 13's table): (layer, group) -> fraction of pixels.
+KITTI360_SEQ0: dict[tuple[str, str], float] = {
+    ("gt", "unknown"): 0.60, ("gt", "road"): 0.13, ("gt", "sidewalk"): 0.05, ("gt", "building"): 0.15,
+    ("gt", "terrain"): 0.003, ("gt", "car"): 0.036,
+    ("lidar", "unknown"): 0.93, ("lidar", "car"): 0.011, ("lidar", "terrain"): 0.002, ("lidar", "building"): 0.022,
+}  # fmt: skip
+
+#: The synthetic default town must stay within these (low, high) fractions (docs/data.md).
+BANDS: dict[tuple[str, str], tuple[float, float]] = {
+    ("gt", "unknown"): (0.40, 0.75), ("gt", "road"): (0.07, 0.22), ("gt", "sidewalk"): (0.03, 0.12),
+    ("gt", "building"): (0.05, 0.25), ("gt", "terrain"): (0.0, 0.03), ("gt", "car"): (0.012, 0.07),
+    ("lidar", "unknown"): (0.85, 0.97), ("lidar", "car"): (0.004, 0.025), ("lidar", "terrain"): (0.0, 0.01),
+    ("lidar", "building"): (0.008, 0.05),
+}  # fmt: skip
+
+
+def group_shares(counts: np.ndarray) -> dict[str, float]:
+    """Each group's share of a (256,) histogram of KITTI-360 ids; ``other`` takes the rest."""
+    share = np.asarray(counts, np.float64) / max(float(np.sum(counts)), 1.0)
+    out = {name: float(share[list(ids)].sum()) for name, ids in GROUPS.items()}
+    out["other"] = max(0.0, 1.0 - sum(out.values()))
+    return out
+
+
+def frames_statistics(
+    frames_file: Path, *, split: str | None = None, every: int = 1, progress: Callable[[int, int], None] | None = None
+) -> tuple[dict[str, dict[str, float]], int]:
+    """Class fractions of the GT and scan layers of a frames file.
+
+    Parameters
+    ----------
+    frames_file : Path
+        An ``occplan.frames`` file.
+    split : str, optional
+        Only frames of this split ("all" or None: every frame).
+    every : int
+        Use every ``every``-th frame (neighbouring frames are near copies).
+
+    Returns
+    -------
+    fractions : dict
+        ``{"gt": {group: fraction}, "lidar": {...}}``.
+    frames : int
+        Frames counted.
+    """
+    from stages.errors import InputError
+    from stages.io.frames import open_frames
+    from stages.render.split import split_rows
+
+    with open_frames(frames_file) as f:
+        rows = split_rows(f["split"][...], split)[:: max(every, 1)]
+        if len(rows) == 0:
+            raise InputError(frames_file, f"has no {split} frames")
+        sums = {"gt": np.zeros(256), "lidar": np.zeros(256)}
+        for a in range(0, len(rows), 256):
+            chunk = rows[a : a + 256]
+            for layer in sums:  # every frame has as many pixels: pooled shares = mean of frame shares
+                sums[layer] += np.bincount(f[layer][chunk].reshape(-1), minlength=256)
+            if progress is not None:
+                progress(min(a + 256, len(rows)), len(rows))
+    return {layer: group_shares(counts) for layer, counts in sums.items()}, len(rows)
+
+
+def outside_bands(fractions: dict[str, dict[str, float]]) -> list[str]:
+    """The (layer, group) fractions outside :data:`BANDS`, as readable lines."""
+    bad = []
+    for (layer, group), (lo, hi) in BANDS.items():
+        v = fractions[layer][group]
+        if not lo <= v <= hi:
+            bad.append(f"{layer} {group}: {v:.3f} outside [{lo}, {hi}]")
+    return bad
