@@ -628,6 +628,125 @@ def inpaint(
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
 
 
+LayerChoice = _choices("LayerChoice", ("lidar", "gt", "pred"))
+ModeChoice = _choices("ModeChoice", ("argmax", "prob"))
+
+
+@app.command()
+@clear_errors
+def drive(
+    frames: Annotated[Path, typer.Option("--frames", help="The occplan.frames file to replay, in driving order.")],
+    out: Annotated[
+        Path, typer.Option("--out", help="The occplan.drive file to write (and OUT.md / OUT.json summaries).")
+    ] = Path("drive.h5"),
+    model: Annotated[
+        Path | None, typer.Option("--model", help="A trained occplan.model: inpaint every scan (layer pred).")
+    ] = None,
+    fill: Annotated[
+        FillChoice | None, typer.Option("--fill", help="Instead of a model: the non-learned fill (layer pred).")
+    ] = None,
+    layer: Annotated[
+        LayerChoice | None,
+        typer.Option(
+            "--layer",
+            help="Plan on the scan (lidar), the aggregated map (gt, an oracle) or the model's "
+            "prediction (pred). Default: pred with --model or --fill, else lidar.",
+        ),
+    ] = None,  # fmt: skip
+    mode: Annotated[
+        ModeChoice,
+        typer.Option(
+            "--mode",
+            help="argmax map, or prob: plan on the road probability (needs a model; "
+            "docs/planning.md, uncertainty-aware planning).",
+        ),
+    ] = "argmax",  # type: ignore[assignment]  # fmt: skip
+    warm_start: Annotated[
+        bool, typer.Option("--warm-start/--no-warm-start", help="Reuse the previous plan while it still holds.")
+    ] = True,
+    split: SplitOpt = "all",  # type: ignore[assignment]
+    first: Annotated[int | None, typer.Option("--first", help="First frame id to drive.")] = None,
+    last: Annotated[int | None, typer.Option("--last", help="Last frame id to drive.")] = None,
+    video: Annotated[
+        Path | None, typer.Option("--video", help="Also write the drive as a video (.mp4, or .gif).")
+    ] = None,
+    still: Annotated[
+        Path | None, typer.Option("--still", help="With --video: a PNG of one frame in the first turn window.")
+    ] = None,
+    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    force: Force = False,
+) -> None:
+    """Replay a sequence the way a car runs the pipeline: frame after frame, this frame's scan only.
+
+    Per frame: the scan's BEV -> inpaint (with --model) -> drivable mask and skeleton -> local
+    goal from the route -> Hybrid A* (reusing the previous plan while it holds). Reports, per
+    turn event and overall: commitment distance (m before the turn's entry from which every
+    plan takes the turn), stability (Frechet distance between consecutive plans), safety
+    (plans crossing what GT knows is not drivable) and latency per stage against the 100 ms
+    budget of a 10 Hz lidar, with 95 % intervals over turn events.
+    """
+    from rich.table import Table
+
+    from stages.drive.online import DriveConfig
+    from stages.drive.pipeline import drive_file, model_predictor, pm_text
+    from stages.drive.video import DriveVideo
+    from stages.planning.hybrid_astar import PlannerConfig
+
+    if model is not None and fill is not None:
+        fail("give at most one of --model and --fill")
+    chosen = layer.value if layer is not None else ("pred" if (model or fill) else "lidar")
+    if chosen == "pred" and model is None and fill is None:
+        fail("--layer pred needs --model FILE or --fill METHOD")
+    if chosen != "pred" and (model or fill):
+        fail(f"--layer {chosen} plans on the frames file's own layer; drop --model / --fill")
+    if mode.value == "prob" and chosen != "pred":
+        fail("--mode prob needs a model's road probability (--model or --fill)")
+    if out.exists() and not force:
+        fail(f"{out}: already exists; pass --force to replace it")
+    predictor, row = None, {"lidar": "OL", "gt": "GT"}.get(chosen, "")
+    if model is not None:
+        predictor, row = model_predictor(model, device.value)
+    elif fill is not None:
+        from stages.catalog import FILL_DISPLAY
+        from stages.fill import FILLS
+        from stages.io.artifacts import artifact_geometry
+
+        m_per_px = artifact_geometry(frames).m_per_px
+        method = FILLS[fill.value]
+        predictor, row = (lambda scan: method(scan, m_per_px)), FILL_DISPLAY[fill.value]
+    cfg = DriveConfig(layer=chosen, mode=mode.value, warm_start=warm_start, planner=PlannerConfig())
+    writer = DriveVideo(video) if video is not None else None
+    with progress_bar(f"drive {row} ({mode.value})", 1, "frames") as update:
+        s = drive_file(frames, out, cfg, predictor=predictor, row=row, split=split.value, first=first, last=last,
+                       force=force, progress=update, on_frame=writer.add if writer else None)  # fmt: skip
+    sm = s.summary
+    table = Table(title=f"drive {row} ({mode.value}) over {s.frames} frames of {frames.name}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    lat = sm["latency_ms"]  # type: ignore[index]
+    for name, value in (
+        ("turn events", f"{sm['turn_events']}"),
+        ("commitment distance (m, mean ± 95 %)", pm_text(sm.get("commitment_m", {}))),  # type: ignore[arg-type]
+        ("stability median / p95 (m)", f"{sm['stability_m']['median']:.2f} / {sm['stability_m']['p95']:.2f}"),  # type: ignore[index]
+        ("unsafe plans (%)", f"{sm['unsafe_plans_pct']['value']:.1f}"),  # type: ignore[index]
+        ("failed plans (%)", f"{sm['failed_pct']:.1f}"),
+        *((f"latency {k} median / p95 / max (ms)", f"{v['median']:.1f} / {v['p95']:.1f} / {v['max']:.0f}")
+          for k, v in lat.items()),  # type: ignore[union-attr]
+        ("frames over 100 ms (%)", f"{sm['over_budget_pct']:.1f}"),
+    ):  # fmt: skip
+        table.add_row(name, value)
+    console.print(table)
+    console.print(f"wrote {out}, {out.with_suffix('.md')}, {out.with_suffix('.json')}")
+    if writer is not None:
+        where = writer.close()
+        console.print(f"wrote the video {where}")
+        if still is not None and writer.still is not None:
+            from stages.viz import write_png
+
+            write_png(str(still), writer.still)
+            console.print(f"wrote {still}")
+
+
 @app.command()
 @clear_errors
 def reproduce(

@@ -177,3 +177,28 @@ def resample_path(path: np.ndarray, spacing: float) -> np.ndarray:
         q = np.append(q, s[-1])
     th = np.unwrap(path[:, 2])
     return np.stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1]), np.interp(q, s, th)], axis=1)
+
+
+def path_to_other_frame(path: np.ndarray, geom: BevGeometry, other_from_this: np.ndarray) -> np.ndarray:
+    """A planner path (K, 3) ``px, py, theta`` of one frame's BEV, in another frame's BEV.
+
+    Parameters
+    ----------
+    path : (K, 3) float
+        Pixels and radians in this frame's image.
+    geom : BevGeometry
+        The window both frames share.
+    other_from_this : (4, 4) float
+        The rigid transform from this frame's level ego frame to the other's
+        (``inv(world_from_other) @ world_from_this``).
+
+    Returns
+    -------
+    (K, 3) float64
+        The same poses in the other frame's image (theta shifted by the yaw change).
+    """
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 3)
+    ego = geom.px_to_ego(path[:, :2])
+    moved = transform_points(other_from_this, np.c_[ego, np.zeros(len(ego))])[:, :2]
+    dyaw = math.atan2(other_from_this[1, 0], other_from_this[0, 0])
+    return np.c_[geom.ego_to_px(moved), wrap_angle(path[:, 2] + dyaw)]

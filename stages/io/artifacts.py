@@ -46,6 +46,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.plans": 2,  # 2: as skeleton
     "occplan.scores": 2,  # 2: the metric registry's columns, intervals
     "occplan.model": 2,  # 2: sealed
+    "occplan.drive": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}
@@ -515,6 +516,18 @@ def artifact_schema(path: str | Path) -> str:
     except OSError:
         raise InputError(path, "is not a readable HDF5 file (truncated or not an occplan artifact)") from None
     return got.decode() if isinstance(got, bytes) else str(got)
+
+
+def artifact_geometry(path: str | Path) -> BevGeometry:
+    """The BEV geometry of a sealed artifact of any schema."""
+    path = Path(path)
+    verify_seal(path)
+    try:
+        with CheckedFile(path, "r") as f:
+            f._artifact_path = path
+            return geometry_of(f)
+    except OSError:
+        raise InputError(path, "is not a readable HDF5 file (truncated or not an occplan artifact)") from None
 
 
 def geometry_of(f: h5py.File) -> BevGeometry:

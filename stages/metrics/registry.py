@@ -37,6 +37,15 @@ STRAIGHT_MIN_LENGTH_SHARE = 0.5
 TURN_MIN_SHARE = 0.5
 
 
+def takes_the_turn(path_change_deg: float, route_turn_deg: float) -> bool:
+    """Whether a plan turning by ``path_change_deg`` makes the route's turn of ``route_turn_deg``
+    (deg, left positive): the same way, by at least :data:`TURN_MIN_SHARE` of it."""
+    return bool(
+        np.sign(path_change_deg) == np.sign(route_turn_deg)
+        and abs(path_change_deg) >= TURN_MIN_SHARE * abs(route_turn_deg)
+    )
+
+
 @dataclass
 class RowFrames:
     """One table row's plans over N scored frames, aligned with GT's plans of the same frames.
@@ -152,8 +161,7 @@ def planned_ahead_per_frame(r: RowFrames) -> np.ndarray:
             continue
         change = heading_change_deg(r.paths[i])
         if r.subset[i] == HARD:
-            want = float(r.goal_turn_deg[i])
-            out[i] = float(np.sign(change) == np.sign(want) and abs(change) >= TURN_MIN_SHARE * abs(want))
+            out[i] = float(takes_the_turn(change, float(r.goal_turn_deg[i])))
         else:
             out[i] = float(abs(change) < STRAIGHT_MAX_TURN_DEG and mine[i] >= STRAIGHT_MIN_LENGTH_SHARE * gt_len[i])
     return out

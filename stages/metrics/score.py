@@ -123,7 +123,8 @@ class Cell:
         return {"value": f(self.value), "low": f(self.low), "high": f(self.high), "n": int(self.n)}
 
 
-def _interval(reps: np.ndarray) -> tuple[float, float]:
+def percentile_interval(reps: np.ndarray) -> tuple[float, float]:
+    """The 2.5 and 97.5 percentiles of bootstrap replicates; NaN when under 90 % are finite."""
     good = reps[np.isfinite(reps)]
     if len(good) < 0.9 * len(reps) or len(good) == 0:
         return float("nan"), float("nan")
@@ -152,7 +153,7 @@ def metric_cell(
         value += _ratio(num, den)
         reps = reps + _replicates(num, den, weights)
         n += int(den.sum()) if metric.aggregate != "mean" else int(np.sum(sel & np.isfinite(values)))
-    lo, hi = _interval(reps)
+    lo, hi = percentile_interval(reps)
     return Cell(value, lo, hi, n, reps)
 
 
@@ -206,6 +207,6 @@ def paired_differences(cells: dict[str, dict[str, Cell]], reference: str) -> dic
         for key, cell in row.items():
             ref = cells[reference][key]
             reps = cell.replicates - ref.replicates
-            lo, hi = _interval(reps)
+            lo, hi = percentile_interval(reps)
             out[name][key] = Difference(cell.value - ref.value, lo, hi)
     return out

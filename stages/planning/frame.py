@@ -95,6 +95,15 @@ def plan_problem(
     return PlanProblem(drivable, safe, start, goal, failure)
 
 
+def solve(prob: PlanProblem, geom: BevGeometry, cfg: PlannerConfig, cost_map: np.ndarray | None = None) -> PlanResult:
+    """Hybrid A* on a :class:`PlanProblem`; a problem without a local goal is its failure status."""
+    if prob.goal is None:
+        return PlanResult(np.zeros((0, 3)), False, prob.failure or "no_path", math.inf, 0, 0.0)
+    goal = (float(prob.goal[0]), float(prob.goal[1]))
+    return hybrid_astar(prob.drivable, prob.start, goal, m_per_px=geom.m_per_px, cfg=cfg, safe=prob.safe,
+                        cost_map=cost_map)  # fmt: skip
+
+
 def plan_frame(
     drivable: np.ndarray,
     graph: SkeletonGraph,
@@ -103,8 +112,10 @@ def plan_frame(
     cfg: PlannerConfig,
     *,
     snap_m: float = 6.0,
+    cost_map: np.ndarray | None = None,
 ) -> tuple[np.ndarray | None, PlanResult]:
-    """Plan from the ego to the local goal on the drivable mask.
+    """Plan from the ego to the local goal on the drivable mask (with an optional per-pixel
+    cost map, :mod:`stages.planning.uncertainty`).
 
     Returns
     -------
@@ -113,7 +124,4 @@ def plan_frame(
     result : PlanResult
     """
     prob = plan_problem(drivable, graph, goal_px, geom, half_width_m=cfg.half_width_m, snap_m=snap_m)
-    if prob.goal is None:
-        return None, PlanResult(np.zeros((0, 3)), False, prob.failure or "no_path", math.inf, 0, 0.0)
-    goal = prob.goal
-    return goal, hybrid_astar(drivable, prob.start, (goal[0], goal[1]), m_per_px=geom.m_per_px, cfg=cfg, safe=prob.safe)
+    return prob.goal, solve(prob, geom, cfg, cost_map)

@@ -25,7 +25,8 @@ angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
 * **Goal**: within ``goal_tol_m`` (and ``goal_heading_tol_deg`` when the goal has a heading);
   the search stops after ``max_expansions`` (status ``node_limit``).
 
-Costs are path length in pixels (reverse length times ``reverse_cost``).
+Costs are path length in pixels (reverse length times ``reverse_cost``), each arc weighted
+by the mean of an optional per-pixel cost map (>= 1) along it.
 """
 
 from __future__ import annotations
@@ -218,24 +219,33 @@ def _safe_at(safe, x, y):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def _arc_free(safe, x, y, th, kappa, s):  # noqa: ANN001, ANN202
+def _arc_cost(safe, cost_map, x, y, th, kappa, s):  # noqa: ANN001, ANN202
+    """Mean of ``cost_map`` over an arc sampled every 0.5 px, or -1 when a sample is unsafe
+    (``cost_map`` of shape (1, 1) means unit cost everywhere)."""
     n = max(1, int(math.ceil(abs(s) / 0.5)))
+    unit = cost_map.shape[0] == 1
+    total = 0.0
     for i in range(1, n + 1):
         xi, yi, _ = arc_end(x, y, th, kappa, s * i / n)
         if not _safe_at(safe, xi, yi):
-            return False
-    return True
+            return -1.0
+        total += 1.0 if unit else cost_map[int(math.floor(-yi + 0.5)), int(math.floor(xi + 0.5))]
+    return total / n
 
 
 @numba.njit(cache=True)
-def _segs_free(safe, x, y, th, segs):  # noqa: ANN001, ANN202
+def _segs_cost(safe, cost_map, x, y, th, segs):  # noqa: ANN001, ANN202
+    """Cost (length x mean cost) of a Dubins shot's segments, or -1 when one is unsafe."""
+    total = 0.0
     for i in range(segs.shape[0]):
         if segs[i, 1] <= 0.0:
             continue
-        if not _arc_free(safe, x, y, th, segs[i, 0], segs[i, 1]):
-            return False
+        c = _arc_cost(safe, cost_map, x, y, th, segs[i, 0], segs[i, 1])
+        if c < 0.0:
+            return -1.0
+        total += c * segs[i, 1]
         x, y, th = arc_end(x, y, th, segs[i, 0], segs[i, 1])
-    return True
+    return total
 
 
 @numba.njit(cache=True)
@@ -265,6 +275,7 @@ def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # 
 @numba.njit(cache=True)
 def _search(  # noqa: ANN201, PLR0913
     safe,
+    cost_map,
     h2d,
     sx,
     sy,
@@ -288,6 +299,7 @@ def _search(  # noqa: ANN201, PLR0913
     every,
     near,
     max_exp,
+    queue_shots,
 ):  # noqa: ANN001
     h, w = safe.shape
     ncx = int(w / cell) + 2
@@ -302,6 +314,11 @@ def _search(  # noqa: ANN201, PLR0913
     hi = np.empty(cap, np.int64)
     segs = np.zeros((3, 2))
     shot = np.zeros((3, 2))
+    # With a cost map a collision-free shot is not the cheapest way to the goal: it becomes a
+    # goal candidate in the queue at its true cost, and the search ends when one is popped.
+    shot_of = np.full(cap if queue_shots else 1, -1, np.int64)
+    shot_store = np.zeros((max_exp + 2 if queue_shots else 1, 3, 2))
+    n_shots = 0
     nodes[0, 0], nodes[0, 1], nodes[0, 2], nodes[0, 3], nodes[0, 4], nodes[0, 5], nodes[0, 6] = (
         sx,
         sy,
@@ -318,6 +335,8 @@ def _search(  # noqa: ANN201, PLR0913
     two_pi = 2.0 * math.pi
     while n_heap > 0:
         node, n_heap = _heap_pop(hf, hi, n_heap)
+        if queue_shots and shot_of[node] >= 0:
+            return OK, int(nodes[node, 4]), expansions, nodes[:count], shot_store[shot_of[node]], True
         x, y, th = nodes[node, 0], nodes[node, 1], nodes[node, 2]
         hb = int(math.floor(((th % two_pi) / two_pi) * n_hb)) % n_hb
         key = (int(math.floor(-y / cell)) * ncx + int(math.floor(x / cell))) * n_hb + hb
@@ -337,15 +356,26 @@ def _search(  # noqa: ANN201, PLR0913
                     length = dubins_pose(x, y, th, gx, gy, gth, radius, shot)
                 else:
                     length = dubins_point(x, y, th, gx, gy, radius, shot)
-                if np.isfinite(length) and _segs_free(safe, x, y, th, shot):
+                shot_cost = _segs_cost(safe, cost_map, x, y, th, shot) if np.isfinite(length) else -1.0
+                if shot_cost >= 0.0 and not queue_shots:
                     return OK, node, expansions, nodes[:count], shot, True
+                if shot_cost >= 0.0:
+                    nodes[count, 0], nodes[count, 1], nodes[count, 2] = gx, gy, gth
+                    nodes[count, 3], nodes[count, 4], nodes[count, 5], nodes[count, 6] = (
+                        nodes[node, 3] + shot_cost, node, 0.0, 0.0)  # fmt: skip
+                    shot_store[n_shots] = shot
+                    shot_of[count] = n_shots
+                    n_heap = _heap_push(hf, hi, n_heap, nodes[count, 3], count)
+                    n_shots += 1
+                    count += 1
         for d in range(n_dir):
             s = step if d == 0 else -step
-            cost = step if d == 0 else step * reverse_cost
             for k in range(curv.shape[0]):
                 kap = curv[k]
-                if not _arc_free(safe, x, y, th, kap, s):
+                mean_cost = _arc_cost(safe, cost_map, x, y, th, kap, s)
+                if mean_cost < 0.0:
                     continue
+                cost = step * mean_cost * (1.0 if d == 0 else reverse_cost)
                 x2, y2, th2 = arc_end(x, y, th, kap, s)
                 hb2 = int(math.floor(((th2 % two_pi) / two_pi) * n_hb)) % n_hb
                 cx2 = int(math.floor(x2 / cell))
@@ -398,6 +428,7 @@ def hybrid_astar(
     m_per_px: float,
     cfg: PlannerConfig = PlannerConfig(),  # noqa: B008 (frozen)
     safe: np.ndarray | None = None,
+    cost_map: np.ndarray | None = None,
 ) -> PlanResult:
     """Plan a curvature-bounded path on a BEV free-space mask.
 
@@ -415,6 +446,10 @@ def hybrid_astar(
         Planner options (:func:`profile_config` gives the named profiles).
     safe : (H, W) bool, optional
         :func:`safe_mask` of ``free`` for ``cfg.half_width_m``, when the caller has it.
+    cost_map : (H, W) float, optional
+        Cost per pixel of path, at least 1 (the uncertainty-aware mode,
+        :mod:`stages.planning.uncertainty`); None: the cost is the path's length. The
+        heuristic stays the unit-cost one, a lower bound since every cost is >= 1.
 
     Returns
     -------
@@ -462,11 +497,13 @@ def hybrid_astar(
     if not np.isfinite(h2d[sr, sc]):
         return fail(NO_PATH)
     radius_px = cfg.min_turn_radius_m / m_per_px
+    costs = np.ones((1, 1)) if cost_map is None else np.ascontiguousarray(np.maximum(cost_map, 1.0), np.float64)
     status, node, exps, nodes, shot, used_shot = _search(
-        safe, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
+        safe, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
         cfg.reverse, cfg.reverse_cost, cfg.cell_px, cfg.heading_bins, goal_tol_px,
         math.radians(cfg.goal_heading_tol_deg), radius_px, use_grid and not cfg.reverse, cfg.heuristic_weight,
         cfg.analytic, max(1, cfg.analytic_every), cfg.analytic_near_m / m_per_px, cfg.max_expansions,
+        cost_map is not None,
     )  # fmt: skip
     if status != OK:
         return fail(status, int(exps))
@@ -479,7 +516,8 @@ def hybrid_astar(
     cost_px = float(nodes[int(node), 3])
     if used_shot:
         segs += [(float(a), float(b)) for a, b in shot if b > 0]
-        cost_px += float(sum(b for _, b in shot))
+        cost_px += float(_segs_cost(safe, costs, float(nodes[int(node), 0]), float(nodes[int(node), 1]),
+                                    float(nodes[int(node), 2]), shot))  # fmt: skip
     dense = _sample_segments(sx, sy, sth, segs)
     path = resample_path(dense, cfg.path_spacing_m / m_per_px)
     # The search checks arcs every 0.5 px, which can step over the corner of an unsafe pixel,

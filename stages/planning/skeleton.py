@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from skimage.morphology import skeletonize
@@ -278,8 +277,9 @@ def skeleton_graph(road: np.ndarray, *, m_per_px: float, cfg: SkeletonConfig = S
     SkeletonGraph
     """
     road = fill_small_holes(road, m_per_px=m_per_px, max_hole_m2=math.pi * cfg.loop_radius_m**2)
-    pad = max(road.shape) // 4
-    inscribed = distance_transform_edt(np.pad(road, pad, mode="edge"))[pad:-pad, pad:-pad]
+    pad = max(road.shape) // 4  # edge padding: a road leaving the view is not narrower at the border
+    padded = np.pad(road, pad, mode="edge").astype(np.uint8)
+    inscribed = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[pad:-pad, pad:-pad]
     skel = zhang_skeleton(road, pad_px=int(inscribed.max()) + 8)
     merge_px = cfg.merge_m / m_per_px
     spur_px = cfg.spur_m / m_per_px

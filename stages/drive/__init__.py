@@ -1,0 +1,1 @@
+"""``occplan drive``: the pipeline run frame after frame, as a car runs it (docs/drive.md)."""

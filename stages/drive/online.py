@@ -1,0 +1,162 @@
+"""One frame of the online loop, the way a car runs it: this frame's scan only.
+
+scan BEV -> (inpaint) -> drivable mask and skeleton -> local goal -> Hybrid A*, optionally
+reusing the previous plan. Nothing from the future is used except the route goal, as in
+``occplan plan``. Every stage is timed (wall clock, ms).
+
+**Plan reuse (warm start).** The previous frame's plan, carried into this frame by the pose
+change, is kept when the car is still on it (within :data:`REUSE_MAX_OFFSET_M` and
+:data:`REUSE_MAX_HEADING_DEG` of its nearest node), every remaining node is safe on this
+frame's map, and it still ends at this frame's local goal (within the goal tolerance). Else
+Hybrid A* plans from scratch. Reuse is what a real planner does to stay consistent and cheap;
+``occplan drive --no-warm-start`` turns it off.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stages.geometry import BevGeometry, path_to_other_frame, wrap_angle
+from stages.planning.frame import plan_problem, skeletonize_frame, solve, start_pose
+from stages.planning.hybrid_astar import PlannerConfig, PlanResult
+from stages.planning.skeleton import SkeletonGraph
+from stages.planning.uncertainty import observed_road, probability_drivable, road_cost_map
+
+#: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
+LAYERS = ("lidar", "gt", "pred")
+#: Planner modes: the argmax map, or the road probability (:mod:`stages.planning.uncertainty`).
+MODES = ("argmax", "prob")
+#: The car must be this close to the previous plan, and this well aligned, to keep it.
+REUSE_MAX_OFFSET_M = 0.5
+REUSE_MAX_HEADING_DEG = 10.0
+
+#: Predicts ``(class map, road probability)`` (H, W) from one scan (H, W) of KITTI-360 ids.
+Predictor = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """How the loop plans.
+
+    Attributes
+    ----------
+    layer : str
+        One of :data:`LAYERS`.
+    mode : str
+        One of :data:`MODES`; ``prob`` needs a road probability (``pred``).
+    warm_start : bool
+        Reuse the previous plan when it still holds.
+    planner : PlannerConfig
+        Hybrid A*'s options.
+    """
+
+    layer: str = "pred"
+    mode: str = "argmax"
+    warm_start: bool = True
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def __post_init__(self) -> None:
+        if self.layer not in LAYERS or self.mode not in MODES:
+            raise ValueError(f"layer must be one of {LAYERS} and mode one of {MODES}")
+        if self.mode == "prob" and self.layer != "pred":
+            raise ValueError("the probability-aware mode needs a model's road probability (layer pred)")
+
+
+@dataclass
+class StepResult:
+    """What one frame of the loop produced."""
+
+    class_map: np.ndarray  # (H, W) uint8 the map planned on
+    road_prob: np.ndarray | None  # (H, W) float32, pred only
+    drivable: np.ndarray  # (H, W) bool, after the probability mask in prob mode
+    graph: SkeletonGraph
+    local_goal: np.ndarray | None
+    plan: PlanResult
+    reused: bool
+    ms: dict[str, float]  # inpaint, skeleton, plan, total
+
+
+def reuse_previous(
+    prev_path: np.ndarray, safe: np.ndarray, local_goal: np.ndarray | None, geom: BevGeometry, cfg: PlannerConfig,
+) -> np.ndarray | None:  # fmt: skip
+    """The previous plan (already in this frame's pixels) from the car on, when it still holds
+    (module docstring); None otherwise. ``safe`` is where the car's centre may be."""
+    if local_goal is None or len(prev_path) < 2:
+        return None
+    start = np.array(start_pose(geom))
+    d = np.hypot(prev_path[:, 0] - start[0], prev_path[:, 1] - start[1])
+    i = int(np.argmin(d))
+    heading = abs(float(wrap_angle(prev_path[i, 2] - start[2])))
+    if d[i] * geom.m_per_px > REUSE_MAX_OFFSET_M or math.degrees(heading) > REUSE_MAX_HEADING_DEG:
+        return None
+    rest = np.vstack([start, prev_path[i + 1 :]])
+    if len(rest) < 2 or np.hypot(*(rest[-1, :2] - local_goal)) * geom.m_per_px > cfg.goal_tol_m:
+        return None
+    # Every node, and points every 0.5 px between them, must be safe on this frame's map.
+    seg = np.hypot(*np.diff(rest[:, :2], axis=0).T)
+    pts = [rest[:1, :2]]
+    for (a, b), n in zip(zip(rest[:-1, :2], rest[1:, :2], strict=True), np.ceil(seg / 0.5).astype(int), strict=True):
+        pts.append(a + (b - a) * (np.arange(1, max(n, 1) + 1)[:, None] / max(n, 1)))
+    pts_all = np.concatenate(pts)
+    c, r = np.floor(pts_all[:, 0] + 0.5).astype(int), np.floor(pts_all[:, 1] + 0.5).astype(int)
+    h, w = safe.shape
+    if not ((c >= 0) & (c < w) & (r >= 0) & (r < h)).all() or not safe[r, c].all():
+        return None
+    return rest
+
+
+class OnlinePlanner:
+    """Runs :class:`DriveConfig` frame after frame, keeping the previous plan for reuse."""
+
+    def __init__(self, cfg: DriveConfig, geom: BevGeometry, predictor: Predictor | None = None) -> None:
+        if cfg.layer == "pred" and predictor is None:
+            raise ValueError("layer pred needs a predictor (a trained model)")
+        self.cfg, self.geom, self.predictor = cfg, geom, predictor
+        self.prev_path: np.ndarray | None = None
+        self.prev_world_from_ego: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the previous plan (a jump in the drive)."""
+        self.prev_path, self.prev_world_from_ego = None, None
+
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
+        """Plan one frame from its scan (and, for the GT layer, its aggregated map)."""
+        t0 = time.perf_counter()
+        road_prob = None
+        if self.cfg.layer == "pred":
+            assert self.predictor is not None
+            class_map, road_prob = self.predictor(scan)
+            road_prob = np.asarray(road_prob, np.float32)
+        else:
+            class_map = scan if self.cfg.layer == "lidar" else gt
+        t1 = time.perf_counter()
+        layer = "lidar" if self.cfg.layer == "lidar" else "pred"  # the closing of a scan or of a dense map
+        fs = skeletonize_frame(class_map, layer, self.geom)
+        drivable, cost = fs.drivable, None
+        if self.cfg.mode == "prob":
+            observed = observed_road(scan, self.geom.m_per_px)
+            drivable = probability_drivable(fs.drivable, road_prob, observed)
+            cost = road_cost_map(road_prob, observed)
+        t2 = time.perf_counter()
+        prob = plan_problem(drivable, fs.graph, goal_px, self.geom, half_width_m=self.cfg.planner.half_width_m)
+        result, reused = None, False
+        if self.cfg.warm_start and self.prev_path is not None and self.prev_world_from_ego is not None:
+            cur_from_prev = np.linalg.inv(world_from_ego) @ self.prev_world_from_ego
+            kept = reuse_previous(path_to_other_frame(self.prev_path, self.geom, cur_from_prev), prob.safe, prob.goal,
+                                  self.geom, self.cfg.planner)  # fmt: skip
+            if kept is not None:
+                length = float(np.sum(np.hypot(*np.diff(kept[:, :2], axis=0).T))) * self.geom.m_per_px
+                result, reused = PlanResult(kept, True, "ok", length, 0, 0.0), True
+        if result is None:
+            result = solve(prob, self.geom, self.cfg.planner, cost)
+        t3 = time.perf_counter()
+        self.prev_path = result.path if result.success else None
+        self.prev_world_from_ego = np.asarray(world_from_ego, np.float64)
+        ms = {"inpaint": 1000 * (t1 - t0), "skeleton": 1000 * (t2 - t1), "plan": 1000 * (t3 - t2),
+              "total": 1000 * (t3 - t0)}  # fmt: skip
+        return StepResult(class_map, road_prob, drivable, fs.graph, prob.goal, result, reused, ms)

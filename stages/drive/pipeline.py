@@ -1,0 +1,264 @@
+"""``occplan drive``: replay a frames file in order through the online loop; ``occplan.drive``.
+
+Frames are taken in driving order (frame id); a gap of more than :data:`MAX_GAP_FRAMES` ids
+(between the chunks of a split, or frames without a pose) starts a new stretch: the previous
+plan is forgotten and no stability pair spans it. Per frame the artifact keeps the plan,
+its status, whether it was reused, the stage timings, its safety against the frame's GT and
+whether it takes the turn (in turn windows). ``summarise_drive_files`` pools drives (several
+sequences, one configuration) into the closed-loop table.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.drive.metrics import STAGES, DriveFrames, stability_m, summarise
+from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepResult
+from stages.errors import InputError
+from stages.geometry import BevGeometry, path_to_other_frame
+from stages.io import artifacts as A
+from stages.io.frames import open_frames
+from stages.metrics.paths import heading_change_deg
+from stages.metrics.registry import takes_the_turn
+from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.tables import finite_or_none
+from stages.planning.frame import start_pose
+from stages.planning.hybrid_astar import STATUSES
+from stages.render.split import split_rows
+
+#: Frame ids further apart than this start a new stretch of driving.
+MAX_GAP_FRAMES = 3
+
+
+def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, str]:
+    """A per-frame predictor of a trained model (batch 1, as a car runs it) and its row name."""
+    from stages.catalog import MODEL_DISPLAY
+    from stages.models.inference import predict_maps
+    from stages.models.pipeline import load_trained, resolve_device
+
+    dev = resolve_device(device)
+    model, tcfg, _, name = load_trained(model_file, dev)
+
+    def predict(scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pred, road = predict_maps(model, scan[None], tcfg.work_px, dev)
+        return pred[0], road[0].astype(np.float32)
+
+    return predict, MODEL_DISPLAY.get(name, name)
+
+
+@dataclass
+class DriveSummary:
+    out: Path
+    frames: int
+    summary: dict[str, object]
+    markdown: str
+
+
+def drive_file(
+    frames_file: Path, out: Path, cfg: DriveConfig, *, predictor: Predictor | None = None, row: str = "",
+    split: str | None = None, first: int | None = None, last: int | None = None, force: bool = False,
+    progress: Callable[[int, int], None] | None = None, on_frame: Callable[[dict], None] | None = None,
+) -> DriveSummary:  # fmt: skip
+    """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order.
+
+    ``on_frame`` receives, per frame, what a video needs (the step result, the scan, GT, the
+    car's future route in this frame's pixels, turn information).
+    """
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    with open_frames(frames_file) as f:
+        geom = A.geometry_of(f)
+        ids = f["frame"][...]
+        rows = split_rows(f["split"][...], split)
+        if first is not None:
+            rows = rows[ids[rows] >= first]
+        if last is not None:
+            rows = rows[ids[rows] <= last]
+        rows = rows[np.argsort(ids[rows], kind="stable")]
+        if len(rows) == 0:
+            raise InputError(frames_file, "has no frames in the range asked")
+        meta = {k: f[k][...] for k in ("pose", "goal_px", "turn_id", "difficulty", "goal_turn_deg", "route_s_m")}
+        turns = {int(i): float(e) for i, e in zip(f["turns/id"][...], f["turns/entry_s_m"][...], strict=True)}
+        planner = OnlinePlanner(cfg, geom, predictor)
+        rec = _Recorder(len(rows))
+        prev = None
+        for k, r in enumerate(rows):
+            r = int(r)
+            if prev is not None and ids[r] - ids[prev] > MAX_GAP_FRAMES:
+                planner.reset()
+                prev = None
+            scan, gt = f["lidar"][r], f["gt"][r]
+            step = planner.step(scan, gt, meta["goal_px"][r], meta["pose"][r])
+            rec.add(k, step, gt, geom, meta, r, prev)
+            if on_frame is not None:
+                on_frame({"step": step, "scan": scan, "gt": gt, "frame": int(ids[r]), "geom": geom,
+                          "future_px": _future_route(meta, ids, r, geom), "turn_id": int(meta["turn_id"][r]),
+                          "to_entry_m": _to_entry(meta, turns, r), "row": row})  # fmt: skip
+            rec.prev_path = step.plan.path if step.plan.success else None
+            prev = r
+            if progress is not None:
+                progress(k + 1, len(rows))
+        frames_sha = A.sha256_file(frames_file)
+    frames = rec.frames(ids[rows], meta, rows, turns)
+    summary = summarise(frames)
+    label = row or {"lidar": "OL", "gt": "GT"}.get(cfg.layer, "IM")
+    params = {"layer": cfg.layer, "mode": cfg.mode, "warm_start": cfg.warm_start, "split": split, "first": first,
+              "last": last, "planner": asdict(cfg.planner), "row": label}  # fmt: skip
+    _write(out, rec, ids[rows], meta, rows, turns, summary, params, frames_file, frames_sha, geom, force)
+    md = drive_table({f"{label} ({cfg.mode})": summary})
+    out.with_suffix(".md").write_text(f"Closed-loop drive of {frames_file.name} ({len(rows)} frames)\n\n{md}")
+    out.with_suffix(".json").write_text(json.dumps(finite_or_none({"params": params, "summary": summary}), indent=1))
+    return DriveSummary(out, len(rows), summary, md)
+
+
+class _Recorder:
+    """Per-frame columns of a drive."""
+
+    def __init__(self, n: int) -> None:
+        self.paths: list[np.ndarray] = []
+        self.status = np.zeros(n, np.uint8)
+        self.reused = np.zeros(n, bool)
+        self.local_goal = np.full((n, 2), np.nan, np.float32)
+        self.ms = {s: np.zeros(n, np.float32) for s in STAGES}
+        self.unsafe = np.full(n, np.nan, np.float32)
+        self.takes = np.full(n, -1, np.int8)
+        self.stability = np.full(n, np.nan, np.float32)
+        self.heading_change = np.full(n, np.nan, np.float32)
+        self.prev_path: np.ndarray | None = None
+
+    def add(self, k: int, step: StepResult, gt: np.ndarray, geom: BevGeometry, meta: dict, r: int,
+            prev: int | None) -> None:  # fmt: skip
+        plan = step.plan
+        self.paths.append(plan.path.astype(np.float32))
+        self.status[k] = STATUSES.index(plan.status)
+        self.reused[k] = step.reused
+        if step.local_goal is not None:
+            self.local_goal[k] = step.local_goal
+        for s in STAGES:
+            self.ms[s][k] = step.ms[s]
+        if plan.success:
+            hits = footprint_hits(gt_nondrivable(gt, geom), CAR_HALF_WIDTH_M / geom.m_per_px)
+            self.unsafe[k] = unsafe_share(plan.path, hits)
+            self.heading_change[k] = heading_change_deg(plan.path)
+        if meta["turn_id"][r] >= 0:
+            ok = plan.success and takes_the_turn(self.heading_change[k], float(meta["goal_turn_deg"][r]))
+            self.takes[k] = int(ok)
+        if prev is not None and self.prev_path is not None and plan.success:
+            cur_from_prev = np.linalg.inv(meta["pose"][r]) @ meta["pose"][prev]
+            moved = path_to_other_frame(self.prev_path, geom, cur_from_prev)
+            start = start_pose(geom)
+            self.stability[k] = stability_m([moved], [plan.path], (start[0], start[1]), geom.m_per_px)[0]
+
+    def frames(self, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float]) -> DriveFrames:
+        n = len(rows)
+        return DriveFrames(
+            np.zeros(n, int), meta["turn_id"][rows], meta["route_s_m"][rows], meta["difficulty"][rows],
+            self.status == 0, self.reused, self.takes, self.unsafe, self.stability, dict(self.ms),
+            {(0, t): e for t, e in turns.items()},
+        )  # fmt: skip
+
+
+def _future_route(meta: dict, ids: np.ndarray, r: int, geom: BevGeometry, ahead_m: float = 60.0) -> np.ndarray:
+    """The car's own future positions (px) in frame ``r``'s image, up to ``ahead_m``."""
+    s = meta["route_s_m"]
+    later = np.nonzero((s > s[r]) & (s <= s[r] + ahead_m) & (ids >= ids[r]))[0]
+    if len(later) == 0:
+        return np.zeros((0, 2))
+    ego_from_world = np.linalg.inv(meta["pose"][r])
+    xyz = (ego_from_world @ meta["pose"][later][:, :, 3].T).T[:, :2]
+    return geom.ego_to_px(xyz)
+
+
+def _to_entry(meta: dict, turns: dict[int, float], r: int) -> float:
+    t = int(meta["turn_id"][r])
+    return turns[t] - float(meta["route_s_m"][r]) if t in turns else math.nan
+
+
+def _write(
+    out: Path, rec: _Recorder, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float], summary: dict,
+    params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry, force: bool,
+) -> None:  # fmt: skip
+    with A.create_artifact(out, "occplan.drive", stage="drive", params=params, inputs=[A.input_record(frames_file)],
+                           geometry=geom, force=force) as f:  # fmt: skip
+        f.attrs["summary"] = json.dumps(finite_or_none(summary))
+        f.attrs["frames_sha256"] = frames_sha
+        f.attrs["source_file"] = str(frames_file)
+        f.attrs["status_names"] = json.dumps(list(STATUSES))
+        f.attrs["turn_entry_s_m"] = json.dumps({str(k): v for k, v in turns.items()})
+        A.create_checked_dataset(f, "frame", ids.astype(np.int32))
+        for k in ("turn_id", "difficulty", "goal_turn_deg", "route_s_m"):
+            A.create_checked_dataset(f, k, meta[k][rows])
+        A.write_ragged(f, "path", rec.paths)
+        cols = {"status": rec.status, "reused": rec.reused.astype(np.uint8), "local_goal": rec.local_goal,
+                "unsafe_share": rec.unsafe, "takes_turn": rec.takes, "stability_m": rec.stability,
+                "heading_change_deg": rec.heading_change, **{f"ms_{k}": v for k, v in rec.ms.items()}}  # fmt: skip
+        for name, v in cols.items():
+            A.create_checked_dataset(f, name, v)
+
+
+def read_drive_frames(paths: list[Path]) -> DriveFrames:
+    """The per-frame records of several ``occplan.drive`` files, pooled (each its own group)."""
+    parts = []
+    entries: dict[tuple[int, int], float] = {}
+    for g, p in enumerate(paths):
+        with A.open_artifact(p, "occplan.drive", datasets={"frame": (np.int32, 1)}) as f:
+            try:
+                turns = {int(k): float(v) for k, v in json.loads(f.attrs["turn_entry_s_m"]).items()}
+            except (ValueError, TypeError, AttributeError):
+                raise InputError(p, "is damaged: its turn_entry_s_m attribute is not valid JSON") from None
+            cols = {k: f[k][...] for k in ("turn_id", "route_s_m", "difficulty", "status", "reused", "takes_turn",
+                                           "unsafe_share", "stability_m", *(f"ms_{s}" for s in STAGES))}  # fmt: skip
+        n = len(cols["status"])
+        if any(len(v) != n for v in cols.values()):
+            raise InputError(p, "holds per-frame datasets of different lengths")
+        cols["group"] = np.full(n, g)
+        parts.append(cols)
+        entries |= {(g, t): e for t, e in turns.items()}
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    return DriveFrames(
+        cat["group"], cat["turn_id"], cat["route_s_m"], cat["difficulty"], cat["status"] == 0,
+        cat["reused"].astype(bool), cat["takes_turn"], cat["unsafe_share"], cat["stability_m"],
+        {s: cat[f"ms_{s}"] for s in STAGES}, entries,
+    )  # fmt: skip
+
+
+def summarise_drive_files(paths: list[Path]) -> dict[str, object]:
+    """The closed-loop figures of one configuration driven over several frames files."""
+    return summarise(read_drive_frames(paths))
+
+
+def pm_text(cell: dict, digits: int = 1) -> str:
+    """``value ± half-interval`` of a summary cell ``{value, low, high}``; N/A without a value."""
+    v, lo, hi = cell.get("value"), cell.get("low"), cell.get("high")
+    if v is None or not math.isfinite(v):
+        return "N/A"
+    if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"{v:.{digits}f}"
+    return f"{v:.{digits}f} ± {(hi - lo) / 2:.{digits}f}"
+
+
+def drive_table(rows: dict[str, dict]) -> str:
+    """The closed-loop table (Markdown): a row per configuration."""
+    header = ["Drive", "Commitment (m)", "Committed events (%)", "Stability median / p95 (m)", "Unsafe plans (%)",
+              "Unsafe length (%)", "Failed (%)", "Reused (%)", "Latency median / p95 / max (ms)",
+              "Over 100 ms (%)", "Frames", "Turn events"]  # fmt: skip
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, s in rows.items():
+        nan = float("nan")
+        lat = s.get("latency_ms", {}).get("total", {})
+        stab = s.get("stability_m", {})
+        cells = [
+            name, pm_text(s.get("commitment_m", {})), f"{s.get('committed_pct', nan):.0f}",
+            f"{stab.get('median', nan):.2f} / {stab.get('p95', nan):.2f}", pm_text(s["unsafe_plans_pct"]),
+            pm_text(s["unsafe_length_pct"], 2), f"{s['failed_pct']:.1f}", f"{s['reused_pct']:.0f}",
+            f"{lat.get('median', nan):.1f} / {lat.get('p95', nan):.1f} / {lat.get('max', nan):.0f}",
+            f"{s['over_budget_pct']:.1f}", str(s["frames"]), str(s["turn_events"]),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
