@@ -407,6 +407,9 @@ def plan(
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.plan.h5 beside the map.")
     ] = None,
+    workers: Annotated[
+        int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")
+    ] = 1,
     force: Force = False,
 ) -> None:
     """Plan a dynamically feasible path (Hybrid A*) from the ego to each frame's local goal.
@@ -431,6 +434,7 @@ def plan(
             profile=profile.value,
             split=split.value,
             force=force,
+            workers=workers,
             progress=update,
         )
     lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile.value} profile) -> {out}"]

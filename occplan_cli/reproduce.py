@@ -33,6 +33,29 @@ SEQS = (0, 2, 3)
 HELDOUT_SEQ = 9
 #: Row order of the tables: the paper's, then occplan's floor.
 MODEL_ORDER = ("deepfillv2", "pix2pix", "pix2pixhd", "ours")
+#: Closed-loop drives over the test splits: (row, layer, model, planner mode).
+DRIVES = (("OL", "lidar", None, "argmax"), ("GT", "gt", None, "argmax"), ("Ours", "pred", "ours", "argmax"),
+          ("Ours, probability-aware", "pred", "ours", "prob"))  # fmt: skip
+
+
+def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, model_file: Path | None,
+                      split: str = "test", device: str = "auto", first: int | None = None, last: int | None = None,
+                      video: Path | None = None, still: Path | None = None) -> None:  # fmt: skip
+    """One ``occplan drive`` run (what the subcommand does), with plain arguments the step memo
+    can record."""
+    from stages.drive.online import DriveConfig
+    from stages.drive.pipeline import drive_file, model_predictor
+    from stages.drive.video import DriveVideo
+    from stages.viz import write_png
+
+    predictor, row = model_predictor(model_file, device) if model_file else (None, {"lidar": "OL", "gt": "GT"}[layer])
+    writer = DriveVideo(video) if video is not None else None
+    drive_file(frames_file, out, DriveConfig(layer=layer, mode=mode), predictor=predictor, row=row, split=split,
+               first=first, last=last, force=True, on_frame=writer.add if writer else None)  # fmt: skip
+    if writer is not None:
+        writer.close()
+        if still is not None and writer.still is not None:
+            write_png(str(still), writer.still)
 
 
 @dataclass
@@ -143,7 +166,7 @@ def run_reproduce(opts: ReproduceOptions) -> None:
         split = "all" if seq == HELDOUT_SEQ else "test"
         own = opts.data / f"frames_seq{seq:02d}.plan.h5"
         steps.run(f"plan seq {seq} OL+GT", own, plan_file, [frames[seq]], map_file=frames[seq], out=own,
-                  split=split, force=True)  # fmt: skip
+                  split=split, force=True, workers=opts.workers)  # fmt: skip
         plans[seq] = [own]
         rows = [(name, model_files[name]) for name in MODEL_ORDER] + [(fill, None) for fill in FILL_DISPLAY]
         for name, model in rows:
@@ -156,16 +179,87 @@ def run_reproduce(opts: ReproduceOptions) -> None:
                 steps.run(f"inpaint {name} seq {seq}", maps, fill_file, [frames[seq]], frames_file=frames[seq],
                           out=maps, method=name, split=split, force=True)  # fmt: skip
             mplan = opts.data / f"{name}_seq{seq:02d}.plan.h5"
-            steps.run(f"plan {name} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True)
+            steps.run(f"plan {name} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True,
+                      workers=opts.workers)  # fmt: skip
             plans[seq].append(mplan)
+    drives: dict[str, list[Path]] = {}
+    for row, layer, model, mode in DRIVES:
+        key = row.split(",")[0].lower() + ("_prob" if mode == "prob" else "")
+        for seq in SEQS:
+            out = opts.data / f"drive_{key}_seq{seq:02d}.h5"
+            model_file = model_files[model] if model else None
+            inputs = [frames[seq]] + ([model_file] if model_file else [])
+            steps.run(f"drive {row} seq {seq}", out, drive_frames_file, inputs, frames_file=frames[seq], out=out,
+                      layer=layer, mode=mode, model_file=model_file, device=opts.device)  # fmt: skip
+            drives.setdefault(f"{row} ({mode})", []).append(out)
+    _drive_video(steps, opts, frames[SEQS[0]], model_files["ours"])
     t = time.perf_counter()
     main = score_plans(sum((plans[s] for s in SEQS), []), opts.results, split="test", force=True)
     held = score_plans(plans[HELDOUT_SEQ], opts.results, split="all", force=True, name="heldout")
     _figures(opts.results, plans[SEQS[0]])
+    drive_md = _drive_results(opts.results, drives)
+    town_md = _town_statistics(opts.results, frames)
     steps.timings.append(("score+figures", time.perf_counter() - t, False))
-    _results_readme(opts, source, root, main, held, steps.table(), commit)
+    _results_readme(opts, source, root, main, held, drive_md, town_md, steps.table(), commit)
     console.print(main.markdown1)
+    console.print(drive_md)
     console.print(steps.table())
+
+
+def _drive_video(steps: Steps, opts: ReproduceOptions, frames_file: Path, ours: Path) -> None:
+    """A video of the probability-aware Ours drive through the first turn window of seq 0's test
+    split (and a still for the README)."""
+    from stages.io.frames import open_frames
+
+    with open_frames(frames_file) as f:
+        ids, turn, split = f["frame"][...], f["turn_id"][...], f["split"][...]
+    test_turn = ids[(split == 2) & (turn >= 0)]
+    if not len(test_turn):
+        return
+    first_turn = turn[(split == 2) & (turn >= 0)][0]
+    window = ids[(split == 2) & (turn == first_turn)]
+    first, last = int(window.min()) - 20, int(window.max()) + 25
+    out = opts.data / "drive_video_seq00.h5"
+    steps.run("drive video seq 0", out, drive_frames_file, [frames_file, ours], frames_file=frames_file, out=out,
+              layer="pred", mode="prob", model_file=ours, split="test", device=opts.device, first=first,
+              last=last, video=opts.results / "drive.mp4", still=opts.results / "drive_frame.png")  # fmt: skip
+
+
+def _drive_results(results: Path, drives: dict[str, list[Path]]) -> str:
+    """``results/drive.md`` and ``drive.json``: the closed-loop table, every test split pooled."""
+    import json
+
+    from stages.drive.pipeline import drive_table, summarise_drive_files
+    from stages.metrics.tables import finite_or_none
+
+    rows = {name: summarise_drive_files(files) for name, files in drives.items()}
+    md = (f"Closed-loop drives over the test splits of seqs {', '.join(map(str, SEQS))} (`occplan drive`); "
+          "± = half the 95 % interval (commitment: over turn events; safety: over turn events and location "
+          "chunks).\n\n" + drive_table(rows))  # fmt: skip
+    (results / "drive.md").write_text(md)
+    (results / "drive.json").write_text(json.dumps(finite_or_none(rows), indent=1))
+    return md
+
+
+def _town_statistics(results: Path, frames: dict[int, Path]) -> str:
+    """``results/town_stats.md``: the class fractions of each sequence next to real KITTI-360."""
+    from stages.render.stats import BANDS, GROUPS, KITTI360_SEQ0, frames_statistics
+
+    cols = {seq: frames_statistics(path, every=10)[0] for seq, path in frames.items()}
+    lines = ["| layer | class | KITTI-360 seq 0 | band | " + " | ".join(f"seq {s}" for s in cols) + " |",
+             "|---|---|---|---|" + "---|" * len(cols)]  # fmt: skip
+    for layer in ("gt", "lidar"):
+        for group in GROUPS:
+            ref, band = KITTI360_SEQ0.get((layer, group)), BANDS.get((layer, group))
+            cells = [f"{cols[s][layer][group]:.3f}" for s in cols]
+            ref_text = "" if ref is None else f"{ref:.3f}"
+            band_text = "" if band is None else f"{band[0]:.3f}-{band[1]:.3f}"
+            name = "GT" if layer == "gt" else "OL"
+            lines.append(f"| {name} | {group} | {ref_text} | {band_text} | " + " | ".join(cells) + " |")
+    md = ("Class fractions of the BEV windows (every 10th frame), as `occplan stats` prints them.\n\n"
+          + "\n".join(lines) + "\n")  # fmt: skip
+    (results / "town_stats.md").write_text(md)
+    return md
 
 
 def _figures(results: Path, plans_seq0: list[Path]) -> None:
@@ -236,7 +330,15 @@ def _differences_text(summary: object, label: str) -> str:
 
 
 def _results_readme(
-    opts: ReproduceOptions, source: str, root: Path, main: object, held: object, timing: str, commit: str
+    opts: ReproduceOptions,
+    source: str,
+    root: Path,
+    main: object,
+    held: object,
+    drive_md: str,
+    town_md: str,
+    timing: str,
+    commit: str,
 ) -> None:
     c = main.scores.counts  # type: ignore[attr-defined]
     h = held.scores.counts  # type: ignore[attr-defined]
@@ -265,6 +367,15 @@ CSV, JSON and LaTeX; per-frame scores in `score.h5`; figures: `figure1.png`, `fi
 {_differences_text(main, "test split")}
 {_differences_text(held, "held-out sequence")}
 
+## Closed loop (`drive.md`)
+
+{drive_md}
+A video of the probability-aware drive through the first test turn of seq 0: `drive.mp4`
+(still: `drive_frame.png`).
+
+## The synthetic town against real KITTI-360 (`town_stats.md`)
+
+{town_md}
 ## Time per stage
 
 {timing}

@@ -86,3 +86,12 @@ def test_short_spur_is_pruned_and_a_real_side_road_counts():
     free = _straight()
     free[70:90, N // 2 : N // 2 + 60] = True  # a 20 m side street ending in view (a dead end)
     assert _branches(free) == 2
+
+
+def test_a_mask_that_is_all_road_is_handled():
+    # No pixel is off the road: the distance to the edge is unbounded (it once sized the
+    # skeleton's padding and exhausted memory).
+    from stages.planning.skeleton import skeleton_graph
+
+    g = skeleton_graph(np.ones((96, 96), bool), m_per_px=0.2)
+    assert g.branch_count == 0 and g.skeleton.shape == (96, 96)

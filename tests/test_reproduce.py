@@ -32,10 +32,11 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     t2 = (out / "table2.md").read_text()
     assert "(hard / easy)" in t2 and t2.count("\n|") >= 8
     for name in ("figure1.png", "figure3.png", "table1.tex", "table1.csv", "score.h5", "differences.md",
-                 "heldout.md", "heldout.table1.json"):  # fmt: skip
+                 "heldout.md", "heldout.table1.json", "drive.md", "drive.json", "town_stats.md"):  # fmt: skip
         assert (out / name).stat().st_size > 100, name
     readme = (out / "README.md").read_text()
     assert "machine:" in readme and "commit:" in readme and "Time per stage" in readme and "held-out" in readme
+    assert "Closed loop" in readme and "Ours, probability-aware (prob)" in (out / "drive.md").read_text()
     # A second run finds every step up to date and only scores again.
     before = (tmp_path / "models" / "ours.h5").stat().st_mtime_ns
     res = runner.invoke(app, ARGS, env={"COLUMNS": "200"})

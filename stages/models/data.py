@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -16,18 +17,35 @@ from stages.labels import to_compact
 from stages.render.split import split_rows
 
 
+@numba.njit(cache=True, parallel=True)
+def _pool(compact, factor, n_classes):  # noqa: ANN001, ANN202
+    n, h, w = compact.shape
+    out = np.zeros((n, h // factor, w // factor), np.uint8)
+    for i in numba.prange(n):
+        counts = np.zeros(n_classes, np.int32)
+        for r in range(h // factor):
+            for c in range(w // factor):
+                counts[:] = 0
+                for dr in range(factor):
+                    for dc in range(factor):
+                        counts[compact[i, r * factor + dr, c * factor + dc]] += 1
+                best, best_n = 0, 0
+                for k in range(1, n_classes):  # ties go to the lower class id, as argmax does
+                    if counts[k] > best_n:
+                        best, best_n = k, counts[k]
+                out[i, r, c] = best
+    return out
+
+
 def pool_classes(compact: np.ndarray, factor: int) -> np.ndarray:
     """Downsample (..., H, W) compact maps by ``factor``: each block takes its most frequent
     known class, unknown only when the block has no known pixel (a scan's few points survive)."""
     if factor == 1:
         return compact
     *lead, h, w = compact.shape
-    blocks = compact.reshape(*lead, h // factor, factor, w // factor, factor)
-    blocks = np.moveaxis(blocks, -3, -2).reshape(*lead, h // factor, w // factor, factor * factor)
-    n = int(compact.max(initial=0)) + 1
-    counts = (blocks[..., None] == np.arange(1, max(n, 2))).sum(axis=-2)  # (..., h', w', n-1)
-    best = counts.argmax(axis=-1) + 1
-    return np.where(counts.max(axis=-1) > 0, best, 0).astype(np.uint8)
+    flat = np.ascontiguousarray(compact.reshape(-1, h, w), dtype=np.uint8)
+    n_classes = int(flat.max(initial=0)) + 1
+    return _pool(flat, factor, max(n_classes, 2)).reshape(*lead, h // factor, w // factor)
 
 
 def expand_classes(compact: np.ndarray, factor: int) -> np.ndarray:
@@ -37,8 +55,26 @@ def expand_classes(compact: np.ndarray, factor: int) -> np.ndarray:
     return np.repeat(np.repeat(compact, factor, axis=-2), factor, axis=-1)
 
 
+#: Pairs already loaded in this process: (file hashes, split, work_px) -> arrays. Reproduce
+#: trains every model on the same frames, and pooling 18,000 frames takes a while.
+_LOADED: dict[tuple[tuple[str, ...], str, int], tuple[np.ndarray, np.ndarray, BevGeometry]] = {}
+
+
 def load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray, np.ndarray, BevGeometry]:
-    """All frames of ``split`` from the files: x (N, work_px, work_px) scans, y maps, uint8 compact."""
+    """All frames of ``split`` from the files: x (N, work_px, work_px) scans, y maps, uint8 compact.
+
+    Memoised per process by the files' content hashes (the arrays are not copied: treat them
+    as read-only).
+    """
+    from stages.io.artifacts import sha256_file
+
+    key = (tuple(sha256_file(p) for p in files), split, work_px)
+    if key not in _LOADED:
+        _LOADED[key] = _load_pairs(files, split, work_px)
+    return _LOADED[key]
+
+
+def _load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray, np.ndarray, BevGeometry]:
     xs, ys, geom = [], [], None
     for path in files:
         with open_frames(path) as f:
@@ -53,8 +89,8 @@ def load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray,
             if len(rows) == 0:
                 continue
             factor = g.size_px // work_px
-            for k in range(0, len(rows), 64):  # chunks: pooling builds a per-class count array
-                chunk = np.sort(rows)[k : k + 64]
+            for k in range(0, len(rows), 256):
+                chunk = np.sort(rows)[k : k + 256]
                 xs.append(pool_classes(to_compact(f["lidar"][chunk]), factor))
                 ys.append(pool_classes(to_compact(f["gt"][chunk]), factor))
     if geom is None or not xs:

@@ -128,6 +128,9 @@ def train_model(
             np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
             np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
         )
+    if tcfg.val_frames and len(val_x) > tcfg.val_frames:  # evenly spread, the same every epoch
+        keep = np.linspace(0, len(val_x) - 1, tcfg.val_frames).astype(int)
+        val_x, val_y = val_x[keep], val_y[keep]
     torch.manual_seed(tcfg.seed)
     np.random.seed(tcfg.seed)
     model = build_model(model_name, mcfg)

@@ -40,6 +40,8 @@ class TrainConfig:
     cpu_bf16 : bool
         bfloat16 autocast on the CPU (where the CPU has AMX / AVX-512 BF16 it runs the
         quick models ~1.6x faster; docs/models.md has the agreement check).
+    val_frames : int
+        Validation each epoch on at most this many val frames (evenly spread); 0 = all.
     """
 
     epochs_constant: int = 100
@@ -52,6 +54,7 @@ class TrainConfig:
     seed: int = 0
     images_per_epoch: int = 0
     cpu_bf16: bool = False
+    val_frames: int = 0
 
     @property
     def epochs(self) -> int:
@@ -65,12 +68,17 @@ class Preset:
 
 
 #: ``paper``: the paper's schedule and the reference network sizes at 256 px (a GPU job).
-#: ``quick``: CPU-sized networks at 128 px and a short schedule that still learns; the
-#: discriminators are kept small on purpose (at ngf 16 a 64-channel D was ~80 % of a step).
+#: ``quick``: CPU-sized networks at 128 px and a short schedule that still learns: 6 epochs of
+#: 1,200 images drawn afresh from the train split each epoch (7,200 images per model, whatever
+#: the data's size), bfloat16 autocast on the CPU; the discriminators are kept small on purpose
+#: (at ngf 16 a 64-channel D was ~80 % of a step).
 PRESETS: dict[str, Preset] = {
     "paper": Preset(TrainConfig(), {}),
     "quick": Preset(
-        TrainConfig(epochs_constant=3, epochs_decay=3, batch_size=4, lr=2e-4, work_px=128),
+        TrainConfig(
+            epochs_constant=3, epochs_decay=3, batch_size=4, lr=2e-4, work_px=128, images_per_epoch=1200,
+            cpu_bf16=True, val_frames=400,
+        ),
         {
             "ours": {
                 "ngf": 16,

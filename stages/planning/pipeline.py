@@ -7,7 +7,9 @@ ids always come from the frames file (a maps file links to its own).
 
 from __future__ import annotations
 
+import atexit
 import json
+import multiprocessing.pool
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
@@ -268,12 +270,15 @@ def plan_file(
     planner: PlannerConfig | None = None,
     split: str | None = None,
     force: bool = False,
+    workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> PlanSummary:
     """Plan every chosen frame and layer; a failed plan is a recorded status, never an error.
 
     The planner is configured once here: ``planner`` when given (its ``profile`` name is
-    recorded as given), else the named ``profile`` at the file's resolution.
+    recorded as given), else the named ``profile`` at the file's resolution. ``workers`` > 1
+    plans frames in that many processes (results do not depend on it; frames come back in
+    order); a skeleton file is read in this process.
     """
     with open_layers(map_file) as src:
         chosen = check_layers(src, layers)
@@ -302,17 +307,14 @@ def plan_file(
                     exps = np.zeros(n, np.int32)
                     ms = np.zeros(n, np.float32)
                     branch = np.zeros(n, np.int32)
-                    for k, r in enumerate(rows):
-                        fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
-                        if fs is None:
-                            fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
-                        goal, res = plan_frame(fs.drivable, fs.graph, src.goal_px[r], src.geom, cfg)
+                    results = _plan_layer(src, layer, rows, cfg, cache, workers)
+                    for k, (goal, res, n_branches) in enumerate(results):
                         paths.append(res.path.astype(np.float32))
                         if goal is not None:
                             local[k] = goal
                         status[k] = STATUSES.index(res.status)
                         cost[k], exps[k], ms[k] = res.cost, res.expansions, res.ms
-                        branch[k] = fs.graph.branch_count
+                        branch[k] = n_branches
                         done += 1
                         if progress is not None:
                             progress(done, total)
@@ -330,6 +332,50 @@ def plan_file(
 
 #: Datasets every reader of ``occplan.plans`` (and ``occplan.skeleton``) may rely on.
 PLANS_DATASETS = {"frame": (np.int32, 1), **{k: (v, 2 if k == "goal_px" else 1) for k, v in FRAME_META.items()}}
+
+
+def _plan_one(task: tuple[np.ndarray, str, np.ndarray, BevGeometry, PlannerConfig]) -> tuple:
+    """Skeletonise and plan one frame (a worker's unit of work)."""
+    class_map, layer, goal_px, geom, cfg = task
+    fs = skeletonize_frame(class_map, layer, geom)
+    goal, res = plan_frame(fs.drivable, fs.graph, goal_px, geom, cfg)
+    return goal, res, fs.graph.branch_count
+
+
+_POOL: tuple[int, multiprocessing.pool.Pool] | None = None
+
+
+def _worker_pool(workers: int) -> multiprocessing.pool.Pool:
+    """A pool of single-threaded worker processes, kept for the life of this process (reproduce
+    plans dozens of files; starting numba in fresh workers costs seconds each time)."""
+    global _POOL
+    if _POOL is None or _POOL[0] != workers:
+        if _POOL is not None:
+            _POOL[1].terminate()
+        from stages.render.pipeline import single_threaded_pool
+
+        _POOL = (workers, single_threaded_pool(workers))
+        atexit.register(_POOL[1].terminate)
+    return _POOL[1]
+
+
+def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, cfg: PlannerConfig, cache: _SkeletonCache | None,
+                workers: int) -> Iterator[tuple]:  # fmt: skip
+    """``(local goal, PlanResult, branch count)`` of every row of one layer, in order."""
+    if cache is not None or workers <= 1:
+        for r in rows:
+            fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
+            if fs is None:
+                yield _plan_one((src.layers[layer][int(r)], layer, src.goal_px[r], src.geom, cfg))
+            else:
+                goal, res = plan_frame(fs.drivable, fs.graph, src.goal_px[r], src.geom, cfg)
+                yield goal, res, fs.graph.branch_count
+        return
+    for a in range(0, len(rows), 64):  # read a block of maps, plan it in the workers
+        block = rows[a : a + 64]
+        maps = src.layers[layer][np.sort(block)][np.argsort(np.argsort(block))]
+        tasks = [(m, layer, src.goal_px[r], src.geom, cfg) for m, r in zip(maps, block, strict=True)]
+        yield from _worker_pool(workers).imap(_plan_one, tasks, chunksize=4)
 
 
 def open_plans(path: str | Path) -> h5py.File:

@@ -280,6 +280,8 @@ def skeleton_graph(road: np.ndarray, *, m_per_px: float, cfg: SkeletonConfig = S
     pad = max(road.shape) // 4  # edge padding: a road leaving the view is not narrower at the border
     padded = np.pad(road, pad, mode="edge").astype(np.uint8)
     inscribed = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[pad:-pad, pad:-pad]
+    # A mask without a single non-road pixel has no finite distance: no road is wider than the view.
+    inscribed = np.minimum(inscribed, float(max(road.shape)))
     skel = zhang_skeleton(road, pad_px=int(inscribed.max()) + 8)
     merge_px = cfg.merge_m / m_per_px
     spur_px = cfg.spur_m / m_per_px

@@ -63,13 +63,14 @@ def _render_batch(task: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple
     return out
 
 
-def _single_threaded_pool(workers: int, initargs: tuple) -> mp.pool.Pool:
-    """Worker processes whose BLAS and OpenMP use one thread each: the processes are the parallelism."""
+def single_threaded_pool(workers: int, initializer: Callable | None = None, initargs: tuple = ()) -> mp.pool.Pool:
+    """Worker processes whose BLAS, OpenMP and numba use one thread each: the processes are the
+    parallelism (``spawn``: no inherited locks or thread pools)."""
     names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
     saved = {k: os.environ.get(k) for k in names}
     os.environ.update({k: "1" for k in names})
     try:
-        return mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=initargs)
+        return mp.get_context("spawn").Pool(workers, initializer=initializer, initargs=initargs)
     finally:
         for k, v in saved.items():
             if v is None:
@@ -190,7 +191,7 @@ def _render_ranges(
         results: Iterator[list[tuple[np.ndarray, np.ndarray, int, float]]] = map(_render_batch, tasks)
         pool = None
     else:
-        pool = _single_threaded_pool(workers, init)
+        pool = single_threaded_pool(workers, _init_worker, init)
         results = pool.imap(_render_batch, tasks)
     try:
         current: list[tuple[np.ndarray, np.ndarray, int, float]] = []
