@@ -76,8 +76,14 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(TrainConfig(), {}),
     "quick": Preset(
         TrainConfig(
-            epochs_constant=3, epochs_decay=3, batch_size=4, lr=2e-4, work_px=128, images_per_epoch=1200,
-            cpu_bf16=True, val_frames=400,
+            epochs_constant=3,
+            epochs_decay=3,
+            batch_size=4,
+            lr=2e-4,
+            work_px=128,
+            images_per_epoch=1200,
+            cpu_bf16=True,
+            val_frames=400,
         ),
         {
             "ours": {
