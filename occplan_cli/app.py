@@ -747,6 +747,7 @@ def drive(
         if still is not None and writer.still is not None:
             from stages.viz import write_png
 
+            still.parent.mkdir(parents=True, exist_ok=True)
             write_png(str(still), writer.still)
             console.print(f"wrote {still}")
 

@@ -55,6 +55,7 @@ def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, mo
     if writer is not None:
         writer.close()
         if still is not None and writer.still is not None:
+            still.parent.mkdir(parents=True, exist_ok=True)
             write_png(str(still), writer.still)
 
 
@@ -103,28 +104,35 @@ class Steps:
         same call on the same inputs wrote before."""
         key = run_key({"fn": f"{fn.__module__}.{fn.__qualname__}", "kwargs": kwargs,
                        "inputs": [self._hash(Path(p)) for p in inputs]})  # fmt: skip
-        record = self.memo.get(str(target))
-        fresh = not self.force and record is not None and record == {"key": key, "sha256": self._hash(target)}
+        record = self.memo.get(str(target)) or {}
+        fresh = not self.force and (record.get("key"), record.get("sha256")) == (key, self._hash(target))
         t = time.perf_counter()
         if fresh:
             console.print(f"[green]up to date[/] {name}")
         else:
             console.print(f"[bold]run[/] {name}")
             fn(**kwargs)
-            self.memo[str(target)] = {"key": key, "sha256": self._hash(target)}
+            record = {"key": key, "sha256": self._hash(target), "seconds": time.perf_counter() - t}
+            self.memo[str(target)] = record
             self.memo_path.parent.mkdir(parents=True, exist_ok=True)
             tmp = self.memo_path.with_name(self.memo_path.name + ".partial")
             tmp.write_text(json.dumps(self.memo, indent=1, sort_keys=True))
             os.replace(tmp, self.memo_path)
             console.print(f"  {name}: {time.perf_counter() - t:.1f} s")
-        self.timings.append((name, time.perf_counter() - t, fresh))
+        # A step found up to date reports what it took when it ran (recorded in the memo).
+        self.timings.append((name, float(record.get("seconds", time.perf_counter() - t)), fresh))
 
     def table(self) -> str:
+        """Seconds per stage (what each step took when it ran, whichever invocation ran it)."""
         stages: dict[str, float] = {}
         for name, seconds, _ in self.timings:
             stages[name.split(" ")[0]] = stages.get(name.split(" ")[0], 0.0) + seconds
         lines = ["| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.0f} |" for k, v in stages.items()]
         lines.append(f"| **total** | **{sum(stages.values()):.0f}** |")
+        reused = sum(fresh for *_, fresh in self.timings)
+        if reused:
+            lines.append(f"\n{reused} of {len(self.timings)} steps were up to date in this invocation; their "
+                         "times are those of the invocation that ran them.")  # fmt: skip
         return "\n".join(lines)
 
 

@@ -326,3 +326,22 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
 
     img = cv2.imread(str(fig1))
     assert img.shape[0] == 30 + 28 + 128 * 2 and img.shape[1] == 4 * 128 * 2 + 3 * 8
+
+
+def test_score_of_a_split_only_plan_file_measures_safety_on_the_right_frames(tiny_frames, tmp_path):
+    """A plan file of one split has other rows than its frames file: safety must find each
+    frame's GT by id (it once read the frames file's first rows, and called GT's plans unsafe)."""
+    import json
+    import shutil
+
+    frames = tmp_path / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    cells = {}
+    for split in ("val", "all"):
+        plans = tmp_path / f"{split}.plan.h5"
+        assert _run("plan", "--map", frames, "--split", split, "--out", plans).exit_code == 0
+        out = tmp_path / f"res_{split}"
+        assert _run("score", "--plans", plans, "--out", out, "--split", "val").exit_code == 0
+        cells[split] = json.loads((out / "table1.json").read_text())["rows"]
+    assert cells["val"]["GT"]["unsafe_plans_pct"]["all"]["value"] == 0.0
+    assert cells["val"]["OL"]["unsafe_length_pct"] == cells["all"]["OL"]["unsafe_length_pct"]

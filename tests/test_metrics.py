@@ -160,7 +160,7 @@ def test_branch_accuracy_is_bounded_and_punishes_invention():
     per = per_frame_values(rows)["Under"]
     assert np.allclose(per["branch_acc_pct"][:2], per["branch_ratio_pct"][:2])  # equal where N <= N_gt ...
     assert acc("Under") == pytest.approx(100 * (1 / 3 + 1 / 2 + 1) / 3)  # ... and 0 vs 0 agrees
-    header, text = table_text([cells], [BY_KEY["branch_acc_pct"], BY_KEY["branch_ratio_pct"]])
+    _header, text = table_text([cells], [BY_KEY["branch_acc_pct"], BY_KEY["branch_ratio_pct"]])
     bold = {row[0][0]: (row[1][1], row[2][1]) for row in text}
     assert bold["Exact"] == (True, False) and not any(b[1] for b in bold.values())  # raw ratio never bold
 

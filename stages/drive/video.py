@@ -73,6 +73,7 @@ class DriveVideo:
 
     def __init__(self, path: Path, fps: float = 10.0, scale: int = 2) -> None:
         self.path, self.fps, self.scale = Path(path), fps, scale
+        self.path.parent.mkdir(parents=True, exist_ok=True)  # OpenCV fails silently in a missing folder
         self.writer: cv2.VideoWriter | None = None
         self.gif_frames: list[np.ndarray] = []
         self.still: np.ndarray | None = None

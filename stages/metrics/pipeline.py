@@ -144,20 +144,28 @@ def _frames_of(ref: PlanFile) -> Path:
     return frames
 
 
-def _safety(frames: Path, rows: np.ndarray, paths: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
-    """Share of each row's path nodes on GT-known non-drivable pixels, frame by frame."""
-    out = {name: np.full(len(rows), np.nan) for name in paths}
+def _safety(frames: Path, frame_ids: np.ndarray, paths: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    """Share of each row's path nodes on GT-known non-drivable pixels, frame by frame, against
+    the GT maps of the frames file (found by frame id: a plan file may hold a split only)."""
+    out = {name: np.full(len(frame_ids), np.nan) for name in paths}
     with open_frames(frames) as f:
         geom = A.geometry_of(f)
         half = CAR_HALF_WIDTH_M / geom.m_per_px
+        index = {int(v): i for i, v in enumerate(f["frame"][...])}
+        missing = [int(v) for v in frame_ids if int(v) not in index]
+        if missing:
+            raise InputError(frames, f"lacks frame {missing[0]}, which its plan files score")
+        rows = np.array([index[int(v)] for v in frame_ids], dtype=np.int64)
         for a in range(0, len(rows), 256):
-            gts = f["gt"][np.sort(rows[a : a + 256])] if len(rows[a : a + 256]) else []
-            order = np.argsort(np.argsort(rows[a : a + 256]))
-            for k, i in enumerate(range(a, min(a + 256, len(rows)))):
-                hits = footprint_hits(gt_nondrivable(gts[order[k]], geom), half)
+            block = rows[a : a + 256]
+            order = np.argsort(block)
+            gts = np.empty((len(block), *f["gt"].shape[1:]), np.uint8)
+            gts[order] = f["gt"][block[order]]  # h5py reads increasing indices
+            for k, gt in enumerate(gts):
+                hits = footprint_hits(gt_nondrivable(gt, geom), half)
                 for name, ps in paths.items():
-                    if len(ps[i]):
-                        out[name][i] = unsafe_share(ps[i], hits)
+                    if len(ps[a + k]):
+                        out[name][a + k] = unsafe_share(ps[a + k], hits)
     return out
 
 
@@ -205,7 +213,7 @@ def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict,
                 np.array([int(d["branch_count"][i]) if i >= 0 else 0 for i in at]),
                 at >= 0, p.fps if p.model else math.nan,
             )  # fmt: skip
-    unsafe = _safety(_frames_of(ref), rows, {name: a.paths for name, a in aligned.items()})
+    unsafe = _safety(_frames_of(ref), ids, {name: a.paths for name, a in aligned.items()})
     for name, a in aligned.items():
         a.unsafe = unsafe[name]
     frame_cols = {

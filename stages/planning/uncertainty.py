@@ -11,8 +11,8 @@ probability-aware mode changes two things for Hybrid A*:
   model predicted with probability ``p``. So of two paths of equal length the one on observed
   road wins, and a path through doubtful prediction must be shorter by that margin to win.
 
-The constants were set on the val split of the synthetic town (docs/planning.md) and are not
-tuned on test.
+The constants are a priori choices, tuned on neither val nor test; ``results/drive.md``
+reports what they give against the argmax mode on the same frames.
 """
 
 from __future__ import annotations

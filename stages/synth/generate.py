@@ -88,7 +88,7 @@ DEFAULT_SEQUENCES: dict[int, SequenceSpec] = {
     0: SequenceSpec(11000, TownConfig(grid_nodes=(10, 10)), seed=1000),
     2: SequenceSpec(11800, TownConfig(grid_nodes=(11, 10), block_m=(55.0, 100.0), curve_prob=0.35), seed=2002),
     3: SequenceSpec(988, TownConfig(grid_nodes=(4, 4), block_m=(50.0, 80.0)), seed=3003),
-    9: SequenceSpec(1500, TownConfig(grid_nodes=(6, 6)), seed=9009),
+    9: SequenceSpec(1200, TownConfig(grid_nodes=(6, 6)), seed=9009),
 }
 
 

@@ -109,7 +109,7 @@ def _check_stage(stage: str, kills: int, tmp_path: Path, tiny_root: Path, tiny_f
     args = _stage_args(stage, target, tiny_root, tiny_frames, model_file)
     _kill_loop(args, target, SCHEMAS[stage], t_ref, kills, seed=zlib.crc32(stage.encode()))
     if not target.exists():
-        _, err = _run(args)
+        _, _err = _run(args)
     assert _valid_or_absent(target, SCHEMAS[stage])
     a, b = _datasets(ref), _datasets(target)
     assert a.keys() == b.keys()
