@@ -11,22 +11,25 @@ PRESET  ?= auto
 KITTI360 ?=
 FORCE   ?=
 
-.PHONY: demo test lint bench clean reproduce-table1
+.PHONY: demo test test-slow lint bench clean reproduce-table1
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-## demo: render the embedded default (synthetic town, seq 0), plan on OL and GT, score OL, draw a turn
+## demo: a 1,200-frame stretch of the synthetic town (seq 0) in data/demo/, planned on OL and GT, scored, drawn
+DEMO = data/demo
 demo: $(STAMP)
-	test -f data/frames_seq00.h5 || $(BIN)/occplan render --seq 0 --workers $(WORKERS)
-	test -f data/frames_seq00.skeleton.h5 || $(BIN)/occplan skeletonize --map data/frames_seq00.h5
-	test -f data/frames_seq00.plan.h5 || $(BIN)/occplan plan --map data/frames_seq00.h5
-	mkdir -p results
-	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 -o results/demo_seq00_turn0.png
-	$(BIN)/occplan show data/frames_seq00.h5 --turn 0 --plan data/frames_seq00.plan.h5 -o results/demo_seq00_turn0_plan.png
-	$(BIN)/occplan score --plans data/frames_seq00.plan.h5 --out results/demo --force
+	test -f $(DEMO)/frames_seq00.h5 || ( $(BIN)/occplan synth --seq 0 --frames 1200 --out $(DEMO)/KITTI-360 --force && \
+		$(BIN)/occplan render --seq 0 --root $(DEMO)/KITTI-360 --out $(DEMO)/frames_seq00.h5 --workers $(WORKERS) )
+	test -f $(DEMO)/frames_seq00.skeleton.h5 || $(BIN)/occplan skeletonize --map $(DEMO)/frames_seq00.h5
+	test -f $(DEMO)/frames_seq00.plan.h5 || $(BIN)/occplan plan --map $(DEMO)/frames_seq00.h5 --workers $(WORKERS)
+	mkdir -p results/demo
+	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 -o results/demo/seq00_turn0.png
+	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 --plan $(DEMO)/frames_seq00.plan.h5 -o results/demo/seq00_turn0_plan.png
+	$(BIN)/occplan score --plans $(DEMO)/frames_seq00.plan.h5 --out results/demo --split all --force
+	$(BIN)/occplan stats $(DEMO)/frames_seq00.h5 --every 5
 
 ## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)
 reproduce-table1: $(STAMP)
@@ -36,6 +39,10 @@ reproduce-table1: $(STAMP)
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+## test-slow: the heavy checks (10,000 byte flips per artifact kind, 8 kills per stage, ...)
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -48,6 +55,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/plan_bench.py
 	$(BIN)/python bench/score_bench.py
 	$(BIN)/python bench/models_bench.py
+	$(BIN)/python bench/drive_bench.py
 
 clean:
 	rm -rf .pytest_cache .ruff_cache bench/.data

@@ -132,11 +132,13 @@ class RenderConfig:
     label_radius_m
         a scan point takes the label of the nearest aggregated point within this.
     cache_windows
-        static windows kept in memory at once.
+        static windows kept in memory at once (never fewer than one frame needs: a frame in the
+        overlap of two windows needs both and their two neighbours; with 3 such frames
+        reloaded a window every frame, 2.4x slower).
     """
 
     label_radius_m: float = 0.5
-    cache_windows: int = 3
+    cache_windows: int = 5
 
 
 @dataclass
@@ -158,7 +160,9 @@ class FrameRenderer:
         self._cache: OrderedDict[int, _Window] = OrderedDict()
         self._bbox: dict[int, np.ndarray] = {}
 
-    def _load(self, w: int) -> _Window:
+    def _load(self, w: int, keep: frozenset[int] = frozenset()) -> _Window:
+        """Window ``w``, from the cache or the PLY; evicts the least recently used windows
+        beyond ``cache_windows``, but none of ``keep`` (the windows the current frame needs)."""
         if w in self._cache:
             self._cache.move_to_end(w)
             return self._cache[w]
@@ -173,8 +177,10 @@ class FrameRenderer:
         win = _Window.build(xyz, lab)
         self._bbox[w] = win.bbox
         self._cache[w] = win
-        while len(self._cache) > self.cfg.cache_windows:
-            self._cache.popitem(last=False)
+        for old in [k for k in self._cache if k not in keep and k != w][
+            : max(len(self._cache) - self.cfg.cache_windows, 0)
+        ]:
+            del self._cache[old]
         return win
 
     def windows_for(self, frame: int, centre_xy: np.ndarray) -> list[int]:
@@ -212,7 +218,8 @@ class FrameRenderer:
         finite = np.all(np.isfinite(scan), axis=1)
         if not finite.all():
             scan = scan[finite]
-        wins = [self._load(w) for w in self.windows_for(frame, world_from_ego[:2, 3])]
+        needed = self.windows_for(frame, world_from_ego[:2, 3])
+        wins = [self._load(w, frozenset(needed)) for w in needed]
         lap("read")
         # One transform for the whole scan (velodyne -> level ego); world only for the queries.
         scan_ego = transform_points(invert_rigid(world_from_ego) @ world_from_velo, scan[:, :3])
