@@ -233,19 +233,32 @@ def _drive_video(steps: Steps, opts: ReproduceOptions, frames_file: Path, ours: 
               last=last, video=opts.results / "drive.mp4", still=opts.results / "drive_frame.png")  # fmt: skip
 
 
+#: Drives compared pairwise on the same frames in ``results/drive.md``: (name, base row, other row).
+DRIVE_DIFFERENCES = (
+    ("Ours probability-aware - Ours argmax", "Ours (argmax)", "Ours, probability-aware (prob)"),
+    ("Ours argmax - OL", "OL (argmax)", "Ours (argmax)"),
+)
+
+
 def _drive_results(results: Path, drives: dict[str, list[Path]]) -> str:
-    """``results/drive.md`` and ``drive.json``: the closed-loop table, every test split pooled."""
+    """``results/drive.md`` and ``drive.json``: the closed-loop table, every test split pooled, and
+    the paired differences of :data:`DRIVE_DIFFERENCES`."""
     import json
 
-    from stages.drive.pipeline import drive_table, summarise_drive_files
+    from stages.drive.metrics import paired_difference, summarise
+    from stages.drive.pipeline import drive_differences_table, drive_table, read_drive_frames
     from stages.metrics.tables import finite_or_none
 
-    rows = {name: summarise_drive_files(files) for name, files in drives.items()}
+    frames = {name: read_drive_frames(files) for name, files in drives.items()}
+    rows = {name: summarise(d) for name, d in frames.items()}
+    diffs = {name: paired_difference(frames[a], frames[b]) for name, a, b in DRIVE_DIFFERENCES}
     md = (f"Closed-loop drives over the test splits of seqs {', '.join(map(str, SEQS))} (`occplan drive`); "
           "± = half the 95 % interval (commitment: over turn events; safety: over turn events and location "
-          "chunks).\n\n" + drive_table(rows))  # fmt: skip
+          "chunks).\n\n" + drive_table(rows) + "\nPaired differences on the same frames and turn events "
+          "(both drives resampled with the same draws; 95 % interval in brackets, bold where it excludes "
+          "0):\n\n" + drive_differences_table(diffs))  # fmt: skip
     (results / "drive.md").write_text(md)
-    (results / "drive.json").write_text(json.dumps(finite_or_none(rows), indent=1))
+    (results / "drive.json").write_text(json.dumps(finite_or_none({**rows, "differences": diffs}), indent=1))
     return md
 
 

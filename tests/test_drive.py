@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 
 from occplan_cli.app import app
 from stages import labels as L
-from stages.drive.metrics import commitment_distance
+from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference
 from stages.drive.online import DriveConfig
-from stages.drive.pipeline import drive_file, read_drive_frames, summarise_drive_files
+from stages.drive.pipeline import drive_differences_table, drive_file, read_drive_frames, summarise_drive_files
 from stages.geometry import BevGeometry
 from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar
 from tests.handmade_frames import write_frames
@@ -72,6 +72,44 @@ def test_commitment_distance_by_hand():
     assert commitment_distance(s, np.array([0, 0, 1, 0, 1, 1, 1, 1, 1, 1], bool), 12.0) == 12.0 - 4.0
     assert commitment_distance(s, np.ones(10, bool), 12.0) == 12.0
     assert commitment_distance(s, np.array([1] * 9 + [0], bool), 12.0) == 0.0  # lost it at the end: never committed
+
+
+def _records(commit_from: np.ndarray, unsafe: float, failed_every: int = 0) -> DriveFrames:
+    """Five turn events of 10 frames (1 m apart, entry 2 m after the window) and 20 straight
+    frames; event k takes its turn from frame ``commit_from[k]`` of its window on."""
+    n_ev, per = 5, 10
+    turn = np.concatenate([np.repeat(np.arange(n_ev), per), np.full(20, -1)])
+    s_m = np.arange(len(turn), dtype=float)
+    window = np.tile(np.arange(per), n_ev)
+    takes = np.concatenate([(window >= np.repeat(commit_from, per)).astype(np.int8), np.full(20, -1, np.int8)])
+    ok = np.ones(len(turn), bool)
+    if failed_every:
+        ok[::failed_every] = False
+    share = np.where(ok, unsafe, np.nan)
+    entries = {(0, k): float(s_m[turn == k][-1] + 2.0) for k in range(n_ev)}
+    return DriveFrames(np.zeros(len(turn), int), turn, s_m, np.zeros(len(turn), int), ok, np.zeros(len(turn), bool),
+                       takes, share, np.full(len(turn), np.nan), {"total": np.ones(len(turn))}, entries)  # fmt: skip
+
+
+def test_paired_difference_of_drives_by_hand():
+    base = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.0)
+    # Every event committed 3 m earlier, every plan touching something, every 10th frame failed.
+    other = _records(np.array([5, 3, 6, 2, 4]), unsafe=0.25, failed_every=10)
+    d = paired_difference(base, other)
+    # Paired: the same events in every draw, so a constant +3 m has the interval [3, 3].
+    assert d["commitment_m"]["value"] == pytest.approx(3.0) and d["commitment_m"]["n"] == 5
+    assert d["commitment_m"]["low"] == pytest.approx(3.0) and d["commitment_m"]["high"] == pytest.approx(3.0)
+    assert d["unsafe_plans_pct"]["value"] == pytest.approx(100.0)
+    assert d["unsafe_length_pct"]["value"] == pytest.approx(25.0)
+    assert d["failed_pct"]["value"] == pytest.approx(10.0) and d["failed_pct"]["low"] > 0
+    same = paired_difference(base, base)
+    assert all(same[k]["value"] == 0 and same[k]["low"] == same[k]["high"] == 0 for k in same)
+    table = drive_differences_table({"other - base": d, "base - base": same})
+    assert "**+3.0 [+3.0, +3.0]**" in table and "| +0.0 [+0.0, +0.0] |" in table
+    shorter = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.0)
+    shorter.route_s_m = shorter.route_s_m + 1.0
+    with pytest.raises(ValueError, match="same frames"):
+        paired_difference(base, shorter)
 
 
 def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):

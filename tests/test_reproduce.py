@@ -36,7 +36,11 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
         assert (out / name).stat().st_size > 100, name
     readme = (out / "README.md").read_text()
     assert "machine:" in readme and "commit:" in readme and "Time per stage" in readme and "held-out" in readme
-    assert "Closed loop" in readme and "Ours, probability-aware (prob)" in (out / "drive.md").read_text()
+    drive_md = (out / "drive.md").read_text()
+    assert "Closed loop" in readme and "Ours, probability-aware (prob)" in drive_md
+    assert "Ours probability-aware - Ours argmax" in drive_md and "differences" in json.loads(
+        (out / "drive.json").read_text()
+    )
     # A second run finds every step up to date and only scores again.
     before = (tmp_path / "models" / "ours.h5").stat().st_mtime_ns
     res = runner.invoke(app, ARGS, env={"COLUMNS": "200"})

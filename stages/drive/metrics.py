@@ -16,7 +16,8 @@
 
 Intervals (95 %) come from the cluster bootstrap of ``occplan score``
 (:mod:`stages.metrics.score`): commitment over turn events, safety over turn events and
-location chunks.
+location chunks. :func:`paired_difference` compares two drives over the same frames with the
+same draws (argmax against probability-aware planning, say).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stages.metrics.paths import frechet_many, resample_xy
-from stages.metrics.score import frame_clusters, percentile_interval, replicate_weights
+from stages.metrics.score import Clusters, frame_clusters, percentile_interval, replicate_weights
 from stages.render.events import HARD
 
 #: A 10 Hz lidar's frame budget, ms.
@@ -92,37 +93,70 @@ class DriveFrames:
     entry_s_m: dict[tuple[int, int], float] = field(default_factory=dict)
 
 
-def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, object]:
-    """Every closed-loop figure of the module docstring, with 95 % intervals where rows are compared."""
-    out: dict[str, object] = {"frames": int(len(d.ok))}
-    events = sorted({(int(g), int(t)) for g, t in zip(d.group, d.turn_id, strict=True) if t >= 0 and (g, t) in
-                     {(int(a), int(b)) for a, b in d.entry_s_m}})  # fmt: skip
-    commit = []
+def _event_commitments(d: DriveFrames) -> dict[tuple[int, int], float]:
+    """Commitment distance (m) of every turn event of a drive, keyed by (group, turn id)."""
+    events = sorted({(int(g), int(t)) for g, t in zip(d.group, d.turn_id, strict=True) if t >= 0} & set(d.entry_s_m))
+    out = {}
     for g, t in events:
         sel = (d.group == g) & (d.turn_id == t) & (d.takes >= 0)
         order = np.argsort(d.route_s_m[sel])
-        commit.append(commitment_distance(d.route_s_m[sel][order], d.takes[sel][order] == 1, d.entry_s_m[(g, t)]))
-    commit_arr = np.array(commit)
-    rng = np.random.default_rng(seed)
-    out["turn_events"] = len(events)
-    if len(commit_arr):
-        reps = commit_arr[rng.integers(0, len(commit_arr), (n_boot, len(commit_arr)))].mean(axis=1)
-        lo, hi = percentile_interval(reps)
-        out["commitment_m"] = {"value": float(commit_arr.mean()), "low": lo, "high": hi}
-        out["committed_pct"] = float(100 * np.mean(commit_arr > 0))
-        out["commitment_by_event"] = {f"{g}:{t}": float(c) for (g, t), c in zip(events, commit, strict=True)}
-    clusters = frame_clusters(d.group, d.turn_id, np.where(d.turn_id >= 0, HARD, d.difficulty), d.route_s_m)
-    w = replicate_weights(clusters, n_boot, seed)
+        out[(g, t)] = commitment_distance(d.route_s_m[sel][order], d.takes[sel][order] == 1, d.entry_s_m[(g, t)])
+    return out
+
+
+def _clusters(d: DriveFrames) -> Clusters:
+    return frame_clusters(d.group, d.turn_id, np.where(d.turn_id >= 0, HARD, d.difficulty), d.route_s_m)
+
+
+def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per cluster (numerator, denominator) of each share that is a mean over frames.
+
+    Unsafe shares are over successful plans (a failed plan has no path to touch anything);
+    failures are over every frame.
+    """
     share = np.asarray(d.unsafe_share, float)
-    for key, v in (("unsafe_plans_pct", np.where(np.isfinite(share), 100.0 * (share > 0), np.nan)),
-                   ("unsafe_length_pct", 100.0 * share)):  # fmt: skip
+    values = {"unsafe_plans_pct": np.where(np.isfinite(share), 100.0 * (share > 0), np.nan),
+              "unsafe_length_pct": 100.0 * share, "failed_pct": 100.0 * ~np.asarray(d.ok, bool)}  # fmt: skip
+    out = {}
+    for key, v in values.items():
         valid = np.isfinite(v)
         num = np.bincount(clusters.code, np.where(valid, v, 0.0), minlength=clusters.n)
-        den = np.bincount(clusters.code, valid, minlength=clusters.n).astype(float)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            reps = (w @ num) / (w @ den)
-        lo, hi = percentile_interval(reps)
-        out[key] = {"value": float(num.sum() / den.sum()) if den.sum() else float("nan"), "low": lo, "high": hi}
+        out[key] = num, np.bincount(clusters.code, valid, minlength=clusters.n).astype(float)
+    return out
+
+
+def _event_means(values: np.ndarray, n_boot: int, seed: int) -> np.ndarray:
+    """(n_boot,) means of ``values`` (one per turn event) resampled over events."""
+    rng = np.random.default_rng(seed)
+    return values[rng.integers(0, len(values), (n_boot, len(values)))].mean(axis=1)
+
+
+def _ratio_replicates(w: np.ndarray, num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (w @ num) / (w @ den)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> float:
+    return float(num.sum() / den.sum()) if den.sum() else float("nan")
+
+
+def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, object]:
+    """Every closed-loop figure of the module docstring, with 95 % intervals where rows are compared."""
+    out: dict[str, object] = {"frames": int(len(d.ok))}
+    commit = _event_commitments(d)
+    commit_arr = np.array(list(commit.values()))
+    out["turn_events"] = len(commit)
+    if len(commit_arr):
+        lo, hi = percentile_interval(_event_means(commit_arr, n_boot, seed))
+        out["commitment_m"] = {"value": float(commit_arr.mean()), "low": lo, "high": hi}
+        out["committed_pct"] = float(100 * np.mean(commit_arr > 0))
+        out["commitment_by_event"] = {f"{g}:{t}": float(c) for (g, t), c in commit.items()}
+    clusters = _clusters(d)
+    w = replicate_weights(clusters, n_boot, seed)
+    for key, (num, den) in _frame_terms(d, clusters).items():
+        if key != "failed_pct":
+            lo, hi = percentile_interval(_ratio_replicates(w, num, den))
+            out[key] = {"value": _ratio(num, den), "low": lo, "high": hi}
     stab = d.stability_m[np.isfinite(d.stability_m)]
     out["stability_m"] = {
         "median": float(np.median(stab)) if len(stab) else float("nan"),
@@ -134,4 +168,43 @@ def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, ob
     out["latency_ms"] = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
                          for k, v in d.ms.items() if len(v)}  # fmt: skip
     out["over_budget_pct"] = float(100 * np.mean(d.ms["total"] > BUDGET_MS)) if len(d.ms["total"]) else float("nan")
+    return out
+
+
+#: What :func:`paired_difference` compares.
+DIFFERENCE_KEYS = ("commitment_m", "unsafe_plans_pct", "unsafe_length_pct", "failed_pct")
+
+
+def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, dict]:
+    """``other - base`` for two drives over the same frames, with paired 95 % intervals.
+
+    Both drives are resampled with the same draws (the same turn events for commitment, the same
+    events and location chunks for safety and failures), so what the two drives share (a hard
+    turn, a cluttered street) cancels out of the interval. A difference whose interval excludes
+    0 is one the data support.
+
+    Raises
+    ------
+    ValueError
+        When the two drives are not over the same frames.
+    """
+    same = len(base.ok) == len(other.ok) and all(
+        np.array_equal(getattr(base, k), getattr(other, k)) for k in ("group", "turn_id", "route_s_m")
+    )
+    if not same:
+        raise ValueError("a paired difference needs two drives over the same frames")
+    out: dict[str, dict] = {}
+    ca, cb = _event_commitments(base), _event_commitments(other)
+    keys = sorted(ca.keys() & cb.keys())
+    if keys:
+        diff = np.array([cb[k] - ca[k] for k in keys])
+        lo, hi = percentile_interval(_event_means(diff, n_boot, seed))
+        out["commitment_m"] = {"value": float(diff.mean()), "low": lo, "high": hi, "n": len(keys)}
+    clusters = _clusters(base)
+    w = replicate_weights(clusters, n_boot, seed)
+    ta, tb = _frame_terms(base, clusters), _frame_terms(other, clusters)
+    for key, (na, da) in ta.items():
+        nb, db = tb[key]
+        lo, hi = percentile_interval(_ratio_replicates(w, nb, db) - _ratio_replicates(w, na, da))
+        out[key] = {"value": _ratio(nb, db) - _ratio(na, da), "low": lo, "high": hi, "n": clusters.n}
     return out

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.drive.metrics import STAGES, DriveFrames, stability_m, summarise
+from stages.drive.metrics import DIFFERENCE_KEYS, STAGES, DriveFrames, stability_m, summarise
 from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepResult
 from stages.errors import InputError
 from stages.geometry import BevGeometry, path_to_other_frame
@@ -233,14 +233,19 @@ def summarise_drive_files(paths: list[Path]) -> dict[str, object]:
     return summarise(read_drive_frames(paths))
 
 
+def _finite(cell: dict) -> tuple[float | None, float | None, float | None]:
+    """A summary cell's ``(value, low, high)``, each None where it is missing or not finite."""
+    f = lambda x: x if x is not None and math.isfinite(x) else None  # noqa: E731
+    v, lo, hi = f(cell.get("value")), f(cell.get("low")), f(cell.get("high"))
+    return (v, lo, hi) if lo is not None and hi is not None else (v, None, None)
+
+
 def pm_text(cell: dict, digits: int = 1) -> str:
     """``value ± half-interval`` of a summary cell ``{value, low, high}``; N/A without a value."""
-    v, lo, hi = cell.get("value"), cell.get("low"), cell.get("high")
-    if v is None or not math.isfinite(v):
+    v, lo, hi = _finite(cell)
+    if v is None:
         return "N/A"
-    if lo is None or hi is None or not (math.isfinite(lo) and math.isfinite(hi)):
-        return f"{v:.{digits}f}"
-    return f"{v:.{digits}f} ± {(hi - lo) / 2:.{digits}f}"
+    return f"{v:.{digits}f}" if lo is None else f"{v:.{digits}f} ± {(hi - lo) / 2:.{digits}f}"
 
 
 def drive_table(rows: dict[str, dict]) -> str:
@@ -260,5 +265,30 @@ def drive_table(rows: dict[str, dict]) -> str:
             f"{lat.get('median', nan):.1f} / {lat.get('p95', nan):.1f} / {lat.get('max', nan):.0f}",
             f"{s['over_budget_pct']:.1f}", str(s["frames"]), str(s["turn_events"]),
         ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def interval_text(cell: dict, digits: int = 1) -> str:
+    """``value [low, high]`` of a difference cell, signed; N/A without a value."""
+    v, lo, hi = _finite(cell)
+    if v is None:
+        return "N/A"
+    return f"{v:+.{digits}f}" if lo is None else f"{v:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
+
+
+def drive_differences_table(diffs: dict[str, dict]) -> str:
+    """Paired differences of drives (Markdown): a row per ``"B - A"`` comparison, the 95 % interval
+    in brackets, in bold where it excludes 0."""
+    header = ["Difference", "Commitment (m)", "Unsafe plans (%)", "Unsafe length (%)", "Failed (%)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, d in diffs.items():
+        cells = [name]
+        for key in DIFFERENCE_KEYS:
+            cell = d.get(key, {})
+            text = interval_text(cell, 2 if key == "unsafe_length_pct" else 1)
+            _, lo, hi = _finite(cell)
+            outside = lo is not None and (lo > 0 or hi < 0)
+            cells.append(f"**{text}**" if outside else text)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
