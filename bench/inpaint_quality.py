@@ -18,10 +18,10 @@ import torch
 
 from stages.io.frames import open_frames
 from stages.labels import to_compact
+from stages.metrics.map_quality import unseen_iou
 from stages.models.common import N_KNOWN
 from stages.models.inference import predict_maps
 from stages.models.pipeline import load_trained
-from stages.models.training import unknown_pixel_iou
 
 
 def _iou_all(pred: np.ndarray, y: np.ndarray) -> float:
@@ -51,8 +51,8 @@ def main() -> None:
         ys.append(to_compact(gt))
     x, y, p = np.concatenate(xs), np.concatenate(ys), np.concatenate(ps)
     print(f"{len(x)} test frames from {', '.join(map(str, args.frames))}; {name}, {time.perf_counter() - t:.0f} s")
-    m_miou, m_road = unknown_pixel_iou(p, x, y, N_KNOWN)
-    o_miou, o_road = unknown_pixel_iou(x, x, y, N_KNOWN)
+    m_miou, m_road = (unseen_iou(p, x, y, N_KNOWN)[k] for k in ("miou", "road_iou"))
+    o_miou, o_road = (unseen_iou(x, x, y, N_KNOWN)[k] for k in ("miou", "road_iou"))
     print(f"pixels unknown to the scan, known in GT ({int(((x == 0) & (y > 0)).sum()):,}):")
     print(f"  {name:10s} road IoU {m_road:.3f}  mIoU {m_miou:.3f}")
     print(f"  {'OL':10s} road IoU {o_road:.3f}  mIoU {o_miou:.3f}")

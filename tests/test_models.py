@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from stages.errors import InputError
+from stages.metrics.map_quality import unseen_iou
 from stages.models.common import (
     N_CLASSES,
     N_KNOWN,
@@ -28,7 +29,7 @@ from stages.models.data import expand_classes, pool_classes
 from stages.models.pix2pix import PatchGan, PatchGanConfig, UnetConfig, UnetGenerator
 from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator
 from stages.models.registry import MODELS, TrainConfig, build_model, model_config
-from stages.models.training import lr_factor, train, unknown_pixel_iou
+from stages.models.training import lr_factor, train
 from tests.sealing import edited
 
 TINY = {
@@ -132,8 +133,8 @@ def test_schedule_and_iou():
     x = np.array([[0, 0, 1, 0]])
     y = np.array([[1, 2, 1, 0]])
     pred = np.array([[1, 1, 1, 1]])
-    miou, road = unknown_pixel_iou(pred, x, y, N_KNOWN)
-    assert road == pytest.approx(0.5) and miou == pytest.approx(0.25)
+    iou = unseen_iou(pred, x, y, N_KNOWN)
+    assert iou["road_iou"] == pytest.approx(0.5) and iou["miou"] == pytest.approx(0.25)
 
 
 def _tiny_data(n=6, px=32, seed=0):

@@ -129,7 +129,12 @@ def length_ratio_per_frame(r: RowFrames) -> np.ndarray:
 def branch_accuracy_per_frame(r: RowFrames) -> np.ndarray:
     """100 x min(N, N_gt) / max(N, N_gt) (%), 100 where both are 0: invented branches cost as
     much as missing ones, and it equals the paper's ratio wherever N <= N_gt."""
-    n, g = np.asarray(r.branches, float), np.asarray(r.gt_branches, float)
+    return branch_accuracy_pct(r.branches, r.gt_branches)
+
+
+def branch_accuracy_pct(branches: np.ndarray, gt_branches: np.ndarray) -> np.ndarray:
+    """(N,) bounded branch accuracy (%) of branch counts against GT's (see above)."""
+    n, g = np.asarray(branches, float), np.asarray(gt_branches, float)
     hi = np.maximum(n, g)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(hi > 0, 100.0 * np.minimum(n, g) / hi, 100.0)

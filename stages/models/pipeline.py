@@ -147,6 +147,7 @@ def train_model(
     res = train(
         model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress,
         on_epoch=on_epoch, checkpoint_every_s=checkpoint_every_s,
+        val_geom=BevGeometry(tcfg.work_px, geom.m_per_px * geom.size_px / tcfg.work_px),
     )  # fmt: skip
     dd = init_distributed(dev)
     if dd.main:
@@ -206,7 +207,10 @@ def _maps_part_datasets(size: int) -> dict[str, tuple[type, tuple[int, ...]]]:
 def inpaint_file(
     model_file: Path, frames_file: Path, out: Path, *, split: str = "test", device: str = "auto", bf16: bool = False,
     force: bool = False, progress: Callable[[int, int], None] | None = None, fps_runs: int = 20,
+    row: str | None = None,
 ) -> InpaintSummary:  # fmt: skip
+    """Inpaint the ``split`` frames of ``frames_file`` with ``model_file`` into ``out``
+    (occplan.maps); ``row`` names the maps in the tables (default: the model's display name)."""
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
     dev = resolve_device(device)
@@ -232,8 +236,9 @@ def inpaint_file(
             bf16 = agreement >= 0.995
         params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
         dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
-        with create_maps(out, frames_file=frames_file, model=DISPLAY.get(name, name), geometry=geom, params=params,
-                         force=force, model_file=model_file) as m:  # fmt: skip
+        row = row or DISPLAY.get(name, name)
+        with create_maps(out, frames_file=frames_file, model=row, geometry=geom, params=params, force=force,
+                         model_file=model_file) as m:  # fmt: skip
             # Finished ranges go to <out>.parts/ first, so an interrupted run resumes there.
             key = A.sha256_file(model_file) + A.sha256_file(frames_file)
             parts = FrameParts(out, run_key({**params, "inputs": key}), _maps_part_datasets(size))

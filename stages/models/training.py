@@ -28,6 +28,7 @@ import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 
 from stages.errors import OutputError, first_line, is_no_room
+from stages.geometry import BevGeometry
 from stages.models.base import InpaintModel
 from stages.models.common import decode
 from stages.models.data import PairDataset
@@ -61,28 +62,19 @@ def lr_factor(epoch: int, cfg: TrainConfig) -> float:
     return 1.0 - max(0, epoch + 1 - cfg.epochs_constant) / float(cfg.epochs_decay + 1)
 
 
-def unknown_pixel_iou(pred: np.ndarray, x: np.ndarray, y: np.ndarray, n_known: int) -> tuple[float, float]:
-    """mIoU over known classes and road IoU, on the pixels unknown in the input and known in GT.
-
-    Arrays are compact class maps of the same shape; road is compact class 1.
-    """
-    sel = (x == 0) & (y > 0)
-    p, t = pred[sel], y[sel]
-    ious = []
-    for c in range(1, n_known + 1):
-        inter = np.sum((p == c) & (t == c))
-        union = np.sum((p == c) | (t == c))
-        if union:
-            ious.append(inter / union)
-    road_union = np.sum((p == 1) | (t == 1))
-    road = float(np.sum((p == 1) & (t == 1)) / road_union) if road_union else math.nan
-    return (float(np.mean(ious)) if ious else math.nan), road
-
-
 @torch.no_grad()
 def evaluate(
-    model: InpaintModel, x: np.ndarray, y: np.ndarray, device: torch.device, batch: int = 8
-) -> dict[str, float]:
+    model: InpaintModel, x: np.ndarray, y: np.ndarray, device: torch.device, batch: int = 8,
+    geom: BevGeometry | None = None, gt_branches: np.ndarray | None = None,
+) -> dict[str, float]:  # fmt: skip
+    """Validation figures of ``model`` on compact scans ``x`` and maps ``y`` (N, h, w).
+
+    Class IoU on the pixels the scan did not see (``val_miou_unknown``,
+    ``val_road_iou_unknown``, ``val_iou_<class>``); with ``geom`` (the work-size geometry)
+    also speckle and skeleton branches (:mod:`stages.metrics.map_quality`), the figures that
+    tell whether a planner could use the maps.
+    """
+    from stages.metrics.map_quality import map_quality, unseen_iou
     from stages.models.common import N_KNOWN
 
     model.eval()
@@ -92,8 +84,9 @@ def evaluate(
         preds.append(decode(model.scores(xb)).cpu().numpy().astype(np.uint8))
     model.train()
     pred = np.concatenate(preds) if preds else np.zeros_like(y)
-    miou, road = unknown_pixel_iou(pred, x, y, N_KNOWN)
-    return {"val_miou_unknown": miou, "val_road_iou_unknown": road}
+    figures = unseen_iou(pred, x, y, N_KNOWN) if geom is None else map_quality(pred, x, y, geom, N_KNOWN, gt_branches)
+    renamed = {"miou": "miou_unknown", "road_iou": "road_iou_unknown"}
+    return {f"val_{renamed.get(k, k)}": v for k, v in figures.items()}
 
 
 def _rng_state() -> dict[str, torch.Tensor]:
@@ -225,13 +218,15 @@ def train(
     checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
+    val_geom: BevGeometry | None = None,
 ) -> TrainResult:
     """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``.
 
     A checkpoint is written at the end of every epoch and, within an epoch, after the first
     step that ends ``checkpoint_every_s`` seconds after the previous one; ``resume`` continues
     from it (mid-epoch: the same batch order, the rest of the epoch), bit for bit on CPU.
-    An epoch visits ``cfg.images_per_epoch`` images (all of them when 0).
+    An epoch visits ``cfg.images_per_epoch`` images (all of them when 0). ``val_geom`` (the
+    geometry of the work-size maps) adds speckle and branch figures to each epoch's validation.
     """
     dd = init_distributed(device)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -257,6 +252,12 @@ def train(
     t0 = last_save = time.perf_counter()
     images = 0
     per_epoch = epoch_images(len(dataset), cfg)
+    has_val = dd.main and val_xy is not None and len(val_xy[0]) > 0
+    gt_branches = None
+    if has_val and val_geom is not None:
+        from stages.metrics.map_quality import branch_counts
+
+        gt_branches = branch_counts(val_xy[1], val_geom, "gt")
     for epoch in range(run.start_epoch, total_epochs):
         for opt in (run.opt_g, run.opt_d):
             for group in opt.param_groups:
@@ -281,8 +282,8 @@ def train(
                 last_save = time.perf_counter()
         entry = {"epoch": epoch, "lr": cfg.lr * lr_factor(epoch, cfg),
                  **{k: v / max(n_steps, 1) for k, v in run.sums.items()}}  # fmt: skip
-        if dd.main and val_xy is not None and len(val_xy[0]):
-            entry |= evaluate(model, val_xy[0], val_xy[1], device)
+        if has_val:
+            entry |= evaluate(model, val_xy[0], val_xy[1], device, geom=val_geom, gt_branches=gt_branches)
         run.log.append(entry)
         if dd.main:
             if on_epoch is not None:
