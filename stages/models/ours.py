@@ -1,6 +1,10 @@
 """occplan's model, the paper's: Pix2PixHD generator + multi-scale discriminator, trained with
 LSGAN + PatchNCE(G(x), y) + the inpainting-targeted L1 (Eq. 2).
 
+The ablations of ``occplan reproduce --ablations`` are configurations of this one model:
+``w_nce = 0`` (no PatchNCE), ``w_l1 = 0`` (no Eq. 2), ``num_d = 1`` (one discriminator
+scale), ``generator = "unet"`` (pix2pix's U-Net in place of the Pix2PixHD generator).
+
 PatchNCE (CUT, Park et al. 2020), as the paper uses it: the generator's own encoder ``H``
 embeds the generated map G(x) and the target y (both as one-hot-like maps over the input
 channels); a patch of G(x) must be closer to the target's patch at the same location than to
@@ -20,12 +24,18 @@ from torch import nn
 
 from stages.models.base import InpaintModel
 from stages.models.common import (
+    N_CLASSES,
+    N_KNOWN,
     PatchNCEHeads,
     init_weights,
     inpainting_l1,
     lsgan_loss,
 )
+from stages.models.pix2pix import UnetConfig, UnetGenerator
 from stages.models.pix2pixhd import HDNetworksConfig, build_hd_networks, lsgan_d_step
+
+#: Generators ours can be built with: the paper's, and pix2pix's U-Net (an ablation).
+GENERATORS = ("pix2pixhd", "unet")
 
 
 @dataclass(frozen=True)
@@ -35,6 +45,13 @@ class OursConfig(HDNetworksConfig):
     w_gan: float = 1.0
     w_nce: float = 1.0
     w_l1: float = 1.0
+    generator: str = "pix2pixhd"
+    #: Depth of the U-Net when ``generator == "unet"`` (7 for 128 px work size, 8 for 256).
+    unet_num_downs: int = 7
+
+    def __post_init__(self) -> None:
+        if self.generator not in GENERATORS:
+            raise ValueError(f"generator must be one of {', '.join(GENERATORS)}, not {self.generator!r}")
 
 
 def _as_input(probs_known: torch.Tensor) -> torch.Tensor:
@@ -48,6 +65,8 @@ class OursModel(InpaintModel):
     def __init__(self, cfg: OursConfig) -> None:
         super().__init__()
         self.generator, self.discriminator = build_hd_networks(cfg)
+        if cfg.generator == "unet":
+            self.generator = UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.unet_num_downs))
         self.heads = PatchNCEHeads(self.generator.nce_channels)
         self.cfg = cfg
         init_weights(self)
@@ -61,9 +80,11 @@ class OursModel(InpaintModel):
         g = self.generate(x, y)
         pred = self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1))
         gan = sum(lsgan_loss(scale[-1], True) for scale in pred) / len(pred)
-        feats_q = self.generator.features(_as_input(g["probs"]))
-        feats_k = self.generator.features(_as_input(g["y_onehot"]))
-        nce = self.heads(feats_q, feats_k, self.cfg.nce_patches, self.cfg.nce_tau)
+        nce = torch.zeros((), device=x.device)
+        if self.cfg.w_nce > 0:  # the ablation without PatchNCE skips its two encoder passes
+            feats_q = self.generator.features(_as_input(g["probs"]))
+            feats_k = self.generator.features(_as_input(g["y_onehot"]))
+            nce = self.heads(feats_q, feats_k, self.cfg.nce_patches, self.cfg.nce_tau)
         l1 = inpainting_l1(g["probs"], x)
         loss = self.cfg.w_gan * gan + self.cfg.w_nce * nce + self.cfg.w_l1 * l1
         parts = {"g_gan": float(gan.detach()), "g_nce": float(nce.detach()), "g_l1_input": float(l1.detach())}

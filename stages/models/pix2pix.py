@@ -78,9 +78,28 @@ class UnetGenerator(nn.Module):
         block = UnetBlock(g, g * 2, sub=block)
         self.model = UnetBlock(cfg.out_ch, g, in_ch=cfg.in_ch, sub=block, outermost=True)
         self.cfg = cfg
+        # PatchNCE layers (when ours is trained with this generator): the input and the first
+        # four encoder outputs, as CUT samples a U-Net's encoder.
+        self.nce_channels = [cfg.in_ch, g, g * 2, g * 4, g * 8]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.model(x)
+
+    def features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The input and the outputs of the first four down convolutions (before their norm)."""
+        feats, h, block = [x], x, self.model
+        while len(feats) < len(self.nce_channels):
+            layers = list(block.model)
+            sub = next(i for i, m in enumerate(layers) if isinstance(m, UnetBlock))
+            down = next(i for i, m in enumerate(layers[:sub]) if isinstance(m, nn.Conv2d))
+            for m in layers[: down + 1]:
+                h = m(h)
+            feats.append(h)
+            h = h.clone()  # the next level starts with an in-place LeakyReLU
+            for m in layers[down + 1 : sub]:  # the down path's norm, if any
+                h = m(h)
+            block = layers[sub]
+        return feats
 
 
 @dataclass(frozen=True)
