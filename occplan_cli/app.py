@@ -597,6 +597,9 @@ def inpaint(
             "--bf16", help="bfloat16 autocast, kept only if its argmax agrees with fp32 on >= 99.5 % of pixels."
         ),
     ] = False,
+    row: Annotated[
+        str | None, typer.Option("--row", help="Row name of these maps in the tables [default: the model's name].")
+    ] = None,
     force: Force = False,
 ) -> None:
     """Fill the unknown pixels of each scan with a trained model: an occplan.maps file (layer pred).
@@ -622,7 +625,15 @@ def inpaint(
     assert model is not None
     with progress_bar("inpaint", 1, "frames") as update:
         s = inpaint_file(
-            model, frames, out, split=split.value, device=device.value, bf16=bf16, force=force, progress=update
+            model,
+            frames,
+            out,
+            split=split.value,
+            device=device.value,
+            bf16=bf16,
+            force=force,
+            progress=update,
+            row=row,
         )
     note = ""
     if s.resumed_frames:
@@ -630,6 +641,31 @@ def inpaint(
     if s.bf16_agreement is not None:
         note = f"; bf16 argmax agreement {100 * s.bf16_agreement:.2f} % -> {'bf16' if s.bf16 else 'fp32 kept'}"
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
+
+
+@app.command()
+@clear_errors
+def clean(
+    maps: Annotated[Path, typer.Argument(help="An occplan.maps file (from `occplan inpaint`).")],
+    out: Annotated[Path, typer.Option("--out", help="The cleaned occplan.maps file to write.")],
+    min_region_m2: Annotated[
+        float | None,
+        typer.Option("--min-region-m2", min=0.0, help="Smallest predicted region kept (m²) [default: a car, 9 m²]."),
+    ] = None,
+    force: Force = False,
+) -> None:
+    """Remove the speckle of predicted maps: every predicted region smaller than a car (of any
+    class) takes the class around it; observed pixels never change.
+
+    The cleaned maps are scored as their own row, "<model> + cleanup" (docs/models.md says
+    what it changes and why it applies to every model alike).
+    """
+    from stages.postprocess import SPECK_M2, clean_maps_file
+
+    area = SPECK_M2 if min_region_m2 is None else min_region_m2
+    with progress_bar("clean", 1, "frames") as update:
+        n, fps = clean_maps_file(maps, out, min_region_m2=area, force=force, progress=update)
+    console.print(f"cleaned {n} maps -> {out} ({fps:.1f} FPS with the model's inference)")
 
 
 LayerChoice = _choices("LayerChoice", ("lidar", "gt", "pred"))
