@@ -55,7 +55,8 @@ def test_a_speckled_map_scores_worse_than_the_clean_one():
 
 def test_branch_summary_penalises_invented_and_missed_branches():
     n_gt = np.array([2, 2, 0, 3])
-    assert branch_summary(n_gt, n_gt) == {"branch_acc_pct": 100.0, "branch_ratio_pct": 100.0}
+    assert branch_summary(n_gt, n_gt) == {"branch_acc_pct": 100.0, "branch_ratio_pct": 100.0,
+                                          "branches_per_frame": 1.75}  # fmt: skip
     invented = branch_summary(np.array([4, 6, 2, 3]), n_gt)
     missed = branch_summary(np.array([1, 0, 0, 3]), n_gt)
     assert invented["branch_acc_pct"] < 100 and invented["branch_ratio_pct"] == pytest.approx(1500 / 7)

@@ -114,7 +114,8 @@ def branch_counts(maps: np.ndarray, geom: BevGeometry, layer: str) -> np.ndarray
 
 
 def branch_summary(n: np.ndarray, n_gt: np.ndarray) -> dict[str, float]:
-    """Bounded branch accuracy (mean over frames, %) and branch ratio (sum N / sum N_gt, %).
+    """Bounded branch accuracy (mean over frames, %), branch ratio (sum N / sum N_gt, %) and
+    the mean branch count.
 
     The ratio of sums, unlike the mean of per-frame ratios, is not dominated by frames with
     one GT branch; above 100 % the map invents branches, below it misses them.
@@ -123,7 +124,8 @@ def branch_summary(n: np.ndarray, n_gt: np.ndarray) -> dict[str, float]:
 
     total_gt = float(np.sum(n_gt))
     return {"branch_acc_pct": float(np.mean(branch_accuracy_pct(n, n_gt))) if len(n) else math.nan,
-            "branch_ratio_pct": 100.0 * float(np.sum(n)) / total_gt if total_gt else math.nan}  # fmt: skip
+            "branch_ratio_pct": 100.0 * float(np.sum(n)) / total_gt if total_gt else math.nan,
+            "branches_per_frame": float(np.mean(n)) if len(n) else math.nan}  # fmt: skip
 
 
 def map_quality(
@@ -134,7 +136,7 @@ def map_quality(
 
     ``gt_branches`` (the GT maps' branch counts) can be passed in when the same GT is scored
     every epoch. Keys: those of :func:`unseen_iou`, ``road_islands_per_km2``,
-    ``road_holes_per_km2``, ``branch_acc_pct``, ``branch_ratio_pct``.
+    ``road_holes_per_km2``, ``branch_acc_pct``, ``branch_ratio_pct``, ``branches_per_frame``.
     """
     out = unseen_iou(pred, x, y, n_known)
     out["road_islands_per_km2"], out["road_holes_per_km2"] = speckle_per_km2(pred, geom.m_per_px)
