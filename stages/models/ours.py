@@ -3,7 +3,8 @@ LSGAN + PatchNCE(G(x), y) + the inpainting-targeted L1 (Eq. 2).
 
 The ablations of ``occplan reproduce --ablations`` are configurations of this one model:
 ``w_nce = 0`` (no PatchNCE), ``w_l1 = 0`` (no Eq. 2), ``num_d = 1`` (one discriminator
-scale), ``generator = "unet"`` (pix2pix's U-Net in place of the Pix2PixHD generator).
+scale), ``generator = "unet"`` (pix2pix's U-Net in place of the Pix2PixHD generator); and one
+addition, ``w_target > 0``: an L1 to the aggregated map, which the paper's model does not have.
 
 PatchNCE (CUT, Park et al. 2020), as the paper uses it: the generator's own encoder ``H``
 embeds the generated map G(x) and the target y (both as one-hot-like maps over the input
@@ -30,6 +31,7 @@ from stages.models.common import (
     init_weights,
     inpainting_l1,
     lsgan_loss,
+    masked_l1,
 )
 from stages.models.pix2pix import UnetConfig, UnetGenerator
 from stages.models.pix2pixhd import HDNetworksConfig, build_hd_networks, lsgan_d_step
@@ -45,6 +47,9 @@ class OursConfig(HDNetworksConfig):
     w_gan: float = 1.0
     w_nce: float = 1.0
     w_l1: float = 1.0
+    #: Weight of an L1 to the aggregated map on its known pixels (pix2pix's term; 0 in the paper):
+    #: the candidate fix for invented structure that ``make reproduce-ablations`` measures.
+    w_target: float = 0.0
     generator: str = "pix2pixhd"
     #: Depth of the U-Net when ``generator == "unet"`` (7 for 128 px work size, 8 for 256).
     unet_num_downs: int = 7
@@ -88,6 +93,10 @@ class OursModel(InpaintModel):
         l1 = inpainting_l1(g["probs"], x)
         loss = self.cfg.w_gan * gan + self.cfg.w_nce * nce + self.cfg.w_l1 * l1
         parts = {"g_gan": float(gan.detach()), "g_nce": float(nce.detach()), "g_l1_input": float(l1.detach())}
+        if self.cfg.w_target > 0:
+            target = masked_l1(g["probs"], g["y_onehot"], g["y_known"])
+            loss = loss + self.cfg.w_target * target
+            parts["g_l1_target"] = float(target.detach())
         return loss, parts, self.for_d(g)
 
     def d_step(
