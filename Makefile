@@ -11,7 +11,7 @@ PRESET  ?= auto
 KITTI360 ?=
 FORCE   ?=
 
-.PHONY: demo test test-slow lint bench clean reproduce-table1
+.PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ demo: $(STAMP)
 ## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)
 reproduce-table1: $(STAMP)
 	$(BIN)/occplan reproduce --preset $(PRESET) --workers $(WORKERS) \
+		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
+
+## reproduce-ablations: ablations of ours, 3 seeds of ours and Pix2PixHD, cleaned maps (results/ablations.md)
+reproduce-ablations: $(STAMP)
+	$(BIN)/occplan reproduce --ablations --preset $(PRESET) --workers $(WORKERS) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)

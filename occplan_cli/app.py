@@ -817,6 +817,14 @@ def reproduce(
     m_per_px: Annotated[float, typer.Option("--m-per-px", min=0.05, max=2.0, help="BEV resolution (m/px).")] = 0.4,
     epochs: Annotated[int | None, typer.Option("--epochs", min=1, help="Override the preset's epochs.")] = None,
     fps_runs: Annotated[int, typer.Option("--fps-runs", min=1, help="Single-frame runs timed for FPS.")] = 20,
+    ablations: Annotated[
+        bool,
+        typer.Option(
+            "--ablations",
+            help="Instead of the tables: ablations of ours, 3 seeds of ours and Pix2PixHD, and cleaned maps "
+            "(results/ablations.md; what `make reproduce-ablations` runs, about an hour more on 2 CPU cores).",
+        ),
+    ] = False,
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
     """The paper's experiment end to end (what `make reproduce-table1` runs).
@@ -828,6 +836,7 @@ def reproduce(
     Each step is skipped when what it wrote is still what the same call on the same inputs
     writes, so an interrupted run resumes.
     """
+    from occplan_cli.ablations import run_ablations
     from occplan_cli.reproduce import ReproduceOptions, run_reproduce
 
     if preset not in ("auto", *PRESET_NAMES):
@@ -836,7 +845,7 @@ def reproduce(
         import torch
 
         preset = "paper" if torch.cuda.is_available() else "quick"
-    run_reproduce(
+    (run_ablations if ablations else run_reproduce)(
         ReproduceOptions(
             preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
             device=device.value, synth_frames=synth_frames, heldout_frames=heldout_frames,

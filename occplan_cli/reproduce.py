@@ -136,13 +136,23 @@ class Steps:
         return "\n".join(lines)
 
 
-def run_reproduce(opts: ReproduceOptions) -> None:
-    """The whole experiment (see the module docstring)."""
-    from stages.fill import fill_file
+@dataclass
+class Prepared:
+    """What every target of ``occplan reproduce`` starts from: frames and the trained models."""
+
+    steps: Steps
+    commit: str
+    source: str
+    root: Path
+    frames: dict[int, Path]
+    train_files: list[Path]
+    model_files: dict[str, Path]
+
+
+def prepare(opts: ReproduceOptions) -> Prepared:
+    """synth (without KITTI-360) -> render every sequence -> train every model of the tables."""
     from stages.geometry import BevGeometry
-    from stages.metrics.pipeline import score_plans
-    from stages.models.pipeline import inpaint_file, train_model
-    from stages.planning.pipeline import plan_file
+    from stages.models.pipeline import train_model
     from stages.render.pipeline import render_sequence
     from stages.synth.generate import generate_sequence, marker_path
 
@@ -169,27 +179,63 @@ def run_reproduce(opts: ReproduceOptions) -> None:
         steps.run(f"train {name}", out, train_model, train_files, model_name=name, frames_files=train_files, out=out,
                   preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
                   run_dir=out.with_name(out.stem + ".run"))  # fmt: skip
+    return Prepared(steps, commit, source, root, frames, train_files, model_files)
+
+
+def plan_own_layers(p: Prepared, opts: ReproduceOptions, seq: int, split: str) -> Path:
+    """OL and GT plans of one sequence's ``split`` (the file every row is scored against)."""
+    from stages.planning.pipeline import plan_file
+
+    own = opts.data / f"frames_seq{seq:02d}.plan.h5"
+    p.steps.run(f"plan seq {seq} OL+GT", own, plan_file, [p.frames[seq]], map_file=p.frames[seq], out=own,
+                split=split, force=True, workers=opts.workers)  # fmt: skip
+    return own
+
+
+def plan_model_row(
+    p: Prepared, opts: ReproduceOptions, seq: int, key: str, model: Path | None, split: str, row: str | None = None
+) -> tuple[Path, Path]:
+    """Maps of one row on one sequence (a model's inpainting, or the fill ``key`` when ``model``
+    is None) and their plans; ``row`` renames a model's row (ablations, seeds)."""
+    from stages.fill import fill_file
+    from stages.models.pipeline import inpaint_file
+
+    maps = opts.data / f"{key}_seq{seq:02d}.h5"
+    frames = p.frames[seq]
+    if model is not None:
+        extra = {"row": row} if row is not None else {}  # the table rows' step keys stay as they were
+        p.steps.run(f"inpaint {key} seq {seq}", maps, inpaint_file, [model, frames], model_file=model,
+                    frames_file=frames, out=maps, split=split, device=opts.device, force=True,
+                    fps_runs=opts.fps_runs, **extra)  # fmt: skip
+    else:
+        p.steps.run(f"inpaint {key} seq {seq}", maps, fill_file, [frames], frames_file=frames, out=maps,
+                    method=key, split=split, force=True)  # fmt: skip
+    return maps, plan_maps(p, opts, seq, key, maps)
+
+
+def plan_maps(p: Prepared, opts: ReproduceOptions, seq: int, key: str, maps: Path) -> Path:
+    """The plans of one maps file."""
+    from stages.planning.pipeline import plan_file
+
+    mplan = opts.data / f"{key}_seq{seq:02d}.plan.h5"
+    p.steps.run(f"plan {key} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True,
+                workers=opts.workers)  # fmt: skip
+    return mplan
+
+
+def run_reproduce(opts: ReproduceOptions) -> None:
+    """The whole experiment (see the module docstring)."""
+    from stages.metrics.pipeline import score_plans
+
+    p = prepare(opts)
+    steps, frames, model_files = p.steps, p.frames, p.model_files
     plans: dict[int, list[Path]] = {}
-    for seq in seqs:
+    for seq in (*SEQS, HELDOUT_SEQ):
         split = "all" if seq == HELDOUT_SEQ else "test"
-        own = opts.data / f"frames_seq{seq:02d}.plan.h5"
-        steps.run(f"plan seq {seq} OL+GT", own, plan_file, [frames[seq]], map_file=frames[seq], out=own,
-                  split=split, force=True, workers=opts.workers)  # fmt: skip
-        plans[seq] = [own]
+        plans[seq] = [plan_own_layers(p, opts, seq, split)]
         rows = [(name, model_files[name]) for name in MODEL_ORDER] + [(fill, None) for fill in FILL_DISPLAY]
         for name, model in rows:
-            maps = opts.data / f"{name}_seq{seq:02d}.h5"
-            if model is not None:
-                steps.run(f"inpaint {name} seq {seq}", maps, inpaint_file, [model, frames[seq]], model_file=model,
-                          frames_file=frames[seq], out=maps, split=split, device=opts.device, force=True,
-                          fps_runs=opts.fps_runs)  # fmt: skip
-            else:
-                steps.run(f"inpaint {name} seq {seq}", maps, fill_file, [frames[seq]], frames_file=frames[seq],
-                          out=maps, method=name, split=split, force=True)  # fmt: skip
-            mplan = opts.data / f"{name}_seq{seq:02d}.plan.h5"
-            steps.run(f"plan {name} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True,
-                      workers=opts.workers)  # fmt: skip
-            plans[seq].append(mplan)
+            plans[seq].append(plan_model_row(p, opts, seq, name, model, split)[1])
     drives: dict[str, list[Path]] = {}
     for row, layer, model, mode in DRIVES:
         key = row.split(",")[0].lower() + ("_prob" if mode == "prob" else "")
@@ -208,7 +254,7 @@ def run_reproduce(opts: ReproduceOptions) -> None:
     drive_md = _drive_results(opts.results, drives)
     town_md = _town_statistics(opts.results, frames)
     steps.timings.append(("score+figures", time.perf_counter() - t, False))
-    _results_readme(opts, source, root, main, held, drive_md, town_md, steps.table(), commit)
+    _results_readme(opts, p.source, p.root, main, held, drive_md, town_md, steps.table(), p.commit)
     console.print(main.markdown1)
     console.print(drive_md)
     console.print(steps.table())

@@ -47,3 +47,17 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert "up to date" in res.output and "run train" not in res.output
     assert (tmp_path / "models" / "ours.h5").stat().st_mtime_ns == before
+    readme = (out / "README.md").read_text()
+    # The ablations reuse every step of the tables and add their own rows.
+    res = runner.invoke(app, [*ARGS, "--ablations"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "up to date train ours" in " ".join(res.output.split())
+    abl = json.loads((out / "ablations.table1.json").read_text())["rows"]
+    for row in ("Ours", "Ours w/o PatchNCE", "Ours w/o inpainting L1", "Ours, 1 D scale", "Ours, U-Net G", "Ours + target L1",
+                "Ours seed 1", "Ours seed 2", "Pix2PixHD seed 1", "Pix2PixHD seed 2", "Ours + cleanup",
+                "DeepFillv2 + cleanup", "Nearest fill + cleanup"):  # fmt: skip
+        assert row in abl, row
+    text = (out / "ablations.md").read_text()
+    for section in ("Diagnosis on val", "Over training", "Seed to seed", "What cleanup changes", "GT (reference)"):
+        assert section in text, section
+    assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten
