@@ -345,3 +345,15 @@ def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny
     assert (tmp_path / "m.run" / "losses.csv").read_text().count("\n") == 3
     s = train_model("pix2pix", [tiny_frames], out, epochs=1, device="cpu", force=True)
     assert s.epochs_run == 1
+
+
+def test_deepfill_signal_reaches_the_output_at_initialisation():
+    """N(0, 0.02) left DeepFill's unnormalised gated stack with an output std of ~1e-14 (no gradient
+    reached the encoder); its init must keep the signal alive."""
+    torch.manual_seed(0)
+    model = build_model("deepfillv2", model_config("deepfillv2", "quick"))
+    x = torch.randint(0, 12, (2, 64, 64))
+    x[:, :, :32] = 0
+    with torch.no_grad():
+        _, _, coarse, refined = model._run(x)
+    assert float(coarse.std()) > 1e-3 and float(refined.std()) > 1e-3

@@ -184,6 +184,15 @@ class DeepFillV2Model(InpaintModel):
         self.discriminator = SNPatchGan(N_KNOWN + 1, cfg.d_cnum)
         self.cfg = cfg
         init_weights(self)
+        # N(0, 0.02) is pix2pix's choice for networks with a norm after every conv. DeepFill has
+        # none: through its ~40 gated convs (each gate ~0.5 at the start) that init leaves an
+        # output std of ~1e-14 at step 0, so almost no gradient reaches the encoder and whether a
+        # run ever learns was luck (val road IoU 0 for half the epochs, 54 vs 89 px Frechet from
+        # seed to seed). PyTorch's default init (with its non-zero biases) keeps the signal
+        # (output std ~0.07 on the same input); docs/models.md.
+        for m in self.generator.modules():
+            if isinstance(m, nn.Conv2d):
+                m.reset_parameters()
 
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         known_onehot, known = encode_target(x)  # the input's observed classes
