@@ -36,9 +36,9 @@ reproduce-table1: $(STAMP)
 	$(BIN)/occplan reproduce --preset $(PRESET) --workers $(WORKERS) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
-## reproduce-ablations: ablations of ours, 3 seeds of ours and Pix2PixHD, cleaned maps (results/ablations.md)
+## reproduce-ablations: ablations of ours, 3 seeds (SEEDS=N) of ours and Pix2PixHD, cleaned maps (results/ablations.md)
 reproduce-ablations: $(STAMP)
-	$(BIN)/occplan reproduce --ablations --preset $(PRESET) --workers $(WORKERS) \
+	$(BIN)/occplan reproduce --ablations --preset $(PRESET) --workers $(WORKERS) $(if $(SEEDS),--seeds $(SEEDS)) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)

@@ -71,13 +71,18 @@ EPOCH_COLUMNS = (
 )
 
 
+def _extra_seeds(opts: ReproduceOptions) -> tuple[int, ...]:
+    """The seeds trained beside seed 0: ``opts.seeds - 1`` of :data:`EXTRA_SEEDS`."""
+    return EXTRA_SEEDS[: max(opts.seeds - 1, 0)]
+
+
 def _train_variants(p: Prepared, opts: ReproduceOptions) -> dict[str, tuple[str, Path]]:
     """Every trained row of the ablation tables: {file key: (row name, model file)}."""
     from stages.models.pipeline import train_model
 
     rows = {name: (MODEL_DISPLAY[name], p.model_files[name]) for name in MODEL_ORDER}
     jobs = [(key, row, "ours", overrides, None) for key, row, overrides in ABLATIONS]
-    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s) for m in SEEDED for s in EXTRA_SEEDS]
+    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s) for m in SEEDED for s in _extra_seeds(opts)]
     for key, row, model, overrides, seed in jobs:
         out = opts.models / f"{key}.h5"
         extra = {"overrides": overrides} if overrides else {}
@@ -156,16 +161,18 @@ def _epoch_table(trained: dict[str, tuple[str, Path]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _seed_table(scores: object, trained: dict[str, tuple[str, Path]]) -> str:
+def _seed_table(scores: object, trained: dict[str, tuple[str, Path]], extra: tuple[int, ...]) -> str:
     """Per seeded model: each seed's value, the spread (max - min) and seed 0's interval width."""
     from stages.metrics.registry import BY_KEY
 
+    if not extra:
+        return "Only seed 0 was trained (`--seeds 1`).\n"
     t1 = scores.table1  # type: ignore[attr-defined]
-    seeds = " | ".join(f"seed {s}" for s in EXTRA_SEEDS)
+    seeds = " | ".join(f"seed {s}" for s in extra)
     lines = [f"| model | metric | seed 0 (± half 95 % interval) | {seeds} | spread (max - min) | spread / interval "
-             "width |", "|---|---|---|" + "---|" * (len(EXTRA_SEEDS) + 2)]  # fmt: skip
+             "width |", "|---|---|---|" + "---|" * (len(extra) + 2)]  # fmt: skip
     for model in SEEDED:
-        names = [trained[model][0]] + [trained[f"{model}_seed{s}"][0] for s in EXTRA_SEEDS]
+        names = [trained[model][0]] + [trained[f"{model}_seed{s}"][0] for s in extra]
         for key in SPREAD_KEYS:
             cells = [t1[n][key] for n in names if n in t1]
             if len(cells) != len(names):
@@ -220,6 +227,7 @@ def run_ablations(opts: ReproduceOptions) -> None:
     summary = score_plans(plans, opts.results, split="test", force=True, name="ablations", figures_on=False)
     c = summary.scores.counts
     diffs = (opts.results / "ablations.differences.md").read_text()
+    seeds_line = f"{opts.seeds} seeds of {' and '.join(MODEL_DISPLAY[m] for m in SEEDED)} (seed 0 is the tables')."
     text = f"""# Ablations, seeds and cleanup
 
 Produced by `make reproduce-ablations` (`occplan reproduce --ablations --preset {opts.preset}`); not
@@ -244,10 +252,10 @@ reference.
 
 ## Seed to seed
 
-Seeds 1 and 2 next to the tables' seed 0. A spread larger than the interval width means the
+{seeds_line} A spread larger than the interval width means the
 bootstrap interval of one training run understates how much the row can move.
 
-{_seed_table(summary.scores, trained)}
+{_seed_table(summary.scores, trained, _extra_seeds(opts))}
 ## What cleanup changes (row + cleanup - row, paired; bold where the interval excludes 0)
 
 {_cleanup_table(summary.scores)}"""

@@ -825,6 +825,9 @@ def reproduce(
             "(results/ablations.md; what `make reproduce-ablations` runs, about an hour more on 2 CPU cores).",
         ),
     ] = False,
+    seeds: Annotated[
+        int, typer.Option("--seeds", min=1, max=3, help="With --ablations: seeds of Ours and Pix2PixHD (each ~5 min).")
+    ] = 3,
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
     """The paper's experiment end to end (what `make reproduce-table1` runs).
@@ -850,6 +853,7 @@ def reproduce(
             preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
             device=device.value, synth_frames=synth_frames, heldout_frames=heldout_frames,
             azimuth_res_deg=azimuth_res_deg, size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs,
+            seeds=seeds,
         )
     )  # fmt: skip
 

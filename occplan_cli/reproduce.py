@@ -78,6 +78,8 @@ class ReproduceOptions:
     m_per_px: float = 0.4
     epochs: int | None = None
     fps_runs: int = 20
+    #: Seeds of ours and the best baseline in the ablations (seed 0 is the tables').
+    seeds: int = 3
 
 
 @dataclass
