@@ -1,12 +1,15 @@
 """``occplan reproduce --ablations`` (``make reproduce-ablations``): what the paper's model owes to
-each of its parts, how far seeds move the rows, and what cleaning the maps changes.
+each of its parts, what occplan's addition changes, how far seeds move the rows, and what
+cleaning the maps changes.
 
 Starts where ``reproduce`` starts (synth, render, the four trained models; steps up to date are
 skipped), then, each with the quick budget of the tables' models:
 
-* ablations of ours: without PatchNCE, without the inpainting L1 (Eq. 2), one discriminator
-  scale, the U-Net generator; and one addition, an L1 to the aggregated map (pix2pix's term);
-* seeds 1 and 2 of ours and of the best baseline (Pix2PixHD), beside the tables' seed 0;
+* the paper's model (ours without occplan's L1 to the target, ``w_target = 0``) and its
+  ablations: without PatchNCE, without the inpainting L1 (Eq. 2), one discriminator scale,
+  the U-Net generator;
+* seeds 1 and 2 of ours and of the best baseline (Pix2PixHD), beside the tables' seed 0, and of
+  DeepFillv2 (val only, from its training logs: whether each seed learns);
 * every table model's maps cleaned (``occplan clean``), each its own row.
 
 Everything is chosen and diagnosed on val (map quality at the frames' size); the test split is
@@ -34,19 +37,22 @@ from occplan_cli.reproduce import (
 )
 from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY
 
-#: Ablations of ours: (file key, row, config overrides).
+#: The paper's model: ours without occplan's L1 to the target (the reference of the ablations).
+PAPER = "Paper's model"
+#: Ablations: (file key, row, config overrides of ours). Each ablation of the paper's model
+#: changes one thing from it.
 ABLATIONS: tuple[tuple[str, str, dict[str, object]], ...] = (
-    ("ours_no_nce", "Ours w/o PatchNCE", {"w_nce": 0.0}),
-    ("ours_no_l1", "Ours w/o inpainting L1", {"w_l1": 0.0}),
-    ("ours_one_d", "Ours, 1 D scale", {"num_d": 1}),
-    ("ours_unet", "Ours, U-Net G", {"generator": "unet"}),
-    # Not an ablation: the paper's model plus pix2pix's L1 to the target (weight 10, set a priori),
-    # the candidate fix for invented structure; judged on val like the rest.
-    ("ours_target_l1", "Ours + target L1", {"w_target": 10.0}),
+    ("ours_paper", PAPER, {"w_target": 0.0}),
+    ("ours_paper_no_nce", "Paper's w/o PatchNCE", {"w_target": 0.0, "w_nce": 0.0}),
+    ("ours_paper_no_l1", "Paper's w/o inpainting L1", {"w_target": 0.0, "w_l1": 0.0}),
+    ("ours_paper_one_d", "Paper's, 1 D scale", {"w_target": 0.0, "num_d": 1}),
+    ("ours_paper_unet", "Paper's, U-Net G", {"w_target": 0.0, "generator": "unet"}),
 )
 #: Models trained with more seeds (ours and the best baseline of Table 1), and the extra seeds.
 SEEDED = ("ours", "pix2pixhd")
 EXTRA_SEEDS = (1, 2)
+#: Trained with the extra seeds too, judged on val only (its training logs): does each seed learn?
+SEEDED_VAL_ONLY = ("deepfillv2",)
 #: Metrics of the seed-spread and cleanup tables (keys of the metric registry).
 SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_acc_pct", "ahead_frames", "length_acc_pct", "unsafe_plans_pct",
                "failed_pct")  # fmt: skip
@@ -71,6 +77,11 @@ EPOCH_COLUMNS = (
 )
 
 
+def _val_only(key: str) -> bool:
+    """Rows judged from their training logs only (no val diagnosis, no test plans)."""
+    return any(key.startswith(f"{m}_seed") for m in SEEDED_VAL_ONLY)
+
+
 def _extra_seeds(opts: ReproduceOptions) -> tuple[int, ...]:
     """The seeds trained beside seed 0: ``opts.seeds - 1`` of :data:`EXTRA_SEEDS`."""
     return EXTRA_SEEDS[: max(opts.seeds - 1, 0)]
@@ -82,7 +93,8 @@ def _train_variants(p: Prepared, opts: ReproduceOptions) -> dict[str, tuple[str,
 
     rows = {name: (MODEL_DISPLAY[name], p.model_files[name]) for name in MODEL_ORDER}
     jobs = [(key, row, "ours", overrides, None) for key, row, overrides in ABLATIONS]
-    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s) for m in SEEDED for s in _extra_seeds(opts)]
+    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s)
+             for m in (*SEEDED, *SEEDED_VAL_ONLY) for s in _extra_seeds(opts)]  # fmt: skip
     for key, row, model, overrides, seed in jobs:
         out = opts.models / f"{key}.h5"
         extra = {"overrides": overrides} if overrides else {}
@@ -100,6 +112,8 @@ def _val_rows(p: Prepared, opts: ReproduceOptions, trained: dict[str, tuple[str,
     val_dir = opts.data / "ablations_val"
     jobs: list[tuple[str, dict]] = [("GT (reference)", {})]
     for key, (row, model) in trained.items():
+        if _val_only(key):
+            continue
         jobs.append((row, {"model_file": model}))
         if key in MODEL_ORDER:
             jobs.append((row + " + cleanup", {"model_file": model, "clean": True}))
@@ -123,7 +137,8 @@ def _test_plans(p: Prepared, opts: ReproduceOptions, trained: dict[str, tuple[st
     plans: list[Path] = []
     for seq in SEQS:
         plans.append(plan_own_layers(p, opts, seq, "test"))
-        sources = [(key, model, None if key in MODEL_ORDER else row) for key, (row, model) in trained.items()]
+        sources = [(key, model, None if key in MODEL_ORDER else row) for key, (row, model) in trained.items()
+                   if not _val_only(key)]  # fmt: skip
         sources += [(fill, None, None) for fill in FILL_DISPLAY]
         for key, model, row in sources:
             maps, plan = plan_model_row(p, opts, seq, key, model, "test", row)
@@ -189,20 +204,50 @@ def _seed_table(scores: object, trained: dict[str, tuple[str, Path]], extra: tup
     return "\n".join(lines) + "\n"
 
 
-def _cleanup_table(scores: object) -> str:
-    """Each row's "+ cleanup" minus the row itself: paired differences on the same frames."""
+def _pairs_table(scores: object, pairs: list[tuple[str, str]]) -> str:
+    """Per (row, reference): row - reference, paired differences on the same frames."""
     from stages.metrics.registry import BY_KEY
     from stages.metrics.score import paired_differences
 
     t1 = scores.table1  # type: ignore[attr-defined]
-    lines = ["| row | " + " | ".join(BY_KEY[k].name for k in SPREAD_KEYS) + " |", "|---|" + "---|" * len(SPREAD_KEYS)]
-    for row in [*(MODEL_DISPLAY[m] for m in MODEL_ORDER), *FILL_DISPLAY.values()]:
-        if row not in t1 or row + " + cleanup" not in t1:
+    lines = ["| difference | " + " | ".join(BY_KEY[k].name for k in SPREAD_KEYS) + " |",
+             "|---|" + "---|" * len(SPREAD_KEYS)]  # fmt: skip
+    for row, ref in pairs:
+        if row not in t1 or ref not in t1:
             continue
-        pair = {r: {k: t1[r][k] for k in SPREAD_KEYS} for r in (row, row + " + cleanup")}
-        d = paired_differences(pair, row)[row + " + cleanup"]
-        cells = [_difference_text(d[k]) for k in SPREAD_KEYS]
-        lines.append(f"| {row} + cleanup - {row} | " + " | ".join(cells) + " |")
+        pair = {r: {k: t1[r][k] for k in SPREAD_KEYS} for r in (ref, row)}
+        d = paired_differences(pair, ref)[row]
+        lines.append(f"| {row} - {ref} | " + " | ".join(_difference_text(d[k]) for k in SPREAD_KEYS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _ablation_pairs() -> list[tuple[str, str]]:
+    """Each ablation, and occplan's Ours, against the paper's model."""
+    return [(row, PAPER) for _, row, _ in ABLATIONS[1:]] + [(MODEL_DISPLAY["ours"], PAPER)]
+
+
+def _cleanup_pairs() -> list[tuple[str, str]]:
+    """Each table row's ``+ cleanup`` against the row itself."""
+    return [(row + " + cleanup", row) for row in [*(MODEL_DISPLAY[m] for m in MODEL_ORDER), *FILL_DISPLAY.values()]]
+
+
+def _val_seed_table(trained: dict[str, tuple[str, Path]], extra: tuple[int, ...]) -> str:
+    """Per seed of the val-only seeded models: val road IoU (unseen pixels) after each epoch,
+    from the training logs, and how many epochs it sat near 0."""
+    from stages.io.model_artifact import read_model
+
+    if not extra:
+        return "Only seed 0 was trained (`--seeds 1`).\n"
+    lines = ["| model | seed | road IoU, unseen, after each epoch | epochs with IoU < 0.05 | branch acc % (last) |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for model in SEEDED_VAL_ONLY:
+        for seed, key in [(0, model), *((s, f"{model}_seed{s}") for s in extra)]:
+            log = read_model(trained[key][1])[5]
+            ious = [float(e.get("val_road_iou_unknown", math.nan)) for e in log]
+            low = sum(1 for v in ious if math.isfinite(v) and v < 0.05)
+            last = _fmt(log[-1].get("val_branch_acc_pct") if log else None, "{:.1f}")
+            lines.append(f"| {MODEL_DISPLAY[model]} | {seed} | " + ", ".join(_fmt(v, "{:.3f}") for v in ious)
+                         + f" | {low} of {len(ious)} | {last} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -232,7 +277,9 @@ def run_ablations(opts: ReproduceOptions) -> None:
 
 Produced by `make reproduce-ablations` (`occplan reproduce --ablations --preset {opts.preset}`); not
 edited by hand. Machine: {_machine()}. Commit: {p.commit}. Every model is trained with the
-same budget as the tables' (preset {opts.preset}); the ablations change one thing each.
+same budget as the tables' (preset {opts.preset}). Rows: **Ours** is occplan's model, Table 1's:
+the paper's model plus an L1 to the aggregated map (`w_target = 10`); **{PAPER}** is the
+paper's objective exactly (`w_target = 0`), and each "Paper's ..." row changes one thing from it.
 
 ## Diagnosis on val ({int(next(iter(val.values()))["frames"])} val frames, at the frames' size)
 
@@ -256,9 +303,15 @@ reference.
 bootstrap interval of one training run understates how much the row can move.
 
 {_seed_table(summary.scores, trained, _extra_seeds(opts))}
+## What each part of the paper's model does (row - the paper's model, paired; bold where the interval excludes 0)
+
+{_pairs_table(summary.scores, _ablation_pairs())}
 ## What cleanup changes (row + cleanup - row, paired; bold where the interval excludes 0)
 
-{_cleanup_table(summary.scores)}"""
+{_pairs_table(summary.scores, _cleanup_pairs())}
+## Does DeepFillv2's quick training learn with every seed? (val, work size, training logs)
+
+{_val_seed_table(trained, _extra_seeds(opts))}"""
     (opts.results / "ablations.md").write_text(text)
     console.print(summary.markdown1)
     console.print(p.steps.table())

@@ -53,11 +53,14 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     assert res.exit_code == 0, res.output
     assert "up to date train ours" in " ".join(res.output.split())
     abl = json.loads((out / "ablations.table1.json").read_text())["rows"]
-    for row in ("Ours", "Ours w/o PatchNCE", "Ours w/o inpainting L1", "Ours, 1 D scale", "Ours, U-Net G", "Ours + target L1",
-                "Ours seed 1", "Ours seed 2", "Pix2PixHD seed 1", "Pix2PixHD seed 2", "Ours + cleanup",
+    for row in ("Ours", "Paper's model", "Paper's w/o PatchNCE", "Paper's w/o inpainting L1", "Paper's, 1 D scale",
+                "Paper's, U-Net G", "Ours seed 1", "Ours seed 2", "Pix2PixHD seed 1", "Pix2PixHD seed 2", "Ours + cleanup",
                 "DeepFillv2 + cleanup", "Nearest fill + cleanup"):  # fmt: skip
         assert row in abl, row
     text = (out / "ablations.md").read_text()
-    for section in ("Diagnosis on val", "Over training", "Seed to seed", "What cleanup changes", "GT (reference)"):
+    for section in ("Diagnosis on val", "Over training", "Seed to seed", "What cleanup changes", "GT (reference)",
+                    "What each part of the paper's model does", "Paper's w/o PatchNCE - Paper's model",
+                    "Ours - Paper's model", "Ours + cleanup - Ours", "| DeepFillv2 | 2 |"):  # fmt: skip
         assert section in text, section
+    assert "DeepFillv2 seed 1" not in abl  # judged on val only, from its training logs
     assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten

@@ -1,10 +1,16 @@
-"""occplan's model, the paper's: Pix2PixHD generator + multi-scale discriminator, trained with
-LSGAN + PatchNCE(G(x), y) + the inpainting-targeted L1 (Eq. 2).
+"""occplan's model: the paper's (Pix2PixHD generator + multi-scale discriminator, trained with
+LSGAN + PatchNCE(G(x), y) + the inpainting-targeted L1, Eq. 2) plus one term the paper lacks,
+an L1 to the aggregated map on its known pixels (``w_target``, weight 10).
+
+Why the addition: on val the paper's objective gave speckled maps (16,938 road islands and
+8,884 road holes per km², branch ratio 451 %); nothing in it ties G(x) to the target's classes
+pixel by pixel where the scan saw nothing. ``w_target = 0`` is the paper's model exactly
+(docs/models.md has the val diagnosis that chose the default).
 
 The ablations of ``occplan reproduce --ablations`` are configurations of this one model:
-``w_nce = 0`` (no PatchNCE), ``w_l1 = 0`` (no Eq. 2), ``num_d = 1`` (one discriminator
-scale), ``generator = "unet"`` (pix2pix's U-Net in place of the Pix2PixHD generator); and one
-addition, ``w_target > 0``: an L1 to the aggregated map, which the paper's model does not have.
+``w_target = 0`` (the paper's model) and, from there, ``w_nce = 0`` (no PatchNCE),
+``w_l1 = 0`` (no Eq. 2), ``num_d = 1`` (one discriminator scale), ``generator = "unet"``
+(pix2pix's U-Net in place of the Pix2PixHD generator).
 
 PatchNCE (CUT, Park et al. 2020), as the paper uses it: the generator's own encoder ``H``
 embeds the generated map G(x) and the target y (both as one-hot-like maps over the input
@@ -47,9 +53,9 @@ class OursConfig(HDNetworksConfig):
     w_gan: float = 1.0
     w_nce: float = 1.0
     w_l1: float = 1.0
-    #: Weight of an L1 to the aggregated map on its known pixels (pix2pix's term; 0 in the paper):
-    #: the candidate fix for invented structure that ``make reproduce-ablations`` measures.
-    w_target: float = 0.0
+    #: Weight of an L1 to the aggregated map on its known pixels (pix2pix's term, weight set a
+    #: priori, chosen over 0 on val; 0 is the paper's objective).
+    w_target: float = 10.0
     generator: str = "pix2pixhd"
     #: Depth of the U-Net when ``generator == "unet"`` (7 for 128 px work size, 8 for 256).
     unet_num_downs: int = 7
