@@ -8,8 +8,7 @@ skipped), then, each with the quick budget of the tables' models:
 * the paper's model (ours without occplan's L1 to the target, ``w_target = 0``) and its
   ablations: without PatchNCE, without the inpainting L1 (Eq. 2), one discriminator scale,
   the U-Net generator;
-* seeds 1 and 2 of ours and of the best baseline (Pix2PixHD), beside the tables' seed 0, and of
-  DeepFillv2 (val only, from its training logs: whether each seed learns);
+* seeds 1 and 2 of ours and of the best baseline (Pix2PixHD), beside the tables' seed 0;
 * every table model's maps cleaned (``occplan clean``), each its own row.
 
 Everything is chosen and diagnosed on val (map quality at the frames' size); the test split is
@@ -51,8 +50,6 @@ ABLATIONS: tuple[tuple[str, str, dict[str, object]], ...] = (
 #: Models trained with more seeds (ours and the best baseline of Table 1), and the extra seeds.
 SEEDED = ("ours", "pix2pixhd")
 EXTRA_SEEDS = (1, 2)
-#: Trained with the extra seeds too, judged on val only (its training logs): does each seed learn?
-SEEDED_VAL_ONLY = ("deepfillv2",)
 #: Metrics of the seed-spread and cleanup tables (keys of the metric registry).
 SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_acc_pct", "ahead_frames", "length_acc_pct", "unsafe_plans_pct",
                "failed_pct")  # fmt: skip
@@ -77,11 +74,6 @@ EPOCH_COLUMNS = (
 )
 
 
-def _val_only(key: str) -> bool:
-    """Rows judged from their training logs only (no val diagnosis, no test plans)."""
-    return any(key.startswith(f"{m}_seed") for m in SEEDED_VAL_ONLY)
-
-
 def _extra_seeds(opts: ReproduceOptions) -> tuple[int, ...]:
     """The seeds trained beside seed 0: ``opts.seeds - 1`` of :data:`EXTRA_SEEDS`."""
     return EXTRA_SEEDS[: max(opts.seeds - 1, 0)]
@@ -93,8 +85,7 @@ def _train_variants(p: Prepared, opts: ReproduceOptions) -> dict[str, tuple[str,
 
     rows = {name: (MODEL_DISPLAY[name], p.model_files[name]) for name in MODEL_ORDER}
     jobs = [(key, row, "ours", overrides, None) for key, row, overrides in ABLATIONS]
-    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s)
-             for m in (*SEEDED, *SEEDED_VAL_ONLY) for s in _extra_seeds(opts)]  # fmt: skip
+    jobs += [(f"{m}_seed{s}", f"{MODEL_DISPLAY[m]} seed {s}", m, {}, s) for m in SEEDED for s in _extra_seeds(opts)]
     for key, row, model, overrides, seed in jobs:
         out = opts.models / f"{key}.h5"
         extra = {"overrides": overrides} if overrides else {}
@@ -112,8 +103,6 @@ def _val_rows(p: Prepared, opts: ReproduceOptions, trained: dict[str, tuple[str,
     val_dir = opts.data / "ablations_val"
     jobs: list[tuple[str, dict]] = [("GT (reference)", {})]
     for key, (row, model) in trained.items():
-        if _val_only(key):
-            continue
         jobs.append((row, {"model_file": model}))
         if key in MODEL_ORDER:
             jobs.append((row + " + cleanup", {"model_file": model, "clean": True}))
@@ -137,8 +126,7 @@ def _test_plans(p: Prepared, opts: ReproduceOptions, trained: dict[str, tuple[st
     plans: list[Path] = []
     for seq in SEQS:
         plans.append(plan_own_layers(p, opts, seq, "test"))
-        sources = [(key, model, None if key in MODEL_ORDER else row) for key, (row, model) in trained.items()
-                   if not _val_only(key)]  # fmt: skip
+        sources = [(key, model, None if key in MODEL_ORDER else row) for key, (row, model) in trained.items()]
         sources += [(fill, None, None) for fill in FILL_DISPLAY]
         for key, model, row in sources:
             maps, plan = plan_model_row(p, opts, seq, key, model, "test", row)
@@ -231,26 +219,6 @@ def _cleanup_pairs() -> list[tuple[str, str]]:
     return [(row + " + cleanup", row) for row in [*(MODEL_DISPLAY[m] for m in MODEL_ORDER), *FILL_DISPLAY.values()]]
 
 
-def _val_seed_table(trained: dict[str, tuple[str, Path]], extra: tuple[int, ...]) -> str:
-    """Per seed of the val-only seeded models: val road IoU (unseen pixels) after each epoch,
-    from the training logs, and how many epochs it sat near 0."""
-    from stages.io.model_artifact import read_model
-
-    if not extra:
-        return "Only seed 0 was trained (`--seeds 1`).\n"
-    lines = ["| model | seed | road IoU, unseen, after each epoch | epochs with IoU < 0.05 | branch acc % (last) |",
-             "|---|---|---|---|---|"]  # fmt: skip
-    for model in SEEDED_VAL_ONLY:
-        for seed, key in [(0, model), *((s, f"{model}_seed{s}") for s in extra)]:
-            log = read_model(trained[key][1])[5]
-            ious = [float(e.get("val_road_iou_unknown", math.nan)) for e in log]
-            low = sum(1 for v in ious if math.isfinite(v) and v < 0.05)
-            last = _fmt(log[-1].get("val_branch_acc_pct") if log else None, "{:.1f}")
-            lines.append(f"| {MODEL_DISPLAY[model]} | {seed} | " + ", ".join(_fmt(v, "{:.3f}") for v in ious)
-                         + f" | {low} of {len(ious)} | {last} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
 def _difference_text(d: object) -> str:
     """``+1.23 [+0.10, +2.40]``, bold where the interval excludes 0; n/a where there is none."""
     value, low, high = d.value, d.low, d.high  # type: ignore[attr-defined]
@@ -308,10 +276,7 @@ bootstrap interval of one training run understates how much the row can move.
 {_pairs_table(summary.scores, _ablation_pairs())}
 ## What cleanup changes (row + cleanup - row, paired; bold where the interval excludes 0)
 
-{_pairs_table(summary.scores, _cleanup_pairs())}
-## Does DeepFillv2's quick training learn with every seed? (val, work size, training logs)
-
-{_val_seed_table(trained, _extra_seeds(opts))}"""
+{_pairs_table(summary.scores, _cleanup_pairs())}"""
     (opts.results / "ablations.md").write_text(text)
     console.print(summary.markdown1)
     console.print(p.steps.table())

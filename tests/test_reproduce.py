@@ -60,7 +60,6 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     text = (out / "ablations.md").read_text()
     for section in ("Diagnosis on val", "Over training", "Seed to seed", "What cleanup changes", "GT (reference)",
                     "What each part of the paper's model does", "Paper's w/o PatchNCE - Paper's model",
-                    "Ours - Paper's model", "Ours + cleanup - Ours", "| DeepFillv2 | 2 |"):  # fmt: skip
+                    "Ours - Paper's model", "Ours + cleanup - Ours"):  # fmt: skip
         assert section in text, section
-    assert "DeepFillv2 seed 1" not in abl  # judged on val only, from its training logs
     assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten
