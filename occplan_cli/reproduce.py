@@ -101,28 +101,42 @@ class Steps:
             return None
         return A.sha256_file(path)
 
-    def run(self, name: str, target: Path, fn: Callable[..., object], inputs: list[Path], **kwargs: object) -> None:
+    def run(self, name: str, target: Path, fn: Callable[..., object], inputs: list[Path], *,
+            identity: object = None, **kwargs: object) -> None:  # fmt: skip
         """``fn(**kwargs)`` writes ``target`` from ``inputs``; skipped when ``target`` is what the
-        same call on the same inputs wrote before."""
+        same call on the same inputs wrote before.
+
+        ``identity`` is what the call resolves to beyond its arguments (a training's model and
+        schedule configs, code defaults filled in): when it changes, the step reruns, though no
+        argument did. A record written before identities were kept is trusted once and takes
+        the current identity.
+        """
         key = run_key({"fn": f"{fn.__module__}.{fn.__qualname__}", "kwargs": kwargs,
                        "inputs": [self._hash(Path(p)) for p in inputs]})  # fmt: skip
+        ident = None if identity is None else run_key({"identity": identity})
         record = self.memo.get(str(target)) or {}
-        fresh = not self.force and (record.get("key"), record.get("sha256")) == (key, self._hash(target))
+        fresh = (not self.force and (record.get("key"), record.get("sha256")) == (key, self._hash(target))
+                 and record.get("identity", ident) == ident)  # fmt: skip
         t = time.perf_counter()
         if fresh:
             console.print(f"[green]up to date[/] {name}")
+            if record.get("identity") != ident:
+                self._save(target, {**record, "identity": ident})
         else:
             console.print(f"[bold]run[/] {name}")
             fn(**kwargs)
             record = {"key": key, "sha256": self._hash(target), "seconds": time.perf_counter() - t}
-            self.memo[str(target)] = record
-            self.memo_path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.memo_path.with_name(self.memo_path.name + ".partial")
-            tmp.write_text(json.dumps(self.memo, indent=1, sort_keys=True))
-            os.replace(tmp, self.memo_path)
+            self._save(target, record if ident is None else {**record, "identity": ident})
             console.print(f"  {name}: {time.perf_counter() - t:.1f} s")
         # A step found up to date reports what it took when it ran (recorded in the memo).
         self.timings.append((name, float(record.get("seconds", time.perf_counter() - t)), fresh))
+
+    def _save(self, target: Path, record: dict) -> None:
+        self.memo[str(target)] = record
+        self.memo_path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.memo_path.with_name(self.memo_path.name + ".partial")
+        tmp.write_text(json.dumps(self.memo, indent=1, sort_keys=True))
+        os.replace(tmp, self.memo_path)
 
     def table(self) -> str:
         """Seconds per stage (what each step took when it ran, whichever invocation ran it)."""
@@ -136,6 +150,16 @@ class Steps:
             lines.append(f"\n{reused} of {len(self.timings)} steps were up to date in this invocation; their "
                          "times are those of the invocation that ran them.")  # fmt: skip
         return "\n".join(lines)
+
+
+def training_identity(model: str, preset: str, overrides: dict | None = None) -> dict:
+    """The resolved model and schedule configs of a training (code defaults included), for the
+    step memo: a new default of ``OursConfig`` must retrain, though no argument changed."""
+    from dataclasses import asdict
+
+    from stages.models.registry import PRESETS, model_config
+
+    return {"model": asdict(model_config(model, preset, **(overrides or {}))), "train": asdict(PRESETS[preset].train)}
 
 
 @dataclass
@@ -180,7 +204,7 @@ def prepare(opts: ReproduceOptions) -> Prepared:
     for name, out in model_files.items():
         steps.run(f"train {name}", out, train_model, train_files, model_name=name, frames_files=train_files, out=out,
                   preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
-                  run_dir=out.with_name(out.stem + ".run"))  # fmt: skip
+                  run_dir=out.with_name(out.stem + ".run"), identity=training_identity(name, opts.preset))  # fmt: skip
     return Prepared(steps, commit, source, root, frames, train_files, model_files)
 
 

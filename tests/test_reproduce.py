@@ -63,3 +63,40 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
                     "Ours - Paper's model", "Ours + cleanup - Ours"):  # fmt: skip
         assert section in text, section
     assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten
+
+
+def test_a_changed_default_reruns_a_training_step_the_arguments_alone_would_skip(tmp_path):
+    from occplan_cli.reproduce import Steps, training_identity
+
+    calls: list[int] = []
+
+    def write(out):
+        calls.append(1)
+        out.write_text(str(len(calls)))
+
+    target, memo = tmp_path / "a.txt", tmp_path / "memo.json"
+    paper, ours = training_identity("ours", "quick", {"w_target": 0.0}), training_identity("ours", "quick")
+    assert ours != paper and ours == training_identity("ours", "quick", {"w_target": 10.0})
+    Steps(memo, False).run("w", target, write, [], out=target, identity=paper)
+    Steps(memo, False).run("w", target, write, [], out=target, identity=paper)
+    assert len(calls) == 1  # the same call resolving to the same configs: up to date
+    Steps(memo, False).run("w", target, write, [], out=target, identity=ours)
+    assert len(calls) == 2  # the same arguments under another default: rerun
+
+
+def test_a_record_from_before_identities_is_trusted_once_and_upgraded(tmp_path):
+    from occplan_cli.reproduce import Steps
+
+    calls: list[int] = []
+
+    def write(out):
+        calls.append(1)
+        out.write_text("x")
+
+    target, memo = tmp_path / "a.txt", tmp_path / "memo.json"
+    Steps(memo, False).run("w", target, write, [], out=target)  # an old record: no identity
+    assert "identity" not in json.loads(memo.read_text())[str(target)]
+    Steps(memo, False).run("w", target, write, [], out=target, identity={"a": 1})
+    assert len(calls) == 1 and "identity" in json.loads(memo.read_text())[str(target)]
+    Steps(memo, False).run("w", target, write, [], out=target, identity={"a": 2})
+    assert len(calls) == 2
