@@ -33,6 +33,7 @@ from occplan_cli.reproduce import (
     plan_model_row,
     plan_own_layers,
     prepare,
+    resume_interrupted,
     training_identity,
 )
 from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY
@@ -93,7 +94,8 @@ def _train_variants(p: Prepared, opts: ReproduceOptions) -> dict[str, tuple[str,
         p.steps.run(f"train {key}", out, train_model, p.train_files, model_name=model, frames_files=p.train_files,
                     out=out, preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
                     run_dir=out.with_name(out.stem + ".run"), seed=seed,
-                    identity=training_identity(model, opts.preset, overrides), **extra)  # fmt: skip
+                    identity=training_identity(model, opts.preset, overrides),
+                    call_options=resume_interrupted(opts), **extra)  # fmt: skip
         rows[key] = (row, out)
     return rows
 

@@ -102,14 +102,15 @@ class Steps:
         return A.sha256_file(path)
 
     def run(self, name: str, target: Path, fn: Callable[..., object], inputs: list[Path], *,
-            identity: object = None, **kwargs: object) -> None:  # fmt: skip
+            identity: object = None, call_options: dict | None = None, **kwargs: object) -> None:  # fmt: skip
         """``fn(**kwargs)`` writes ``target`` from ``inputs``; skipped when ``target`` is what the
         same call on the same inputs wrote before.
 
         ``identity`` is what the call resolves to beyond its arguments (a training's model and
         schedule configs, code defaults filled in): when it changes, the step reruns, though no
         argument did. A record written before identities were kept is trusted once and takes
-        the current identity.
+        the current identity. ``call_options`` change how the step runs, not what it writes
+        (e.g. continue an interrupted training): they are passed to ``fn`` but are not in the key.
         """
         key = run_key({"fn": f"{fn.__module__}.{fn.__qualname__}", "kwargs": kwargs,
                        "inputs": [self._hash(Path(p)) for p in inputs]})  # fmt: skip
@@ -124,7 +125,7 @@ class Steps:
                 self._save(target, {**record, "identity": ident})
         else:
             console.print(f"[bold]run[/] {name}")
-            fn(**kwargs)
+            fn(**kwargs, **(call_options or {}))
             record = {"key": key, "sha256": self._hash(target), "seconds": time.perf_counter() - t}
             self._save(target, record if ident is None else {**record, "identity": ident})
             console.print(f"  {name}: {time.perf_counter() - t:.1f} s")
@@ -150,6 +151,12 @@ class Steps:
             lines.append(f"\n{reused} of {len(self.timings)} steps were up to date in this invocation; their "
                          "times are those of the invocation that ran them.")  # fmt: skip
         return "\n".join(lines)
+
+
+def resume_interrupted(opts: ReproduceOptions) -> dict:
+    """How a training step runs: a rerun after an interruption continues the run's checkpoint
+    (the same result, bit for bit on CPU), unless ``--force`` asked to start everything over."""
+    return {"continue_same_run": not opts.force}
 
 
 def training_identity(model: str, preset: str, overrides: dict | None = None) -> dict:
@@ -204,7 +211,8 @@ def prepare(opts: ReproduceOptions) -> Prepared:
     for name, out in model_files.items():
         steps.run(f"train {name}", out, train_model, train_files, model_name=name, frames_files=train_files, out=out,
                   preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
-                  run_dir=out.with_name(out.stem + ".run"), identity=training_identity(name, opts.preset))  # fmt: skip
+                  run_dir=out.with_name(out.stem + ".run"), identity=training_identity(name, opts.preset),
+                  call_options=resume_interrupted(opts))  # fmt: skip
     return Prepared(steps, commit, source, root, frames, train_files, model_files)
 
 

@@ -347,6 +347,31 @@ def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny
     assert s.epochs_run == 1
 
 
+def test_a_forced_rerun_continues_only_an_interrupted_run_of_the_same_configuration(tiny_frames, tmp_path):
+    """What ``occplan reproduce`` does after a crash: replace the output, keep the epochs done."""
+    from stages.models.pipeline import train_model
+
+    out = tmp_path / "m.h5"
+
+    def crash(done, total, info):
+        if info["epoch"] == 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=crash)
+    s = train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, continue_same_run=True)
+    assert s.epochs_run == 1 and out.exists()
+    # A finished run is not continued (its output is replaced for a reason the key may not see).
+    s = train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, continue_same_run=True)
+    assert s.epochs_run == 2
+    # Nor is an interrupted run of another configuration: it is discarded, not refused.
+    with pytest.raises(KeyboardInterrupt):
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, progress=crash)
+    s = train_model("pix2pix", [tiny_frames], out, epochs=2, batch_size=2, device="cpu", force=True,
+                    continue_same_run=True)  # fmt: skip
+    assert s.epochs_run == 2
+
+
 def test_deepfill_signal_reaches_the_output_at_initialisation():
     """N(0, 0.02) left DeepFill's unnormalised gated stack with an output std of ~1e-14 (no gradient
     reached the encoder); its init must keep the signal alive."""

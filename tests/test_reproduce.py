@@ -100,3 +100,20 @@ def test_a_record_from_before_identities_is_trusted_once_and_upgraded(tmp_path):
     assert len(calls) == 1 and "identity" in json.loads(memo.read_text())[str(target)]
     Steps(memo, False).run("w", target, write, [], out=target, identity={"a": 2})
     assert len(calls) == 2
+
+
+def test_call_options_reach_the_step_but_not_its_key(tmp_path):
+    from occplan_cli.reproduce import ReproduceOptions, Steps, resume_interrupted
+
+    seen: list[bool] = []
+
+    def write(out, continue_same_run=False):
+        seen.append(continue_same_run)
+        out.write_text("x")
+
+    target, memo = tmp_path / "a.txt", tmp_path / "memo.json"
+    Steps(memo, False).run("w", target, write, [], out=target, call_options={"continue_same_run": True})
+    Steps(memo, False).run("w", target, write, [], out=target)
+    assert seen == [True]  # the second call has the same key: up to date
+    assert resume_interrupted(ReproduceOptions()) == {"continue_same_run": True}
+    assert resume_interrupted(ReproduceOptions(force=True)) == {"continue_same_run": False}

@@ -38,19 +38,23 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _resume_decision(run_dir: Path, model_name: str, key: str, *, resume: bool, force: bool) -> bool:
+def _resume_decision(
+    run_dir: Path, model_name: str, key: str, *, resume: bool, force: bool, continue_same_run: bool = False
+) -> bool:
     """Whether to continue from ``run_dir/last.pt``; refuses a checkpoint that does not fit."""
     ckpt, record_path = run_dir / "last.pt", run_dir / "run.json"
-    if force and not resume:
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError):
+        record = {}
+    # A finished run is not continued: its output was replaced for a reason the key may not see.
+    interrupted = ckpt.exists() and not record.get("finished") and record.get("model") == model_name
+    if force and not resume and not (continue_same_run and interrupted and record.get("key") == key):
         for p in (ckpt, record_path, run_dir / "losses.csv"):
             p.unlink(missing_ok=True)
         return False
     if not ckpt.exists():
         return False
-    try:
-        record = json.loads(record_path.read_text())
-    except (OSError, ValueError):
-        record = {}
     if record.get("model", model_name) != model_name:
         raise InputError(run_dir, f"holds a checkpoint of a {record['model']} model, not {model_name}; "
                          "pick another --run-dir or pass --force to start over")  # fmt: skip
@@ -62,10 +66,10 @@ def _resume_decision(run_dir: Path, model_name: str, key: str, *, resume: bool, 
     )  # fmt: skip
 
 
-def _write_run_record(run_dir: Path, model_name: str, key: str) -> None:
+def _write_run_record(run_dir: Path, model_name: str, key: str, *, finished: bool = False) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = run_dir / "run.json.partial"
-    tmp.write_text(json.dumps({"model": model_name, "key": key}))
+    tmp.write_text(json.dumps({"model": model_name, "key": key, "finished": finished}))
     os.replace(tmp, run_dir / "run.json")
 
 
@@ -96,6 +100,7 @@ def train_model(
     run_dir: Path | None = None,
     seed: int | None = None,
     force: bool = False,
+    continue_same_run: bool = False,
     overrides: dict | None = None,
     checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
@@ -107,7 +112,11 @@ def train_model(
     The run directory (default ``<out stem>.run/``) holds ``last.pt`` and ``run.json``. A rerun of
     the same configuration on the same frames continues from ``last.pt`` by itself (an interrupted
     run resumes); ``resume`` continues a checkpoint of the same model even if the configuration
-    changed (e.g. more epochs); ``force`` starts over.
+    changed (e.g. more epochs); ``force`` starts over. ``force`` with ``continue_same_run``
+    replaces ``out`` but continues a checkpoint of this exact run (same model, configs, frames
+    and world size; bit for bit the same result on CPU), so a rerun of an interrupted
+    ``occplan reproduce`` resumes its training; a checkpoint of another run, or of a run that
+    finished, is discarded.
     """
     if out.exists() and not force and not resume:
         raise InputError(out, "already exists; pass --force to replace it (or --resume to continue its run)")
@@ -139,7 +148,8 @@ def train_model(
     world = int(os.environ.get("WORLD_SIZE", "1"))
     key = run_key({"model": model_name, "config": asdict(mcfg), "train": asdict(tcfg), "world_size": world,
                    "inputs": [i["sha256"] for i in inputs]})  # fmt: skip
-    resume = _resume_decision(run_dir, model_name, key, resume=resume, force=force)
+    resume = _resume_decision(run_dir, model_name, key, resume=resume, force=force,
+                              continue_same_run=continue_same_run)  # fmt: skip
     if resume and on_resumed is not None:
         on_resumed(run_dir / "last.pt")
     if init_distributed(dev).main:
@@ -157,6 +167,7 @@ def train_model(
             out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
             inputs, force=True,
         )  # fmt: skip
+        _write_run_record(run_dir, model_name, key, finished=True)
     n_params = sum(p.numel() for p in model.generator_parameters())
     last = res.log[-1] if res.log else {}
     return TrainSummary(model_name, n_params, len(train_x), len(val_x), res.epochs_run, res.seconds, res.images_per_s,
