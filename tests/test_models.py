@@ -323,17 +323,19 @@ def test_interrupted_inpaint_resumes_and_matches_an_uninterrupted_run(tiny_frame
             assert np.array_equal(a[name][...], b[name][...]), name
 
 
+def _crash_in_second_epoch(done, total, info):
+    """A training progress callback that interrupts the run once its second epoch starts."""
+    if info["epoch"] == 1:
+        raise KeyboardInterrupt
+
+
 def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny_frames, tmp_path):
     from stages.models.pipeline import train_model
 
     out = tmp_path / "m.h5"
 
-    def crash(done, total, info):
-        if info["epoch"] == 1:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=crash)
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=_crash_in_second_epoch)
     assert not out.exists() and (tmp_path / "m.run" / "last.pt").exists()
     with pytest.raises(InputError, match="another training configuration"):
         train_model("pix2pix", [tiny_frames], out, epochs=2, batch_size=2, device="cpu")
@@ -353,12 +355,8 @@ def test_a_forced_rerun_continues_only_an_interrupted_run_of_the_same_configurat
 
     out = tmp_path / "m.h5"
 
-    def crash(done, total, info):
-        if info["epoch"] == 1:
-            raise KeyboardInterrupt
-
     with pytest.raises(KeyboardInterrupt):
-        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=crash)
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", progress=_crash_in_second_epoch)
     s = train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, continue_same_run=True)
     assert s.epochs_run == 1 and out.exists()
     # A finished run is not continued (its output is replaced for a reason the key may not see).
@@ -366,7 +364,7 @@ def test_a_forced_rerun_continues_only_an_interrupted_run_of_the_same_configurat
     assert s.epochs_run == 2
     # Nor is an interrupted run of another configuration: it is discarded, not refused.
     with pytest.raises(KeyboardInterrupt):
-        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, progress=crash)
+        train_model("pix2pix", [tiny_frames], out, epochs=2, device="cpu", force=True, progress=_crash_in_second_epoch)
     s = train_model("pix2pix", [tiny_frames], out, epochs=2, batch_size=2, device="cpu", force=True,
                     continue_same_run=True)  # fmt: skip
     assert s.epochs_run == 2
