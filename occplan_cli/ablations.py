@@ -8,7 +8,8 @@ skipped), then, each with the quick budget of the tables' models:
 * the paper's model (ours without occplan's L1 to the target, ``w_target = 0``) and its
   ablations: without PatchNCE, without the inpainting L1 (Eq. 2), one discriminator scale,
   the U-Net generator;
-* seeds 1 and 2 of ours and of the best baseline (Pix2PixHD), beside the tables' seed 0;
+* seeds 1 and 2 of ours, of the best baseline (Pix2PixHD) and of DeepFillv2 (whose quick training
+  once hung on its seed), beside the tables' seed 0;
 * every table model's maps cleaned (``occplan clean``), each its own row.
 
 Everything is chosen and diagnosed on val (map quality at the frames' size); the test split is
@@ -49,8 +50,9 @@ ABLATIONS: tuple[tuple[str, str, dict[str, object]], ...] = (
     ("ours_paper_one_d", "Paper's, 1 D scale", {"w_target": 0.0, "num_d": 1}),
     ("ours_paper_unet", "Paper's, U-Net G", {"w_target": 0.0, "generator": "unet"}),
 )
-#: Models trained with more seeds (ours and the best baseline of Table 1), and the extra seeds.
-SEEDED = ("ours", "pix2pixhd")
+#: Models trained with more seeds (ours, the best baseline of Table 1, and DeepFillv2, whose
+#: quick training once depended on its seed), and the extra seeds.
+SEEDED = ("ours", "pix2pixhd", "deepfillv2")
 EXTRA_SEEDS = (1, 2)
 #: Metrics of the seed-spread and cleanup tables (keys of the metric registry).
 SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_acc_pct", "ahead_frames", "length_acc_pct", "unsafe_plans_pct",
@@ -244,7 +246,7 @@ def run_ablations(opts: ReproduceOptions) -> None:
     summary = score_plans(plans, opts.results, split="test", force=True, name="ablations", figures_on=False)
     c = summary.scores.counts
     diffs = (opts.results / "ablations.differences.md").read_text()
-    seeds_line = f"{opts.seeds} seeds of {' and '.join(MODEL_DISPLAY[m] for m in SEEDED)} (seed 0 is the tables')."
+    seeds_line = f"{opts.seeds} seeds of {', '.join(MODEL_DISPLAY[m] for m in SEEDED)} (seed 0 is the tables')."
     text = f"""# Ablations, seeds and cleanup
 
 Produced by `make reproduce-ablations` (`occplan reproduce --ablations --preset {opts.preset}`); not

@@ -370,13 +370,37 @@ def test_a_forced_rerun_continues_only_an_interrupted_run_of_the_same_configurat
     assert s.epochs_run == 2
 
 
-def test_deepfill_signal_reaches_the_output_at_initialisation():
-    """N(0, 0.02) left DeepFill's unnormalised gated stack with an output std of ~1e-14 (no gradient
-    reached the encoder); its init must keep the signal alive."""
-    torch.manual_seed(0)
-    model = build_model("deepfillv2", model_config("deepfillv2", "quick"))
-    x = torch.randint(0, 12, (2, 64, 64))
-    x[:, :, :32] = 0
-    with torch.no_grad():
-        _, _, coarse, refined = model._run(x)
-    assert float(coarse.std()) > 1e-3 and float(refined.std()) > 1e-3
+def test_deepfill_starts_seeing_its_input():
+    """N(0, 0.02) left DeepFill's unnormalised gated stack with an output std of ~1e-14, and
+    PyTorch's default init one whose part that varies over the image was ~0.001 (a constant of
+    biases): either way the net started blind to its input. The gated-ELU init must give class
+    scores that vary over the image at the scale of a logit."""
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        model = build_model("deepfillv2", model_config("deepfillv2", "quick"))
+        x = torch.randint(0, 12, (2, 64, 64))
+        x[:, :, :32] = 0
+        with torch.no_grad():
+            _, _, coarse, refined = model._run(x)
+        for scores in (coarse, refined):
+            across_image = float(scores.std(dim=(2, 3)).mean())
+            assert 0.1 < across_image < 10.0, (seed, across_image)
+
+
+def test_deepfill_reconstruction_keeps_a_gradient_on_confidently_wrong_pixels():
+    """The stall of DeepFill's L1 on class maps: at a saturated wrong pixel the L1 of the softmax
+    has no gradient left, cross-entropy (the default) still pulls towards the target."""
+    scores = torch.full((1, 4, 2, 2), -20.0)
+    scores[:, 1] = 20.0  # every pixel is sure of class 1 ...
+    target = torch.zeros(1, 4, 2, 2)
+    target[:, 2] = 1.0  # ... and the target is class 2
+    known = torch.ones(1, 1, 2, 2)
+    grads = {}
+    for recon in ("l1", "ce"):
+        model = build_model("deepfillv2", model_config("deepfillv2", "quick", recon=recon))
+        s = scores.clone().requires_grad_(True)
+        model._reconstruction(s, target, known).backward()
+        grads[recon] = float(s.grad.abs().max())
+    assert grads["l1"] < 1e-6 < 0.1 < grads["ce"]
+    with pytest.raises(ValueError, match="reconstruction loss"):
+        build_model("deepfillv2", model_config("deepfillv2", "quick", recon="l2"))

@@ -54,7 +54,7 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     assert "up to date train ours" in " ".join(res.output.split())
     abl = json.loads((out / "ablations.table1.json").read_text())["rows"]
     for row in ("Ours", "Paper's model", "Paper's w/o PatchNCE", "Paper's w/o inpainting L1", "Paper's, 1 D scale",
-                "Paper's, U-Net G", "Ours seed 1", "Ours seed 2", "Pix2PixHD seed 1", "Pix2PixHD seed 2", "Ours + cleanup",
+                "Paper's, U-Net G", "Ours seed 1", "Ours seed 2", "Pix2PixHD seed 1", "Pix2PixHD seed 2", "DeepFillv2 seed 1", "Ours + cleanup",
                 "DeepFillv2 + cleanup", "Nearest fill + cleanup"):  # fmt: skip
         assert row in abl, row
     text = (out / "ablations.md").read_text()

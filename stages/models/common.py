@@ -96,6 +96,13 @@ def masked_l1(probs: torch.Tensor, target_onehot: torch.Tensor, known: torch.Ten
     return (per_pixel.sum(dim=(1, 2, 3)) / known.sum(dim=(1, 2, 3)).clamp(min=1.0)).mean()
 
 
+def masked_cross_entropy(scores: torch.Tensor, target_onehot: torch.Tensor, known: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of class scores (B, C, H, W) to a one-hot target over its known pixels,
+    normalised by their count per sample (computed in float32, also under autocast)."""
+    per_pixel = -(F.log_softmax(scores.float(), dim=1) * target_onehot).sum(dim=1, keepdim=True) * known
+    return (per_pixel.sum(dim=(1, 2, 3)) / known.sum(dim=(1, 2, 3)).clamp(min=1.0)).mean()
+
+
 def patch_nce_loss(q: torch.Tensor, k: torch.Tensor, tau: float = 0.07) -> torch.Tensor:
     """PatchNCE (CUT) of one layer: q, k (B, S, C) L2-normalised; the positive of q[b, s] is
     k[b, s], the negatives the other S - 1 locations of the same image; keys are detached.

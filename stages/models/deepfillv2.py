@@ -11,10 +11,15 @@ with contextual attention, and the SN-PatchGAN discriminator.
   softmax scale 10, only fully known patches attend), concatenated and decoded.
 * Output composited with the known pixels; both stages return class scores.
 * SN-PatchGAN: 6 spectral-normalised 5 x 5 stride-2 convs on (map, mask), hinge loss.
+
+Two adaptations keep this unnormalised stack training on class maps (docs/models.md has the
+measurements): a variance-preserving initialisation for gated-ELU convs, and cross-entropy as
+the reconstruction loss of both stages where DeepFill has an L1 on RGB.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -28,10 +33,25 @@ from stages.models.common import (
     encode_target,
     hinge_d_loss,
     hinge_g_loss,
-    init_weights,
+    masked_cross_entropy,
     masked_l1,
     straight_through,
 )
+
+#: ``1 / sqrt(E[(ELU(f) * sigmoid(g))^2])`` for f, g ~ N(0, 1): the weight std, times
+#: sqrt(fan_in), at which a gated-ELU conv passes the second moment of its input on unchanged
+#: (Kaiming's argument with DeepFill's activation in place of the ReLU; the expectation is a
+#: 1e7-sample Monte Carlo figure, 0.1891).
+GATED_ELU_GAIN = 2.30
+
+
+def init_gated(module: nn.Module, gain: float = GATED_ELU_GAIN) -> None:
+    """Weights N(0, gain^2 / fan_in) and zero biases for every convolution of ``module``."""
+    for m in module.modules():
+        if isinstance(m, nn.Conv2d):
+            fan_in = m.in_channels // m.groups * m.kernel_size[0] * m.kernel_size[1]
+            nn.init.normal_(m.weight, 0.0, gain / math.sqrt(fan_in))
+            nn.init.zeros_(m.bias)
 
 
 class GatedConv(nn.Module):
@@ -160,17 +180,29 @@ class SNPatchGan(nn.Module):
 # ------------------------------------------------------------------ the DeepFillv2 baseline
 
 
+#: Reconstruction losses of :class:`DeepFillV2Config` (``recon``).
+RECON_LOSSES = ("ce", "l1")
+
+
 @dataclass(frozen=True)
 class DeepFillV2Config:
+    """Sizes and loss weights; ``recon`` is the reconstruction loss of both stages: ``"ce"``
+    (cross-entropy of the class scores) or ``"l1"`` (L1 of the softmax, DeepFill's pixel loss
+    carried over literally; it collapses to one class, see docs/models.md); ``init_gain`` the
+    generator's weight std times sqrt(fan_in)."""
+
     cnum: int = 48
     d_cnum: int = 64
     w_coarse: float = 1.0
     w_refine: float = 1.0
     w_gan: float = 1.0
+    recon: str = "ce"
+    init_gain: float = GATED_ELU_GAIN
 
 
 class DeepFillV2Model(InpaintModel):
-    """The DeepFillv2 baseline: L1 on both stages (known GT pixels), SN-PatchGAN with hinge loss.
+    """The DeepFillv2 baseline: a reconstruction loss on both stages (known GT pixels; ``recon``),
+    SN-PatchGAN with hinge loss.
 
     The mask of each sample is its own unknown input pixels; the output is composited with the
     known input pixels, as DeepFill does with the known image.
@@ -180,19 +212,18 @@ class DeepFillV2Model(InpaintModel):
 
     def __init__(self, cfg: DeepFillV2Config) -> None:
         super().__init__()
+        if cfg.recon not in RECON_LOSSES:
+            choices = ", ".join(RECON_LOSSES)
+            raise ValueError(f"unknown DeepFillv2 reconstruction loss {cfg.recon!r}; choose from {choices}")
         self.generator = DeepFillGenerator(DeepFillConfig(N_KNOWN + 2, N_KNOWN, cfg.cnum, cfg.d_cnum))
         self.discriminator = SNPatchGan(N_KNOWN + 1, cfg.d_cnum)
         self.cfg = cfg
-        init_weights(self)
-        # N(0, 0.02) is pix2pix's choice for networks with a norm after every conv. DeepFill has
-        # none: through its ~40 gated convs (each gate ~0.5 at the start) that init leaves an
-        # output std of ~1e-14 at step 0, so almost no gradient reaches the encoder and whether a
-        # run ever learns was luck (val road IoU 0 for half the epochs, 54 vs 89 px Frechet from
-        # seed to seed). PyTorch's default init (with its non-zero biases) keeps the signal
-        # (output std ~0.07 on the same input); docs/models.md.
-        for m in self.generator.modules():
-            if isinstance(m, nn.Conv2d):
-                m.reset_parameters()
+        # N(0, 0.02) suits networks with a norm after every conv. DeepFill has none: through its
+        # ~40 gated convs that init left an output std of ~1e-14, and PyTorch's default (std
+        # 1 / sqrt(3 fan_in), biases) one whose input-dependent part is 2 % of a constant made
+        # of biases; either way the net starts blind to its input (docs/models.md). The
+        # discriminator keeps PyTorch's default: spectral norm rescales its weights anyway.
+        init_gated(self.generator, cfg.init_gain)
 
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         known_onehot, known = encode_target(x)  # the input's observed classes
@@ -210,15 +241,29 @@ class DeepFillV2Model(InpaintModel):
     ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
         known_onehot, mask, coarse, refined = self._run(x)
         y_onehot, y_known = encode_target(y)
-        p_coarse, p_refined = torch.softmax(coarse, dim=1), torch.softmax(refined, dim=1)
-        l1_c = masked_l1(p_coarse, y_onehot, y_known)
-        l1_r = masked_l1(p_refined, y_onehot, y_known)
-        comp = known_onehot * (1 - mask) + straight_through(p_refined) * mask
+        rec_c = self._reconstruction(coarse, y_onehot, y_known)
+        rec_r = self._reconstruction(refined, y_onehot, y_known)
+        comp = known_onehot * (1 - mask) + straight_through(torch.softmax(refined, dim=1)) * mask
         fake = comp * y_known
         gan = hinge_g_loss(self.discriminator(torch.cat([fake, mask], dim=1)))
-        loss = self.cfg.w_coarse * l1_c + self.cfg.w_refine * l1_r + self.cfg.w_gan * gan
-        parts = {"g_l1_coarse": float(l1_c.detach()), "g_l1_refine": float(l1_r.detach()), "g_gan": float(gan.detach())}
+        loss = self.cfg.w_coarse * rec_c + self.cfg.w_refine * rec_r + self.cfg.w_gan * gan
+        r = self.cfg.recon
+        parts = {f"g_{r}_coarse": float(rec_c.detach()), f"g_{r}_refine": float(rec_r.detach()),
+                 "g_gan": float(gan.detach())}  # fmt: skip
         return loss, parts, {"fake": fake.detach(), "real": y_onehot * y_known, "mask": mask}
+
+    def _reconstruction(self, scores: torch.Tensor, y_onehot: torch.Tensor, y_known: torch.Tensor) -> torch.Tensor:
+        """The reconstruction term of one stage over the target's known pixels.
+
+        The L1 of a softmax to a one-hot target is ``2 (1 - p_true)``: an input-blind start
+        lowers it fastest by putting every pixel on the commonest class, and its gradient
+        ``2 p_true (1 - p_true)`` vanishes once the softmax saturates there, so an unnormalised
+        net stays on a one-class map. Cross-entropy's gradient ``p - onehot`` does not vanish
+        on a wrong pixel, and its input-blind optimum is the class frequencies, not one class.
+        """
+        if self.cfg.recon == "l1":
+            return masked_l1(torch.softmax(scores, dim=1), y_onehot, y_known)
+        return masked_cross_entropy(scores, y_onehot, y_known)
 
     def d_step(
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
