@@ -20,7 +20,7 @@ from stages.labels import to_compact
 from stages.metrics.map_quality import map_quality
 from stages.models.common import N_KNOWN
 from stages.models.data import expand_classes, pool_classes
-from stages.models.diagnosis import VAL_FRAMES_PER_FILE, _val_frames
+from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 
 COLUMNS = ("road_iou", "miou", "road_islands_per_km2", "road_holes_per_km2", "branch_acc_pct", "branch_ratio_pct")
 
@@ -31,7 +31,7 @@ def main() -> None:
     ap.add_argument("--work-px", type=int, nargs="+", default=[256, 128, 64], help="work sizes to round-trip through")
     ap.add_argument("--per-file", type=int, default=VAL_FRAMES_PER_FILE)
     args = ap.parse_args()
-    scans, gt, geom = _val_frames(args.frames, args.per_file)
+    scans, gt, geom = val_frames(args.frames, args.per_file)
     x, y = to_compact(scans), to_compact(gt)
     print(f"{len(y)} val frames, {geom.size_px} px at {geom.m_per_px} m/px")
     print("| work px | " + " | ".join(COLUMNS) + " | seconds |")

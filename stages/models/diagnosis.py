@@ -26,7 +26,7 @@ from stages.render.split import split_rows
 VAL_FRAMES_PER_FILE = 200
 
 
-def _val_frames(frames_files: list[Path], per_file: int) -> tuple[np.ndarray, np.ndarray, BevGeometry]:
+def val_frames(frames_files: list[Path], per_file: int) -> tuple[np.ndarray, np.ndarray, BevGeometry]:
     """Scans and aggregated maps (KITTI-360 ids) of ``per_file`` val frames of each file."""
     scans, maps, geom = [], [], None
     for path in frames_files:
@@ -62,7 +62,7 @@ def val_diagnosis(
     from stages.models.pipeline import load_trained, resolve_device
     from stages.postprocess import clean_map
 
-    scans, gt, geom = _val_frames(frames_files, per_file)
+    scans, gt, geom = val_frames(frames_files, per_file)
     y, x = to_compact(gt), to_compact(scans)
     if model_file is None and fill is None:  # GT's own figures: the reference
         figures = {"frames": float(len(y))}

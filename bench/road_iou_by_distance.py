@@ -1,0 +1,81 @@
+"""Where the road IoU on unseen pixels is lost: the val diagnosis's road IoU, binned by each
+unseen pixel's distance (metres) to the nearest pixel the scan observed.
+
+Usage: python bench/road_iou_by_distance.py --frames data/frames_seq0{0,2,3}.h5 \
+           --models models/ours.h5 models/pix2pixhd.h5
+
+Scores the same val frames as the val diagnosis (``VAL_FRAMES_PER_FILE`` evenly spread per
+file), at the frames' size. Each cell: IoU of class road on the unseen pixels (scan unknown,
+GT known) of that distance band, the band's share of all unseen pixels, and GT's road share in
+it. A perfect model at the work size (GT pooled and expanded back, as training and ``inpaint``
+do) is the last row: a band where it stays near 0.95 and a model falls is the model's, not the
+resolution's.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from stages.labels import to_compact
+from stages.models.data import expand_classes, pool_classes
+from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
+from stages.models.inference import predict_maps
+from stages.models.pipeline import load_trained
+
+#: Distance bands (metres from the nearest observed pixel), upper bounds inclusive.
+BANDS_M = ((0.0, 2.0), (2.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, np.inf), (0.0, np.inf))
+
+
+def road_iou_by_band(
+    pred: np.ndarray, x: np.ndarray, y: np.ndarray, dist_m: np.ndarray
+) -> list[tuple[float, float, float]]:
+    """(IoU of road, band share of unseen pixels, GT road share) per band of :data:`BANDS_M`;
+    ``pred``, ``x``, ``y`` (N, H, W) compact classes (road = 1), ``dist_m`` (N, H, W) metres."""
+    unseen = (x == 0) & (y > 0)
+    out = []
+    for lo, hi in BANDS_M:
+        band = unseen & (dist_m <= hi) & ((dist_m > lo) if lo > 0 else True)
+        p, t = pred[band] == 1, y[band] == 1
+        union = np.sum(p | t)
+        out.append((float(np.sum(p & t) / union) if union else np.nan, band.sum() / unseen.sum(), float(t.mean())))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=Path, nargs="+", required=True)
+    ap.add_argument("--models", type=Path, nargs="*", default=[])
+    ap.add_argument("--per-file", type=int, default=VAL_FRAMES_PER_FILE)
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    scans, gt, geom = val_frames(args.frames, args.per_file)
+    x, y = to_compact(scans), to_compact(gt)
+    dist_m = np.stack([ndimage.distance_transform_edt(xi == 0) for xi in x]) * geom.m_per_px
+    print(f"{len(y)} val frames, {geom.size_px} px at {geom.m_per_px} m/px")
+    bands = [f"{lo:g}-{hi:g} m" if np.isfinite(hi) else (f"> {lo:g} m" if lo > 0 else "all") for lo, hi in BANDS_M]
+    print("| row | " + " | ".join(bands) + " |")
+    print("|---|" + "---|" * len(bands))
+
+    def row(name: str, pred: np.ndarray) -> None:
+        cells = road_iou_by_band(pred, x, y, dist_m)
+        text = (f"{iou:.3f} ({100 * s:.0f} %, road {100 * r:.0f} %)" for iou, s, r in cells)
+        print(f"| {name} | " + " | ".join(text) + " |")
+
+    work_px = 128
+    for path in args.models:
+        model, cfg, *_ = load_trained(path, torch.device("cpu"))
+        work_px = cfg.work_px
+        cpu = torch.device("cpu")
+        preds = [predict_maps(model, scans[i : i + 16], cfg.work_px, cpu)[0] for i in range(0, len(scans), 16)]
+        row(path.stem, to_compact(np.concatenate(preds)))
+    factor = geom.size_px // work_px
+    row(f"GT at {work_px} px (a perfect model)", expand_classes(pool_classes(y, factor), factor))
+
+
+if __name__ == "__main__":
+    main()
