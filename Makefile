@@ -52,6 +52,7 @@ test-slow: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 ## bench: speed and memory figures (prints them; not part of CI)
 bench: $(STAMP)

@@ -56,10 +56,9 @@ def main() -> None:
                 cfg = DriveConfig(layer="pred", mode=mode, warm_start=warm)
                 s = drive_file(args.frames, Path(tmp) / f"{mode}{warm}.h5", cfg, predictor=predictor, split="test",
                                last=last).summary  # fmt: skip
-                lat = s["latency_ms"]
-                parts = "  ".join(f"{k} {v['median']:.1f}/{v['p95']:.1f}/{v['max']:.0f}" for k, v in lat.items())
-                print(f"{mode:6s} reuse={'on ' if warm else 'off'} {s['frames']} frames  median/p95/max ms: {parts}  "
-                      f"over 100 ms {s['over_budget_pct']:.1f} %  reused {s['reused_pct']:.0f} %")  # fmt: skip
+                parts = "  ".join(f"{k} {v.median:.1f}/{v.p95:.1f}/{v.max:.0f}" for k, v in s.latency_ms.items())
+                print(f"{mode:6s} reuse={'on ' if warm else 'off'} {s.frames} frames  median/p95/max ms: {parts}  "
+                      f"over 100 ms {s.over_budget_pct:.1f} %  reused {s.reused_pct:.0f} %")  # fmt: skip
     print("targets: total median <= 50 ms, p95 <= 100 ms")
 
 

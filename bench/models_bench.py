@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from stages.models.data import pool_classes
-from stages.models.registry import MODELS, PRESETS, build_model, model_config
+from stages.models.registry import PRESETS, build_model, model_config, model_names
 
 
 def _inputs(frames: Path | None, px: int, n: int) -> torch.Tensor:
@@ -61,7 +61,7 @@ def main() -> None:
             continue
         px = PRESETS[preset].train.work_px
         x = _inputs(args.frames, px, 8)
-        for name in MODELS:
+        for name in model_names():
             model = build_model(name, model_config(name, preset))
             n_g = sum(p.numel() for p in model.generator_parameters())
             runs = 3 if preset == "paper" else 10
@@ -80,7 +80,7 @@ def main() -> None:
     # Training throughput of the quick preset.
     tcfg = PRESETS["quick"].train
     x = _inputs(args.frames, tcfg.work_px, tcfg.batch_size)
-    for name in MODELS:
+    for name in model_names():
         model = build_model(name, model_config(name, "quick"))
         og = torch.optim.Adam(model.generator_parameters(), lr=2e-4)
         od = torch.optim.Adam(model.discriminator_parameters(), lr=2e-4)

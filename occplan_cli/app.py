@@ -1,12 +1,15 @@
-"""The ``occplan`` command: thin commands over :mod:`stages`."""
+"""The ``occplan`` command: options, progress and printing over :mod:`stages`.
+
+Each command parses its options, calls one function of :mod:`stages` and prints what it
+returned. Imports of the stages happen inside the commands, so ``occplan --help`` does not
+load torch.
+"""
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
-import numpy as np
 import typer
 
 from occplan_cli.common import (
@@ -14,30 +17,25 @@ from occplan_cli.common import (
     clear_errors,
     console,
     fail,
-    frames_path,
+    log_step,
     progress_bar,
+    refuse_existing,
     resolve_root,
-    synth_spec,
 )
 from stages import __version__
-from stages.catalog import FILL_DISPLAY, MODEL_DISPLAY, PRESET_NAMES, TOWN_STYLE_NAMES
-from stages.planning.hybrid_astar import PROFILES
-from stages.render.split import SPLIT_CHOICES
+from stages.catalog import (
+    DeviceName,
+    FillName,
+    LayerName,
+    ModeName,
+    PresetName,
+    ProfileName,
+    SplitName,
+    StyleName,
+)
 
-
-def _choices(name: str, values: list[str] | tuple[str, ...]) -> type[Enum]:
-    """A str Enum of ``values``: Typer lists them in ``--help`` and refuses anything else."""
-    return Enum(name, {v: v for v in values}, type=str)  # type: ignore[return-value]
-
-
-SplitChoice = _choices("SplitChoice", SPLIT_CHOICES)
-ProfileChoice = _choices("ProfileChoice", PROFILES)
-ModelChoice = _choices("ModelChoice", list(MODEL_DISPLAY))
-PresetChoice = _choices("PresetChoice", PRESET_NAMES)
-FillChoice = _choices("FillChoice", list(FILL_DISPLAY))
-StyleChoice = _choices("StyleChoice", TOWN_STYLE_NAMES)
-FigureChoice = Enum("FigureChoice", {"1": 1, "3": 3})
-DeviceChoice = _choices("DeviceChoice", ("auto", "cpu", "cuda"))
+if TYPE_CHECKING:
+    from rich.table import Table
 
 app = typer.Typer(
     name="occplan",
@@ -73,14 +71,30 @@ Seq = Annotated[
     typer.Option("--seq", min=0, max=9999, help="KITTI-360 sequence number (the NNNN of 2013_05_28_drive_NNNN_sync)."),
 ]
 Force = Annotated[bool, typer.Option("--force", help="Replace an existing output (only once the new one is complete).")]
+Device = Annotated[DeviceName, typer.Option("--device", help="auto = cuda when available.")]
+Workers = Annotated[
+    int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")
+]
+
+
+def _table(title: str, header: list[str], rows: list[list[str]]) -> Table:
+    """A rich table whose first column is left-aligned and the others right-aligned."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for i, h in enumerate(header):
+        table.add_column(h, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    return table
 
 
 def _synth(
     root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None, style: str | None
 ) -> None:
-    from stages.synth.generate import generate_sequence
+    from stages.synth.generate import generate_sequence, sequence_spec
 
-    spec = synth_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg, style=style)
+    spec = sequence_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg, style=style)
     with progress_bar(f"synth seq {seq}", spec.n_frames, "scans") as update:
         s = generate_sequence(root, seq, spec, progress=update)
     console.print(
@@ -98,9 +112,12 @@ def synth(
     frames: Annotated[
         int | None,
         typer.Option(
-            "--frames", min=10, help="Scans to simulate (default: the paper's Table 3 count / 10 for seqs 0, 2, 3)."
+            "--frames",
+            min=10,
+            help="Scans to simulate (default: the sequence's embedded town, about the "
+            "paper's Table 3 count for seqs 0, 2, 3, 1,000 for others).",
         ),
-    ] = None,
+    ] = None,  # fmt: skip
     seed: Annotated[
         int | None, typer.Option("--seed", help="Town and route seed (default: fixed per sequence).")
     ] = None,
@@ -112,9 +129,9 @@ def synth(
             max=5.0,
             help="Lidar azimuth step in degrees (0.1728 = a real HDL-64E at 10 Hz).",
         ),
-    ] = None,
+    ] = None,  # fmt: skip
     style: Annotated[
-        StyleChoice | None,
+        StyleName | None,
         typer.Option(
             "--style",
             help="Town style: mixed (each street inner-city or suburb; the default), inner-city (parked cars "
@@ -136,7 +153,7 @@ def synth(
 
     if is_complete(out, seq) and not force:
         fail(f"{out}: synthetic sequence {seq} already exists; pass --force to generate it again")
-    _synth(out, seq, frames, seed, azimuth_res_deg, style.value if style else None)
+    _synth(out, seq, frames, seed, azimuth_res_deg, style)
 
 
 @app.command()
@@ -150,7 +167,7 @@ def render(
             help="KITTI-360 root. Default: $KITTI360_DATASET, then data/KITTI-360, "
             "else the synthetic town (generated when missing).",
         ),
-    ] = None,
+    ] = None,  # fmt: skip
     out: Annotated[
         Path | None, typer.Option("--out", help="Output occplan.frames file. Default: data/frames_seqNN.h5.")
     ] = None,
@@ -160,24 +177,22 @@ def render(
         typer.Option(
             "--m-per-px", min=0.05, max=2.0, help="BEV resolution in metres per pixel (0.4 m/px x 256 px = 102.4 m)."
         ),
-    ] = 0.4,
+    ] = 0.4,  # fmt: skip
     label_radius_m: Annotated[
         float,
         typer.Option(
             "--label-radius-m",
             min=0.01,
             max=5.0,
-            help="A scan point takes the label of the nearest aggregated point within this distance, "
-            "else it is unlabeled.",
+            help="A scan point takes the label of the nearest "
+            "aggregated point within this distance, else it is unlabeled.",
         ),
-    ] = 0.5,
+    ] = 0.5,  # fmt: skip
     first: Annotated[
         int | None, typer.Option("--first", help="First frame id to render (splits and turns use the frames rendered).")
     ] = None,
     last: Annotated[int | None, typer.Option("--last", help="Last frame id to render.")] = None,
-    workers: Annotated[
-        int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")
-    ] = 1,
+    workers: Workers = 1,
     force: Force = False,
 ) -> None:
     """Render a sequence into BEV image pairs: the single scan (OL, input) and the aggregated map (GT, target).
@@ -190,38 +205,25 @@ def render(
     the file is complete, and the same command picks up there.
     """
     from stages.geometry import BevGeometry
+    from stages.io.frames import frames_path
     from stages.render.pipeline import render_sequence
     from stages.render.sequence import RenderConfig
     from stages.synth.generate import is_complete
 
     data_root, source = resolve_root(root)
+    target = out or frames_path(seq)
+    refuse_existing(target, force)
     if source == "synthetic" and not is_complete(data_root, seq):
-        console.print(
-            "no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
-            f"generating the synthetic town's sequence {seq} in {data_root} first"
-        )
+        console.print("no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
+                      f"generating the synthetic town's sequence {seq} in {data_root} first")  # fmt: skip
         _synth(data_root, seq, None, None, None, None)
-    out = out or frames_path(seq)
-    if out.exists() and not force:
-        fail(f"{out}: already exists; pass --force to replace it")
-    geom = BevGeometry(size_px=size_px, m_per_px=m_per_px)
-    with progress_bar(f"render seq {seq}", 1) as update:
-        s = render_sequence(
-            data_root,
-            seq,
-            out,
-            geom=geom,
-            cfg=RenderConfig(label_radius_m=label_radius_m),
-            workers=workers,
-            first=first,
-            last=last,
-            force=force,
-            source=source,
-            progress=update,
-        )
-    splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
+    with progress_bar(f"render seq {seq}") as update:
+        s = render_sequence(data_root, seq, target, geom=BevGeometry(size_px=size_px, m_per_px=m_per_px),
+                            cfg=RenderConfig(label_radius_m=label_radius_m), workers=workers, first=first, last=last,
+                            force=force, source=source, progress=update)  # fmt: skip
     if s.resumed_frames:
         console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already rendered")
+    splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
     console.print(
         f"rendered {s.frames} frames of seq {seq} ({source}) -> {s.out}\n"
         f"  skipped: {s.skipped_no_pose} scans without a pose, {s.skipped_no_scan} poses without a scan\n"
@@ -248,52 +250,29 @@ def show(
         typer.Option(
             "--plan", help="Plan files (repeatable): draw each planned layer's map, skeleton and path (paper Fig. 3)."
         ),
-    ] = None,
+    ] = None,  # fmt: skip
     figure: Annotated[
-        FigureChoice,
-        typer.Option("--figure", help="With --plan: 3 = the grid of every layer; 1 = OL and the first model (Fig. 1)."),
-    ] = "3",  # type: ignore[assignment]
+        int,
+        typer.Option(
+            "--figure",
+            min=1,
+            max=3,
+            help="With --plan: 3 = the grid of every layer; 1 = OL and the first model (Fig. 1).",
+        ),
+    ] = 3,  # fmt: skip
 ) -> None:
     """Draw one frame: OL and GT side by side in the KITTI-360 palette, ego (white) and goal (green) marked.
 
     With `--plan`, draw the paper's figure instead: a column per planned layer, rows = semantic
     map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
     """
-    from stages.figures import plan_picture
-    from stages.io.artifacts import geometry_of
-    from stages.io.frames import open_frames
-    from stages.render.events import DIFFICULTY_NAMES
-    from stages.render.split import SPLIT_NAMES
-    from stages.viz import frame_pair_figure, write_png
+    from stages.figures import frame_picture
+    from stages.viz import write_png
 
-    with open_frames(frames_file) as f:
-        ids = f["frame"][...]
-        if turn is not None:
-            rows = np.nonzero(f["turn_id"][...] == turn)[0]
-            if len(rows) == 0:
-                n_turns = int(f["turn_id"][...].max()) + 1
-                fail(f"{frames_file}: has no turn {turn} ({n_turns} turn events, ids 0..{n_turns - 1})")
-            i = int(rows[len(rows) // 2])
-        elif frame is not None:
-            hits = np.nonzero(ids == frame)[0]
-            if len(hits) == 0:
-                fail(f"{frames_file}: has no frame {frame} (frames {ids.min()}..{ids.max()}, {len(ids)} in all)")
-            i = int(hits[0])
-        else:
-            i = 0 if index is None else index
-            if not 0 <= i < len(ids):
-                fail(f"{frames_file}: has {len(ids)} rows; --index must be in 0..{len(ids) - 1}")
-        geom = geometry_of(f)
-        split = SPLIT_NAMES.get(int(f["split"][i]), "?")
-        turn = int(f["turn_id"][i])
-        kind = DIFFICULTY_NAMES.get(int(f["difficulty"][i]), "?")
-        title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (
-            f"turn {turn} ({kind})" if turn >= 0 else kind
-        )
-        if not plan_file:
-            img = frame_pair_figure(f["lidar"][i], f["gt"][i], geom, f["goal_px"][i], title, scale)
-        else:
-            img = plan_picture(plan_file, int(ids[i]), title, scale, figure.value)
+    if figure not in (1, 3):
+        fail(f"--figure must be 1 or 3, not {figure}")
+    img = frame_picture(frames_file, frame=frame, index=index, turn=turn, scale=scale, plan_files=plan_file,
+                        figure=figure)  # fmt: skip
     output.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(output), img)
     console.print(f"wrote {output} ({img.shape[1]}x{img.shape[0]} px)")
@@ -303,7 +282,7 @@ def show(
 @clear_errors
 def stats(
     frames_file: Annotated[Path, typer.Argument(help="An occplan.frames file (synthetic or real KITTI-360).")],
-    split: Annotated[SplitChoice, typer.Option("--split", help="Frames to count (all = every frame).")] = "all",  # type: ignore[assignment]
+    split: Annotated[SplitName, typer.Option("--split", help="Frames to count (all = every frame).")] = "all",
     every: Annotated[
         int, typer.Option("--every", min=1, help="Count every N-th frame (neighbours are near copies).")
     ] = 1,
@@ -313,36 +292,23 @@ def stats(
 
     Each fraction is a class's share of the BEV window's pixels, averaged over frames. The
     reference column is real KITTI-360 (seq 0, one street, the 15 public frames) in the same
-    window; `band` is what the synthetic default town is kept within (docs/data.md). Run it
-    on a render of your own KITTI-360 copy to compare.
+    window; `band` is what the synthetic default town is kept within (docs/data.md; red:
+    outside it). Run it on a render of your own KITTI-360 copy to compare.
     """
     import json
 
-    from rich.table import Table
+    from stages.render.stats import frames_statistics, statistics_rows
 
-    from stages.render.stats import BANDS, GROUPS, KITTI360_SEQ0, frames_statistics
-
-    with progress_bar("stats", 1, "frames") as update:
-        fractions, n = frames_statistics(frames_file, split=split.value, every=every, progress=update)
-    table = Table(title=f"{frames_file.name}: class fractions over {n} frames ({split.value}); GT = aggregated map")
-    for h in ("layer", "class", "fraction", "KITTI-360 seq 0", "band"):
-        table.add_column(h, justify="left" if h in ("layer", "class") else "right")
-    for layer, name in (("gt", "GT"), ("lidar", "OL")):
-        for group in [*GROUPS, "other"]:
-            v = fractions[layer][group]
-            ref = KITTI360_SEQ0.get((layer, group))
-            band = BANDS.get((layer, group))
-            out_of_band = band is not None and not band[0] <= v <= band[1]
-            table.add_row(
-                name, group, f"[red]{v:.3f}[/]" if out_of_band else f"{v:.3f}", "" if ref is None else f"{ref:.3f}",
-                "" if band is None else f"{band[0]:.3f}-{band[1]:.3f}",
-            )  # fmt: skip
-    console.print(table)
+    with progress_bar("stats") as update:
+        fractions, n = frames_statistics(frames_file, split=split, every=every, progress=update)
+    rows = [[r.layer_name, r.group, f"[red]{r.fraction:.3f}[/]" if r.outside_band else f"{r.fraction:.3f}",
+             r.reference_text, r.band_text] for r in statistics_rows(fractions)]  # fmt: skip
+    title = f"{frames_file.name}: class fractions over {n} frames ({split}); GT = aggregated map"
+    console.print(_table(title, ["layer", "class", "fraction", "KITTI-360 seq 0", "band"], rows))
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(
-            json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions}, indent=1)
-        )
+        json_out.write_text(json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions},
+                                       indent=1))  # fmt: skip
         console.print(f"wrote {json_out}")
 
 
@@ -352,7 +318,7 @@ MapFile = Annotated[
 Layers = Annotated[
     list[str] | None, typer.Option("--layer", help="Layer to process (repeatable). Default: every layer of the file.")
 ]
-SplitOpt = Annotated[SplitChoice, typer.Option("--split", help="Frames to process (all = every frame).")]
+Split = Annotated[SplitName, typer.Option("--split", help="Frames to process (all = every frame).")]
 
 
 @app.command()
@@ -360,7 +326,7 @@ SplitOpt = Annotated[SplitChoice, typer.Option("--split", help="Frames to proces
 def skeletonize(
     map_file: MapFile,
     layer: Layers = None,
-    split: SplitOpt = "all",  # type: ignore[assignment]
+    split: Split = "all",
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.skeleton.h5 beside the map.")
     ] = None,
@@ -375,13 +341,12 @@ def skeletonize(
     """
     from stages.planning.pipeline import default_out, skeletonize_file
 
-    out = out or default_out(map_file, "skeleton")
-    if out.exists() and not force:
-        fail(f"{out}: already exists; pass --force to replace it")
-    with progress_bar("skeletonize", 1, "maps") as update:
-        mean_branches = skeletonize_file(map_file, out, layers=layer, split=split.value, force=force, progress=update)
+    target = out or default_out(map_file, "skeleton")
+    refuse_existing(target, force)
+    with progress_bar("skeletonize", unit="maps") as update:
+        mean_branches = skeletonize_file(map_file, target, layers=layer, split=split, force=force, progress=update)
     per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_branches.items())
-    console.print(f"skeletons -> {out}\n  mean branch count per frame: {per_layer}")
+    console.print(f"skeletons -> {target}\n  mean branch count per frame: {per_layer}")
 
 
 @app.command()
@@ -389,27 +354,25 @@ def skeletonize(
 def plan(
     map_file: MapFile,
     layer: Layers = None,
-    split: SplitOpt = "all",  # type: ignore[assignment]
+    split: Split = "all",
     profile: Annotated[
-        ProfileChoice,
+        ProfileName,
         typer.Option(
             "--profile",
             help="default (5.5 m turning radius, 2 m wide car, Dijkstra+Dubins heuristic) "
             "or paper (the authors' constants).",
         ),
-    ] = "default",  # type: ignore[assignment]
+    ] = "default",  # fmt: skip
     skeleton: Annotated[
         Path | None,
         typer.Option(
             "--skeleton", help="Skeleton file to use. Default: FILE.skeleton.h5 when it exists, else computed."
         ),
-    ] = None,
+    ] = None,  # fmt: skip
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.plan.h5 beside the map.")
     ] = None,
-    workers: Annotated[
-        int, typer.Option("--workers", min=1, max=64, help="Worker processes (results do not depend on it).")
-    ] = 1,
+    workers: Workers = 1,
     force: Force = False,
 ) -> None:
     """Plan a dynamically feasible path (Hybrid A*) from the ego to each frame's local goal.
@@ -420,24 +383,14 @@ def plan(
     """
     from stages.planning.pipeline import default_out, plan_file
 
-    out = out or default_out(map_file, "plan")
-    if out.exists() and not force:
-        fail(f"{out}: already exists; pass --force to replace it")
+    target = out or default_out(map_file, "plan")
+    refuse_existing(target, force)
     if skeleton is None and default_out(map_file, "skeleton").exists():
         skeleton = default_out(map_file, "skeleton")
-    with progress_bar("plan", 1, "plans") as update:
-        s = plan_file(
-            map_file,
-            out,
-            layers=layer,
-            skeleton_file=skeleton,
-            profile=profile.value,
-            split=split.value,
-            force=force,
-            workers=workers,
-            progress=update,
-        )
-    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile.value} profile) -> {out}"]
+    with progress_bar("plan", unit="plans") as update:
+        s = plan_file(map_file, target, layers=layer, skeleton_file=skeleton, profile=profile, split=split,
+                      force=force, workers=workers, progress=update)  # fmt: skip
+    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile} profile) -> {target}"]
     if s.used_skeleton_file:
         lines.append(f"  skeletons from {skeleton}")
     for name, counts in s.layers.items():
@@ -467,7 +420,7 @@ def score(
         str | None,
         typer.Option("--reference", help="Row the differences are taken to (default: Ours, else the first model)."),
     ] = None,
-    split: SplitOpt = "test",  # type: ignore[assignment]
+    split: Split = "test",
     force: Force = False,
 ) -> None:
     """Score each layer's paths against the GT paths of the same frames: the paper's Tables 1 and 2.
@@ -475,27 +428,23 @@ def score(
     Every cell carries a 95 % cluster-bootstrap interval (turn events and location chunks
     resampled); differences to the reference row come with paired intervals. Metrics, and the
     rules that keep them honest (a failure never scores better than a success, bounded
-    accuracies beside the paper's ratios, unsafe plans), are in docs/metrics.md.
+    accuracies beside the paper's ratios, unsafe plans), are in docs/metrics.md. The folder is
+    written whole: a kill leaves the old one. The terminal shows the headline columns; every
+    column is in the written tables.
     """
-    from rich.table import Table
-
     from stages.metrics.pipeline import output_names, score_plans
-    from stages.metrics.registry import in_table
+    from stages.metrics.registry import headline
     from stages.metrics.tables import table_text
 
     target = output_names(out, name)["score"]
-    if target.exists() and not force:
-        fail(f"{target}: already exists; pass --force to replace it")
-    s = score_plans([*plans, *(more_plans or [])], out, split=split.value, force=force, name=name, reference=reference)
-    metrics = in_table("table1")
+    refuse_existing(target, force)
+    s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force, name=name, reference=reference)
+    metrics = headline()
     _, cells = table_text([s.scores.table1], metrics)
     c = s.scores.counts
-    table = Table(title=f"Table 1 ({c['frames']} {split.value} frames, {c['turn_events']} turn events; ± 95 %)")
-    for h in ["Model"] + [m.short for m in metrics]:
-        table.add_column(h, justify="right" if h != "Model" else "left")
-    for row in cells:
-        table.add_row(*[f"[bold]{t}[/]" if b else t for t, b in row])
-    console.print(table)
+    rows = [[f"[bold]{t}[/]" if b else t for t, b in row] for row in cells]
+    title = f"Table 1, headline ({c['frames']} {split} frames, {c['turn_events']} turn events; ± 95 %)"
+    console.print(_table(title, ["Model", *(m.short for m in metrics)], rows))
     for note in s.notes:
         console.print(f"[yellow]note:[/] {note}")
     console.print(f"wrote {target.parent}/{target.name.removesuffix('score.h5')}{{table1,table2,differences}}.*, "
@@ -507,15 +456,35 @@ def _epoch_line(entry: dict, total: int) -> None:
     tail = (
         f", val road IoU {val:.3f}, mIoU {entry.get('val_miou_unknown', float('nan')):.3f}" if val is not None else ""
     )
-    console.print(
-        f"  epoch {entry['epoch'] + 1}/{total}: lr {entry['lr']:.2e}, G {entry['g']:.3f}, D {entry['d']:.3f}{tail}"
-    )
+    console.print(f"  epoch {entry['epoch'] + 1}/{total}: lr {entry['lr']:.2e}, G {entry['g']:.3f}, "
+                  f"D {entry['d']:.3f}{tail}")  # fmt: skip
+
+
+def _known_model(name: str) -> str:
+    from stages.models.registry import SPECS, model_names
+
+    if name not in SPECS:
+        raise typer.BadParameter(f"{name!r} is not a model; choose from {', '.join(model_names())} (`occplan models`)")
+    return name
+
+
+@app.command()
+@clear_errors
+def models() -> None:
+    """The models `occplan train --model` knows, in table order, with their quick-preset sizes."""
+    from stages.models.registry import SPECS, model_names
+
+    rows = [[n, SPECS[n].display, SPECS[n].config.__name__, ", ".join(f"{k}={v}" for k, v in SPECS[n].quick.items())]
+            for n in model_names()]  # fmt: skip
+    console.print(_table("models", ["name", "row", "config", "quick preset"], rows))
 
 
 @app.command()
 @clear_errors
 def train(
-    model: Annotated[ModelChoice, typer.Option("--model", help="Which model to train.")],
+    model: Annotated[
+        str, typer.Option("--model", callback=_known_model, help="Which model to train (`occplan models` lists them).")
+    ],
     frames: Annotated[
         list[Path],
         typer.Option("--frames", help="occplan.frames files to train on (their train split; val for validation)."),
@@ -525,18 +494,18 @@ def train(
     ] = None,
     out: Annotated[Path, typer.Option("--out", help="The occplan.model file to write.")] = Path("models/model.h5"),
     preset: Annotated[
-        PresetChoice,
+        PresetName,
         typer.Option(
             "--preset", help="quick (CPU-sized networks at 128 px) or paper (200 epochs at 256 px, a GPU job)."
         ),
-    ] = "quick",  # type: ignore[assignment]
+    ] = "quick",  # fmt: skip
     epochs: Annotated[
         int | None, typer.Option("--epochs", min=1, help="Epochs (half constant lr, half linear decay).")
     ] = None,
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", min=1, help="Images per step (per process).")
     ] = None,
-    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    device: Device = "auto",
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue from the run directory's last checkpoint.")
     ] = False,
@@ -560,20 +529,17 @@ def train(
     """
     from stages.models.pipeline import train_model
 
-    files = [*frames, *(more_frames or [])]
-    with progress_bar(f"train {model.value}", 1, "images") as update:
+    with progress_bar(f"train {model}", unit="images") as update:
         s = train_model(
-            model.value, files, out, preset=preset.value, epochs=epochs, batch_size=batch_size, device=device.value,
-            resume=resume,
-            run_dir=run_dir, seed=seed, force=force, progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line,
-            checkpoint_every_s=60.0 * checkpoint_minutes,
+            model, [*frames, *(more_frames or [])], out, preset=preset, epochs=epochs, batch_size=batch_size,
+            device=device, resume=resume, run_dir=run_dir, seed=seed, force=force,
+            progress=lambda d, t, _: update(d, t), on_epoch=_epoch_line, checkpoint_every_s=60.0 * checkpoint_minutes,
             on_resumed=lambda p: console.print(f"continuing from the checkpoint {p}"),
         )  # fmt: skip
     if s.main_process:
-        val = s.last.get("val_road_iou_unknown", float("nan"))
-        miou = s.last.get("val_miou_unknown", float("nan"))
+        val, miou = s.last.get("val_road_iou_unknown", float("nan")), s.last.get("val_miou_unknown", float("nan"))
         console.print(
-            f"trained {model.value} ({s.params:,} generator parameters) on {s.train_frames} frames for "
+            f"trained {model} ({s.params:,} generator parameters) on {s.train_frames} frames for "
             f"{s.epochs_run} epochs in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s) -> {s.out}\n"
             f"  val (pixels unknown to the scan): road IoU {val:.3f}, mIoU {miou:.3f}"
         )
@@ -585,18 +551,18 @@ def inpaint(
     frames: Annotated[Path, typer.Option("--frames", help="The occplan.frames file to inpaint.")],
     model: Annotated[Path | None, typer.Option("--model", help="An occplan.model file (from `occplan train`).")] = None,
     fill: Annotated[
-        FillChoice | None,
+        FillName | None,
         typer.Option("--fill", help="Instead of a model: a non-learned fill of the scan (the floor row of Table 1)."),
     ] = None,
     out: Annotated[Path, typer.Option("--out", help="The occplan.maps file to write.")] = Path("inpainted.h5"),
-    split: SplitOpt = "test",  # type: ignore[assignment]
-    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    split: Split = "test",
+    device: Device = "auto",
     bf16: Annotated[
         bool,
         typer.Option(
             "--bf16", help="bfloat16 autocast, kept only if its argmax agrees with fp32 on >= 99.5 % of pixels."
         ),
-    ] = False,
+    ] = False,  # fmt: skip
     row: Annotated[
         str | None, typer.Option("--row", help="Row name of these maps in the tables [default: the model's name].")
     ] = None,
@@ -611,33 +577,23 @@ def inpaint(
     """
     if (model is None) == (fill is None):
         fail("give exactly one of --model FILE or --fill METHOD")
+    refuse_existing(out, force)
     if fill is not None:
         from stages.fill import fill_file
 
-        if out.exists() and not force:
-            fail(f"{out}: already exists; pass --force to replace it")
-        with progress_bar(f"fill {fill.value}", 1, "frames") as update:
-            n, fps = fill_file(frames, out, method=fill.value, split=split.value, force=force, progress=update)
-        console.print(f"filled {n} frames ({fill.value}) -> {out} ({fps:.0f} FPS)")
+        with progress_bar(f"fill {fill}") as update:
+            n, fps = fill_file(frames, out, method=fill, split=split, force=force, progress=update)
+        console.print(f"filled {n} frames ({fill}) -> {out} ({fps:.0f} FPS)")
         return
     from stages.models.pipeline import inpaint_file
 
     assert model is not None
-    with progress_bar("inpaint", 1, "frames") as update:
-        s = inpaint_file(
-            model,
-            frames,
-            out,
-            split=split.value,
-            device=device.value,
-            bf16=bf16,
-            force=force,
-            progress=update,
-            row=row,
-        )
-    note = ""
+    with progress_bar("inpaint") as update:
+        s = inpaint_file(model, frames, out, split=split, device=device, bf16=bf16, force=force, progress=update,
+                         row=row)  # fmt: skip
     if s.resumed_frames:
         console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already inpainted")
+    note = ""
     if s.bf16_agreement is not None:
         note = f"; bf16 argmax agreement {100 * s.bf16_agreement:.2f} % -> {'bf16' if s.bf16 else 'fp32 kept'}"
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
@@ -663,13 +619,9 @@ def clean(
     from stages.postprocess import SPECK_M2, clean_maps_file
 
     area = SPECK_M2 if min_region_m2 is None else min_region_m2
-    with progress_bar("clean", 1, "frames") as update:
+    with progress_bar("clean") as update:
         n, fps = clean_maps_file(maps, out, min_region_m2=area, force=force, progress=update)
     console.print(f"cleaned {n} maps -> {out} ({fps:.1f} FPS with the model's inference)")
-
-
-LayerChoice = _choices("LayerChoice", ("lidar", "gt", "pred"))
-ModeChoice = _choices("ModeChoice", ("argmax", "prob"))
 
 
 @app.command()
@@ -683,10 +635,10 @@ def drive(
         Path | None, typer.Option("--model", help="A trained occplan.model: inpaint every scan (layer pred).")
     ] = None,
     fill: Annotated[
-        FillChoice | None, typer.Option("--fill", help="Instead of a model: the non-learned fill (layer pred).")
+        FillName | None, typer.Option("--fill", help="Instead of a model: the non-learned fill (layer pred).")
     ] = None,
     layer: Annotated[
-        LayerChoice | None,
+        LayerName | None,
         typer.Option(
             "--layer",
             help="Plan on the scan (lidar), the aggregated map (gt, an oracle) or the model's "
@@ -694,98 +646,75 @@ def drive(
         ),
     ] = None,  # fmt: skip
     mode: Annotated[
-        ModeChoice,
+        ModeName,
         typer.Option(
             "--mode",
             help="argmax map, or prob: plan on the road probability (needs a model; "
             "docs/planning.md, uncertainty-aware planning).",
         ),
-    ] = "argmax",  # type: ignore[assignment]  # fmt: skip
+    ] = "argmax",  # fmt: skip
     warm_start: Annotated[
         bool, typer.Option("--warm-start/--no-warm-start", help="Reuse the previous plan while it still holds.")
     ] = True,
-    split: SplitOpt = "all",  # type: ignore[assignment]
+    split: Split = "all",
     first: Annotated[int | None, typer.Option("--first", help="First frame id to drive.")] = None,
     last: Annotated[int | None, typer.Option("--last", help="Last frame id to drive.")] = None,
     video: Annotated[
-        Path | None, typer.Option("--video", help="Also write the drive as a video (.mp4, or .gif).")
+        Path | None, typer.Option("--video", help="Also write the drive as a video (H.264 .mp4, or .gif).")
     ] = None,
     still: Annotated[
         Path | None, typer.Option("--still", help="With --video: a PNG of one frame in the first turn window.")
     ] = None,
-    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    device: Device = "auto",
     force: Force = False,
 ) -> None:
     """Replay a sequence the way a car runs the pipeline: frame after frame, this frame's scan only.
 
-    Per frame: the scan's BEV -> inpaint (with --model) -> drivable mask and skeleton -> local
-    goal from the route -> Hybrid A* (reusing the previous plan while it holds). Reports, per
-    turn event and overall: commitment distance (m before the turn's entry from which every
-    plan takes the turn), stability (Frechet distance between consecutive plans), safety
-    (plans crossing what GT knows is not drivable) and latency per stage against the 100 ms
-    budget of a 10 Hz lidar, with 95 % intervals over turn events.
+    A log replay: the car follows the recorded route whatever it plans. Per frame: the scan's
+    BEV -> inpaint (with --model) -> drivable mask and skeleton -> local goal from the route ->
+    Hybrid A* (reusing the previous plan while it holds). Reports, per turn event and overall:
+    commitment distance (m before the turn's entry from which every plan takes the turn),
+    stability (Frechet distance between consecutive plans), safety (plans crossing what GT knows
+    is not drivable) and latency per stage against the 100 ms budget of a 10 Hz lidar, with
+    95 % intervals over turn events.
     """
-    from rich.table import Table
-
     from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_file, model_predictor, pm_text
-    from stages.drive.video import DriveVideo
-    from stages.planning.hybrid_astar import PlannerConfig
+    from stages.drive.pipeline import drive_with_video
 
     if model is not None and fill is not None:
         fail("give at most one of --model and --fill")
-    chosen = layer.value if layer is not None else ("pred" if (model or fill) else "lidar")
+    chosen = layer if layer is not None else ("pred" if (model or fill) else "lidar")
     if chosen == "pred" and model is None and fill is None:
         fail("--layer pred needs --model FILE or --fill METHOD")
     if chosen != "pred" and (model or fill):
         fail(f"--layer {chosen} plans on the frames file's own layer; drop --model / --fill")
-    if mode.value == "prob" and chosen != "pred":
+    if mode == "prob" and chosen != "pred":
         fail("--mode prob needs a model's road probability (--model or --fill)")
-    if out.exists() and not force:
-        fail(f"{out}: already exists; pass --force to replace it")
-    predictor, row = None, {"lidar": "OL", "gt": "GT"}.get(chosen, "")
-    if model is not None:
-        predictor, row = model_predictor(model, device.value)
-    elif fill is not None:
-        from stages.catalog import FILL_DISPLAY
-        from stages.fill import FILLS
-        from stages.io.artifacts import artifact_geometry
-
-        m_per_px = artifact_geometry(frames).m_per_px
-        method = FILLS[fill.value]
-        predictor, row = (lambda scan: method(scan, m_per_px)), FILL_DISPLAY[fill.value]
-    cfg = DriveConfig(layer=chosen, mode=mode.value, warm_start=warm_start, planner=PlannerConfig())
-    writer = DriveVideo(video) if video is not None else None
-    with progress_bar(f"drive {row} ({mode.value})", 1, "frames") as update:
-        s = drive_file(frames, out, cfg, predictor=predictor, row=row, split=split.value, first=first, last=last,
-                       force=force, progress=update, on_frame=writer.add if writer else None)  # fmt: skip
+    refuse_existing(out, force)
+    cfg = DriveConfig(layer=chosen, mode=mode, warm_start=warm_start)
+    with progress_bar(f"drive ({mode})") as update:
+        s = drive_with_video(frames, out, cfg, model_file=model, fill=fill, split=split, device=device, first=first,
+                             last=last, video=video, still=still, force=force, progress=update)  # fmt: skip
     sm = s.summary
-    table = Table(title=f"drive {row} ({mode.value}) over {s.frames} frames of {frames.name}")
-    table.add_column("figure")
-    table.add_column("value", justify="right")
-    lat = sm["latency_ms"]  # type: ignore[index]
-    for name, value in (
-        ("turn events", f"{sm['turn_events']}"),
-        ("commitment distance (m, mean ± 95 %)", pm_text(sm.get("commitment_m", {}))),  # type: ignore[arg-type]
-        ("stability median / p95 (m)", f"{sm['stability_m']['median']:.2f} / {sm['stability_m']['p95']:.2f}"),  # type: ignore[index]
-        ("unsafe plans (%)", f"{sm['unsafe_plans_pct']['value']:.1f}"),  # type: ignore[index]
-        ("failed plans (%)", f"{sm['failed_pct']:.1f}"),
-        *((f"latency {k} median / p95 / max (ms)", f"{v['median']:.1f} / {v['p95']:.1f} / {v['max']:.0f}")
-          for k, v in lat.items()),  # type: ignore[union-attr]
-        ("frames over 100 ms (%)", f"{sm['over_budget_pct']:.1f}"),
-    ):  # fmt: skip
-        table.add_row(name, value)
-    console.print(table)
+    c, u = sm.commitment_m, sm.shares["unsafe_plans_pct"]
+    rows = [["turn events", f"{sm.turn_events}"],
+            ["commitment distance (m, mean ± 95 %)", _pm(c.value, c.low, c.high, 1) if c else "N/A"],
+            ["stability median / p95 (m)", f"{sm.stability_median_m:.2f} / {sm.stability_p95_m:.2f}"],
+            ["unsafe plans (%)", f"{u.value:.1f}"], ["failed plans (%)", f"{sm.failed_pct:.1f}"],
+            *([f"latency {k} median / p95 / max (ms)", f"{v.median:.1f} / {v.p95:.1f} / {v.max:.0f}"]
+              for k, v in sm.latency_ms.items()),
+            ["frames over 100 ms (%)", f"{sm.over_budget_pct:.1f}"]]  # fmt: skip
+    console.print(_table(f"drive {s.row} ({mode}) over {s.frames} frames of {frames.name}", ["figure", "value"], rows))
     console.print(f"wrote {out}, {out.with_suffix('.md')}, {out.with_suffix('.json')}")
-    if writer is not None:
-        where = writer.close()
-        console.print(f"wrote the video {where}")
-        if still is not None and writer.still is not None:
-            from stages.viz import write_png
+    for what, path in (("the video", s.video), ("the still", s.still)):
+        if path is not None:
+            console.print(f"wrote {what} {path}")
 
-            still.parent.mkdir(parents=True, exist_ok=True)
-            write_png(str(still), writer.still)
-            console.print(f"wrote {still}")
+
+def _pm(value: float, low: float, high: float, digits: int) -> str:
+    from stages.metrics.formatting import value_pm
+
+    return value_pm(value, low, high, digits)
 
 
 @app.command()
@@ -799,14 +728,17 @@ def reproduce(
     ] = None,
     data: Annotated[Path, typer.Option("--data", help="Folder for frames, maps and plan files.")] = Path("data"),
     models: Annotated[Path, typer.Option("--models", help="Folder for the trained models.")] = Path("models"),
-    results: Annotated[Path, typer.Option("--results", help="Folder for tables, figures and README.")] = Path(
-        "results"
-    ),
-    workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Render worker processes.")] = 2,
-    device: Annotated[DeviceChoice, typer.Option("--device", help="auto = cuda when available.")] = "auto",  # type: ignore[assignment]
+    results: Annotated[
+        Path, typer.Option("--results", help="Folder for tables, figures and README (written whole).")
+    ] = Path("results"),
+    workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Render and plan worker processes.")] = 2,
+    device: Device = "auto",
     synth_frames: Annotated[
-        int | None, typer.Option("--synth-frames", min=10, help="Scans per synthetic sequence (default: the preset's).")
-    ] = None,
+        int | None,
+        typer.Option(
+            "--synth-frames", min=10, help="Scans per synthetic sequence (default: each sequence's embedded town)."
+        ),
+    ] = None,  # fmt: skip
     heldout_frames: Annotated[
         int | None, typer.Option("--heldout-frames", min=10, help="Scans of the held-out synthetic sequence.")
     ] = None,
@@ -821,12 +753,13 @@ def reproduce(
         bool,
         typer.Option(
             "--ablations",
-            help="Instead of the tables: ablations of ours, 3 seeds of ours and Pix2PixHD, and cleaned maps "
-            "(results/ablations.md; what `make reproduce-ablations` runs, about an hour more on 2 CPU cores).",
+            help="Instead of the tables: ablations of ours, 3 seeds of ours, Pix2PixHD and "
+            "DeepFillv2, and cleaned maps (results/ablations.md; what `make reproduce-ablations` runs, "
+            "about an hour more on 2 CPU cores).",
         ),
-    ] = False,
+    ] = False,  # fmt: skip
     seeds: Annotated[
-        int, typer.Option("--seeds", min=1, max=3, help="With --ablations: seeds of Ours and Pix2PixHD (each ~5 min).")
+        int, typer.Option("--seeds", min=1, max=3, help="With --ablations: seeds of each seeded model (each ~5 min).")
     ] = 3,
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
@@ -834,13 +767,14 @@ def reproduce(
 
     synth (without KITTI-360) -> render seqs 0, 2, 3 and the held-out seq 9 -> train every
     model -> inpaint the test splits (and seq 9), plus the non-learned fill -> plan every row
-    -> score -> `results/` (Tables 1 and 2 with intervals, differences, figures, `heldout.md`,
-    and a README naming machine, preset, seeds, data, commit and the time of each stage).
-    Each step is skipped when what it wrote is still what the same call on the same inputs
-    writes, so an interrupted run resumes.
+    -> drives -> score -> `results/` (Tables 1 and 2 with intervals, differences, figures,
+    `heldout.md`, and a README naming machine, preset, seeds, data, commit and the time of each
+    stage). Each step is skipped when what it wrote is still what the same call on the same
+    inputs writes, so an interrupted run resumes.
     """
-    from occplan_cli.ablations import run_ablations
-    from occplan_cli.reproduce import ReproduceOptions, run_reproduce
+    from stages.catalog import PRESET_NAMES
+    from stages.experiment.runner import run_experiment
+    from stages.experiment.spec import ABLATIONS, TABLE1, RunOptions
 
     if preset not in ("auto", *PRESET_NAMES):
         fail(f"--preset must be auto, {', '.join(PRESET_NAMES)}, not {preset!r}")
@@ -848,14 +782,16 @@ def reproduce(
         import torch
 
         preset = "paper" if torch.cuda.is_available() else "quick"
-    (run_ablations if ablations else run_reproduce)(
-        ReproduceOptions(
-            preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
-            device=device.value, synth_frames=synth_frames, heldout_frames=heldout_frames,
-            azimuth_res_deg=azimuth_res_deg, size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs,
-            seeds=seeds,
-        )
+    opts = RunOptions(
+        preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
+        device=device, synth_frames=synth_frames, heldout_frames=heldout_frames, azimuth_res_deg=azimuth_res_deg,
+        size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds,
     )  # fmt: skip
+    res = run_experiment(ABLATIONS if ablations else TABLE1, opts, log_step)
+    console.print(res.table1_markdown)
+    for text in res.extra_markdown:
+        console.print(text)
+    console.print(res.steps_table)
 
 
 def main() -> None:

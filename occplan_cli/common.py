@@ -7,9 +7,8 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, NoReturn, TypeVar, cast
 
 import typer
 from rich.console import Console
@@ -17,9 +16,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColum
 from rich.text import Text
 
 from stages.errors import InputError, OutputError, first_line, is_no_room
-
-if TYPE_CHECKING:
-    from stages.synth.generate import SequenceSpec
 
 console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
@@ -29,7 +25,7 @@ SYNTHETIC_ROOT = Path("data/synthetic/KITTI-360")
 REAL_DEFAULT_ROOT = Path("data/KITTI-360")
 
 
-def fail(message: str, code: int = 2) -> None:
+def fail(message: str, code: int = 2) -> NoReturn:
     console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
@@ -55,7 +51,7 @@ def clear_errors(func: F) -> F:
                 fail(f"{where}the disk is full ({err.strerror or first_line(err)}); finished files are untouched", 1)
             fail(f"{where}{err.strerror or first_line(err)}")
 
-    return wrapper  # type: ignore[return-value]
+    return cast(F, wrapper)
 
 
 class RateColumn(ProgressColumn):
@@ -69,7 +65,7 @@ class RateColumn(ProgressColumn):
 
 
 @contextmanager
-def progress_bar(description: str, total: int, unit: str = "frames") -> Iterator[Callable[[int, int], None]]:
+def progress_bar(description: str, total: int = 1, unit: str = "frames") -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar; yields ``update(done, total)``. Quiet when stderr is not a terminal."""
     with Progress(
         TextColumn("[bold]{task.description}"),
@@ -89,29 +85,6 @@ def progress_bar(description: str, total: int, unit: str = "frames") -> Iterator
         yield update
 
 
-def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
-    """Where `render` writes a sequence's frames file by default: ``data/frames_seqNN.h5``."""
-    return data_dir / f"frames_seq{seq:02d}.h5"
-
-
-def synth_spec(
-    seq: int, *, frames: int | None = None, seed: int | None = None, azimuth_res_deg: float | None = None,
-    style: str | None = None,
-) -> SequenceSpec:  # fmt: skip
-    """The synthetic sequence `synth` (and `render`, `reproduce`) generates for ``seq``: the
-    embedded default with the user's overrides."""
-    from stages.synth.generate import default_spec
-
-    spec = default_spec(seq, style=style)
-    if frames is not None:
-        spec = replace(spec, n_frames=frames)
-    if seed is not None:
-        spec = replace(spec, seed=seed)
-    if azimuth_res_deg is not None:
-        spec = replace(spec, lidar=replace(spec.lidar, azimuth_res_deg=azimuth_res_deg))
-    return spec
-
-
 def resolve_root(root: Path | None) -> tuple[Path, str]:
     """The KITTI-360 copy to read: ``--root``, else ``$KITTI360_DATASET``, else ``data/KITTI-360``,
     else the synthetic town. Returns (root, "kitti360" | "synthetic")."""
@@ -123,3 +96,19 @@ def resolve_root(root: Path | None) -> tuple[Path, str]:
     if REAL_DEFAULT_ROOT.exists():
         return REAL_DEFAULT_ROOT, "kitti360"
     return SYNTHETIC_ROOT, "synthetic"
+
+
+def log_step(line: str) -> None:
+    """Print one line of the step memo (``up to date ...``, ``run ...``), coloured."""
+    if line.startswith("up to date "):
+        console.print(f"[green]up to date[/] {line.removeprefix('up to date ')}", highlight=False)
+    elif line.startswith("run "):
+        console.print(f"[bold]run[/] {line.removeprefix('run ')}", highlight=False)
+    else:
+        console.print(line, highlight=False)
+
+
+def refuse_existing(path: Path, force: bool) -> None:
+    """Exit 2 with one line when ``path`` exists and ``--force`` was not given."""
+    if path.exists() and not force:
+        fail(f"{path}: already exists; pass --force to replace it")

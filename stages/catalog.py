@@ -1,21 +1,37 @@
 """Names the CLI offers as choices, importable without torch (torch takes ~1.5 s to import).
 
-:mod:`stages.models.registry` checks on import that its models and presets are exactly these,
-so a model added there and here appears in ``--help`` and in the tables without other edits.
+The models are not here: each declares itself in its own file (:mod:`stages.models.spec`) and
+:mod:`stages.models.registry` collects them. :mod:`stages.models.registry` checks on import
+that its presets are exactly :data:`PRESET_NAMES`.
 """
 
 from __future__ import annotations
 
-#: Trainable models: CLI name -> table row name.
-MODEL_DISPLAY: dict[str, str] = {
-    "ours": "Ours",
-    "pix2pix": "Pix2Pix",
-    "pix2pixhd": "Pix2PixHD",
-    "deepfillv2": "DeepFillv2",
-}
+from typing import Literal, get_args
+
+#: Frames a command processes (:func:`stages.render.split.split_rows`).
+SplitName = Literal["all", "train", "val", "test"]
+#: Planner profiles (:func:`stages.planning.hybrid_astar.profile_config`).
+ProfileName = Literal["default", "paper"]
 #: Training presets (:data:`stages.models.registry.PRESETS`).
-PRESET_NAMES: tuple[str, ...] = ("quick", "paper")
-#: Non-learned fills of the scan (:mod:`stages.models.fill`): CLI name -> table row name.
-FILL_DISPLAY: dict[str, str] = {"nearest": "Nearest fill"}
+PresetName = Literal["quick", "paper"]
+#: Non-learned fills of the scan (:data:`stages.fill.FILLS`).
+FillName = Literal["nearest"]
 #: Town styles of ``occplan synth --style`` (:data:`stages.synth.town.TOWN_STYLES`).
-TOWN_STYLE_NAMES: tuple[str, ...] = ("mixed", "inner-city", "suburb")
+StyleName = Literal["mixed", "inner-city", "suburb"]
+#: Layers a drive can plan on (:class:`stages.drive.online.DriveConfig`).
+LayerName = Literal["lidar", "gt", "pred"]
+#: Planner modes of a drive.
+ModeName = Literal["argmax", "prob"]
+#: Where torch runs.
+DeviceName = Literal["auto", "cpu", "cuda"]
+
+SPLIT_CHOICES: tuple[str, ...] = get_args(SplitName)
+PROFILE_NAMES: tuple[str, ...] = get_args(ProfileName)
+PRESET_NAMES: tuple[str, ...] = get_args(PresetName)
+TOWN_STYLE_NAMES: tuple[str, ...] = get_args(StyleName)
+LAYER_NAMES: tuple[str, ...] = get_args(LayerName)
+MODE_NAMES: tuple[str, ...] = get_args(ModeName)
+#: Non-learned fills: CLI name -> table row name.
+FILL_DISPLAY: dict[str, str] = {"nearest": "Nearest fill"}
+assert tuple(FILL_DISPLAY) == get_args(FillName)

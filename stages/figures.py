@@ -96,3 +96,50 @@ def plan_picture(plan_files: list[Path], frame_id: int, title: str, scale: int =
     if not lidar or not models:
         raise InputError(plan_files[0], "Figure 1 needs the frames' plan file (OL) and a model's (or the GT) plan")
     return figure1(lidar[0], models[0], geom, title, scale)
+
+
+def frame_picture(
+    frames_file: Path, *, frame: int | None = None, index: int | None = None, turn: int | None = None,
+    scale: int = 2, plan_files: list[Path] | None = None, figure: int = 3,
+) -> np.ndarray:  # fmt: skip
+    """``occplan show``: one frame of a frames file, picked by frame id, row ``index`` or the
+    middle of turn ``turn``'s window (default: the first row), as (H, W, 3) uint8 RGB: OL | GT,
+    or with ``plan_files`` the paper's Figure 3 (or 1).
+
+    Raises
+    ------
+    InputError
+        The frame, row or turn is not in the file.
+    """
+    from stages.io.frames import open_frames
+    from stages.render.events import DIFFICULTY_NAMES
+    from stages.render.split import SPLIT_NAMES
+    from stages.viz import frame_pair_figure
+
+    with open_frames(frames_file) as f:
+        ids = f["frame"][...]
+        turns = f["turn_id"][...]
+        if turn is not None:
+            rows = np.nonzero(turns == turn)[0]
+            if len(rows) == 0:
+                n = int(turns.max()) + 1
+                raise InputError(frames_file, f"has no turn {turn} ({n} turn events, ids 0..{n - 1})")
+            i = int(rows[len(rows) // 2])
+        elif frame is not None:
+            hits = np.nonzero(ids == frame)[0]
+            if len(hits) == 0:
+                raise InputError(
+                    frames_file, f"has no frame {frame} (frames {ids.min()}..{ids.max()}, {len(ids)} in all)"
+                )
+            i = int(hits[0])
+        else:
+            i = 0 if index is None else index
+            if not 0 <= i < len(ids):
+                raise InputError(frames_file, f"has {len(ids)} rows; --index must be in 0..{len(ids) - 1}")
+        split = SPLIT_NAMES.get(int(f["split"][i]), "?")
+        t = int(turns[i])
+        kind = DIFFICULTY_NAMES.get(int(f["difficulty"][i]), "?")
+        title = f"{frames_file.name}  frame {int(ids[i])}  split {split}  " + (f"turn {t} ({kind})" if t >= 0 else kind)
+        if not plan_files:
+            return frame_pair_figure(f["lidar"][i], f["gt"][i], A.geometry_of(f), f["goal_px"][i], title, scale)
+    return plan_picture(plan_files, int(ids[i]), title, scale, figure)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -109,7 +110,7 @@ class PlanPanel:
     status: str
 
 
-def _dot(img: np.ndarray, p: np.ndarray | tuple[float, float], scale: int, rgb: tuple[int, int, int], r: int) -> None:
+def _dot(img: np.ndarray, p: np.ndarray | Sequence[float], scale: int, rgb: tuple[int, int, int], r: int) -> None:
     cv2.circle(img, (int(round(float(p[0]) * scale)), int(round(float(p[1]) * scale))), r, rgb, -1, cv2.LINE_AA)
 
 

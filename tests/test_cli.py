@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -345,3 +346,22 @@ def test_score_of_a_split_only_plan_file_measures_safety_on_the_right_frames(tin
         cells[split] = json.loads((out / "table1.json").read_text())["rows"]
     assert cells["val"]["GT"]["unsafe_plans_pct"]["all"]["value"] == 0.0
     assert cells["val"]["OL"]["unsafe_length_pct"] == cells["all"]["OL"]["unsafe_length_pct"]
+
+
+def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):
+    """What `make demo` prints fits a default terminal: no cell cut to an ellipsis."""
+    from stages.metrics.registry import headline
+
+    plans = tmp_path / "p.h5"
+    assert _run("plan", "--map", tiny_frames, "--out", plans).exit_code == 0
+    narrow = {"COLUMNS": "80"}
+    res = CliRunner().invoke(app, ["score", "--plans", str(plans), "--out", str(tmp_path / "r"), "--split", "all"],
+                             env=narrow)  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "…" not in res.output and max(map(len, res.output.splitlines())) <= 80
+    for m in headline():
+        assert m.short.split()[0] in res.output, m.short
+    full = json.loads((tmp_path / "r" / "table1.json").read_text())["metrics"]
+    assert len(full) > len(headline())  # the written table keeps every column
+    res = CliRunner().invoke(app, ["stats", str(tiny_frames)], env=narrow)
+    assert res.exit_code == 0 and "…" not in res.output and "KITTI-360" in res.output, res.output

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from occplan_cli.app import app
 from stages import labels as L
-from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference
+from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference, summarise
 from stages.drive.online import DriveConfig
 from stages.drive.pipeline import drive_differences_table, drive_file, read_drive_frames, summarise_drive_files
 from stages.geometry import BevGeometry
@@ -97,13 +97,13 @@ def test_paired_difference_of_drives_by_hand():
     other = _records(np.array([5, 3, 6, 2, 4]), unsafe=0.25, failed_every=10)
     d = paired_difference(base, other)
     # Paired: the same events in every draw, so a constant +3 m has the interval [3, 3].
-    assert d["commitment_m"]["value"] == pytest.approx(3.0) and d["commitment_m"]["n"] == 5
-    assert d["commitment_m"]["low"] == pytest.approx(3.0) and d["commitment_m"]["high"] == pytest.approx(3.0)
-    assert d["unsafe_plans_pct"]["value"] == pytest.approx(100.0)
-    assert d["unsafe_length_pct"]["value"] == pytest.approx(25.0)
-    assert d["failed_pct"]["value"] == pytest.approx(10.0) and d["failed_pct"]["low"] > 0
+    assert d["commitment_m"].value == pytest.approx(3.0) and d["commitment_m"].n == 5
+    assert d["commitment_m"].low == pytest.approx(3.0) and d["commitment_m"].high == pytest.approx(3.0)
+    assert d["unsafe_plans_pct"].value == pytest.approx(100.0)
+    assert d["unsafe_length_pct"].value == pytest.approx(25.0)
+    assert d["failed_pct"].value == pytest.approx(10.0) and d["failed_pct"].low > 0
     same = paired_difference(base, base)
-    assert all(same[k]["value"] == 0 and same[k]["low"] == same[k]["high"] == 0 for k in same)
+    assert all(same[k].value == 0 and same[k].low == same[k].high == 0 for k in same)
     table = drive_differences_table({"other - base": d, "base - base": same})
     assert "**+3.0 [+3.0, +3.0]**" in table and "| +0.0 [+0.0, +0.0] |" in table
     shorter = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.0)
@@ -119,14 +119,14 @@ def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
     window = d.turn_id == 0
     takes = d.takes[window]
     assert (takes[:VISIBLE_FROM] == 0).all() and (takes[VISIBLE_FROM:] == 1).all(), takes
-    assert s.summary["commitment_m"]["value"] == pytest.approx((SIDE_Y - 8.0) - VISIBLE_FROM)
+    assert s.summary.commitment_m.value == pytest.approx((SIDE_Y - 8.0) - VISIBLE_FROM)
     gt = drive_file(side_street, tmp_path / "gt.h5", DriveConfig(layer="gt"), row="GT")
     # GT has the whole side street (y 36-44 m) inside its view from frame 13 (the view reaches 32 m ahead).
-    assert gt.summary["commitment_m"]["value"] == pytest.approx((SIDE_Y - 8.0) - 13)
-    assert gt.summary["unsafe_plans_pct"]["value"] == 0.0
+    assert gt.summary.commitment_m.value == pytest.approx((SIDE_Y - 8.0) - 13)
+    assert gt.summary.shares["unsafe_plans_pct"].value == 0.0
     for stage in ("skeleton", "plan", "total"):
-        lat = s.summary["latency_ms"][stage]
-        assert 0 < lat["median"] <= lat["p95"] <= lat["max"]
+        lat = s.summary.latency_ms[stage]
+        assert 0 < lat.median <= lat.p95 <= lat.max
     assert out.with_suffix(".md").read_text().count("|") > 20 and out.with_suffix(".json").exists()
 
 
@@ -134,9 +134,9 @@ def test_consecutive_plans_on_a_static_road_are_stable_and_reused(side_street, t
     warm = drive_file(side_street, tmp_path / "w.h5", DriveConfig(layer="gt"), row="GT")
     cold = drive_file(side_street, tmp_path / "c.h5", DriveConfig(layer="gt", warm_start=False), row="GT")
     # The car follows the route it drove, not the plan: a plan is kept only while the car is on it.
-    assert warm.summary["reused_pct"] > 20 and cold.summary["reused_pct"] == 0
+    assert warm.summary.reused_pct > 20 and cold.summary.reused_pct == 0
     # A kept plan moves along with the car (what differs is the car's offset from it, < 0.5 m + rounding).
-    assert warm.summary["stability_m"]["median"] <= cold.summary["stability_m"]["median"] < 1.5
+    assert warm.summary.stability_median_m <= cold.summary.stability_median_m < 1.5
 
 
 def test_a_plan_that_crosses_a_building_is_unsafe(side_street, tmp_path):
@@ -147,7 +147,7 @@ def test_a_plan_that_crosses_a_building_is_unsafe(side_street, tmp_path):
 
     s = drive_file(side_street, tmp_path / "bad.h5", DriveConfig(layer="pred"), predictor=invent_shortcut,
                    row="Bad", last=3)  # fmt: skip
-    assert s.summary["unsafe_plans_pct"]["value"] == 100.0 and s.summary["unsafe_length_pct"]["value"] > 5
+    assert s.summary.shares["unsafe_plans_pct"].value == 100.0 and s.summary.shares["unsafe_length_pct"].value > 5
 
 
 def test_cost_map_keeps_the_plan_on_cheap_road():
@@ -177,7 +177,35 @@ def test_drive_cli_with_a_fill_writes_summary_and_video(side_street, tmp_path):
     assert "commitment distance" in res.output and "latency total" in res.output
     written = video if video.exists() else video.with_suffix(".gif")
     assert written.stat().st_size > 1000 and still.read_bytes()[:4] == b"\x89PNG"
-    assert summarise_drive_files([out])["frames"] == N
+    assert summarise_drive_files([out]).frames == N
     res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--mode", "prob", "--out", str(tmp_path / "x.h5")],
                              env={"COLUMNS": "200"})  # fmt: skip
     assert res.exit_code == 2 and "prob needs" in res.output
+
+
+def test_score_and_drive_read_one_definition_of_each_metric(monkeypatch):
+    """Redefine one metric in the registry: the score path and the drive summary both follow."""
+    from dataclasses import replace
+
+    from stages.metrics import registry
+    from stages.metrics.score import per_frame_values
+
+    d = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.25, failed_every=10)
+    n = len(d.ok)
+    line = np.column_stack([np.full(10, 64.0), np.linspace(100.0, 40.0, 10), np.full(10, math.pi / 2)])
+    row = registry.RowFrames([line if ok else np.zeros((0, 3)) for ok in d.ok], [line] * n, d.ok, np.ones(n, bool),
+                             np.full(n, 2), np.full(n, 2), d.unsafe_share, np.zeros(n, np.uint8), np.zeros(n),
+                             math.nan)  # fmt: skip
+    key = "unsafe_plans_pct"
+    assert per_frame_values({"R": row})["R"][key][d.ok].min() == 100.0  # every plan touches something
+    assert summarise(d).shares[key].value == pytest.approx(100.0)
+    # A stricter rule: a plan is unsafe only when more than half its length is.
+    stricter = replace(
+        registry.BY_KEY[key],
+        per_frame=lambda r: np.where(np.isfinite(r.unsafe_share), 100.0 * (r.unsafe_share > 0.5), np.nan),
+    )
+    monkeypatch.setitem(registry.BY_KEY, key, stricter)
+    monkeypatch.setattr(registry, "METRICS", tuple(stricter if m.key == key else m for m in registry.METRICS))
+    assert np.nanmax(per_frame_values({"R": row})["R"][key]) == 0.0
+    assert summarise(d).shares[key].value == 0.0
+    assert registry.in_table("table1")[[m.key for m in registry.in_table("table1")].index(key)] is stricter

@@ -28,16 +28,12 @@ from stages.models.common import (
 from stages.models.data import expand_classes, pool_classes
 from stages.models.pix2pix import PatchGan, PatchGanConfig, UnetConfig, UnetGenerator
 from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator
-from stages.models.registry import MODELS, TrainConfig, build_model, model_config
+from stages.models.registry import SPECS, TrainConfig, build_model, model_config, model_names
 from stages.models.training import lr_factor, train
 from tests.sealing import edited
 
-TINY = {
-    "ours": {"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 1, "nce_patches": 16},
-    "pix2pixhd": {"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 2},
-    "pix2pix": {"ngf": 8, "num_downs": 5, "ndf": 8, "n_layers_d": 2},
-    "deepfillv2": {"cnum": 8, "d_cnum": 8},
-}
+#: The smallest network of each model that still trains a step (its spec says so).
+TINY = {name: dict(SPECS[name].tiny) for name in model_names()}
 
 
 def test_reference_parameter_counts():
@@ -46,7 +42,7 @@ def test_reference_parameter_counts():
     assert count_parameters(PatchGan(PatchGanConfig(6))) == pytest.approx(2.77e6, rel=1e-3)
 
 
-@pytest.mark.parametrize("name", list(MODELS))
+@pytest.mark.parametrize("name", model_names())
 def test_one_training_step_of_each_model(name):
     torch.manual_seed(0)
     model = build_model(name, model_config(name, "quick", **TINY[name]))

@@ -37,7 +37,7 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     readme = (out / "README.md").read_text()
     assert "machine:" in readme and "commit:" in readme and "Time per stage" in readme and "held-out" in readme
     drive_md = (out / "drive.md").read_text()
-    assert "Closed loop" in readme and "Ours, probability-aware (prob)" in drive_md
+    assert "Log replay" in readme and "Ours, probability-aware (prob)" in drive_md
     assert "Ours probability-aware - Ours argmax" in drive_md and "differences" in json.loads(
         (out / "drive.json").read_text()
     )
@@ -66,7 +66,7 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
 
 
 def test_a_changed_default_reruns_a_training_step_the_arguments_alone_would_skip(tmp_path):
-    from occplan_cli.reproduce import Steps, training_identity
+    from stages.experiment.steps import Steps, training_identity
 
     calls: list[int] = []
 
@@ -85,7 +85,7 @@ def test_a_changed_default_reruns_a_training_step_the_arguments_alone_would_skip
 
 
 def test_a_record_from_before_identities_is_trusted_once_and_upgraded(tmp_path):
-    from occplan_cli.reproduce import Steps
+    from stages.experiment.steps import Steps
 
     calls: list[int] = []
 
@@ -103,7 +103,9 @@ def test_a_record_from_before_identities_is_trusted_once_and_upgraded(tmp_path):
 
 
 def test_call_options_reach_the_step_but_not_its_key(tmp_path):
-    from occplan_cli.reproduce import ReproduceOptions, Steps, resume_interrupted
+    from stages.experiment.runner import _resume_interrupted
+    from stages.experiment.spec import RunOptions
+    from stages.experiment.steps import Steps
 
     seen: list[bool] = []
 
@@ -115,5 +117,16 @@ def test_call_options_reach_the_step_but_not_its_key(tmp_path):
     Steps(memo, False).run("w", target, write, [], out=target, call_options={"continue_same_run": True})
     Steps(memo, False).run("w", target, write, [], out=target)
     assert seen == [True]  # the second call has the same key: up to date
-    assert resume_interrupted(ReproduceOptions()) == {"continue_same_run": True}
-    assert resume_interrupted(ReproduceOptions(force=True)) == {"continue_same_run": False}
+    assert _resume_interrupted(RunOptions()) == {"continue_same_run": True}
+    assert _resume_interrupted(RunOptions(force=True)) == {"continue_same_run": False}
+
+
+def test_dvc_yaml_is_the_one_the_table1_spec_generates():
+    from pathlib import Path
+
+    from stages.experiment.dvc import dvc_yaml
+
+    committed = (Path(__file__).parents[1] / "dvc.yaml").read_text()
+    assert committed == dvc_yaml(), "dvc.yaml is stale: python -m stages.experiment.dvc > dvc.yaml"
+    for needle in ("--seq 9", "--fill nearest", "occplan drive", "--name heldout", "models/ours.h5"):
+        assert needle in committed, needle

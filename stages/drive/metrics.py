@@ -108,17 +108,23 @@ def _clusters(d: DriveFrames) -> Clusters:
     return frame_clusters(d.group, d.turn_id, np.where(d.turn_id >= 0, HARD, d.difficulty), d.route_s_m)
 
 
+#: The drive's per-frame shares, defined once in the metric registry (``occplan score``'s).
+SAFETY_KEYS = ("unsafe_plans_pct", "unsafe_length_pct", "failed_pct")
+
+
 def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per cluster (numerator, denominator) of each share that is a mean over frames.
 
-    Unsafe shares are over successful plans (a failed plan has no path to touch anything);
-    failures are over every frame.
+    The per-frame values are the metric registry's (:data:`SAFETY_KEYS`), so ``score`` and
+    ``drive`` cannot disagree on what an unsafe or failed plan is: unsafe shares are over
+    successful plans (a failed plan has no path to touch anything); failures over every frame.
     """
-    share = np.asarray(d.unsafe_share, float)
-    values = {"unsafe_plans_pct": np.where(np.isfinite(share), 100.0 * (share > 0), np.nan),
-              "unsafe_length_pct": 100.0 * share, "failed_pct": 100.0 * ~np.asarray(d.ok, bool)}  # fmt: skip
+    from stages.metrics import registry
+
+    outcome = registry.RowFrames.outcomes_only(np.asarray(d.ok, bool), np.asarray(d.unsafe_share, float))
     out = {}
-    for key, v in values.items():
+    for key in SAFETY_KEYS:
+        v = registry.BY_KEY[key].per_frame(outcome)
         valid = np.isfinite(v)
         num = np.bincount(clusters.code, np.where(valid, v, 0.0), minlength=clusters.n)
         out[key] = num, np.bincount(clusters.code, valid, minlength=clusters.n).astype(float)
@@ -140,42 +146,118 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> float:
     return float(num.sum() / den.sum()) if den.sum() else float("nan")
 
 
-def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, object]:
+@dataclass(frozen=True)
+class Estimate:
+    """A figure and its 95 % interval (NaN bounds where there is none)."""
+
+    value: float
+    low: float
+    high: float
+    #: Events or clusters behind a paired difference (None for a row's own figure).
+    n: int | None = None
+
+    def as_json(self) -> dict[str, float | int]:
+        out: dict[str, float | int] = {"value": self.value, "low": self.low, "high": self.high}
+        return out | ({"n": self.n} if self.n is not None else {})
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Median, 95th percentile and maximum of a per-frame figure (latency, ms)."""
+
+    median: float
+    p95: float
+    max: float
+
+
+@dataclass
+class DriveFigures:
+    """Every closed-loop figure of a drive (the module docstring says what each is).
+
+    Attributes
+    ----------
+    commitment_m : Estimate or None
+        Mean commitment distance over turn events (None without turn events).
+    committed_pct : float or None
+        Share of turn events committed to at all (> 0 m).
+    commitment_by_event : dict
+        ``"group:turn" -> m``.
+    shares : dict
+        :data:`SAFETY_KEYS` but failures -> Estimate, from the metric registry's definitions.
+    failed_pct : float
+        Failed plans, share of every frame (%), the registry's ``failed_pct`` (its interval is in
+        the paired differences).
+    stability_median_m, stability_p95_m : float
+        Frechet distance between consecutive plans.
+    latency_ms : dict
+        Stage -> :class:`Spread`.
+    """
+
+    frames: int
+    turn_events: int
+    commitment_m: Estimate | None
+    committed_pct: float | None
+    commitment_by_event: dict[str, float]
+    shares: dict[str, Estimate]
+    stability_median_m: float
+    stability_p95_m: float
+    stability_pairs: int
+    failed_pct: float
+    reused_pct: float
+    latency_ms: dict[str, Spread]
+    over_budget_pct: float
+
+    def as_json(self) -> dict[str, object]:
+        """The JSON of ``drive.json`` and the drive artifact's ``summary`` attribute."""
+        out: dict[str, object] = {"frames": self.frames, "turn_events": self.turn_events}
+        if self.commitment_m is not None:
+            out |= {"commitment_m": self.commitment_m.as_json(), "committed_pct": self.committed_pct,
+                    "commitment_by_event": self.commitment_by_event}  # fmt: skip
+        out |= {k: e.as_json() for k, e in self.shares.items()}
+        out["stability_m"] = {"median": self.stability_median_m, "p95": self.stability_p95_m,
+                              "pairs": self.stability_pairs}  # fmt: skip
+        out |= {"failed_pct": self.failed_pct, "reused_pct": self.reused_pct}
+        out["latency_ms"] = {k: {"median": v.median, "p95": v.p95, "max": v.max} for k, v in self.latency_ms.items()}
+        out["over_budget_pct"] = self.over_budget_pct
+        return out
+
+
+def _share(x: np.ndarray) -> float:
+    return float(100 * np.mean(x)) if len(x) else float("nan")
+
+
+def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> DriveFigures:
     """Every closed-loop figure of the module docstring, with 95 % intervals where rows are compared."""
-    out: dict[str, object] = {"frames": int(len(d.ok))}
     commit = _event_commitments(d)
     commit_arr = np.array(list(commit.values()))
-    out["turn_events"] = len(commit)
+    commitment, committed = None, None
     if len(commit_arr):
-        lo, hi = percentile_interval(_event_means(commit_arr, n_boot, seed))
-        out["commitment_m"] = {"value": float(commit_arr.mean()), "low": lo, "high": hi}
-        out["committed_pct"] = float(100 * np.mean(commit_arr > 0))
-        out["commitment_by_event"] = {f"{g}:{t}": float(c) for (g, t), c in commit.items()}
+        commitment = Estimate(float(commit_arr.mean()), *percentile_interval(_event_means(commit_arr, n_boot, seed)))
+        committed = float(100 * np.mean(commit_arr > 0))
     clusters = _clusters(d)
     w = replicate_weights(clusters, n_boot, seed)
-    for key, (num, den) in _frame_terms(d, clusters).items():
-        if key != "failed_pct":
-            lo, hi = percentile_interval(_ratio_replicates(w, num, den))
-            out[key] = {"value": _ratio(num, den), "low": lo, "high": hi}
+    terms = _frame_terms(d, clusters)
+    shares = {key: Estimate(_ratio(num, den), *percentile_interval(_ratio_replicates(w, num, den)))
+              for key, (num, den) in terms.items() if key != "failed_pct"}  # fmt: skip
     stab = d.stability_m[np.isfinite(d.stability_m)]
-    out["stability_m"] = {
-        "median": float(np.median(stab)) if len(stab) else float("nan"),
-        "p95": float(np.percentile(stab, 95)) if len(stab) else float("nan"),
-        "pairs": int(len(stab)),
-    }
-    out["failed_pct"] = float(100 * np.mean(~d.ok)) if len(d.ok) else float("nan")
-    out["reused_pct"] = float(100 * np.mean(d.reused)) if len(d.reused) else float("nan")
-    out["latency_ms"] = {k: {"median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
-                         for k, v in d.ms.items() if len(v)}  # fmt: skip
-    out["over_budget_pct"] = float(100 * np.mean(d.ms["total"] > BUDGET_MS)) if len(d.ms["total"]) else float("nan")
-    return out
+    return DriveFigures(
+        frames=int(len(d.ok)), turn_events=len(commit), commitment_m=commitment, committed_pct=committed,
+        commitment_by_event={f"{g}:{t}": float(c) for (g, t), c in commit.items()} if len(commit_arr) else {},
+        shares=shares,
+        stability_median_m=float(np.median(stab)) if len(stab) else float("nan"),
+        stability_p95_m=float(np.percentile(stab, 95)) if len(stab) else float("nan"),
+        stability_pairs=int(len(stab)), failed_pct=_ratio(*terms["failed_pct"]), reused_pct=_share(d.reused),
+        latency_ms={k: Spread(float(np.median(v)), float(np.percentile(v, 95)), float(v.max()))
+                    for k, v in d.ms.items() if len(v)},
+        over_budget_pct=_share(d.ms["total"] > BUDGET_MS),
+    )  # fmt: skip
 
 
 #: What :func:`paired_difference` compares.
 DIFFERENCE_KEYS = ("commitment_m", "unsafe_plans_pct", "unsafe_length_pct", "failed_pct")
 
 
-def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, dict]:
+def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, Estimate]:
     """``other - base`` for two drives over the same frames, with paired 95 % intervals.
 
     Both drives are resampled with the same draws (the same turn events for commitment, the same
@@ -193,18 +275,18 @@ def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000,
     )
     if not same:
         raise ValueError("a paired difference needs two drives over the same frames")
-    out: dict[str, dict] = {}
+    out: dict[str, Estimate] = {}
     ca, cb = _event_commitments(base), _event_commitments(other)
     keys = sorted(ca.keys() & cb.keys())
     if keys:
         diff = np.array([cb[k] - ca[k] for k in keys])
         lo, hi = percentile_interval(_event_means(diff, n_boot, seed))
-        out["commitment_m"] = {"value": float(diff.mean()), "low": lo, "high": hi, "n": len(keys)}
+        out["commitment_m"] = Estimate(float(diff.mean()), lo, hi, len(keys))
     clusters = _clusters(base)
     w = replicate_weights(clusters, n_boot, seed)
     ta, tb = _frame_terms(base, clusters), _frame_terms(other, clusters)
     for key, (na, da) in ta.items():
         nb, db = tb[key]
         lo, hi = percentile_interval(_ratio_replicates(w, nb, db) - _ratio_replicates(w, na, da))
-        out[key] = {"value": _ratio(nb, db) - _ratio(na, da), "low": lo, "high": hi, "n": clusters.n}
+        out[key] = Estimate(_ratio(nb, db) - _ratio(na, da), lo, hi, clusters.n)
     return out

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stages.catalog import LAYER_NAMES, MODE_NAMES
 from stages.geometry import BevGeometry, path_to_other_frame, wrap_angle
 from stages.planning.frame import plan_problem, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult
@@ -28,9 +29,9 @@ from stages.planning.skeleton import SkeletonGraph
 from stages.planning.uncertainty import observed_road, probability_drivable, road_cost_map
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
-LAYERS = ("lidar", "gt", "pred")
+LAYERS = LAYER_NAMES
 #: Planner modes: the argmax map, or the road probability (:mod:`stages.planning.uncertainty`).
-MODES = ("argmax", "prob")
+MODES = MODE_NAMES
 #: The car must be this close to the previous plan, and this well aligned, to keep it.
 REUSE_MAX_OFFSET_M = 0.5
 REUSE_MAX_HEADING_DEG = 10.0
@@ -139,6 +140,7 @@ class OnlinePlanner:
         fs = skeletonize_frame(class_map, layer, self.geom)
         drivable, cost = fs.drivable, None
         if self.cfg.mode == "prob":
+            assert road_prob is not None  # prob mode is pred only, and a predictor returns it
             observed = observed_road(scan, self.geom.m_per_px)
             drivable = probability_drivable(fs.drivable, road_prob, observed)
             cost = road_cost_map(road_prob, observed)

@@ -18,12 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.drive.metrics import DIFFERENCE_KEYS, STAGES, DriveFrames, stability_m, summarise
+from stages.drive.metrics import (
+    DIFFERENCE_KEYS,
+    STAGES,
+    DriveFigures,
+    DriveFrames,
+    Estimate,
+    Spread,
+    stability_m,
+    summarise,
+)
 from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepResult
 from stages.errors import InputError
 from stages.geometry import BevGeometry, path_to_other_frame
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
+from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.paths import heading_change_deg
 from stages.metrics.registry import takes_the_turn
 from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
@@ -38,9 +48,9 @@ MAX_GAP_FRAMES = 3
 
 def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, str]:
     """A per-frame predictor of a trained model (batch 1, as a car runs it) and its row name."""
-    from stages.catalog import MODEL_DISPLAY
     from stages.models.inference import predict_maps
     from stages.models.pipeline import load_trained, resolve_device
+    from stages.models.registry import display_name
 
     dev = resolve_device(device)
     model, tcfg, _, name = load_trained(model_file, dev)
@@ -49,15 +59,60 @@ def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, s
         pred, road = predict_maps(model, scan[None], tcfg.work_px, dev)
         return pred[0], road[0].astype(np.float32)
 
-    return predict, MODEL_DISPLAY.get(name, name)
+    return predict, display_name(name)
 
 
 @dataclass
 class DriveSummary:
+    """What a drive wrote: the artifact, its frame count, its figures and their Markdown table."""
+
     out: Path
     frames: int
-    summary: dict[str, object]
+    summary: DriveFigures
     markdown: str
+    row: str = ""
+    video: Path | None = None
+    still: Path | None = None
+
+
+def fill_predictor(method: str, frames_file: Path) -> tuple[Predictor, str]:
+    """A per-frame predictor of a non-learned fill (:mod:`stages.fill`) and its row name."""
+    from stages.catalog import FILL_DISPLAY
+    from stages.fill import FILLS
+
+    m_per_px = A.artifact_geometry(frames_file).m_per_px
+    fill = FILLS[method]
+    return (lambda scan: fill(scan, m_per_px)), FILL_DISPLAY[method]
+
+
+def drive_with_video(
+    frames_file: Path, out: Path, cfg: DriveConfig, *, model_file: Path | None = None, fill: str | None = None,
+    split: str | None = "test", device: str = "auto", first: int | None = None, last: int | None = None,
+    video: Path | None = None, still: Path | None = None, force: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> DriveSummary:  # fmt: skip
+    """``occplan drive``: the predictor of ``model_file`` or ``fill`` (neither: the frames' own
+    ``cfg.layer``), the drive, and optionally its video and a still of its first turn."""
+    from stages.drive.video import DriveVideo
+    from stages.viz import write_png
+
+    predictor: Predictor | None = None
+    row = {"lidar": "OL", "gt": "GT"}.get(cfg.layer, "")
+    if model_file is not None:
+        predictor, row = model_predictor(model_file, device)
+    elif fill is not None:
+        predictor, row = fill_predictor(fill, frames_file)
+    writer = DriveVideo(video) if video is not None else None
+    s = drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first, last=last,
+                   force=force, progress=progress, on_frame=writer.add if writer else None)  # fmt: skip
+    s.row = row
+    if writer is not None:
+        s.video = writer.close()
+        if still is not None and writer.still is not None:
+            still.parent.mkdir(parents=True, exist_ok=True)
+            write_png(str(still), writer.still)
+            s.still = still
+    return s
 
 
 def drive_file(
@@ -112,8 +167,9 @@ def drive_file(
               "last": last, "planner": asdict(cfg.planner), "row": label}  # fmt: skip
     _write(out, rec, ids[rows], meta, rows, turns, summary, params, frames_file, frames_sha, geom, force)
     md = drive_table({f"{label} ({cfg.mode})": summary})
-    out.with_suffix(".md").write_text(f"Closed-loop drive of {frames_file.name} ({len(rows)} frames)\n\n{md}")
-    out.with_suffix(".json").write_text(json.dumps(finite_or_none({"params": params, "summary": summary}), indent=1))
+    out.with_suffix(".md").write_text(f"Log replay of {frames_file.name} ({len(rows)} frames)\n\n{md}")
+    doc = {"params": params, "summary": summary.as_json()}
+    out.with_suffix(".json").write_text(json.dumps(finite_or_none(doc), indent=1))
     return DriveSummary(out, len(rows), summary, md)
 
 
@@ -181,12 +237,13 @@ def _to_entry(meta: dict, turns: dict[int, float], r: int) -> float:
 
 
 def _write(
-    out: Path, rec: _Recorder, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float], summary: dict,
+    out: Path, rec: _Recorder, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float],
+    summary: DriveFigures,
     params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry, force: bool,
 ) -> None:  # fmt: skip
     with A.create_artifact(out, "occplan.drive", stage="drive", params=params, inputs=[A.input_record(frames_file)],
                            geometry=geom, force=force) as f:  # fmt: skip
-        f.attrs["summary"] = json.dumps(finite_or_none(summary))
+        f.attrs["summary"] = json.dumps(finite_or_none(summary.as_json()))
         f.attrs["frames_sha256"] = frames_sha
         f.attrs["source_file"] = str(frames_file)
         f.attrs["status_names"] = json.dumps(list(STATUSES))
@@ -228,56 +285,38 @@ def read_drive_frames(paths: list[Path]) -> DriveFrames:
     )  # fmt: skip
 
 
-def summarise_drive_files(paths: list[Path]) -> dict[str, object]:
+def summarise_drive_files(paths: list[Path]) -> DriveFigures:
     """The closed-loop figures of one configuration driven over several frames files."""
     return summarise(read_drive_frames(paths))
 
 
-def _finite(cell: dict) -> tuple[float | None, float | None, float | None]:
-    """A summary cell's ``(value, low, high)``, each None where it is missing or not finite."""
-    f = lambda x: x if x is not None and math.isfinite(x) else None  # noqa: E731
-    v, lo, hi = f(cell.get("value")), f(cell.get("low")), f(cell.get("high"))
-    return (v, lo, hi) if lo is not None and hi is not None else (v, None, None)
-
-
-def pm_text(cell: dict, digits: int = 1) -> str:
-    """``value ± half-interval`` of a summary cell ``{value, low, high}``; N/A without a value."""
-    v, lo, hi = _finite(cell)
-    if v is None:
-        return "N/A"
-    return f"{v:.{digits}f}" if lo is None else f"{v:.{digits}f} ± {(hi - lo) / 2:.{digits}f}"
-
-
-def drive_table(rows: dict[str, dict]) -> str:
-    """The closed-loop table (Markdown): a row per configuration."""
+def drive_table(rows: dict[str, DriveFigures]) -> str:
+    """The log-replay table (Markdown): a row per configuration."""
     header = ["Drive", "Commitment (m)", "Committed events (%)", "Stability median / p95 (m)", "Unsafe plans (%)",
               "Unsafe length (%)", "Failed (%)", "Reused (%)", "Latency median / p95 / max (ms)",
               "Over 100 ms (%)", "Frames", "Turn events"]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    nan = float("nan")
     for name, s in rows.items():
-        nan = float("nan")
-        lat = s.get("latency_ms", {}).get("total", {})
-        stab = s.get("stability_m", {})
+        lat = s.latency_ms.get("total", Spread(nan, nan, nan))
+        c = s.commitment_m
         cells = [
-            name, pm_text(s.get("commitment_m", {})), f"{s.get('committed_pct', nan):.0f}",
-            f"{stab.get('median', nan):.2f} / {stab.get('p95', nan):.2f}", pm_text(s["unsafe_plans_pct"]),
-            pm_text(s["unsafe_length_pct"], 2), f"{s['failed_pct']:.1f}", f"{s['reused_pct']:.0f}",
-            f"{lat.get('median', nan):.1f} / {lat.get('p95', nan):.1f} / {lat.get('max', nan):.0f}",
-            f"{s['over_budget_pct']:.1f}", str(s["frames"]), str(s["turn_events"]),
+            name, value_pm(c.value, c.low, c.high, 1) if c else "N/A",
+            f"{s.committed_pct if s.committed_pct is not None else nan:.0f}",
+            f"{s.stability_median_m:.2f} / {s.stability_p95_m:.2f}", _pm(s.shares["unsafe_plans_pct"], 1),
+            _pm(s.shares["unsafe_length_pct"], 2), f"{s.failed_pct:.1f}", f"{s.reused_pct:.0f}",
+            f"{lat.median:.1f} / {lat.p95:.1f} / {lat.max:.0f}", f"{s.over_budget_pct:.1f}", str(s.frames),
+            str(s.turn_events),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def interval_text(cell: dict, digits: int = 1) -> str:
-    """``value [low, high]`` of a difference cell, signed; N/A without a value."""
-    v, lo, hi = _finite(cell)
-    if v is None:
-        return "N/A"
-    return f"{v:+.{digits}f}" if lo is None else f"{v:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
+def _pm(e: Estimate, digits: int) -> str:
+    return value_pm(e.value, e.low, e.high, digits)
 
 
-def drive_differences_table(diffs: dict[str, dict]) -> str:
+def drive_differences_table(diffs: dict[str, dict[str, Estimate]]) -> str:
     """Paired differences of drives (Markdown): a row per ``"B - A"`` comparison, the 95 % interval
     in brackets, in bold where it excludes 0."""
     header = ["Difference", "Commitment (m)", "Unsafe plans (%)", "Unsafe length (%)", "Failed (%)"]
@@ -285,10 +324,8 @@ def drive_differences_table(diffs: dict[str, dict]) -> str:
     for name, d in diffs.items():
         cells = [name]
         for key in DIFFERENCE_KEYS:
-            cell = d.get(key, {})
-            text = interval_text(cell, 2 if key == "unsafe_length_pct" else 1)
-            _, lo, hi = _finite(cell)
-            outside = lo is not None and (lo > 0 or hi < 0)
-            cells.append(f"**{text}**" if outside else text)
+            e = d.get(key)
+            digits = 2 if key == "unsafe_length_pct" else 1
+            cells.append(value_interval(e.value, e.low, e.high, digits, bold=True) if e else "N/A")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

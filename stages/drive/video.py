@@ -2,12 +2,16 @@
 GT map with the plan and the car's actual future path; a header names the frame, the turn
 event and how far its entry is, the plan's status and the latency.
 
-MP4 through OpenCV's writer; when it cannot encode (or the path ends in ``.gif``), an animated
-GIF through Pillow.
+MP4 in H.264 (``libx264``, ``yuv420p``, ``+faststart``: what browsers and repository previews
+play) through the ffmpeg that the imageio-ffmpeg package ships; an animated GIF through Pillow
+only when the path ends in ``.gif``. The file is written beside its target and moved into place
+when it is finished, so an interrupted drive leaves no half-written video.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Generator
 from pathlib import Path
 
 import cv2
@@ -18,7 +22,6 @@ from stages.viz import BLUE, GOAL_RGB, START_RGB, draw_ego_and_goal
 
 PLAN_RGB = (0, 220, 255)
 ROUTE_RGB = (255, 255, 255)
-UNSAFE_RGB = (255, 40, 40)
 
 
 def _poly(img: np.ndarray, pts: np.ndarray, scale: int, rgb: tuple[int, int, int], thick: int) -> None:
@@ -65,7 +68,7 @@ def drive_frame_image(info: dict, scale: int = 2) -> np.ndarray:
 
 
 class DriveVideo:
-    """Collects frames and writes ``path`` (MP4, or GIF when asked for or when MP4 fails).
+    """Collects frames and writes ``path`` (H.264 MP4, or a GIF when the path ends in ``.gif``).
 
     ``still`` keeps the frame nearest the middle of the first turn event's window: the picture
     a README shows.
@@ -73,42 +76,58 @@ class DriveVideo:
 
     def __init__(self, path: Path, fps: float = 10.0, scale: int = 2) -> None:
         self.path, self.fps, self.scale = Path(path), fps, scale
-        self.path.parent.mkdir(parents=True, exist_ok=True)  # OpenCV fails silently in a missing folder
-        self.writer: cv2.VideoWriter | None = None
+        self.gif = self.path.suffix.lower() == ".gif"
+        self.partial = self.path.with_name(self.path.stem + ".partial" + self.path.suffix)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._encoder: Generator[None, bytes, None] | None = None
+        self._size: tuple[int, int] | None = None
         self.gif_frames: list[np.ndarray] = []
         self.still: np.ndarray | None = None
         self._turn_frames: list[np.ndarray] = []
         self._first_turn: int | None = None
-        self.written: Path | None = None
+
+    def _start(self, width: int, height: int) -> Generator[None, bytes, None]:
+        import imageio_ffmpeg
+
+        encoder = imageio_ffmpeg.write_frames(
+            str(self.partial), (width, height), fps=self.fps, codec="libx264", pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p", macro_block_size=2, quality=None, output_params=["-crf", "23", "-movflags",
+            "+faststart"], ffmpeg_log_level="error",
+        )  # fmt: skip
+        encoder.send(None)  # start ffmpeg
+        return encoder
 
     def add(self, info: dict) -> None:
+        """Draw one frame of ``drive_file``'s ``on_frame`` and append it."""
         img = drive_frame_image(info, self.scale)
         if info["turn_id"] >= 0 and self._first_turn in (None, info["turn_id"]):
             self._first_turn = info["turn_id"]
             self._turn_frames.append(img)
-        if self.path.suffix.lower() != ".gif" and self.writer is None and not self.gif_frames:
-            h, w = img.shape[:2]
-            self.writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
-            if not self.writer.isOpened():
-                self.writer = None
-        if self.writer is not None:
-            self.writer.write(np.ascontiguousarray(img[:, :, ::-1]))
-        else:
+        if self.gif:
             self.gif_frames.append(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))
+            return
+        # yuv420p halves the chroma planes: pad to even sides (white) rather than let ffmpeg rescale.
+        h, w = img.shape[:2]
+        img = np.pad(img, ((0, h % 2), (0, w % 2), (0, 0)), constant_values=255)
+        if self._encoder is None:
+            self._size = (img.shape[1], img.shape[0])
+            self._encoder = self._start(*self._size)
+        self._encoder.send(np.ascontiguousarray(img).tobytes())
 
     def close(self) -> Path:
-        """Finish the file; returns where it went (a ``.gif`` beside it when MP4 could not be written)."""
+        """Finish the file and move it into place; returns its path."""
         if self._turn_frames:
             self.still = self._turn_frames[len(self._turn_frames) // 2]
-        if self.writer is not None:
-            self.writer.release()
-            self.written = self.path
-            return self.path
-        from PIL import Image
+        if self.gif:
+            from PIL import Image
 
-        out = self.path if self.path.suffix.lower() == ".gif" else self.path.with_suffix(".gif")
-        if self.gif_frames:
-            images = [Image.fromarray(f) for f in self.gif_frames]
-            images[0].save(out, save_all=True, append_images=images[1:], duration=int(1000 / self.fps), loop=0)
-        self.written = out
-        return out
+            if self.gif_frames:
+                images = [Image.fromarray(f) for f in self.gif_frames]
+                images[0].save(self.partial, save_all=True, append_images=images[1:],
+                               duration=int(1000 / self.fps), loop=0)  # fmt: skip
+        elif self._encoder is not None:
+            self._encoder.close()
+            self._encoder = None
+        if self.partial.exists():
+            os.replace(self.partial, self.path)
+        return self.path

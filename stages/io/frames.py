@@ -57,3 +57,20 @@ def open_frames(path: str | Path) -> h5py.File:
         f.close()
         raise
     return f
+
+
+def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
+    """Where ``occplan render`` writes a sequence's frames file by default: ``data/frames_seqNN.h5``."""
+    return data_dir / f"frames_seq{seq:02d}.h5"
+
+
+def turn_windows(path: str | Path, split: str | None = None) -> list[tuple[int, int]]:
+    """(first, last) frame id of each turn event's window in ``split``, in the file's order."""
+    from stages.render.split import split_rows
+
+    with open_frames(path) as f:
+        ids, turn = f["frame"][...], f["turn_id"][...]
+        rows = split_rows(f["split"][...], split)
+    rows = rows[turn[rows] >= 0]
+    order = list(dict.fromkeys(int(t) for t in turn[rows]))
+    return [(int(ids[rows][turn[rows] == t].min()), int(ids[rows][turn[rows] == t].max())) for t in order]

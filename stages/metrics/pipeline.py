@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,9 +22,11 @@ import numpy as np
 
 from stages.errors import InputError
 from stages.io import artifacts as A
+from stages.io.folders import staged_folder
 from stages.io.frames import FRAME_META, open_frames
+from stages.metrics import registry
 from stages.metrics.paths import heading_change_deg
-from stages.metrics.registry import METRICS, STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
+from stages.metrics.registry import STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
 from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
 from stages.metrics.score import (
     Cell,
@@ -42,6 +45,15 @@ from stages.render.split import split_rows
 
 
 @dataclass
+class LayerPlans:
+    """One layer's plans, a row per frame: paths ``(K, 3)`` px, px, rad; success; branch counts."""
+
+    path: list[np.ndarray]
+    success: np.ndarray
+    branch_count: np.ndarray
+
+
+@dataclass
 class PlanFile:
     """What scoring needs from one ``occplan.plans`` file."""
 
@@ -53,7 +65,7 @@ class PlanFile:
     fps: float
     frame: np.ndarray
     meta: dict[str, np.ndarray]
-    data: dict[str, dict[str, object]] = field(default_factory=dict)
+    data: dict[str, LayerPlans] = field(default_factory=dict)
 
 
 def load_plan_file(path: str | Path) -> PlanFile:
@@ -76,9 +88,13 @@ def load_plan_file(path: str | Path) -> PlanFile:
         n = len(p.frame)
         for layer in layers:
             g = f[layer]
-            d = {"path": A.read_ragged(g, "path"), "success": g["success"][...].astype(bool),
-                 "branch_count": g["branch_count"][...]}  # fmt: skip
-            if len(d["path"]) != n or len(d["success"]) != n or len(d["branch_count"]) != n:
+            branch = g["branch_count"][...]
+            success = g["success"][...]
+            if branch.dtype.kind not in "iu" or success.dtype.kind not in "iub":
+                raise InputError(path, f"layer {layer!r} has branch counts of dtype {branch.dtype} and success flags "
+                                 f"of dtype {success.dtype}; integers expected")  # fmt: skip
+            d = LayerPlans(A.read_ragged(g, "path"), success.astype(bool), branch.astype(np.int64))
+            if len(d.path) != n or len(d.success) != n or len(d.branch_count) != n:
                 raise InputError(path, f"layer {layer!r} does not hold one plan per frame")
             p.data[layer] = d
     return p
@@ -189,8 +205,8 @@ def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict,
         raise InputError(ref.path, f"has no {split} frames")
     ids = ref.frame[rows]
     gt = ref.data["gt"]
-    gt_paths = [np.asarray(gt["path"][r], np.float64) for r in rows]
-    gt_ok = gt["success"][rows]
+    gt_paths = [np.asarray(gt.path[r], np.float64) for r in rows]
+    gt_ok = gt.success[rows]
     subset = ref.meta["difficulty"][rows].copy()
     gt_turn = np.array([abs(heading_change_deg(p)) if ok else np.inf for p, ok in zip(gt_paths, gt_ok, strict=True)])
     subset[(subset == EASY) & (gt_turn >= STRAIGHT_MAX_TURN_DEG)] = NEITHER
@@ -208,9 +224,9 @@ def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict,
                 raise InputError(p.path, f"gives the row {name!r} a second time for the frames of {ref.path.name}")
             d = p.data[layer]
             aligned[name] = _Aligned(
-                [np.asarray(d["path"][i], np.float64) if i >= 0 else np.zeros((0, 3)) for i in at],
-                np.array([bool(d["success"][i]) if i >= 0 else False for i in at]),
-                np.array([int(d["branch_count"][i]) if i >= 0 else 0 for i in at]),
+                [np.asarray(d.path[i], np.float64) if i >= 0 else np.zeros((0, 3)) for i in at],
+                np.array([bool(d.success[i]) if i >= 0 else False for i in at]),
+                np.array([int(d.branch_count[i]) if i >= 0 else 0 for i in at]),
                 at >= 0, p.fps if p.model else math.nan,
             )  # fmt: skip
     unsafe = _safety(_frames_of(ref), ids, {name: a.paths for name, a in aligned.items()})
@@ -219,7 +235,7 @@ def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict,
     frame_cols = {
         "frame": ids, "group": np.full(len(ids), gi), "turn_id": ref.meta["turn_id"][rows],
         "route_s_m": ref.meta["route_s_m"][rows], "subset": subset, "goal_turn_deg": ref.meta["goal_turn_deg"][rows],
-        "gt_paths": gt_paths, "gt_ok": gt_ok, "gt_branches": gt["branch_count"][rows],
+        "gt_paths": gt_paths, "gt_ok": gt_ok, "gt_branches": gt.branch_count[rows],
     }  # fmt: skip
     return frame_cols, aligned
 
@@ -235,7 +251,7 @@ def score_groups(groups: list[Group], split: str) -> ScoredFrames:
     notes: list[str] = []
     per_group = [_score_group(g, gi, split, notes) for gi, g in enumerate(groups)]
     cols = {k: [c[k] for c, _ in per_group] for k in per_group[0][0]}
-    gt_paths = sum(cols.pop("gt_paths"), [])
+    gt_paths: list[np.ndarray] = sum(cols.pop("gt_paths"), [])
     frame_cols = {k: np.concatenate(v) for k, v in cols.items()}
     names: list[str] = []
     for _, aligned in per_group:
@@ -291,7 +307,7 @@ def aggregate(scored: ScoredFrames, reference: str | None = None) -> Scores:
         raise InputError(None, f"--reference {reference!r} is not a scored row ({', '.join(scored.rows)})")
     comparable = {k: {m.key: c[m.key] for m in in_table("table1") if m.aggregate != "constant"} for k, c in t1.items()}
     diffs = paired_differences(comparable, reference) if reference else {}
-    ahead = next(m for m in METRICS if m.key == "ahead_frames")
+    ahead = registry.BY_KEY["ahead_frames"]
     counts = {f"{DIFFICULTY_NAMES[s]}_frames": int(np.sum(scored.subset == s)) for s in (HARD, EASY, NEITHER)}
     counts["frames"] = len(scored.frame)
     counts["turn_events"] = int(t2["hard"]["GT"][ahead.key].n)
@@ -322,14 +338,30 @@ def output_names(out_dir: Path, name: str | None) -> dict[str, Path]:
 
 def score_plans(
     plan_files: list[Path], out_dir: Path, *, split: str = "test", force: bool = False, figures_on: bool = True,
-    name: str | None = None, reference: str | None = None,
+    name: str | None = None, reference: str | None = None, staged: bool = True,
 ) -> ScoreSummary:  # fmt: skip
     """Score every layer of the plan files against the GT layer of the same frames; write the
-    tables, differences, ``score.h5`` and figures (:func:`output_names`)."""
+    tables, differences, ``score.h5`` and figures (:func:`output_names`) into ``out_dir``.
+
+    With ``staged`` the folder is one artifact (:func:`stages.io.folders.staged_folder`): built
+    beside ``out_dir`` and moved into place when every file is written; without it (a caller
+    that stages a larger folder itself) the files are written into ``out_dir`` directly.
+    """
     loaded = [load_plan_file(p) for p in plan_files]
     scored = score_groups(group_plan_files(loaded), split)
     scores = aggregate(scored, reference)
     out_dir = Path(out_dir)
+    if not staged:
+        return _write_outputs(out_dir, scored, scores, loaded, split, force, figures_on, name)
+    with staged_folder(out_dir) as staging:
+        s = _write_outputs(staging, scored, scores, loaded, split, force, figures_on, name)
+    return ScoreSummary(s.scores, s.markdown1, s.notes, out_dir, [out_dir / f.relative_to(staging) for f in s.figures])
+
+
+def _write_outputs(
+    out_dir: Path, scored: ScoredFrames, scores: Scores, loaded: list[PlanFile], split: str, force: bool,
+    figures_on: bool, name: str | None,
+) -> ScoreSummary:  # fmt: skip
     where = output_names(out_dir, name)
     _write_scores(where["score"], scored, scores, loaded, force)
     c = scores.counts
@@ -370,6 +402,7 @@ def _turn_figures(scored: ScoredFrames, values: dict[str, dict[str, np.ndarray]]
     from stages.viz import grid, line_plot, write_png
 
     plotted = [m for m in in_table("table2") if m.aggregate == "mean" and m.best is not None][:4]
+    shutil.rmtree(fig_dir, ignore_errors=True)  # a previous run's turns, which this run may not have
     fig_dir.mkdir(parents=True, exist_ok=True)
     out = []
     hard = scored.subset == HARD

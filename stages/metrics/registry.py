@@ -83,6 +83,15 @@ class RowFrames:
     def __len__(self) -> int:
         return len(self.ok)
 
+    @classmethod
+    def outcomes_only(cls, ok: np.ndarray, unsafe_share: np.ndarray) -> RowFrames:
+        """Frames known by their outcome and safety alone (a drive has no GT plan to compare
+        with): the metrics that read only ``ok`` and ``unsafe_share`` apply to it unchanged."""
+        n = len(ok)
+        none = [np.zeros((0, 3))] * n
+        return cls(none, none, ok, np.ones(n, bool), np.zeros(n, int), np.zeros(n, int), unsafe_share,
+                   np.zeros(n, np.uint8), np.zeros(n), float("nan"))  # fmt: skip
+
 
 # ----------------------------------------------------------------- per-frame functions
 
@@ -230,6 +239,9 @@ class Metric:
         One line for the metric reference in docs/metrics.md.
     digits : int
         Decimals shown.
+    headline : bool
+        Shown in the terminal's table (``occplan score``), which must read at 80 columns;
+        every column is in the written tables.
     """
 
     key: str
@@ -242,6 +254,7 @@ class Metric:
     tables: tuple[str, ...]
     definition: str
     digits: int = 2
+    headline: bool = False
 
     @property
     def title(self) -> str:
@@ -252,13 +265,13 @@ class Metric:
 METRICS: tuple[Metric, ...] = (
     Metric("frechet_px", "Frechet distance", "px", "Frechet px", "min", frechet_per_frame, "mean",
            ("table1", "table2"), "discrete Frechet distance to the GT path, both resampled to 1 px; frames where "
-           "both plans succeeded"),
+           "both plans succeeded", headline=True),
     Metric("aad_deg", "Average angle difference", "deg", "AAD deg", "min", aad_per_frame, "mean",
            ("table1", "table2"), "mean over the path's nodes of the heading difference to the nearest GT node "
-           "(paper Eq. 5); frames where both plans succeeded"),
+           "(paper Eq. 5); frames where both plans succeeded", headline=True),
     Metric("branch_acc_pct", "Branch accuracy", "%", "Branch acc %", "max", branch_accuracy_per_frame, "mean",
            ("table1", "table2"), "100 min(N, N_gt) / max(N, N_gt) of skeleton branches, 100 when both are 0; "
-           "every frame"),
+           "every frame", headline=True),
     Metric("branch_ratio_pct", "Branch ratio, paper", "%", "Branch ratio %", None, branch_ratio_per_frame, "mean",
            ("table1", "table2"), "the paper's 100 N / N_gt, unbounded; frames with N_gt > 0"),
     Metric("ahead_frames", "Frames planned ahead", "#", "Ahead #", "max", planned_ahead_per_frame, "events",
@@ -273,12 +286,12 @@ METRICS: tuple[Metric, ...] = (
            ("table1", "table2"), "the paper's 100 L / L_gt; a failed plan has L = 0; frames with a GT path"),
     Metric("unsafe_plans_pct", "Unsafe plans", "%", "Unsafe %", "min", unsafe_plan_per_frame, "mean",
            ("table1", "table2"), "plans whose 2 m wide footprint touches a pixel GT knows is not drivable; "
-           "successful plans"),
+           "successful plans", headline=True),
     Metric("unsafe_length_pct", "Unsafe length", "%", "Unsafe len %", "min", unsafe_length_per_frame, "mean",
            ("table1",), "share of the path's length whose footprint touches GT-known non-drivable pixels; "
            "successful plans"),
     Metric("failed_pct", "Failed plans", "%", "Failed %", "min", failed_per_frame, "mean", ("table1", "table2"),
-           "plans that did not reach their local goal (any failure status); every frame"),
+           "plans that did not reach their local goal (any failure status); every frame", headline=True),
     Metric("fps", "Inference", "FPS", "FPS", "max", fps_per_frame, "constant", ("table1",),
            "the model's measured inference speed at batch 1 (occplan inpaint)", digits=0),
 )  # fmt: skip
@@ -288,8 +301,14 @@ assert len(BY_KEY) == len(METRICS), "metric keys must be unique"
 assert all(m.aggregate in AGGREGATIONS for m in METRICS)
 
 
+def headline() -> list[Metric]:
+    """The terminal table's columns (:attr:`Metric.headline`), in column order."""
+    return [m for m in METRICS if m.headline]
+
+
 def in_table(table: str) -> list[Metric]:
-    """The metrics a table shows, in column order."""
+    """The metrics a table shows, in column order (read at call time: a test that replaces a
+    metric in :data:`METRICS` sees every table follow)."""
     return [m for m in METRICS if table in m.tables]
 
 

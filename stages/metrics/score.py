@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.metrics.registry import METRICS, Metric, RowFrames
+from stages.metrics import registry
+from stages.metrics.registry import Metric, RowFrames
 from stages.render.events import EASY, HARD, NEITHER
 
 #: Length of the location chunks that cluster frames outside turn windows (m of driving).
@@ -163,7 +164,7 @@ def per_frame_values(rows: dict[str, RowFrames]) -> dict[str, dict[str, np.ndarr
     for name, r in rows.items():
         cache: dict[object, np.ndarray] = {}
         out[name] = {}
-        for m in METRICS:
+        for m in registry.METRICS:
             if m.per_frame not in cache:
                 cache[m.per_frame] = np.asarray(m.per_frame(r), dtype=np.float64)
             out[name][m.key] = cache[m.per_frame]

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.registry import BY_KEY, Metric
 from stages.metrics.score import Cell, Difference
 
@@ -24,11 +25,7 @@ REFERENCE_ROWS = ("GT",)
 
 def fmt_cell(cell: Cell | None, digits: int) -> str:
     """``12.34 ± 0.56``, ``12.34`` without an interval, ``N/A`` without a value."""
-    if cell is None or not math.isfinite(cell.value):
-        return "N/A"
-    if not (math.isfinite(cell.low) and math.isfinite(cell.high)):
-        return f"{cell.value:.{digits}f}"
-    return f"{cell.value:.{digits}f} ± {(cell.high - cell.low) / 2:.{digits}f}"
+    return "N/A" if cell is None else value_pm(cell.value, cell.low, cell.high, digits)
 
 
 def _best_value(rows: dict[str, dict[str, Cell]], m: Metric) -> float | None:
@@ -139,13 +136,8 @@ def differences_markdown(diffs: dict[str, dict[str, Difference]], reference: str
     for name, row in diffs.items():
         cells = []
         for k in keys:
-            d, digits = row[k], BY_KEY[k].digits
-            if not math.isfinite(d.value):
-                cells.append("N/A")
-            elif math.isfinite(d.low):
-                star = " *" if d.outside_interval else ""
-                cells.append(f"{d.value:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}]{star}")
-            else:
-                cells.append(f"{d.value:+.{digits}f}")
+            d = row[k]
+            star = " *" if d.outside_interval and math.isfinite(d.value) else ""
+            cells.append(value_interval(d.value, d.low, d.high, BY_KEY[k].digits) + star)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

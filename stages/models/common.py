@@ -18,6 +18,8 @@ Class maps use the compact class set of :mod:`stages.labels` (index 0 = unknown)
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -51,6 +53,15 @@ def straight_through(probs: torch.Tensor) -> torch.Tensor:
 
 
 # ------------------------------------------------------------------------------- losses
+
+
+def mean_loss(losses: Iterable[torch.Tensor]) -> torch.Tensor:
+    """The mean of scalar losses, added in order (what ``sum(...) / n`` computes, typed)."""
+    items = list(losses)
+    total = items[0]
+    for t in items[1:]:
+        total = total + t
+    return total / len(items)
 
 
 def lsgan_loss(pred: torch.Tensor, real: bool) -> torch.Tensor:

@@ -37,6 +37,7 @@ from stages.models.common import (
     masked_l1,
     straight_through,
 )
+from stages.models.spec import ModelSpec
 
 #: ``1 / sqrt(E[(ELU(f) * sigmoid(g))^2])`` for f, g ~ N(0, 1): the weight std, times
 #: sqrt(fan_in), at which a gated-ELU conv passes the second moment of its input on unchanged
@@ -51,7 +52,8 @@ def init_gated(module: nn.Module, gain: float = GATED_ELU_GAIN) -> None:
         if isinstance(m, nn.Conv2d):
             fan_in = m.in_channels // m.groups * m.kernel_size[0] * m.kernel_size[1]
             nn.init.normal_(m.weight, 0.0, gain / math.sqrt(fan_in))
-            nn.init.zeros_(m.bias)
+            if m.bias is not None:
+                nn.init.zeros_(m.bias)
 
 
 class GatedConv(nn.Module):
@@ -272,3 +274,9 @@ class DeepFillV2Model(InpaintModel):
         gen = self.discriminator(torch.cat([fake["fake"], fake["mask"]], dim=1))
         loss = hinge_d_loss(real, gen)
         return loss, {"d_hinge": float(loss.detach())}
+
+
+SPEC = ModelSpec(
+    "deepfillv2", "DeepFillv2", 10, DeepFillV2Config, DeepFillV2Model,
+    quick={"cnum": 12, "d_cnum": 16}, tiny={"cnum": 8, "d_cnum": 8},
+)  # fmt: skip

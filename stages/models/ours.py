@@ -38,10 +38,14 @@ from stages.models.common import (
     inpainting_l1,
     lsgan_loss,
     masked_l1,
+    mean_loss,
 )
 from stages.models.pix2pix import UnetConfig, UnetGenerator
-from stages.models.pix2pixhd import HDNetworksConfig, build_hd_networks, lsgan_d_step
+from stages.models.pix2pixhd import GlobalGenerator, HDNetworksConfig, LocalEnhancer, build_hd_networks, lsgan_d_step
+from stages.models.spec import ModelSpec
 
+#: A generator whose encoder PatchNCE reads (``nce_channels``, ``features``).
+NceEncoder = GlobalGenerator | LocalEnhancer | UnetGenerator
 #: Generators ours can be built with: the paper's, and pix2pix's U-Net (an ablation).
 GENERATORS = ("pix2pixhd", "unet")
 
@@ -75,9 +79,13 @@ class OursModel(InpaintModel):
 
     def __init__(self, cfg: OursConfig) -> None:
         super().__init__()
-        self.generator, self.discriminator = build_hd_networks(cfg)
-        if cfg.generator == "unet":
-            self.generator = UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.unet_num_downs))
+        # The generator is registered before the discriminator: the init draws follow module order.
+        hd, discriminator = build_hd_networks(cfg)
+        unet = cfg.generator == "unet"
+        self.generator: NceEncoder = (
+            UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.unet_num_downs)) if unet else hd
+        )
+        self.discriminator = discriminator
         self.heads = PatchNCEHeads(self.generator.nce_channels)
         self.cfg = cfg
         init_weights(self)
@@ -90,7 +98,7 @@ class OursModel(InpaintModel):
     ) -> tuple[torch.Tensor, dict[str, float], dict[str, torch.Tensor]]:
         g = self.generate(x, y)
         pred = self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1))
-        gan = sum(lsgan_loss(scale[-1], True) for scale in pred) / len(pred)
+        gan = mean_loss(lsgan_loss(scale[-1], True) for scale in pred)
         nce = torch.zeros((), device=x.device)
         if self.cfg.w_nce > 0:  # the ablation without PatchNCE skips its two encoder passes
             feats_q = self.generator.features(_as_input(g["probs"]))
@@ -109,3 +117,10 @@ class OursModel(InpaintModel):
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
         return lsgan_d_step(self.discriminator, fake)
+
+
+SPEC = ModelSpec(
+    "ours", "Ours", 40, OursConfig, OursModel,
+    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2, "nce_patches": 128},
+    tiny={"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 1, "nce_patches": 16},
+)  # fmt: skip

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -19,9 +20,18 @@ from stages.io.frames import open_frames
 from stages.io.maps import create_maps
 from stages.io.model_artifact import read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
+from stages.models.base import InpaintModel
 from stages.models.data import load_pairs
 from stages.models.inference import inpaint_all, measure_fps, predict_maps
-from stages.models.registry import DISPLAY, PRESETS, TrainConfig, build_model, config_from_dict, model_config
+from stages.models.registry import (
+    PRESETS,
+    SPECS,
+    TrainConfig,
+    build_model,
+    config_from_dict,
+    display_name,
+    model_config,
+)
 from stages.models.training import init_distributed, train
 from stages.render.split import split_rows
 
@@ -73,6 +83,24 @@ def _write_run_record(run_dir: Path, model_name: str, key: str, *, finished: boo
     os.replace(tmp, run_dir / "run.json")
 
 
+def resolve_training(
+    model_name: str, preset: str, *, epochs: int | None = None, batch_size: int | None = None,
+    seed: int | None = None, overrides: Mapping[str, Any] | None = None,
+) -> tuple[Any, TrainConfig]:  # fmt: skip
+    """The model config and the schedule a training runs with: the preset's, then the options.
+
+    ``epochs`` keeps the preset's shape (half at a constant lr, half decaying to 0).
+    """
+    tcfg = PRESETS[preset].train
+    if batch_size is not None:
+        tcfg = replace(tcfg, batch_size=batch_size)
+    if seed is not None:
+        tcfg = replace(tcfg, seed=seed)
+    if epochs is not None:
+        tcfg = replace(tcfg, epochs_constant=(epochs + 1) // 2, epochs_decay=epochs // 2)
+    return model_config(model_name, preset, **dict(overrides or {})), tcfg
+
+
 @dataclass
 class TrainSummary:
     model: str
@@ -101,7 +129,7 @@ def train_model(
     seed: int | None = None,
     force: bool = False,
     continue_same_run: bool = False,
-    overrides: dict | None = None,
+    overrides: Mapping[str, Any] | None = None,
     checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
@@ -121,14 +149,8 @@ def train_model(
     if out.exists() and not force and not resume:
         raise InputError(out, "already exists; pass --force to replace it (or --resume to continue its run)")
     dev = resolve_device(device)
-    tcfg = PRESETS[preset].train
-    if batch_size is not None:
-        tcfg = replace(tcfg, batch_size=batch_size)
-    if seed is not None:
-        tcfg = replace(tcfg, seed=seed)
-    if epochs is not None:  # keep the constant-then-decay shape over the asked number of epochs
-        tcfg = replace(tcfg, epochs_constant=(epochs + 1) // 2, epochs_decay=epochs // 2)
-    mcfg = model_config(model_name, preset, **(overrides or {}))
+    mcfg, tcfg = resolve_training(model_name, preset, epochs=epochs, batch_size=batch_size, seed=seed,
+                                  overrides=overrides)  # fmt: skip
     train_x, train_y, geom = load_pairs(frames_files, "train", tcfg.work_px)
     try:
         val_x, val_y, _ = load_pairs(frames_files, "val", tcfg.work_px)
@@ -174,10 +196,10 @@ def train_model(
                         last, out, dd.main)  # fmt: skip
 
 
-def load_trained(path: Path, device: torch.device) -> tuple[object, TrainConfig, BevGeometry, str]:
+def load_trained(path: Path, device: torch.device) -> tuple[InpaintModel, TrainConfig, BevGeometry, str]:
     """The model of an ``occplan.model`` file, its training config, frames geometry and name."""
     name, cfg, tcfg, state, geom, _ = read_model(path)
-    if name not in DISPLAY:
+    if name not in SPECS:
         raise InputError(path, f"holds a model of unknown kind {name!r}")
     # Sizes come from the file: refuse absurd ones before allocating (a file must not exhaust memory).
     if any(isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > 10_000 for v in cfg.values()):
@@ -194,6 +216,18 @@ def load_trained(path: Path, device: torch.device) -> tuple[object, TrainConfig,
         )
     model.to(device).eval()
     return model, train_cfg, geom, name
+
+
+def _slicer(frames: np.ndarray) -> Callable[[int, int], np.ndarray]:
+    """``(i, j) -> frames[i:j]``: how :func:`inpaint_all` reads its scans."""
+    return lambda i, j: frames[i:j]
+
+
+def _offset(progress: Callable[[int, int], None] | None, done: int, total: int) -> Callable[[int, int], None] | None:
+    """A progress callback of one range that reports the whole run's count (``done`` frames before it)."""
+    if progress is None:
+        return None
+    return lambda k, _: progress(done + k, total)
 
 
 @dataclass
@@ -247,7 +281,7 @@ def inpaint_file(
             bf16 = agreement >= 0.995
         params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
         dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
-        row = row or DISPLAY.get(name, name)
+        row = row or display_name(name)
         with create_maps(out, frames_file=frames_file, model=row, geometry=geom, params=params, force=force,
                          model_file=model_file) as m:  # fmt: skip
             # Finished ranges go to <out>.parts/ first, so an interrupted run resumes there.
@@ -261,10 +295,8 @@ def inpaint_file(
                 if (a, b) in finished:
                     continue
                 lidar = f["lidar"][rows[a:b]]
-                pred, road = inpaint_all(
-                    model, lambda i, j, lidar=lidar: lidar[i:j], b - a, tcfg.work_px, dev, bf16=bf16,
-                    progress=None if progress is None else lambda k, _, d=done: progress(d + k, n),
-                )  # fmt: skip
+                pred, road = inpaint_all(model, _slicer(lidar), b - a, tcfg.work_px, dev, bf16=bf16,
+                                         progress=_offset(progress, done, n))  # fmt: skip
                 parts.write(a, b, {"pred": pred, "road_prob": road})
                 done += b - a
             fps = measure_fps(model, sample, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)

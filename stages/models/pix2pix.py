@@ -20,6 +20,7 @@ from stages.models.common import (
     init_weights,
     masked_l1,
 )
+from stages.models.spec import ModelSpec
 
 
 class UnetBlock(nn.Module):
@@ -33,13 +34,16 @@ class UnetBlock(nn.Module):
         self.outermost = outermost
         in_ch = outer if in_ch is None else in_ch
         down = nn.Conv2d(in_ch, inner, 4, 2, 1, bias=False)
+        layers: list[nn.Module]
         if outermost:
+            assert sub is not None
             up = nn.ConvTranspose2d(inner * 2, outer, 4, 2, 1)
             layers = [down, sub, nn.ReLU(True), up]
         elif innermost:
             up = nn.ConvTranspose2d(inner, outer, 4, 2, 1, bias=False)
             layers = [nn.LeakyReLU(0.2, True), down, nn.ReLU(True), up, nn.BatchNorm2d(outer)]
         else:
+            assert sub is not None
             up = nn.ConvTranspose2d(inner * 2, outer, 4, 2, 1, bias=False)
             layers = [
                 nn.LeakyReLU(0.2, True),
@@ -98,7 +102,9 @@ class UnetGenerator(nn.Module):
             h = h.clone()  # the next level starts with an in-place LeakyReLU
             for m in layers[down + 1 : sub]:  # the down path's norm, if any
                 h = m(h)
-            block = layers[sub]
+            nxt = layers[sub]
+            assert isinstance(nxt, UnetBlock)
+            block = nxt
         return feats
 
 
@@ -177,3 +183,10 @@ class Pix2PixModel(InpaintModel):
         d_real = bce_gan_loss(self.discriminator(torch.cat([fake["xin"], fake["real"]], dim=1)), True)
         d_fake = bce_gan_loss(self.discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1)), False)
         return 0.5 * (d_real + d_fake), {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
+
+
+SPEC = ModelSpec(
+    "pix2pix", "Pix2Pix", 20, Pix2PixConfig, Pix2PixModel,
+    quick={"ngf": 16, "num_downs": 7, "ndf": 16, "n_layers_d": 2},
+    tiny={"ngf": 8, "num_downs": 5, "ndf": 8, "n_layers_d": 2},
+)  # fmt: skip

@@ -22,7 +22,9 @@ from stages.models.common import (
     N_KNOWN,
     init_weights,
     lsgan_loss,
+    mean_loss,
 )
+from stages.models.spec import ModelSpec
 
 
 def _norm(c: int) -> nn.Module:
@@ -136,7 +138,7 @@ class LocalEnhancer(nn.Module):
         return self.global_g.features(F.avg_pool2d(x, 3, stride=2, padding=1, count_include_pad=False))
 
 
-def build_generator(cfg: GeneratorConfig) -> nn.Module:
+def build_generator(cfg: GeneratorConfig) -> GlobalGenerator | LocalEnhancer:
     return LocalEnhancer(cfg) if cfg.local_enhancer else GlobalGenerator(cfg)
 
 
@@ -194,8 +196,8 @@ def lsgan_d_step(discriminator: nn.Module, fake: dict[str, torch.Tensor]) -> tup
     """The multi-scale LSGAN discriminator loss on (input, real) vs (input, generated)."""
     real = discriminator(torch.cat([fake["xin"], fake["real"]], dim=1))
     gen = discriminator(torch.cat([fake["xin"], fake["fake"]], dim=1))
-    d_real = sum(lsgan_loss(s[-1], True) for s in real) / len(real)
-    d_fake = sum(lsgan_loss(s[-1], False) for s in gen) / len(gen)
+    d_real = mean_loss(lsgan_loss(s[-1], True) for s in real)
+    d_fake = mean_loss(lsgan_loss(s[-1], False) for s in gen)
     return 0.5 * (d_real + d_fake), {"d_real": float(d_real.detach()), "d_fake": float(d_fake.detach())}
 
 
@@ -227,7 +229,7 @@ class HDNetworksConfig:
     num_d: int = 2
 
 
-def build_hd_networks(cfg: HDNetworksConfig) -> tuple[nn.Module, MultiscaleDiscriminator]:
+def build_hd_networks(cfg: HDNetworksConfig) -> tuple[GlobalGenerator | LocalEnhancer, MultiscaleDiscriminator]:
     """Generator (one-hot input -> known-class scores) and conditional discriminator on (input, map)."""
     g = build_generator(
         GeneratorConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer)
@@ -270,7 +272,7 @@ class Pix2PixHDModel(InpaintModel):
         pred_fake = self.discriminator(torch.cat([g["xin"], g["fake"]], dim=1))
         with torch.no_grad():
             pred_real = self.discriminator(torch.cat([g["xin"], g["real"]], dim=1))
-        gan = sum(lsgan_loss(s[-1], True) for s in pred_fake) / len(pred_fake)
+        gan = mean_loss(lsgan_loss(s[-1], True) for s in pred_fake)
         fm = feature_matching(pred_real, pred_fake, self.cfg.n_layers_d)
         loss = gan + self.cfg.w_fm * fm
         return loss, {"g_gan": float(gan.detach()), "g_fm": float(fm.detach())}, self.for_d(g)
@@ -279,3 +281,10 @@ class Pix2PixHDModel(InpaintModel):
         self, x: torch.Tensor, y: torch.Tensor, fake: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, float]]:
         return lsgan_d_step(self.discriminator, fake)
+
+
+SPEC = ModelSpec(
+    "pix2pixhd", "Pix2PixHD", 30, Pix2PixHDConfig, Pix2PixHDModel,
+    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2},
+    tiny={"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 2},
+)  # fmt: skip

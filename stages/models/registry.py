@@ -2,25 +2,66 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, replace
+import importlib
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from stages.catalog import MODEL_DISPLAY, PRESET_NAMES
+from stages.catalog import PRESET_NAMES
 from stages.models.base import InpaintModel
-from stages.models.deepfillv2 import DeepFillV2Config, DeepFillV2Model
-from stages.models.ours import OursConfig, OursModel
-from stages.models.pix2pix import Pix2PixConfig, Pix2PixModel
-from stages.models.pix2pixhd import Pix2PixHDConfig, Pix2PixHDModel
+from stages.models.spec import ModelSpec
 
-MODELS: dict[str, tuple[type, type[InpaintModel]]] = {
-    "ours": (OursConfig, OursModel),
-    "pix2pix": (Pix2PixConfig, Pix2PixModel),
-    "pix2pixhd": (Pix2PixHDConfig, Pix2PixHDModel),
-    "deepfillv2": (DeepFillV2Config, DeepFillV2Model),
-}
-#: Row names in the tables.
-DISPLAY = MODEL_DISPLAY
-assert set(MODELS) == set(MODEL_DISPLAY), "stages/catalog.py must list every model of MODELS"
+#: Every model's module (each ends with ``SPEC = ModelSpec(...)``): a new model is its file
+#: and one line here.
+MODEL_MODULES: tuple[str, ...] = (
+    "stages.models.deepfillv2",
+    "stages.models.pix2pix",
+    "stages.models.pix2pixhd",
+    "stages.models.ours",
+)
+
+#: The registered models by name.
+SPECS: dict[str, ModelSpec] = {}
+
+
+def register(spec: ModelSpec) -> ModelSpec:
+    """Add a model (the registry does it for :data:`MODEL_MODULES`; a test may add a trial one)."""
+    if spec.name in SPECS and SPECS[spec.name] is not spec:
+        raise ValueError(f"a model named {spec.name!r} is registered already")
+    SPECS[spec.name] = spec
+    return spec
+
+
+def unregister(name: str) -> None:
+    """Remove a model added with :func:`register` (tests)."""
+    SPECS.pop(name, None)
+
+
+for _module in MODEL_MODULES:
+    register(importlib.import_module(_module).SPEC)
+
+
+def model_names() -> list[str]:
+    """The registered models in table order."""
+    return sorted(SPECS, key=lambda n: (SPECS[n].order, n))
+
+
+def display_name(name: str) -> str:
+    """A model's row in the tables (the name itself for an unknown model)."""
+    spec = SPECS.get(name)
+    return spec.display if spec else name
+
+
+def spec_of(name: str) -> ModelSpec:
+    """The spec of a registered model.
+
+    Raises
+    ------
+    ValueError
+        For a name no module registered.
+    """
+    if name not in SPECS:
+        raise ValueError(f"unknown model {name!r}; choose from {', '.join(model_names())}")
+    return SPECS[name]
 
 
 @dataclass(frozen=True)
@@ -63,8 +104,19 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class Preset:
+    """A training schedule and which network sizes every model takes under it.
+
+    Attributes
+    ----------
+    train : TrainConfig
+        The schedule.
+    sizes : str
+        ``"reference"``: each model's config defaults (the paper's networks); ``"quick"``:
+        each spec's :attr:`~stages.models.spec.ModelSpec.quick` overrides.
+    """
+
     train: TrainConfig
-    model: dict[str, dict[str, Any]] = field(default_factory=dict)
+    sizes: str = "reference"
 
 
 #: ``paper``: the paper's schedule and the reference network sizes at 256 px (a GPU job).
@@ -73,7 +125,7 @@ class Preset:
 #: the data's size), bfloat16 autocast on the CPU; the discriminators are kept small on purpose
 #: (at ngf 16 a 64-channel D was ~80 % of a step).
 PRESETS: dict[str, Preset] = {
-    "paper": Preset(TrainConfig(), {}),
+    "paper": Preset(TrainConfig()),
     "quick": Preset(
         TrainConfig(
             epochs_constant=3,
@@ -85,20 +137,7 @@ PRESETS: dict[str, Preset] = {
             cpu_bf16=True,
             val_frames=400,
         ),
-        {
-            "ours": {
-                "ngf": 16,
-                "n_downsample": 3,
-                "n_blocks": 3,
-                "ndf": 16,
-                "n_layers_d": 2,
-                "num_d": 2,
-                "nce_patches": 128,
-            },
-            "pix2pixhd": {"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2},
-            "pix2pix": {"ngf": 16, "num_downs": 7, "ndf": 16, "n_layers_d": 2},
-            "deepfillv2": {"cnum": 12, "d_cnum": 16},
-        },
+        sizes="quick",
     ),
 }
 assert set(PRESETS) == set(PRESET_NAMES), "stages/catalog.py must list every preset of PRESETS"
@@ -107,25 +146,27 @@ assert set(PRESETS) == set(PRESET_NAMES), "stages/catalog.py must list every pre
 
 
 def model_config(model: str, preset: str, **overrides: Any) -> Any:
-    if model not in MODELS:
-        raise ValueError(f"unknown model {model!r}; choose from {', '.join(MODELS)}")
+    """The config of ``model`` under ``preset``'s network sizes, with ``overrides`` on top.
+
+    Raises
+    ------
+    ValueError
+        For an unknown model or preset.
+    """
+    spec = spec_of(model)
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    cfg_cls, _ = MODELS[model]
-    cfg = cfg_cls(**PRESETS[preset].model.get(model, {}))
+    cfg = spec.config(**(dict(spec.quick) if PRESETS[preset].sizes == "quick" else {}))
     return replace(cfg, **overrides) if overrides else cfg
 
 
 def build_model(model: str, cfg: Any) -> InpaintModel:
-    _, cls = MODELS[model]
-    return cls(cfg)
-
-
-def config_to_dict(cfg: Any) -> dict[str, Any]:
-    return asdict(cfg)
+    """The network of ``model`` built from its config."""
+    return spec_of(model).model(cfg)
 
 
 def config_from_dict(model: str, values: dict[str, Any]) -> Any:
-    cfg_cls, _ = MODELS[model]
+    """A model's config from the JSON a model file holds (keys the config no longer has are dropped)."""
+    cfg_cls = spec_of(model).config
     known = {f.name for f in fields(cfg_cls)}
     return cfg_cls(**{k: v for k, v in values.items() if k in known})

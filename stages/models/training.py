@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -33,6 +34,9 @@ from stages.models.base import InpaintModel
 from stages.models.common import decode
 from stages.models.data import PairDataset
 from stages.models.registry import TrainConfig
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
 
 
 @dataclass
@@ -91,7 +95,7 @@ def evaluate(
 
 def _rng_state() -> dict[str, torch.Tensor]:
     """Every RNG state as plain tensors, so checkpoints load with ``weights_only=True`` (no pickle)."""
-    _, keys, pos, has_gauss, gauss = np.random.get_state()
+    _, keys, pos, has_gauss, gauss = cast(tuple[str, np.ndarray, int, int, float], np.random.get_state(legacy=True))
     version, internal, _ = random.getstate()
     return {
         "torch": torch.get_rng_state(),
@@ -125,7 +129,7 @@ def epoch_order(dataset: PairDataset, epoch: int, seed: int, dd: Dist) -> list[i
     function existed keep their order). Under torchrun: this rank's share of DistributedSampler.
     """
     if dd.world > 1:
-        sampler = DistributedSampler(dataset, dd.world, dd.rank, shuffle=True, seed=seed)
+        sampler: DistributedSampler[int] = DistributedSampler(dataset, dd.world, dd.rank, shuffle=True, seed=seed)
         sampler.set_epoch(epoch)
         return list(sampler)
     g = torch.Generator().manual_seed(seed + epoch)
@@ -252,12 +256,13 @@ def train(
     t0 = last_save = time.perf_counter()
     images = 0
     per_epoch = epoch_images(len(dataset), cfg)
-    has_val = dd.main and val_xy is not None and len(val_xy[0]) > 0
+    val_x, val_y = val_xy if val_xy is not None else (np.zeros((0, 1, 1), np.uint8), np.zeros((0, 1, 1), np.uint8))
+    has_val = dd.main and len(val_x) > 0
     gt_branches = None
     if has_val and val_geom is not None:
         from stages.metrics.map_quality import branch_counts
 
-        gt_branches = branch_counts(val_xy[1], val_geom, "gt")
+        gt_branches = branch_counts(val_y, val_geom, "gt")
     for epoch in range(run.start_epoch, total_epochs):
         for opt in (run.opt_g, run.opt_d):
             for group in opt.param_groups:
@@ -283,7 +288,7 @@ def train(
         entry = {"epoch": epoch, "lr": cfg.lr * lr_factor(epoch, cfg),
                  **{k: v / max(n_steps, 1) for k, v in run.sums.items()}}  # fmt: skip
         if has_val:
-            entry |= evaluate(model, val_xy[0], val_xy[1], device, geom=val_geom, gt_branches=gt_branches)
+            entry |= evaluate(model, val_x, val_y, device, geom=val_geom, gt_branches=gt_branches)
         run.log.append(entry)
         if dd.main:
             if on_epoch is not None:
@@ -306,12 +311,12 @@ def epoch_images(n_frames: int, cfg: TrainConfig) -> int:
     return n_frames if cfg.images_per_epoch <= 0 else min(cfg.images_per_epoch, n_frames)
 
 
-def _log_epoch(tb: object | None, entry: dict, epoch: int) -> None:
+def _log_epoch(tb: SummaryWriter | None, entry: dict, epoch: int) -> None:
     if tb is None:
         return
     for k, v in entry.items():
         if k != "epoch" and isinstance(v, float) and math.isfinite(v):
-            tb.add_scalar(k, v, epoch)  # type: ignore[attr-defined]
+            tb.add_scalar(k, v, epoch)
 
 
 def _write_csv(path: Path, log: list[dict]) -> None:
@@ -328,7 +333,7 @@ def _write_csv(path: Path, log: list[dict]) -> None:
     os.replace(tmp, path)
 
 
-def _tensorboard(run_dir: Path) -> object | None:
+def _tensorboard(run_dir: Path) -> SummaryWriter | None:
     """A SummaryWriter when TensorBoard is installed (optional), else None."""
     try:
         from torch.utils.tensorboard import SummaryWriter

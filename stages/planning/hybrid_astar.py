@@ -39,6 +39,7 @@ import numba
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from stages.catalog import PROFILE_NAMES
 from stages.geometry import resample_path
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 
@@ -96,7 +97,7 @@ def paper_profile(m_per_px: float) -> PlannerConfig:
     )
 
 
-PROFILES = ("default", "paper")
+PROFILES = PROFILE_NAMES
 
 
 def profile_config(profile: str, m_per_px: float) -> PlannerConfig:

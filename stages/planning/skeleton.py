@@ -112,7 +112,7 @@ def _square(size_m: float, m_per_px: float) -> np.ndarray | None:
 
 def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: float) -> np.ndarray:
     """Dilate by a ``dilate_m`` square, then erode by an ``erode_m`` square; (H, W) bool."""
-    out = mask.astype(np.uint8)
+    out: np.ndarray = mask.astype(np.uint8)
     if (k := _square(dilate_m, m_per_px)) is not None:
         out = cv2.dilate(out, k, borderType=cv2.BORDER_REPLICATE)
     if (k := _square(erode_m, m_per_px)) is not None:
@@ -216,15 +216,15 @@ def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, n
         sid = seg_lab[sr, sc]
         length = np.bincount(sid, minlength=n_seg).astype(np.float64) + 1.0
         h, w = skel.shape
-        pairs = []
+        touching: list[np.ndarray] = []
         for dr in (-1, 0, 1):
             for dc in (-1, 0, 1):
                 if dr or dc:
                     r2, c2 = np.clip(sr + dr, 0, h - 1), np.clip(sc + dc, 0, w - 1)
                     nid = node_lab[r2, c2]
                     hit = nid > 0
-                    pairs.append(np.stack([sid[hit], nid[hit]], axis=1))
-        pairs = np.unique(np.concatenate(pairs), axis=0)
+                    touching.append(np.stack([sid[hit], nid[hit]], axis=1))
+        pairs = np.unique(np.concatenate(touching), axis=0)
         rows = []
         for s_id in np.unique(pairs[:, 0]):
             ends = pairs[pairs[:, 0] == s_id, 1] - 1
@@ -327,34 +327,34 @@ def _drop_pass_through(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Final kinds from degrees: 3+ edges = junction, 0-1 = end; a node of degree 2 (what is
     left of a junction whose spur was pruned) is no waypoint: its two edges are joined."""
-    edges = [tuple(e) for e in edges.tolist()]
+    edge_list: list[tuple[float, float, float]] = [(e[0], e[1], e[2]) for e in edges.tolist()]
     keep = np.ones(len(wp), dtype=bool)
     changed = True
     while changed:
         changed = False
         degree = np.zeros(len(wp), dtype=int)
-        for a, b, _ in edges:
+        for a, b, _ in edge_list:
             degree[int(a)] += 1
             degree[int(b)] += 1
         for n in np.nonzero(keep & (degree == 2))[0]:
-            inc = [e for e in edges if int(e[0]) == n or int(e[1]) == n]
+            inc = [e for e in edge_list if int(e[0]) == n or int(e[1]) == n]
             ends = [int(e[1]) if int(e[0]) == n else int(e[0]) for e in inc]
             if ends[0] == n or ends[1] == n or ends[0] == ends[1]:
                 continue  # a loop: keep the node
-            edges = [e for e in edges if e not in inc]
+            edge_list = [e for e in edge_list if e not in inc]
             a, b = sorted(ends)
-            edges.append((a, b, inc[0][2] + inc[1][2]))
+            edge_list.append((a, b, inc[0][2] + inc[1][2]))
             keep[n] = False
             changed = True
             break
     degree = np.zeros(len(wp), dtype=int)
-    for a, b, _ in edges:
+    for a, b, _ in edge_list:
         degree[int(a)] += 1
         degree[int(b)] += 1
     new_index = np.cumsum(keep) - 1
-    out_edges = np.array([(new_index[int(a)], new_index[int(b)], ln) for a, b, ln in edges], dtype=np.float64).reshape(
-        -1, 3
-    )
+    out_edges = np.array(
+        [(new_index[int(a)], new_index[int(b)], ln) for a, b, ln in edge_list], dtype=np.float64
+    ).reshape(-1, 3)
     kinds = np.where(degree >= 3, JUNCTION, END).astype(np.uint8)
     return wp[keep], kinds[keep], out_edges, degree[keep]
 

@@ -23,13 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stages.catalog import SPLIT_CHOICES
+
 TRAIN, VAL, TEST = 0, 1, 2
 #: Frames kept out of every split (too close to a frame of another split).
 BUFFER = 255
 SPLIT_NAMES = {TRAIN: "train", VAL: "val", TEST: "test", BUFFER: "buffer"}
 SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
 #: What a command may select: every frame, or one split (buffer frames are in "all" only).
-SPLIT_CHOICES = ("all", "train", "val", "test")
 
 
 def split_rows(split_column: np.ndarray, split: str | None) -> np.ndarray:

@@ -11,6 +11,7 @@ one street is not a city, so they are a direction, not numbers to hit).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -97,9 +98,40 @@ def frames_statistics(
 
 def outside_bands(fractions: dict[str, dict[str, float]]) -> list[str]:
     """The (layer, group) fractions outside :data:`BANDS`, as readable lines."""
-    bad = []
-    for (layer, group), (lo, hi) in BANDS.items():
-        v = fractions[layer][group]
-        if not lo <= v <= hi:
-            bad.append(f"{layer} {group}: {v:.3f} outside [{lo}, {hi}]")
-    return bad
+    return [f"{r.layer} {r.group}: {r.fraction:.3f} outside [{r.band[0]}, {r.band[1]}]"
+            for r in statistics_rows(fractions) if r.outside_band and r.band is not None]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class StatisticsRow:
+    """One line of the class-fraction table (``occplan stats``, ``results/town_stats.md``)."""
+
+    layer: str
+    group: str
+    fraction: float
+    reference: float | None
+    band: tuple[float, float] | None
+
+    @property
+    def layer_name(self) -> str:
+        """``GT`` (aggregated map) or ``OL`` (scan)."""
+        return "GT" if self.layer == "gt" else "OL"
+
+    @property
+    def reference_text(self) -> str:
+        return "" if self.reference is None else f"{self.reference:.3f}"
+
+    @property
+    def band_text(self) -> str:
+        return "" if self.band is None else f"{self.band[0]:.3f}-{self.band[1]:.3f}"
+
+    @property
+    def outside_band(self) -> bool:
+        return self.band is not None and not self.band[0] <= self.fraction <= self.band[1]
+
+
+def statistics_rows(fractions: dict[str, dict[str, float]], *, with_other: bool = True) -> list[StatisticsRow]:
+    """The table's lines, GT then OL, each class group (and ``other``), with the reference and band."""
+    groups = [*GROUPS, "other"] if with_other else list(GROUPS)
+    return [StatisticsRow(layer, g, fractions[layer][g], KITTI360_SEQ0.get((layer, g)), BANDS.get((layer, g)))
+            for layer in ("gt", "lidar") for g in groups]  # fmt: skip

@@ -99,6 +99,22 @@ def default_spec(seq: int, style: str | None = None) -> SequenceSpec:
     return replace(spec, town=replace(spec.town, style=style)) if style is not None else spec
 
 
+def sequence_spec(
+    seq: int, *, frames: int | None = None, seed: int | None = None, azimuth_res_deg: float | None = None,
+    style: str | None = None,
+) -> SequenceSpec:  # fmt: skip
+    """The sequence ``synth`` (and ``render``, ``reproduce``) generates for ``seq``: the embedded
+    default (:func:`default_spec`) with the user's overrides (None keeps the default's)."""
+    spec = default_spec(seq, style=style)
+    if frames is not None:
+        spec = replace(spec, n_frames=frames)
+    if seed is not None:
+        spec = replace(spec, seed=seed)
+    if azimuth_res_deg is not None:
+        spec = replace(spec, lidar=replace(spec.lidar, azimuth_res_deg=azimuth_res_deg))
+    return spec
+
+
 # --------------------------------------------------------------- the sensor rig
 
 

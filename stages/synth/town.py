@@ -448,7 +448,7 @@ class _Side:
         return math.atan2(self.tan[k, 1], self.tan[k, 0])
 
     def at(self, s_m: float) -> int:
-        return int(min(max(np.searchsorted(self.s, s_m), 0), len(self.s) - 1))
+        return int(np.clip(np.searchsorted(self.s, s_m), 0, len(self.s) - 1))
 
 
 def _sides(graph: RoadGraph, e: int, step: float = 0.5) -> list[_Side]:
@@ -573,7 +573,8 @@ def _building(b: _SceneBuilder, rng: np.random.Generator, side: _Side, k: int, f
         corners = b.rect_corners(ctr[0], ctr[1], c, s, f / 2, d / 2)
         # Checked inside its outline (0.5 m deep, 0.6 m at the sides): a facade on the sidewalk's
         # back edge touches it, and an attached neighbour touches its sides, at the 0.5 m grid.
-        inner = b.rect_corners(*(ctr + side.out[k] * 0.25), c, s, f / 2 - 0.6, d / 2 - 0.25)
+        inner_ctr = ctr + side.out[k] * 0.25
+        inner = b.rect_corners(inner_ctr[0], inner_ctr[1], c, s, f / 2 - 0.6, d / 2 - 0.25)
         if b.footprint_free(inner, _OFF_STREET):
             b.occupy(corners)
             room = min(rng.uniform(*style.room_m), d - 0.5)
@@ -789,8 +790,8 @@ def _walk_route(
     tan = np.gradient(xy, axis=0)
     tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-9)[:, None]
     right = np.stack([tan[:, 1], -tan[:, 0]], axis=1)
-    starts = np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1]
-    piece = np.clip(np.searchsorted(starts, q, side="right") - 1, 0, len(pieces) - 1)
+    piece_start_m = np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1]
+    piece = np.clip(np.searchsorted(piece_start_m, q, side="right") - 1, 0, len(pieces) - 1)
     # The lane offset follows the street, blended over the corner smoothing so it does not jump.
     lane_raw = np.minimum(0.22 * np.asarray(widths)[piece], np.asarray(max_lane)[piece])
     lane = np.convolve(np.pad(lane_raw, 3 * sigma, mode="edge"), kernel, mode="valid")

@@ -10,6 +10,7 @@ same data as the reference. CI runs two kills per stage; ``-m slow`` runs eight.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -152,3 +153,74 @@ def test_second_process_writing_the_same_target_is_refused(tiny_root, tmp_path):
     assert first.returncode == 0, err1[-2000:]
     with open_artifact(target, "occplan.frames"):
         pass
+
+
+def _results_state(folder: Path) -> dict[str, bytes] | None:
+    """Every file of a results folder by relative path (None: no folder)."""
+    if not folder.exists():
+        return None
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _complete_results(folder: Path, ref: Path) -> bool:
+    """Whether a results folder holds every file of the uninterrupted run's ``ref`` with the same
+    content (score.h5 is compared as a valid artifact: it records when it was made)."""
+    got, want = _results_state(folder) or {}, _results_state(ref) or {}
+    if not set(want) <= set(got) or "table1.json" not in want:
+        return False
+    same = all(got[k] == v for k, v in want.items() if k != "score.h5")
+    return same and _valid_or_absent(folder / "score.h5", "occplan.scores")
+
+
+def test_kill9_during_score_leaves_the_old_folder_or_a_complete_one(tmp_path, tiny_frames):
+    plans = tmp_path / "p.h5"
+    _run(["plan", "--map", tiny_frames, "--out", plans])
+    args = ["score", "--plans", plans, "--split", "all", "--force", "--out"]
+    ref = tmp_path / "ref"
+    t_ref, _ = _run([*args, ref])
+    rng = np.random.default_rng(7)
+    # A first score killed: no folder, or a complete one; never some tables without the others.
+    fresh = tmp_path / "fresh"
+    for _ in range(3):
+        p = _start([*args, fresh])
+        time.sleep(float(rng.uniform(0.3, 1.0)) * t_ref)
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=60)
+        assert _results_state(fresh) is None or _complete_results(fresh, ref)
+    # A rerun over an older folder (with a file of the user's) killed: the old folder, or a new complete one.
+    target = tmp_path / "results"
+    shutil.copytree(ref, target)
+    (target / "table1.md").write_text("an older table")
+    (target / "notes.txt").write_text("the user's")
+    old = _results_state(target)
+    for _ in range(3):
+        p = _start([*args, target])
+        time.sleep(float(rng.uniform(0.3, 1.0)) * t_ref)
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=60)
+        state = _results_state(target)
+        assert state is None or state == old or _complete_results(target, ref), sorted(state or {})
+    _run([*args, target])
+    assert _complete_results(target, ref) and (target / "notes.txt").read_text() == "the user's"
+    assert not any(p.name.startswith(("results.", "fresh.")) for p in tmp_path.iterdir())  # no .partial, .old
+
+
+def test_a_crash_after_the_tables_leaves_the_old_results_folder_untouched(tmp_path, tiny_frames, monkeypatch):
+    """Deterministic twin of the kill test: score dies after writing its tables, before its figures."""
+    import stages.metrics.pipeline as pipeline
+
+    plans = tmp_path / "p.h5"
+    _run(["plan", "--map", tiny_frames, "--out", plans])
+    target = tmp_path / "results"
+    pipeline.score_plans([plans], target, split="all")
+    (target / "notes.txt").write_text("the user's")
+    old = _results_state(target)
+
+    def crash(*args: object, **kwargs: object) -> list[Path]:
+        raise RuntimeError("killed while drawing")
+
+    monkeypatch.setattr(pipeline, "_turn_figures", crash)
+    with pytest.raises(RuntimeError, match="killed while drawing"):
+        pipeline.score_plans([plans], target, split="all", force=True, reference="OL")
+    assert _results_state(target) == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.h5", "results"]

@@ -1,0 +1,342 @@
+"""The Markdown an experiment writes besides the tables: ``results/README.md``, ``drive.md``,
+``town_stats.md``, ``ablations.md``, the paper's figures, and the run's provenance (machine,
+commit). Values with intervals are written by :mod:`stages.metrics.formatting`, as everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from stages.catalog import FILL_DISPLAY
+from stages.experiment.spec import PAPER, Experiment, RunOptions, Variant
+from stages.metrics.formatting import value_interval, value_pm
+from stages.metrics.pipeline import ScoreSummary
+from stages.metrics.score import Cell, Difference
+
+
+@dataclass(frozen=True)
+class TrainedRow:
+    """A trained row of the ablation tables: its name, model file and registered model."""
+
+    row: str
+    file: Path
+    model: str
+
+
+def machine() -> str:
+    """CPU, cores, memory, GPU, Python and torch of this machine, in one line."""
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kb = int(next(x for x in Path("/proc/meminfo").read_text().splitlines() if x.startswith("MemTotal")).split()[1])
+        mem = f", {kb / 2**20:.0f} GiB RAM"
+    except (OSError, StopIteration, ValueError):
+        pass
+    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
+    return f"{cpu}, {os.cpu_count()} cores{mem}{gpu}; Python {platform.python_version()}, torch {torch.__version__}"
+
+
+def commit() -> str:
+    """The commit of the working tree, marked when it has uncommitted changes ("unknown" outside git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+        ).stdout
+        return out + (" (with uncommitted changes)" if dirty.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def figures(results: Path, plans_seq0: list[Path]) -> None:
+    """Figures 1 and 3 for the middle frame of the first turn window in the first sequence's test split."""
+    import numpy as np
+
+    from stages.figures import plan_picture
+    from stages.planning.pipeline import open_plans
+    from stages.viz import write_png
+
+    with open_plans(plans_seq0[0]) as f:
+        turn, ids = f["turn_id"][...], f["frame"][...]
+    first = np.nonzero(turn == turn[turn >= 0].min())[0] if (turn >= 0).any() else np.arange(len(ids))
+    frame = int(ids[first[len(first) // 2]])
+    title = f"seq 0 frame {frame} (test split)"
+    write_png(str(results / "figure3.png"), plan_picture(plans_seq0, frame, title, scale=1, figure=3))
+    ours = [p for p in plans_seq0 if p.name.startswith("ours_")]
+    write_png(str(results / "figure1.png"), plan_picture(plans_seq0[:1] + ours, frame, title, scale=1, figure=1))
+
+
+def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment) -> str:
+    """``drive.md`` and ``drive.json``: the log-replay table, every test split pooled, and the
+    paired differences of the spec's ``drive_differences``."""
+    from stages.drive.metrics import paired_difference, summarise
+    from stages.drive.pipeline import drive_differences_table, drive_table, read_drive_frames
+    from stages.metrics.tables import finite_or_none
+
+    frames = {name: read_drive_frames(files) for name, files in drives.items()}
+    rows = {name: summarise(d) for name, d in frames.items()}
+    diffs = {name: paired_difference(frames[a], frames[b]) for name, a, b in spec.drive_differences}
+    seqs = ", ".join(map(str, spec.sequences))
+    md = (f"Log replays over the test splits of seqs {seqs} (`occplan drive`: the car follows the recorded "
+          "route whatever it plans); ± = half the 95 % interval (commitment: over turn events; safety: over "
+          "turn events and location chunks).\n\n" + drive_table(rows) + "\nPaired differences on the same "
+          "frames and turn events (both drives resampled with the same draws; 95 % interval in brackets, bold "
+          "where it excludes 0):\n\n" + drive_differences_table(diffs))  # fmt: skip
+    (results / "drive.md").write_text(md)
+    doc = {**{k: v.as_json() for k, v in rows.items()},
+           "differences": {k: {m: e.as_json() for m, e in d.items()} for k, d in diffs.items()}}  # fmt: skip
+    (results / "drive.json").write_text(json.dumps(finite_or_none(doc), indent=1))
+    return md
+
+
+def town_statistics(results: Path, frames: dict[int, Path]) -> str:
+    """``town_stats.md``: the class fractions of each sequence next to real KITTI-360."""
+    from stages.render.stats import frames_statistics, statistics_rows
+
+    cols = {seq: frames_statistics(path, every=10)[0] for seq, path in frames.items()}
+    lines = ["| layer | class | KITTI-360 seq 0 | band | " + " | ".join(f"seq {s}" for s in cols) + " |",
+             "|---|---|---|---|" + "---|" * len(cols)]  # fmt: skip
+    per_seq = {seq: statistics_rows(f, with_other=False) for seq, f in cols.items()}
+    for i, r in enumerate(next(iter(per_seq.values()))):
+        cells = " | ".join(f"{per_seq[s][i].fraction:.3f}" for s in cols)
+        lines.append(f"| {r.layer_name} | {r.group} | {r.reference_text} | {r.band_text} | {cells} |")
+    md = ("Class fractions of the BEV windows (every 10th frame), as `occplan stats` prints them.\n\n"
+          + "\n".join(lines) + "\n")  # fmt: skip
+    (results / "town_stats.md").write_text(md)
+    return md
+
+
+def _differences_text(summary: ScoreSummary, label: str) -> str:
+    """Sentences naming the differences to the reference row whose intervals exclude 0."""
+    from stages.metrics.registry import BY_KEY
+
+    scores = summary.scores
+    if not scores.reference:
+        return ""
+    lines = []
+    for row, diffs in scores.differences.items():
+        outside = [f"{BY_KEY[k].name} {value_interval(d.value, d.low, d.high)}" for k, d in diffs.items()
+                   if d.outside_interval]  # fmt: skip
+        inside = [BY_KEY[k].name for k, d in diffs.items() if not d.outside_interval]
+        lines.append(f"* {row} - {scores.reference} ({label}): outside the interval: "
+                     f"{'; '.join(outside) or 'none'}; within it: {', '.join(inside) or 'none'}.")  # fmt: skip
+    return "\n".join(lines)
+
+
+def results_readme(
+    results: Path, opts: RunOptions, spec: Experiment, source: str, root: Path, main: ScoreSummary,
+    held: ScoreSummary | None, drive_md: str, town_md: str, timing: str, commit_text: str, models: list[str],
+) -> None:  # fmt: skip
+    """``results/README.md``: what produced the results, Table 1, what the intervals support."""
+    from stages.models.registry import display_name
+
+    c = main.scores.counts
+    data = "synthetic town (occplan synth)" if source == "synthetic" else f"KITTI-360 at {root}"
+    seqs = ", ".join(map(str, spec.sequences))
+    model_rows = ", ".join(display_name(m) for m in models)
+    fill_rows = ", ".join(FILL_DISPLAY[f] for f in spec.fills)
+    held_line = ""
+    if held is not None:
+        h = held.scores.counts
+        held_line = (f"; held-out sequence {spec.heldout} (every frame: {h['frames']} frames, {h['turn_events']} "
+                     "turn events)")  # fmt: skip
+    text = f"""# Results
+
+Produced by `make reproduce-table1` (`occplan reproduce --preset {opts.preset}`); not edited by hand.
+
+* machine: {machine()}
+* preset: {opts.preset} (models: {model_rows}; floor: {fill_rows});
+  seeds: training seed 0, synthetic towns seeded per sequence
+* dataset: {data}, sequences {seqs} (test split: {c["frames"]} frames, {c["turn_events"]} turn
+  events){held_line}
+* BEV: {opts.size_px} px at {opts.m_per_px} m/px
+* commit: {commit_text}
+
+## Table 1 (test split of seqs {seqs})
+
+{main.markdown1}
+Table 2 (hard / easy): `table2.md`. Paired differences with intervals: `differences.md`. Also as
+CSV, JSON and LaTeX; per-frame scores in `score.h5`; figures: `figure1.png`, `figure3.png`,
+`figures/turn_*.png`. The held-out sequence: `heldout.md` (and `heldout.table1.*` ...).
+
+## Which differences the intervals support
+
+{_differences_text(main, "test split")}
+{_differences_text(held, "held-out sequence") if held is not None else ""}
+
+## Log replay (`drive.md`)
+
+{drive_md}
+A video of the probability-aware drive through the first test turn of seq 0: `drive.mp4`
+(H.264; still: `drive_frame.png`).
+
+## The synthetic town against real KITTI-360 (`town_stats.md`)
+
+{town_md}
+## Time per stage
+
+{timing}
+"""
+    (results / "README.md").write_text(text)
+
+
+# ----------------------------------------------------------------- ablations
+
+#: Metrics of the seed-spread, ablation and cleanup tables (keys of the metric registry).
+SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_acc_pct", "ahead_frames", "length_acc_pct", "unsafe_plans_pct",
+               "failed_pct")  # fmt: skip
+#: Val figures of the diagnosis table: (key, header, format).
+VAL_COLUMNS = (
+    ("road_iou", "road IoU, unseen", "{:.3f}"),
+    ("miou", "mIoU, unseen", "{:.3f}"),
+    ("road_islands_per_km2", "road islands / km²", "{:.0f}"),
+    ("road_holes_per_km2", "road holes / km²", "{:.0f}"),
+    ("branches_per_frame", "branches / frame", "{:.2f}"),
+    ("branch_acc_pct", "branch acc %", "{:.1f}"),
+    ("branch_ratio_pct", "branch ratio %", "{:.0f}"),
+)
+#: Per-epoch val columns of the training logs (work size): (log key, header, format).
+EPOCH_COLUMNS = (
+    ("val_road_iou_unknown", "road IoU", "{:.3f}"),
+    ("val_miou_unknown", "mIoU", "{:.3f}"),
+    ("val_road_islands_per_km2", "islands / km²", "{:.0f}"),
+    ("val_road_holes_per_km2", "holes / km²", "{:.0f}"),
+    ("val_branch_acc_pct", "branch acc %", "{:.1f}"),
+    ("val_branch_ratio_pct", "branch ratio %", "{:.0f}"),
+)
+
+
+def _fmt(value: float | None, spec: str) -> str:
+    return "n/a" if value is None or (isinstance(value, float) and not math.isfinite(value)) else spec.format(value)
+
+
+def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+
+
+def _val_table(val: dict[str, dict]) -> str:
+    rows = [[row] + [_fmt(fig.get(k), f) for k, _, f in VAL_COLUMNS] for row, fig in val.items()]
+    return _markdown_table(["row"] + [h for _, h, _ in VAL_COLUMNS], rows)
+
+
+def _epoch_table(trained: dict[str, TrainedRow], seeded_keys: set[str]) -> str:
+    from stages.io.model_artifact import read_model
+
+    rows = []
+    for key, t in trained.items():
+        if key in seeded_keys:
+            continue
+        for entry in read_model(t.file)[5]:
+            rows.append([t.row, str(int(entry["epoch"]) + 1)] + [_fmt(entry.get(k), f) for k, _, f in EPOCH_COLUMNS])
+    return _markdown_table(["row", "epoch"] + [h for _, h, _ in EPOCH_COLUMNS], rows)
+
+
+def _seed_table(table1: dict[str, dict[str, Cell]], seeded: dict[str, list[str]]) -> str:
+    """Per seeded model: each seed's value, the spread (max - min) and seed 0's interval width."""
+    from stages.metrics.registry import BY_KEY
+
+    n_extra = max((len(v) for v in seeded.values()), default=0)
+    if not n_extra:
+        return "Only seed 0 was trained (`--seeds 1`).\n"
+    header = ["model", "metric", "seed 0 (± half 95 % interval)", *(f"seed {s + 1}" for s in range(n_extra)),
+              "spread (max - min)", "spread / interval width"]  # fmt: skip
+    rows = []
+    for base, extra in seeded.items():
+        names = [base, *extra]
+        for key in SPREAD_KEYS:
+            cells = [table1[n][key] for n in names if n in table1]
+            values = [c.value for c in cells]
+            if len(cells) != len(names) or not all(math.isfinite(v) for v in values):
+                continue
+            spread, width = max(values) - min(values), cells[0].high - cells[0].low
+            rows.append([base, BY_KEY[key].name, value_pm(values[0], cells[0].low, cells[0].high),
+                         *(f"{v:.2f}" for v in values[1:]), f"{spread:.2f}",
+                         _fmt(spread / width if width > 0 else math.nan, "{:.2f}")])  # fmt: skip
+    return _markdown_table(header, rows)
+
+
+def _pairs_table(table1: dict[str, dict[str, Cell]], pairs: list[tuple[str, str]]) -> str:
+    """Per (row, reference): row - reference, paired differences on the same frames."""
+    from stages.metrics.registry import BY_KEY
+    from stages.metrics.score import paired_differences
+
+    rows = []
+    for row, ref in pairs:
+        if row not in table1 or ref not in table1:
+            continue
+        pair = {r: {k: table1[r][k] for k in SPREAD_KEYS} for r in (ref, row)}
+        d: dict[str, Difference] = paired_differences(pair, ref)[row]
+        rows.append([f"{row} - {ref}"] + [value_interval(d[k].value, d[k].low, d[k].high, bold=True)
+                                          for k in SPREAD_KEYS])  # fmt: skip
+    return _markdown_table(["difference"] + [BY_KEY[k].name for k in SPREAD_KEYS], rows)
+
+
+def ablations_markdown(
+    results: Path, summary: ScoreSummary, val: dict[str, dict], trained: dict[str, TrainedRow], spec: Experiment,
+    opts: RunOptions, commit_text: str, variants: list[Variant], models: list[str],
+) -> None:  # fmt: skip
+    """``results/ablations.md``: val diagnosis, training curves, test, seeds, ablations, cleanup."""
+    from stages.models.registry import display_name
+
+    c = summary.scores.counts
+    t1 = summary.scores.table1
+    diffs = (results / "ablations.differences.md").read_text()
+    seeded = {display_name(m): [v.row for v in variants if v.model == m and v.seed is not None] for m in spec.seeded}
+    seed_keys = {v.key for v in variants if v.seed is not None}
+    ablation_rows = [v.row for v in spec.variants if v.row != PAPER]
+    cleanup_rows = [*(display_name(m) for m in models), *(FILL_DISPLAY[f] for f in spec.fills)] if spec.cleanup else []
+    frames = int(next(iter(val.values()))["frames"]) if val else 0
+    seeds_line = f"{opts.seeds} seeds of {', '.join(display_name(m) for m in spec.seeded)} (seed 0 is the tables')."
+    text = f"""# Ablations, seeds and cleanup
+
+Produced by `make reproduce-ablations` (`occplan reproduce --ablations --preset {opts.preset}`); not
+edited by hand. Machine: {machine()}. Commit: {commit_text}. Every model is trained with the
+same budget as the tables' (preset {opts.preset}). Rows: **Ours** is occplan's model, Table 1's:
+the paper's model plus an L1 to the aggregated map (`w_target = 10`); **{PAPER}** is the
+paper's objective exactly (`w_target = 0`), and each "Paper's ..." row changes one thing from it.
+
+## Diagnosis on val ({frames} val frames, at the frames' size)
+
+Class IoU on the pixels the scan did not see; speckle: road components and enclosed non-road
+components smaller than a car, per km² of map; skeleton branches as the planner counts them,
+bounded accuracy (mean over frames) and ratio of sums against GT. GT's own speckle is the
+reference.
+
+{_val_table(val)}
+## Over training (val at the work size, each epoch; from the training logs)
+
+{_epoch_table(trained, seed_keys)}
+## Test ({c["frames"]} frames, {c["turn_events"]} turn events; ± = half the 95 % cluster-bootstrap interval)
+
+{summary.markdown1}
+{diffs}
+
+## Seed to seed
+
+{seeds_line} A spread larger than the interval width means the
+bootstrap interval of one training run understates how much the row can move.
+
+{_seed_table(t1, seeded)}
+## What each part of the paper's model does (row - the paper's model, paired; bold where the interval excludes 0)
+
+{_pairs_table(t1, [(r, PAPER) for r in ablation_rows] + [(display_name("ours"), PAPER)])}
+## What cleanup changes (row + cleanup - row, paired; bold where the interval excludes 0)
+
+{_pairs_table(t1, [(r + " + cleanup", r) for r in cleanup_rows])}"""
+    (results / "ablations.md").write_text(text)

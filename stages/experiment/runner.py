@@ -1,0 +1,322 @@
+"""One runner for every :class:`~stages.experiment.spec.Experiment`.
+
+synth (without KITTI-360) -> render every sequence -> train every model (and variant) ->
+inpaint each test split (and the held-out sequence), plus the fills -> plan every row ->
+drives -> score -> the report. Every step calls the function its subcommand calls and goes
+through the step memo (:mod:`stages.experiment.steps`), so a rerun skips what is up to date
+and an interrupted run resumes. The results folder is written beside its target and moved
+into place at the end (:func:`stages.io.folders.staged_folder`): a killed run leaves the old
+results or the new ones, never a mix.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from stages.catalog import FILL_DISPLAY
+from stages.experiment import report
+from stages.experiment.spec import EXTRA_SEEDS, Experiment, RunOptions, Variant
+from stages.experiment.steps import Steps, training_identity
+from stages.io.folders import staged_folder
+from stages.io.frames import frames_path
+
+Log = Callable[[str], None]
+
+
+def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, model_file: Path | None,
+                      split: str = "test", device: str = "auto", first: int | None = None, last: int | None = None,
+                      video: Path | None = None, still: Path | None = None) -> None:  # fmt: skip
+    """One ``occplan drive`` run, with plain arguments the step memo can record."""
+    from stages.drive.online import DriveConfig
+    from stages.drive.pipeline import drive_with_video
+
+    drive_with_video(frames_file, out, DriveConfig(layer=layer, mode=mode), model_file=model_file, split=split,
+                     device=device, first=first, last=last, video=video, still=still)  # fmt: skip
+
+
+@dataclass
+class Prepared:
+    """What every experiment starts from: frames and the trained models of the tables."""
+
+    steps: Steps
+    commit: str
+    source: str
+    root: Path
+    frames: dict[int, Path]
+    train_files: list[Path]
+    model_files: dict[str, Path]
+
+
+def table_models(spec: Experiment) -> list[str]:
+    """The models of the spec's rows, in table order (every registered model by default)."""
+    from stages.models.registry import model_names
+
+    return list(spec.models) if spec.models is not None else model_names()
+
+
+def _resume_interrupted(opts: RunOptions) -> dict[str, bool]:
+    """A rerun after an interruption continues a training's checkpoint (the same result, bit
+    for bit on CPU), unless ``force`` asked to start everything over."""
+    return {"continue_same_run": not opts.force}
+
+
+def _train(p: Prepared, opts: RunOptions, key: str, model: str, overrides: dict[str, Any] | None = None,
+           seed: int | None = None) -> Path:  # fmt: skip
+    from stages.models.pipeline import train_model
+
+    out = opts.models / f"{key}.h5"
+    extra: dict[str, Any] = {"overrides": overrides} if overrides else {}
+    if seed is not None:
+        extra["seed"] = seed
+    p.steps.run(f"train {key}", out, train_model, p.train_files, model_name=model, frames_files=p.train_files,
+                out=out, preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
+                run_dir=out.with_name(out.stem + ".run"), identity=training_identity(model, opts.preset, overrides),
+                call_options=_resume_interrupted(opts), **extra)  # fmt: skip
+    return out
+
+
+def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
+    """synth (without KITTI-360) -> render every sequence -> train every model of the tables."""
+    from stages.geometry import BevGeometry
+    from stages.render.pipeline import render_sequence
+    from stages.synth.generate import generate_sequence, marker_path, sequence_spec
+
+    commit = report.commit()  # at the start: the code that runs, even if the tree changes meanwhile
+    steps = Steps(opts.data / "reproduce-steps.json", opts.force, log)
+    geom = BevGeometry(opts.size_px, opts.m_per_px)
+    seqs = (*spec.sequences, *((spec.heldout,) if spec.heldout is not None else ()))
+    if opts.kitti360 is not None:
+        root, source = opts.kitti360, "kitti360"
+    else:
+        root, source = opts.data / "synthetic" / "KITTI-360", "synthetic"
+        for seq in seqs:
+            n = opts.heldout_frames if seq == spec.heldout else opts.synth_frames
+            synth = sequence_spec(seq, frames=n, azimuth_res_deg=opts.azimuth_res_deg)
+            steps.run(f"synth seq {seq}", marker_path(root, seq), generate_sequence, [], root=root, seq=seq,
+                      spec=synth)  # fmt: skip
+    frames = {seq: frames_path(seq, opts.data) for seq in seqs}
+    for seq in seqs:
+        marker = [] if source == "kitti360" else [marker_path(root, seq)]
+        steps.run(f"render seq {seq}", frames[seq], render_sequence, marker, root=root, seq=seq, out=frames[seq],
+                  geom=geom, workers=opts.workers, force=True, source=source)  # fmt: skip
+    p = Prepared(steps, commit, source, root, frames, [frames[s] for s in spec.sequences], {})
+    p.model_files = {name: _train(p, opts, name, name) for name in table_models(spec)}
+    return p
+
+
+def plan_own_layers(p: Prepared, opts: RunOptions, seq: int, split: str) -> Path:
+    """OL and GT plans of one sequence's ``split`` (the file every row is scored against)."""
+    from stages.planning.pipeline import plan_file
+
+    own = opts.data / f"frames_seq{seq:02d}.plan.h5"
+    p.steps.run(f"plan seq {seq} OL+GT", own, plan_file, [p.frames[seq]], map_file=p.frames[seq], out=own,
+                split=split, force=True, workers=opts.workers)  # fmt: skip
+    return own
+
+
+def plan_model_row(p: Prepared, opts: RunOptions, seq: int, key: str, model: Path | None, split: str,
+                   row: str | None = None) -> tuple[Path, Path]:  # fmt: skip
+    """Maps of one row on one sequence (a model's inpainting, or the fill ``key`` when ``model``
+    is None) and their plans; ``row`` renames a model's row (ablations, seeds)."""
+    from stages.fill import fill_file
+    from stages.models.pipeline import inpaint_file
+
+    maps = opts.data / f"{key}_seq{seq:02d}.h5"
+    frames = p.frames[seq]
+    if model is not None:
+        extra: dict[str, Any] = {"row": row} if row is not None else {}  # the table rows' keys stay as they were
+        p.steps.run(f"inpaint {key} seq {seq}", maps, inpaint_file, [model, frames], model_file=model,
+                    frames_file=frames, out=maps, split=split, device=opts.device, force=True,
+                    fps_runs=opts.fps_runs, **extra)  # fmt: skip
+    else:
+        p.steps.run(f"inpaint {key} seq {seq}", maps, fill_file, [frames], frames_file=frames, out=maps,
+                    method=key, split=split, force=True)  # fmt: skip
+    return maps, plan_maps(p, opts, seq, key, maps)
+
+
+def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path) -> Path:
+    """The plans of one maps file."""
+    from stages.planning.pipeline import plan_file
+
+    mplan = opts.data / f"{key}_seq{seq:02d}.plan.h5"
+    p.steps.run(f"plan {key} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True,
+                workers=opts.workers)  # fmt: skip
+    return mplan
+
+
+def _rows_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, split: str) -> list[Path]:
+    """OL/GT and every model and fill row of one sequence."""
+    plans = [plan_own_layers(p, opts, seq, split)]
+    rows: list[tuple[str, Path | None]] = [(m, p.model_files[m]) for m in table_models(spec)]
+    rows += [(fill, None) for fill in spec.fills]
+    return plans + [plan_model_row(p, opts, seq, key, model, split)[1] for key, model in rows]
+
+
+def _drives(p: Prepared, opts: RunOptions, spec: Experiment) -> dict[str, list[Path]]:
+    """Every drive of the spec over every test split: {label: drive files}."""
+    out: dict[str, list[Path]] = {}
+    for d in spec.drives:
+        model_file = p.model_files[d.model] if d.model else None
+        for seq in spec.sequences:
+            target = opts.data / f"drive_{d.key}_seq{seq:02d}.h5"
+            inputs = [p.frames[seq]] + ([model_file] if model_file else [])
+            p.steps.run(f"drive {d.row} seq {seq}", target, drive_frames_file, inputs, frames_file=p.frames[seq],
+                        out=target, layer=d.layer, mode=d.mode, model_file=model_file,
+                        device=opts.device)  # fmt: skip
+            out.setdefault(d.label, []).append(target)
+    return out
+
+
+def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path) -> None:
+    """A video of the probability-aware drive of the spec's first prob drive through the first
+    turn window of the first sequence's test split, and a still, copied into ``results``."""
+    from stages.io.frames import turn_windows
+
+    prob = [d for d in spec.drives if d.mode == "prob" and d.model]
+    if not prob:
+        return
+    seq = spec.sequences[0]
+    windows = turn_windows(p.frames[seq], split="test")
+    if not windows:
+        return
+    first, last = windows[0][0] - 20, windows[0][1] + 25
+    out = opts.data / f"drive_video_seq{seq:02d}.h5"
+    video, still = out.with_suffix(".mp4"), out.with_suffix(".png")
+    model_file = p.model_files[prob[0].model or ""]
+    p.steps.run(f"drive video seq {seq}", out, drive_frames_file, [p.frames[seq], model_file],
+                frames_file=p.frames[seq], out=out, layer="pred", mode="prob", model_file=model_file, split="test",
+                device=opts.device, first=first, last=last, video=video, still=still)  # fmt: skip
+    for src, name in ((video, "drive.mp4"), (still, "drive_frame.png")):
+        if src.exists():
+            shutil.copyfile(src, results / name)
+
+
+@dataclass
+class ExperimentResult:
+    """What ``occplan reproduce`` prints at the end: Table 1, further Markdown, the time per stage."""
+
+    table1_markdown: str
+    extra_markdown: list[str]
+    steps_table: str
+
+
+def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
+    """Tables 1 and 2, the held-out table, the drives and the README of ``results/``."""
+    from stages.metrics.pipeline import score_plans
+
+    p = prepare(spec, opts, log)
+    plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
+    held_plans = _rows_plans(p, opts, spec, spec.heldout, "all") if spec.heldout is not None else []
+    drives = _drives(p, opts, spec)
+    with staged_folder(opts.results) as results:
+        _drive_video(p, opts, spec, results)
+        t = time.perf_counter()
+        main = score_plans(sum(plans.values(), []), results, split="test", force=True, staged=False)
+        held = (score_plans(held_plans, results, split="all", force=True, name="heldout", staged=False)
+                if held_plans else None)  # fmt: skip
+        report.figures(results, plans[spec.sequences[0]])
+        drive_md = report.drive_results(results, drives, spec)
+        town_md = report.town_statistics(results, p.frames)
+        p.steps.add_time("score+figures", time.perf_counter() - t)
+        report.results_readme(results, opts, spec, p.source, p.root, main, held, drive_md, town_md, p.steps.table(),
+                              p.commit, table_models(spec))  # fmt: skip
+    return ExperimentResult(main.markdown1, [drive_md], p.steps.table())
+
+
+def _variants(spec: Experiment, opts: RunOptions) -> list[Variant]:
+    """The spec's variants and the extra seeds of its seeded models."""
+    from stages.models.registry import display_name
+
+    seeds = EXTRA_SEEDS[: max(opts.seeds - 1, 0)]
+    return [*spec.variants, *(Variant(f"{m}_seed{s}", f"{display_name(m)} seed {s}", m, {}, s)
+                              for m in spec.seeded for s in seeds)]  # fmt: skip
+
+
+def run_ablations(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
+    """The ablation study of ``results/ablations.md`` (:data:`stages.experiment.spec.ABLATIONS`)."""
+    from stages.metrics.pipeline import score_plans
+    from stages.models.registry import display_name
+
+    p = prepare(spec, opts, log)
+    trained = {m: report.TrainedRow(display_name(m), f, m) for m, f in p.model_files.items()}
+    for v in _variants(spec, opts):
+        out = _train(p, opts, v.key, v.model, dict(v.overrides) or None, v.seed)
+        trained[v.key] = report.TrainedRow(v.row, out, v.model)
+    val = _val_rows(p, opts, spec, trained) if spec.val_diagnosis else {}
+    plans = _ablation_plans(p, opts, spec, trained)
+    with staged_folder(opts.results) as results:
+        summary = score_plans(
+            plans, results, split="test", force=True, name="ablations", figures_on=False, staged=False
+        )
+        report.ablations_markdown(
+            results, summary, val, trained, spec, opts, p.commit, _variants(spec, opts), table_models(spec)
+        )
+    return ExperimentResult(summary.markdown1, [], p.steps.table())
+
+
+def _val_rows(
+    p: Prepared, opts: RunOptions, spec: Experiment, trained: dict[str, report.TrainedRow]
+) -> dict[str, dict]:
+    """The val diagnosis of every row (and its cleaned maps, for the table models), GT's as reference."""
+    import json
+
+    from stages.models.diagnosis import val_diagnosis
+
+    val_dir = opts.data / "ablations_val"
+    models = table_models(spec)
+    jobs: list[tuple[str, dict]] = [("GT (reference)", {})]
+    for key, t in trained.items():
+        jobs.append((t.row, {"model_file": t.file}))
+        if key in models and spec.cleanup:
+            jobs.append((t.row + " + cleanup", {"model_file": t.file, "clean": True}))
+    for fill in spec.fills:
+        row = FILL_DISPLAY[fill]
+        jobs += [(row, {"fill": fill})] + (
+            [(row + " + cleanup", {"fill": fill, "clean": True})] if spec.cleanup else []
+        )
+    out: dict[str, dict] = {}
+    for row, kwargs in jobs:
+        target = val_dir / (row.lower().replace(" ", "_").replace(",", "").replace("/", "") + ".json")
+        inputs = list(p.train_files) + ([kwargs["model_file"]] if "model_file" in kwargs else [])
+        extra: dict[str, Any] = {"device": opts.device} if "model_file" in kwargs else {}
+        p.steps.run(f"val diagnosis {row}", target, val_diagnosis, inputs, frames_files=p.train_files, out=target,
+                    **kwargs, **extra)  # fmt: skip
+        out[row] = json.loads(target.read_text())
+    return out
+
+
+def _ablation_plans(
+    p: Prepared, opts: RunOptions, spec: Experiment, trained: dict[str, report.TrainedRow]
+) -> list[Path]:
+    """OL/GT, every trained row, and the cleaned maps of every table model and fill, on test."""
+    from stages.postprocess import clean_maps_file
+
+    models = table_models(spec)
+    plans: list[Path] = []
+    for seq in spec.sequences:
+        plans.append(plan_own_layers(p, opts, seq, "test"))
+        sources: list[tuple[str, Path | None, str | None]] = [
+            (key, t.file, None if key in models else t.row) for key, t in trained.items()
+        ]
+        sources += [(fill, None, None) for fill in spec.fills]
+        for key, model, row in sources:
+            maps, plan = plan_model_row(p, opts, seq, key, model, "test", row)
+            plans.append(plan)
+            if spec.cleanup and (key in models or key in spec.fills):
+                clean = opts.data / f"{key}_clean_seq{seq:02d}.h5"
+                p.steps.run(f"clean {key} seq {seq}", clean, clean_maps_file, [maps], maps_file=maps, out=clean,
+                            force=True)  # fmt: skip
+                plans.append(plan_maps(p, opts, seq, f"{key}_clean", clean))
+    return plans
+
+
+def run_experiment(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
+    """Run ``spec`` (its ``name`` picks the report)."""
+    if spec.name == "ablations":
+        return run_ablations(spec, opts, log)
+    return run_table1(spec, opts, log)
