@@ -19,16 +19,18 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 ## demo: a 1,200-frame stretch of the synthetic town (seq 0) in data/demo/, planned on OL and GT, scored, drawn
-DEMO = data/demo
+DEMO ?= data/demo
+DEMO_FRAMES ?= 1200
+DEMO_RESULTS ?= results/demo
 demo: $(STAMP)
-	test -f $(DEMO)/frames_seq00.h5 || ( $(BIN)/occplan synth --seq 0 --frames 1200 --out $(DEMO)/KITTI-360 --force && \
+	test -f $(DEMO)/frames_seq00.h5 || ( $(BIN)/occplan synth --seq 0 --frames $(DEMO_FRAMES) --out $(DEMO)/KITTI-360 --force && \
 		$(BIN)/occplan render --seq 0 --root $(DEMO)/KITTI-360 --out $(DEMO)/frames_seq00.h5 --workers $(WORKERS) )
 	test -f $(DEMO)/frames_seq00.skeleton.h5 || $(BIN)/occplan skeletonize --map $(DEMO)/frames_seq00.h5
 	test -f $(DEMO)/frames_seq00.plan.h5 || $(BIN)/occplan plan --map $(DEMO)/frames_seq00.h5 --workers $(WORKERS)
-	mkdir -p results/demo
-	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 -o results/demo/seq00_turn0.png
-	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 --plan $(DEMO)/frames_seq00.plan.h5 -o results/demo/seq00_turn0_plan.png
-	$(BIN)/occplan score --plans $(DEMO)/frames_seq00.plan.h5 --out results/demo --split all --force
+	mkdir -p $(DEMO_RESULTS)
+	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 -o $(DEMO_RESULTS)/seq00_turn0.png
+	$(BIN)/occplan show $(DEMO)/frames_seq00.h5 --turn 0 --plan $(DEMO)/frames_seq00.plan.h5 -o $(DEMO_RESULTS)/seq00_turn0_plan.png
+	$(BIN)/occplan score --plans $(DEMO)/frames_seq00.plan.h5 --out $(DEMO_RESULTS) --split all --force
 	$(BIN)/occplan stats $(DEMO)/frames_seq00.h5 --every 5
 
 ## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)

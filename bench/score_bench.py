@@ -22,10 +22,10 @@ import numpy as np
 from stages import labels as L
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
-from stages.io.frames import FRAME_META
+from stages.io.frames import FRAME_META, write_frames_header
+from stages.io.plans import Provenance, create_layered, write_plan_layer
 from stages.metrics.pipeline import score_plans
 from stages.metrics.safety import footprint_hits, gt_nondrivable
-from stages.planning.pipeline import write_frame_meta, write_plan_layer
 
 
 def _gt_paths(n: int, rng: np.random.Generator) -> list[np.ndarray]:
@@ -58,10 +58,12 @@ def _write_frames(path: Path, frame: np.ndarray) -> None:
             ds = A.create_frame_dataset(f, name, n, (256, 256), np.uint8)
             for i in range(n):
                 ds[i] = gt if name == "gt" else 0
-        A.create_checked_dataset(f, "pose", np.tile(np.eye(4), (n, 1, 1)))
-        A.create_checked_dataset(f, "frame", frame.astype(np.int32))
-        for k, v in _meta(frame).items():
-            A.create_checked_dataset(f, k, v.astype(FRAME_META[k]))
+        no_turns = {k: np.zeros(0, np.int32) for k in ("id", "first_frame", "last_frame")}
+        no_turns |= {k: np.zeros(0, np.float32) for k in ("heading_change_deg", "entry_s_m", "exit_s_m")}
+        columns = {"pose": np.tile(np.eye(4), (n, 1, 1)), "frame": frame.astype(np.int32),
+                   **{k: v.astype(FRAME_META[k]) for k, v in _meta(frame).items()}}  # fmt: skip
+        write_frames_header(f, seq=0, source="bench", frames_without_pose=0, frames_without_scan=0, turns=no_turns,
+                            columns=columns)  # fmt: skip
 
 
 def _write(
@@ -69,12 +71,10 @@ def _write(
 ) -> None:
     n = len(frame)
     rng = np.random.default_rng(1)
-    with A.create_artifact(path, "occplan.plans", stage="bench", params={}, geometry=BevGeometry()) as f:
-        write_frame_meta(
-            f, frame=frame, meta=_meta(frame), layers=list(layers), source_file=str(frames), source_schema="bench",
-            frames_sha256=A.sha256_file(frames), model=model, fps=fps,
-        )  # fmt: skip
-        f.attrs["start"] = np.array([128.0, 128.0, math.pi / 2])
+    prov = Provenance(list(layers), str(frames), "bench", A.sha256_file(frames), model, fps)
+    with create_layered(path, "occplan.plans", stage="bench", params={}, inputs=[], geometry=BevGeometry(),
+                        force=False, frame=frame, meta=_meta(frame), provenance=prov,
+                        extra_attrs={"start": np.array([128.0, 128.0, math.pi / 2])}) as f:  # fmt: skip
         for layer, paths in layers.items():
             status = np.array([0 if len(p) else 1 for p in paths])
             write_plan_layer(

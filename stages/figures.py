@@ -7,7 +7,6 @@ what ``occplan show --plan`` and ``occplan reproduce`` both draw with.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,9 +14,10 @@ import numpy as np
 from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.plans import read_plans
 from stages.planning.frame import skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES
-from stages.planning.pipeline import open_layers, open_plans
+from stages.planning.pipeline import open_layers
 from stages.viz import PlanPanel, figure1, plan_figure
 
 #: Column order of Figure 3: OL, GT, then models in the order given.
@@ -34,23 +34,17 @@ def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list[PlanPanel] |
     geom : BevGeometry
         The plan file's BEV geometry.
     """
-    with open_plans(plan_path) as p:
-        rows = np.nonzero(p["frame"][...] == frame_id)[0]
-        geom = A.geometry_of(p)
-        if len(rows) == 0:
-            return None, geom
-        k = int(rows[0])
-        try:
-            layers = json.loads(p.attrs["layers"])
-        except ValueError:
-            raise InputError(plan_path, "is damaged: its layers attribute is not valid JSON") from None
-        source = Path(str(p.attrs["source_file"]))
-        model = str(p.attrs.get("model", "")) or "IM"
-        planned = {
-            name: (A.read_ragged(p[name], "path")[k], p[name]["local_goal"][k], STATUSES[int(p[name]["status"][k])])
-            for name in layers
-        }
-        goal_px = p["goal_px"][k]
+    p = read_plans(plan_path)
+    geom = p.geometry
+    rows = np.nonzero(p.frame == frame_id)[0]
+    if len(rows) == 0:
+        return None, geom
+    k = int(rows[0])
+    layers = p.provenance.layers
+    source = Path(p.provenance.source_file)
+    model = p.provenance.model or "IM"
+    planned = {name: (lp.path[k], lp.local_goal[k], STATUSES[int(lp.status[k])]) for name, lp in p.layers.items()}
+    goal_px = p.meta["goal_px"][k]
     panels = []
     with open_layers(source) as src:
         hit = np.nonzero(src.frame == frame_id)[0]

@@ -68,7 +68,7 @@ def fill_file(
     from stages.errors import InputError
     from stages.io import artifacts as A
     from stages.io.frames import open_frames
-    from stages.io.maps import create_maps
+    from stages.io.maps import create_maps, set_inference
     from stages.render.split import split_rows
 
     if out.exists() and not force:
@@ -95,7 +95,6 @@ def fill_file(
                 if progress is not None:
                     progress(min(a + 256, n), n)
             fps = n / seconds if seconds > 0 else float("nan")
-            m.attrs["fps"] = float(fps)
-            m.attrs["device"] = "cpu (1 thread)"
+            set_inference(m, fps, "cpu (1 thread)")
             A.create_checked_dataset(m, "frame", f["frame"][...][rows].astype(np.int32))
     return n, fps

@@ -92,7 +92,7 @@ def clean_maps_file(
     from stages.errors import InputError
     from stages.io import artifacts as A
     from stages.io.frames import open_frames
-    from stages.io.maps import create_maps, linked_frames_file, open_maps
+    from stages.io.maps import create_maps, linked_frames_file, maps_device, maps_row, open_maps, set_inference
 
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
@@ -102,8 +102,7 @@ def clean_maps_file(
         frames_file = linked_frames_file(m)
         geom = A.geometry_of(m)
         ids = m["frame"][...]
-        model = str(m.attrs.get("model", "model"))
-        model_fps = float(m.attrs.get("fps", np.nan))
+        model, model_fps = maps_row(m)
         with open_frames(frames_file) as f:
             index = {int(v): i for i, v in enumerate(f["frame"][...])}
             missing = [int(v) for v in ids if int(v) not in index]
@@ -134,7 +133,6 @@ def clean_maps_file(
                         progress(b, n)
                 per_frame = seconds / max(n, 1) + (1.0 / model_fps if model_fps > 0 else 0.0)
                 fps = 1.0 / per_frame if per_frame > 0 else float("nan")
-                o.attrs["fps"] = float(fps)
-                o.attrs["device"] = str(m.attrs.get("device", "cpu"))
+                set_inference(o, fps, maps_device(m))
                 A.create_checked_dataset(o, "frame", ids.astype(np.int32))
     return n, fps

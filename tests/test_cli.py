@@ -57,7 +57,7 @@ def test_existing_output_is_refused_and_kept(tmp_path):
 
 def test_missing_root_lists_expected_paths(tmp_path):
     res = _run("render", "--root", tmp_path / "nope", "--out", tmp_path / "x.h5")
-    assert res.exit_code == 2
+    assert res.exit_code == 2 and str(tmp_path / "nope") in " ".join(res.output.split())
     text = " ".join(res.output.split())
     assert "calibration/calib_cam_to_pose.txt" in text and "data_poses/2013_05_28_drive_0000_sync/poses.txt" in text
     assert "synthetic" in text
@@ -136,18 +136,26 @@ def test_synthetic_default_is_generated_when_nothing_is_configured(tmp_path):
 @pytest.mark.parametrize("bad", [["--size-px", "4"], ["--m-per-px", "-1"], ["--workers", "0"]])
 def test_option_ranges(bad, tmp_path):
     res = _run("render", "--out", tmp_path / "x.h5", *bad)
-    assert res.exit_code == 2
+    assert res.exit_code == 2 and "Invalid value" in res.output and bad[0] in res.output, res.output
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_show_turn_draws_a_hard_frame(tiny_frames, tmp_path):
+    from tests.conftest import TINY_GEOM
+    from tests.handmade_frames import write_frames
+
+    # The tiny town's few frames hold no turn: mark frames 4-9 of it as turn 0's window.
     with h5py.File(tiny_frames) as f:
-        turns = np.unique(f["turn_id"][...])
+        lidar, gt, poses, goals = f["lidar"][:12], f["gt"][:12], f["pose"][:12], f["goal_px"][:12]
+    turn = np.where((np.arange(12) >= 4) & (np.arange(12) <= 9), 0, -1)
+    frames = write_frames(tmp_path / "turn.h5", lidar=lidar, gt=gt, poses=poses, goal_px=goals, turn_id=turn,
+                          goal_turn_deg=np.where(turn >= 0, 90.0, 0.0), route_s_m=np.arange(12.0),
+                          turns_entry_s_m={0: 10.0}, geom=TINY_GEOM)  # fmt: skip
     png = tmp_path / "t.png"
-    if (turns >= 0).any():
-        res = _run("show", tiny_frames, "--turn", int(turns[turns >= 0][0]), "-o", png)
-        assert res.exit_code == 0 and png.exists(), res.output
-    res = _run("show", tiny_frames, "--turn", 99, "-o", png)
-    assert res.exit_code == 2 and "has no turn 99" in res.output
+    res = _run("show", frames, "--turn", 0, "-o", png)
+    assert res.exit_code == 0 and png.read_bytes()[:4] == b"\x89PNG", res.output
+    res = _run("show", frames, "--turn", 99, "-o", png)
+    assert res.exit_code == 2 and "has no turn 99 (1 turn events" in " ".join(res.output.split())
 
 
 def test_render_generates_the_synthetic_town_when_nothing_is_configured(tmp_path, monkeypatch):
@@ -225,10 +233,12 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
         assert list(f.attrs["layers"][:]) and "pred" in f
         assert np.array_equal(f["pred/status"][...], g["gt/status"][...])  # pred == gt gives the gt plans
     # Refusals: an existing output, a missing layer, a bad split, a file of another schema.
-    assert _run("plan", "--map", frames).exit_code == 2
+    res = _run("plan", "--map", frames)
+    assert res.exit_code == 2 and "already exists" in res.output and "--force" in res.output
     res = _run("plan", "--map", frames, "--layer", "pred", "--out", tmp_path / "x.h5")
     assert res.exit_code == 2 and "has no layer 'pred'" in res.output
-    assert _run("plan", "--map", frames, "--split", "holdout", "--out", tmp_path / "y.h5").exit_code == 2
+    res = _run("plan", "--map", frames, "--split", "holdout", "--out", tmp_path / "y.h5")
+    assert res.exit_code == 2 and "holdout" in res.output and not (tmp_path / "y.h5").exists()
     res = _run("plan", "--map", skel, "--out", tmp_path / "z.h5")
     assert res.exit_code == 2 and "schema" in res.output
 
@@ -297,6 +307,9 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     with h5py.File(out / "score.h5") as f:
         assert f.attrs["schema"] == "occplan.scores" and "rows/OL/frechet_px" in f
     figs = sorted((out / "figures").glob("*.png"))
+    with h5py.File(tiny_frames) as f:
+        n_turns = len(set(f["turn_id"][...].tolist()) - {-1})
+    assert len(figs) == n_turns  # one figure per turn event (none when the frames hold no turn)
     for png in figs:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # Deterministic drawing; an existing score needs --force; plans of other frames are refused.

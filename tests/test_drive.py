@@ -102,10 +102,12 @@ def test_paired_difference_of_drives_by_hand():
     assert d["unsafe_plans_pct"].value == pytest.approx(100.0)
     assert d["unsafe_length_pct"].value == pytest.approx(25.0)
     assert d["failed_pct"].value == pytest.approx(10.0) and d["failed_pct"].low > 0
-    same = paired_difference(base, base)
-    assert all(same[k].value == 0 and same[k].low == same[k].high == 0 for k in same)
-    table = drive_differences_table({"other - base": d, "base - base": same})
-    assert "**+3.0 [+3.0, +3.0]**" in table and "| +0.0 [+0.0, +0.0] |" in table
+    # Swapping the drives negates the difference and mirrors its interval (the same draws).
+    back = paired_difference(other, base)
+    for k, e in d.items():
+        assert back[k].value == pytest.approx(-e.value) and back[k].low == pytest.approx(-e.high), k
+    table = drive_differences_table({"other - base": d, "base - other": back})
+    assert "**+3.0 [+3.0, +3.0]**" in table and "**-3.0 [-3.0, -3.0]**" in table
     shorter = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.0)
     shorter.route_s_m = shorter.route_s_m + 1.0
     with pytest.raises(ValueError, match="same frames"):

@@ -163,7 +163,8 @@ def test_damaged_frames_files_fail_with_one_line(tiny_frames, data):
     """Truncation anywhere, and damage anywhere inside the image data (a bad disk block in the
     bulk of the file). Damage inside HDF5's own metadata is not fuzzed here: libhdf5 itself can
     loop forever on some corrupted attribute heaps (found by this test; see docs/reliability.md)."""
-    from stages.io.frames import FRAMES_DATASETS, open_frames
+    from stages.io.frames import open_frames
+    from stages.io.schemas import SCHEMA_DATASETS
 
     raw = bytearray(tiny_frames.read_bytes())
     how = data.draw(st.sampled_from(["truncate", "flip", "zero-run"]))
@@ -179,8 +180,8 @@ def test_damaged_frames_files_fail_with_one_line(tiny_frames, data):
     path = _write(bytes(raw), "frames.h5")
     try:
         with open_frames(path) as f:
-            for name in (*FRAMES_DATASETS, "scan_points", "labelled_fraction", "turns/id"):
-                f[name][...]
+            for d in SCHEMA_DATASETS["occplan.frames"]:
+                f[d.name][...]
             pose = f["pose"][...]
     except InputError as err:
         assert str(err).startswith(str(path)) and "\n" not in str(err)

@@ -266,7 +266,9 @@ def test_intervals_cover_the_value_and_paired_differences_see_real_gaps():
     gt = [_line(64, 120, 64, 20)] * n
     near = [p + np.r_[rng.normal(0, 1.0), 0, 0] for p in gt]
     far = [p + np.r_[rng.normal(8, 1.0), 0, 0] for p in gt]
-    rows = _rows({"Near": near, "Near2": list(near), "Far": far, "GT": gt}, subset=np.full(n, EASY), turn=np.zeros(n))
+    # Near2 is another model as good as Near (its own noise, the same distribution): no real gap.
+    near2 = [p + np.r_[rng.normal(0, 1.0), 0, 0] for p in gt]
+    rows = _rows({"Near": near, "Near2": near2, "Far": far, "GT": gt}, subset=np.full(n, EASY), turn=np.zeros(n))
     clusters = Clusters(np.arange(n) // 10, np.zeros(12, bool))
     cells = _cells(rows, "all", clusters)
     for r in ("Near", "Far"):
@@ -274,7 +276,8 @@ def test_intervals_cover_the_value_and_paired_differences_see_real_gaps():
         assert c.low <= c.value <= c.high and c.high - c.low > 0
     d = paired_differences(cells, "Near")
     assert d["Far"]["frechet_px"].outside_interval and d["Far"]["frechet_px"].value > 5
-    assert d["Near2"]["frechet_px"].value == 0.0 and not d["Near2"]["frechet_px"].outside_interval
+    same = d["Near2"]["frechet_px"]
+    assert abs(same.value) < 0.3 and not same.outside_interval and same.low < 0 < same.high
 
 
 # ------------------------------------------------------------------ tables and registry

@@ -3,7 +3,6 @@ import math
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import h5py
 import numpy as np
@@ -284,7 +283,11 @@ def test_model_file_must_match_the_class_table(tmp_path, tiny_frames):
         f.attrs["classes"] = "[]"
     with pytest.raises(InputError, match="another class set"):
         read_model(out)
-    assert Path(out).exists()
+    # The CLI says the same in one line, exit 2, and leaves the model file as it was.
+    before = out.read_bytes()
+    res = _run_cli("inpaint", "--model", out, "--frames", tiny_frames, "--out", tmp_path / "o.h5")
+    assert res.returncode == 2 and "another class set" in res.stderr and "Traceback" not in res.stderr
+    assert out.read_bytes() == before and not (tmp_path / "o.h5").exists()
 
 
 def test_interrupted_inpaint_resumes_and_matches_an_uninterrupted_run(tiny_frames, tmp_path, monkeypatch):

@@ -29,6 +29,15 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
         assert row["branch_acc_pct"]["all"]["value"] <= 100
         assert (row["fps"]["all"]["value"] is None) == (name in ("OL", "GT"))
     assert t1["counts"]["frames"] > 0 and "turn_events" in t1["counts"]
+    gt = {k: rows["GT"][k]["all"]["value"] for k in ("frechet_px", "aad_deg", "branch_acc_pct", "length_acc_pct")}
+    assert gt == {"frechet_px": 0.0, "aad_deg": 0.0, "branch_acc_pct": 100.0, "length_acc_pct": 100.0}
+    # The runner's Table 1 is what `occplan score` writes from the same plan files.
+    plans = sorted(str(p) for p in (tmp_path / "data").glob("*_seq0[023].plan.h5"))
+    res = runner.invoke(app, ["score", "--plans", *plans, "--out", str(tmp_path / "again")], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    again = json.loads((tmp_path / "again" / "table1.json").read_text())["rows"]
+    assert again == rows
+    assert (out / "table1.md").read_text().splitlines()[-1] in (out / "README.md").read_text()
     t2 = (out / "table2.md").read_text()
     assert "(hard / easy)" in t2 and t2.count("\n|") >= 8
     for name in ("figure1.png", "figure3.png", "table1.tex", "table1.csv", "score.h5", "differences.md",

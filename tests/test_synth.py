@@ -1,5 +1,5 @@
 import json
-import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -195,4 +195,7 @@ def test_generation_is_deterministic(tiny_root, tmp_path):
     wa, wb = K.list_static_windows(a.static_dir), K.list_static_windows(b.static_dir)
     assert [w.path.name for w in wa] == [w.path.name for w in wb]
     assert wa[0].path.read_bytes() == wb[0].path.read_bytes()
-    assert math.isclose(1.0, 1.0)
+    # And a different seed is a different town (the comparison above could not pass by accident).
+    third = tmp_path / "other_seed"
+    generate_sequence(third, 0, replace(TINY_SPEC, seed=TINY_SPEC.seed + 1))
+    assert K.SequencePaths(third, 0).poses.read_bytes() != a.poses.read_bytes()

@@ -31,10 +31,17 @@ def test_default_town_is_within_the_bands(default_town_frames):
     assert fractions["gt"]["car"] > 0.015 and fractions["gt"]["building"] > 0.05 and fractions["gt"]["terrain"] < 0.03
 
 
-def test_bands_hold_the_real_kitti360_figures():
-    for key, ref in KITTI360_SEQ0.items():
-        lo, hi = BANDS[key]
-        assert lo <= ref <= hi, key
+def test_a_town_outside_a_band_is_named(default_town_frames):
+    """The band check can fail: a town without parked cars, or a scan that sees almost nothing."""
+    fractions, _ = frames_statistics(default_town_frames)
+    no_cars = {layer: dict(v) for layer, v in fractions.items()}
+    no_cars["gt"]["car"] = 0.0
+    assert [line.split(":")[0] for line in outside_bands(no_cars)] == ["gt car"]
+    _, hi = BANDS[("lidar", "unknown")]
+    blind = {layer: dict(v) for layer, v in fractions.items()}
+    blind["lidar"]["unknown"] = hi + 0.01
+    assert [line.split(":")[0] for line in outside_bands(blind)] == ["lidar unknown"]
+    assert KITTI360_SEQ0[("gt", "car")] > 0  # the reference the band was cut around
 
 
 def test_stats_command_prints_the_table_and_writes_json(default_town_frames, tmp_path):

@@ -32,6 +32,7 @@ from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepResul
 from stages.errors import InputError
 from stages.geometry import BevGeometry, path_to_other_frame
 from stages.io import artifacts as A
+from stages.io.drive import read_drive, write_drive
 from stages.io.frames import open_frames
 from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.paths import heading_change_deg
@@ -238,25 +239,16 @@ def _to_entry(meta: dict, turns: dict[int, float], r: int) -> float:
 
 def _write(
     out: Path, rec: _Recorder, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float],
-    summary: DriveFigures,
-    params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry, force: bool,
+    summary: DriveFigures, params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry, force: bool,
 ) -> None:  # fmt: skip
-    with A.create_artifact(out, "occplan.drive", stage="drive", params=params, inputs=[A.input_record(frames_file)],
-                           geometry=geom, force=force) as f:  # fmt: skip
-        f.attrs["summary"] = json.dumps(finite_or_none(summary.as_json()))
-        f.attrs["frames_sha256"] = frames_sha
-        f.attrs["source_file"] = str(frames_file)
-        f.attrs["status_names"] = json.dumps(list(STATUSES))
-        f.attrs["turn_entry_s_m"] = json.dumps({str(k): v for k, v in turns.items()})
-        A.create_checked_dataset(f, "frame", ids.astype(np.int32))
-        for k in ("turn_id", "difficulty", "goal_turn_deg", "route_s_m"):
-            A.create_checked_dataset(f, k, meta[k][rows])
-        A.write_ragged(f, "path", rec.paths)
-        cols = {"status": rec.status, "reused": rec.reused.astype(np.uint8), "local_goal": rec.local_goal,
-                "unsafe_share": rec.unsafe, "takes_turn": rec.takes, "stability_m": rec.stability,
-                "heading_change_deg": rec.heading_change, **{f"ms_{k}": v for k, v in rec.ms.items()}}  # fmt: skip
-        for name, v in cols.items():
-            A.create_checked_dataset(f, name, v)
+    cols = {"frame": ids.astype(np.int32), **{k: meta[k][rows] for k in ("turn_id", "difficulty", "goal_turn_deg",
+                                                                         "route_s_m")},
+            "status": rec.status, "reused": rec.reused.astype(np.uint8), "local_goal": rec.local_goal,
+            "unsafe_share": rec.unsafe, "takes_turn": rec.takes, "stability_m": rec.stability,
+            "heading_change_deg": rec.heading_change, **{f"ms_{k}": v for k, v in rec.ms.items()}}  # fmt: skip
+    write_drive(out, params=params, frames_file=frames_file, frames_sha=frames_sha, geometry=geom, force=force,
+                summary_json=json.dumps(finite_or_none(summary.as_json())), status_names=list(STATUSES),
+                turn_entry_s_m=turns, paths=rec.paths, columns=cols)  # fmt: skip
 
 
 def read_drive_frames(paths: list[Path]) -> DriveFrames:
@@ -264,16 +256,10 @@ def read_drive_frames(paths: list[Path]) -> DriveFrames:
     parts = []
     entries: dict[tuple[int, int], float] = {}
     for g, p in enumerate(paths):
-        with A.open_artifact(p, "occplan.drive", datasets={"frame": (np.int32, 1)}) as f:
-            try:
-                turns = {int(k): float(v) for k, v in json.loads(f.attrs["turn_entry_s_m"]).items()}
-            except (ValueError, TypeError, AttributeError):
-                raise InputError(p, "is damaged: its turn_entry_s_m attribute is not valid JSON") from None
-            cols = {k: f[k][...] for k in ("turn_id", "route_s_m", "difficulty", "status", "reused", "takes_turn",
-                                           "unsafe_share", "stability_m", *(f"ms_{s}" for s in STAGES))}  # fmt: skip
+        names = ("turn_id", "route_s_m", "difficulty", "status", "reused", "takes_turn", "unsafe_share",
+                 "stability_m", *(f"ms_{s}" for s in STAGES))  # fmt: skip
+        cols, turns = read_drive(p, names)
         n = len(cols["status"])
-        if any(len(v) != n for v in cols.values()):
-            raise InputError(p, "holds per-frame datasets of different lengths")
         cols["group"] = np.full(n, g)
         parts.append(cols)
         entries |= {(g, t): e for t, e in turns.items()}

@@ -68,11 +68,10 @@ def figures(results: Path, plans_seq0: list[Path]) -> None:
     import numpy as np
 
     from stages.figures import plan_picture
-    from stages.planning.pipeline import open_plans
+    from stages.io.plans import plan_frames
     from stages.viz import write_png
 
-    with open_plans(plans_seq0[0]) as f:
-        turn, ids = f["turn_id"][...], f["frame"][...]
+    ids, turn = plan_frames(plans_seq0[0])
     first = np.nonzero(turn == turn[turn >= 0].min())[0] if (turn >= 0).any() else np.arange(len(ids))
     frame = int(ids[first[len(first) // 2]])
     title = f"seq 0 frame {frame} (test split)"

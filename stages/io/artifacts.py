@@ -27,7 +27,7 @@ import fcntl
 import hashlib
 import json
 import os
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -496,6 +496,34 @@ def open_artifact(
     except BaseException:
         f.close()
         raise
+    return f
+
+
+def open_checked(
+    path: str | Path, schema: str, extra_check: Callable[[h5py.File, Path], None] | None = None
+) -> h5py.File:
+    """:func:`open_artifact`, then every dataset checked against its declaration
+    (:func:`stages.io.schemas.check_datasets`) and ``extra_check(f, path)``; the caller closes it.
+
+    Raises
+    ------
+    InputError
+        One sentence naming the file (and the dataset) when anything disagrees.
+    """
+    from stages.io.schemas import check_datasets
+
+    path = Path(path)
+    f = open_artifact(path, schema)
+    try:
+        check_datasets(f, path, schema)
+        if extra_check is not None:
+            extra_check(f, path)
+    except InputError:
+        f.close()
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
+        f.close()
+        raise InputError(path, f"is damaged ({first_line(err)})") from None
     return f
 
 

@@ -8,22 +8,7 @@ import h5py
 import numpy as np
 
 from stages.errors import InputError
-from stages.io.artifacts import open_artifact
-
-#: Datasets every reader of ``occplan.frames`` may rely on: name -> (dtype, ndim).
-FRAMES_DATASETS: dict[str, tuple[type, int]] = {
-    "lidar": (np.uint8, 3),
-    "gt": (np.uint8, 3),
-    "pose": (np.float64, 3),
-    "frame": (np.int32, 1),
-    "split": (np.uint8, 1),
-    "turn_id": (np.int32, 1),
-    "difficulty": (np.uint8, 1),
-    "goal_px": (np.float32, 2),
-    "goal_turn_deg": (np.float32, 1),
-    "route_s_m": (np.float64, 1),
-}
-
+from stages.io.artifacts import create_checked_dataset, open_checked
 
 #: Per-frame metadata that travels from a frames file into the skeleton and plan files made
 #: from it (name -> dtype): what scoring needs besides the paths.
@@ -38,25 +23,14 @@ FRAME_META: dict[str, type] = {
 
 
 def open_frames(path: str | Path) -> h5py.File:
-    """Open and check an ``occplan.frames`` file (schema, version, datasets, shapes, finite poses)."""
-    f = open_artifact(path, "occplan.frames", datasets=FRAMES_DATASETS)
-    try:
-        n = f["frame"].shape[0]
-        size = int(f.attrs.get("size_px", -1))
-        for name in FRAMES_DATASETS:
-            if f[name].shape[0] != n:
-                raise InputError(path, f"dataset {name!r} has {f[name].shape[0]} frames, 'frame' has {n}")
-        for name in ("lidar", "gt"):
-            if f[name].shape[1:] != (size, size):
-                raise InputError(
-                    path, f"dataset {name!r} has images of {f[name].shape[1:]}, the file says size_px {size}"
-                )
-        if f["pose"].shape[1:] != (4, 4) or not np.all(np.isfinite(f["pose"][...])):
-            raise InputError(path, "dataset 'pose' is not (N, 4, 4) finite transforms")
-    except BaseException:
-        f.close()
-        raise
-    return f
+    """Open and check an ``occplan.frames`` file (schema, version, every dataset's dtype, shape and
+    row count as :data:`stages.io.schemas.SCHEMA_DATASETS` declares them, finite poses)."""
+    return open_checked(path, "occplan.frames", _finite_poses)
+
+
+def _finite_poses(f: h5py.File, path: Path) -> None:
+    if not np.all(np.isfinite(f["pose"][...])):
+        raise InputError(path, "dataset 'pose' holds non-finite transforms")
 
 
 def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
@@ -74,3 +48,20 @@ def turn_windows(path: str | Path, split: str | None = None) -> list[tuple[int, 
     rows = rows[turn[rows] >= 0]
     order = list(dict.fromkeys(int(t) for t in turn[rows]))
     return [(int(ids[rows][turn[rows] == t].min()), int(ids[rows][turn[rows] == t].max())) for t in order]
+
+
+def write_frames_header(
+    f: h5py.File, *, seq: int, source: str, frames_without_pose: int, frames_without_scan: int,
+    turns: dict[str, np.ndarray], columns: dict[str, np.ndarray],
+) -> None:  # fmt: skip
+    """What a frames file holds besides its images: where it came from, its turn events
+    (``turns/*``) and its per-frame columns (pose, frame, split, ...; :mod:`stages.io.schemas`)."""
+    f.attrs["seq"] = seq
+    f.attrs["source"] = source
+    f.attrs["frames_without_pose"] = frames_without_pose
+    f.attrs["frames_without_scan"] = frames_without_scan
+    g = f.create_group("turns")
+    for name, column in turns.items():
+        create_checked_dataset(g, name, column)
+    for name, column in columns.items():
+        create_checked_dataset(f, name, column)

@@ -21,10 +21,8 @@ from stages.io.artifacts import (
     create_checked_dataset,
     create_frame_dataset,
     input_record,
-    open_artifact,
+    open_checked,
 )
-
-MAPS_DATASETS: dict[str, tuple[type, int]] = {"pred": (np.uint8, 3), "frame": (np.int32, 1)}
 
 
 @contextlib.contextmanager
@@ -71,8 +69,7 @@ def write_maps(
     """Write predicted class maps (N, H, W) uint8 KITTI-360 ids for frame ids (N,) in one go."""
     with create_maps(out, frames_file=frames_file, model=model, geometry=geometry, params=params, force=force,
                      model_file=model_file) as f:  # fmt: skip
-        f.attrs["fps"] = float(fps)
-        f.attrs["device"] = device
+        set_inference(f, fps, device)
         ds = create_frame_dataset(f, "pred", len(pred), pred.shape[1:], np.uint8)
         ds[...] = pred
         create_checked_dataset(f, "frame", np.asarray(frames, dtype=np.int32))
@@ -82,12 +79,24 @@ def write_maps(
 
 
 def open_maps(path: str | Path) -> h5py.File:
-    """Open and check an ``occplan.maps`` file."""
-    f = open_artifact(path, "occplan.maps", datasets=MAPS_DATASETS)
-    if f["pred"].shape[0] != f["frame"].shape[0]:
-        f.close()
-        raise InputError(path, "datasets 'pred' and 'frame' disagree on the number of frames")
-    return f
+    """Open and check an ``occplan.maps`` file (every dataset as declared in :mod:`stages.io.schemas`)."""
+    return open_checked(path, "occplan.maps")
+
+
+def set_inference(m: h5py.File, fps: float, device: str) -> None:
+    """Record how fast the maps were made (Table 1's FPS) and where, in a maps file being written."""
+    m.attrs["fps"] = float(fps)
+    m.attrs["device"] = device
+
+
+def maps_row(maps: h5py.File) -> tuple[str, float]:
+    """(row name, inference FPS) of an open maps file (NaN when not measured)."""
+    return str(maps.attrs.get("model", "model")), float(maps.attrs.get("fps", float("nan")))
+
+
+def maps_device(maps: h5py.File) -> str:
+    """Where an open maps file's maps were made."""
+    return str(maps.attrs.get("device", "cpu"))
 
 
 def linked_frames_file(maps: h5py.File) -> Path:

@@ -68,7 +68,8 @@ def read_model(path: str | Path) -> tuple[str, dict, dict, dict[str, torch.Tenso
                     raise InputError(path, f"weight {name!r} is not a numeric array (dtype {arr.dtype})")
                 if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
                     raise InputError(path, f"weight {name!r} holds NaN or infinite values")
-                state[name.replace("/", ".")] = torch.from_numpy(np.ascontiguousarray(arr))
+                # ascontiguousarray makes a 0-d array 1-d: keep the stored shape (a BatchNorm step counter is 0-d)
+                state[name.replace("/", ".")] = torch.from_numpy(np.ascontiguousarray(arr).reshape(arr.shape))
 
         if "weights" not in f:
             raise InputError(path, "has no weights group")

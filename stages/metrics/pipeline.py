@@ -23,7 +23,9 @@ import numpy as np
 from stages.errors import InputError
 from stages.io import artifacts as A
 from stages.io.folders import staged_folder
-from stages.io.frames import FRAME_META, open_frames
+from stages.io.frames import open_frames
+from stages.io.plans import LayerPlans, read_plans
+from stages.io.scores import write_scores
 from stages.metrics import registry
 from stages.metrics.paths import heading_change_deg
 from stages.metrics.registry import STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
@@ -39,18 +41,8 @@ from stages.metrics.score import (
     table_cells,
 )
 from stages.metrics.tables import differences_markdown, finite_or_none, write_table
-from stages.planning.pipeline import PLANS_DATASETS
 from stages.render.events import DIFFICULTY_NAMES, EASY, HARD, NEITHER
 from stages.render.split import split_rows
-
-
-@dataclass
-class LayerPlans:
-    """One layer's plans, a row per frame: paths ``(K, 3)`` px, px, rad; success; branch counts."""
-
-    path: list[np.ndarray]
-    success: np.ndarray
-    branch_count: np.ndarray
 
 
 @dataclass
@@ -70,34 +62,10 @@ class PlanFile:
 
 def load_plan_file(path: str | Path) -> PlanFile:
     """Read a plan file through the checked contract (one line naming it when it is unusable)."""
-    path = Path(path)
-    with A.open_artifact(path, "occplan.plans", datasets=PLANS_DATASETS) as f:
-        try:
-            layers = json.loads(f.attrs["layers"])
-        except ValueError:
-            raise InputError(path, "is damaged: its layers attribute is not valid JSON") from None
-        if not isinstance(layers, list) or not all(isinstance(x, str) for x in layers):
-            raise InputError(path, "is damaged: its layers attribute is not a list of layer names")
-        p = PlanFile(
-            path, str(f.attrs.get("frames_sha256", "")), Path(str(f.attrs.get("source_file", ""))), layers,
-            str(f.attrs.get("model", "")), float(f.attrs.get("fps", math.nan)), f["frame"][...],
-            {k: f[k][...] for k in FRAME_META},
-        )  # fmt: skip
-        if not p.frames_sha:
-            raise InputError(path, "does not record which frames file it was planned from; plan it again")
-        n = len(p.frame)
-        for layer in layers:
-            g = f[layer]
-            branch = g["branch_count"][...]
-            success = g["success"][...]
-            if branch.dtype.kind not in "iu" or success.dtype.kind not in "iub":
-                raise InputError(path, f"layer {layer!r} has branch counts of dtype {branch.dtype} and success flags "
-                                 f"of dtype {success.dtype}; integers expected")  # fmt: skip
-            d = LayerPlans(A.read_ragged(g, "path"), success.astype(bool), branch.astype(np.int64))
-            if len(d.path) != n or len(d.success) != n or len(d.branch_count) != n:
-                raise InputError(path, f"layer {layer!r} does not hold one plan per frame")
-            p.data[layer] = d
-    return p
+    p = read_plans(path)
+    prov = p.provenance
+    return PlanFile(p.path, prov.frames_sha256, Path(prov.source_file), prov.layers, prov.model, prov.fps, p.frame,
+                    p.meta, dict(p.layers))  # fmt: skip
 
 
 @dataclass
@@ -419,24 +387,15 @@ def _turn_figures(scored: ScoredFrames, values: dict[str, dict[str, np.ndarray]]
 
 
 def _write_scores(path: Path, scored: ScoredFrames, scores: Scores, loaded: list[PlanFile], force: bool) -> None:
-    inputs = [A.input_record(p.path) for p in loaded]
     doc1 = {r: {k: c.as_json() for k, c in row.items()} for r, row in scores.table1.items()}
     doc2 = {part: {r: {k: c.as_json() for k, c in row.items()} for r, row in t.items()}
             for part, t in scores.table2.items()}  # fmt: skip
-    with A.create_artifact(
-        path, "occplan.scores", stage="score", params={"split": scored.split, "reference": scores.reference},
-        inputs=inputs, force=force,
-    ) as f:  # fmt: skip
-        f.attrs["rows"] = json.dumps(list(scored.rows))
-        f.attrs["table1"] = json.dumps(finite_or_none(doc1))
-        f.attrs["table2"] = json.dumps(finite_or_none(doc2))
-        f.attrs["counts"] = json.dumps(scores.counts)
-        for key, v in (("frame", scored.frame), ("group", scored.group), ("turn_id", scored.turn_id),
-                       ("subset", scored.subset), ("cluster", scores.clusters.code)):  # fmt: skip
-            A.create_checked_dataset(f, key, v)
-        for name, vals in scores.values.items():
-            g = f.create_group(f"rows/{name}")
-            A.create_checked_dataset(g, "ok", scored.rows[name].ok.astype(np.uint8))
-            A.create_checked_dataset(g, "present", scored.present[name].astype(np.uint8))
-            for k, v in vals.items():
-                A.create_checked_dataset(g, k, v)
+    json_attrs = {"rows": json.dumps(list(scored.rows)), "table1": json.dumps(finite_or_none(doc1)),
+                  "table2": json.dumps(finite_or_none(doc2)), "counts": json.dumps(scores.counts)}  # fmt: skip
+    columns = {"frame": scored.frame, "group": scored.group, "turn_id": scored.turn_id, "subset": scored.subset,
+               "cluster": scores.clusters.code}  # fmt: skip
+    rows = {name: {"ok": scored.rows[name].ok.astype(np.uint8), "present": scored.present[name].astype(np.uint8),
+                   **vals} for name, vals in scores.values.items()}  # fmt: skip
+    write_scores(path, params={"split": scored.split, "reference": scores.reference},
+                 inputs=[A.input_record(p.path) for p in loaded], force=force, json_attrs=json_attrs, columns=columns,
+                 rows=rows)  # fmt: skip

@@ -17,7 +17,7 @@ from stages.errors import InputError, first_line
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
-from stages.io.maps import create_maps
+from stages.io.maps import create_maps, set_inference
 from stages.io.model_artifact import read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.models.base import InpaintModel
@@ -196,6 +196,10 @@ def train_model(
                         last, out, dd.main)  # fmt: skip
 
 
+def _kind(t: torch.Tensor) -> str:
+    return f"{str(t.dtype).removeprefix('torch.')} {tuple(t.shape)}"
+
+
 def load_trained(path: Path, device: torch.device) -> tuple[InpaintModel, TrainConfig, BevGeometry, str]:
     """The model of an ``occplan.model`` file, its training config, frames geometry and name."""
     name, cfg, tcfg, state, geom, _ = read_model(path)
@@ -207,6 +211,11 @@ def load_trained(path: Path, device: torch.device) -> tuple[InpaintModel, TrainC
     try:
         model = build_model(name, config_from_dict(name, cfg))
         train_cfg = TrainConfig(**{k: v for k, v in tcfg.items() if k in TrainConfig.__dataclass_fields__})
+        # load_state_dict would cast weights of another dtype (u1 -> float: zeroed layers) without a word.
+        own = model.state_dict()
+        for key, tensor in state.items():
+            if key in own and (tensor.dtype != own[key].dtype or tensor.shape != own[key].shape):
+                raise InputError(path, f"weight {key!r} is {_kind(tensor)}, a {name} model has {_kind(own[key])}")
         missing, unexpected = model.load_state_dict(state, strict=False)
     except (TypeError, ValueError, RuntimeError) as err:  # bad config values, or weights of other shapes
         raise InputError(path, f"does not describe a loadable {name} model ({first_line(err)})") from None
@@ -300,8 +309,7 @@ def inpaint_file(
                 parts.write(a, b, {"pred": pred, "road_prob": road})
                 done += b - a
             fps = measure_fps(model, sample, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)
-            m.attrs["fps"] = float(fps)
-            m.attrs["device"] = dev_name
+            set_inference(m, fps, dev_name)
             A.create_frame_dataset(m, "pred", n, (size, size), np.uint8)
             A.create_frame_dataset(m, "road_prob", n, (size, size), np.float16)
             A.create_checked_dataset(m, "frame", ids.astype(np.int32))

@@ -15,14 +15,23 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import FRAME_META, open_frames
-from stages.io.maps import linked_frames_file, open_maps
+from stages.io.maps import linked_frames_file, maps_row, open_maps
+from stages.io.plans import (
+    FrameStack,
+    Provenance,
+    SkeletonLayer,
+    create_layered,
+    open_skeleton,
+    provenance_of,
+    recorded_inputs,
+    write_plan_layer,
+)
 from stages.planning.frame import FrameSkeleton, plan_frame, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
 from stages.planning.skeleton import SkeletonGraph
@@ -35,7 +44,7 @@ class LayerSource:
 
     path: Path
     schema: str
-    layers: dict[str, h5py.Dataset]
+    layers: dict[str, FrameStack]
     frame: np.ndarray
     meta: dict[str, np.ndarray]  # FRAME_META of every row
     geom: BevGeometry
@@ -80,9 +89,9 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
                 raise InputError(path, "has another BEV geometry than its frames file")
             meta = {k: frames[k][...][rows] for k in FRAME_META}
             frame = want
-            recorded = json.loads(maps.attrs.get("inputs", "[]"))
+            recorded = recorded_inputs(maps)
             frames_sha = recorded[0]["sha256"] if recorded else A.sha256_file(linked_frames_file(maps))
-            model, fps = str(maps.attrs.get("model", "model")), float(maps.attrs.get("fps", np.nan))
+            model, fps = maps_row(maps)
         else:
             frames = stack.enter_context(open_frames(path))  # a wrong schema fails here, naming the file
             layers = {"lidar": frames["lidar"], "gt": frames["gt"]}
@@ -106,45 +115,8 @@ def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
     return chosen
 
 
-def write_frame_meta(
-    f: h5py.File, *, frame: np.ndarray, meta: dict[str, np.ndarray], layers: list[str], source_file: str,
-    source_schema: str, frames_sha256: str, model: str = "", fps: float = float("nan"),
-) -> None:  # fmt: skip
-    """The frame ids, :data:`~stages.io.frames.FRAME_META` and provenance that skeleton and plan
-    files share (docs/artifacts.md)."""
-    f.attrs["layers"] = json.dumps(layers)
-    f.attrs["source_file"] = source_file
-    f.attrs["source_schema"] = source_schema
-    f.attrs["frames_sha256"] = frames_sha256
-    f.attrs["model"] = model
-    f.attrs["fps"] = fps
-    A.create_checked_dataset(f, "frame", np.asarray(frame, dtype=np.int32))
-    for name, dtype in FRAME_META.items():
-        A.create_checked_dataset(f, name, np.asarray(meta[name], dtype=dtype))
-
-
-def _write_meta(f: h5py.File, src: LayerSource, rows: np.ndarray, layers: list[str]) -> None:
-    write_frame_meta(
-        f, frame=src.frame[rows], meta={k: v[rows] for k, v in src.meta.items()}, layers=layers,
-        source_file=str(src.path), source_schema=src.schema, frames_sha256=src.frames_sha256, model=src.model,
-        fps=src.fps,
-    )  # fmt: skip
-
-
-def write_plan_layer(
-    f: h5py.File, layer: str, *, paths: list[np.ndarray], status: np.ndarray, cost_m: np.ndarray,
-    expansions: np.ndarray, ms: np.ndarray, local_goal: np.ndarray, branch_count: np.ndarray,
-) -> None:  # fmt: skip
-    """One layer's group of an ``occplan.plans`` file (docs/artifacts.md)."""
-    g = f.create_group(layer)
-    A.write_ragged(g, "path", [np.asarray(p, dtype=np.float32).reshape(-1, 3) for p in paths])
-    columns = {
-        "status": status.astype(np.uint8), "success": (status == 0).astype(np.uint8),
-        "cost_m": cost_m.astype(np.float32), "expansions": expansions.astype(np.int32), "ms": ms.astype(np.float32),
-        "local_goal": local_goal.astype(np.float32), "branch_count": branch_count.astype(np.int32),
-    }  # fmt: skip
-    for name, data in columns.items():
-        A.create_checked_dataset(g, name, data)
+def _provenance(src: LayerSource, layers: list[str]) -> Provenance:
+    return Provenance(layers, str(src.path), src.schema, src.frames_sha256, src.model, src.fps)
 
 
 def skeletonize_file(
@@ -166,37 +138,22 @@ def skeletonize_file(
         n, size = len(rows), src.geom.size_px
         params = {"layers": chosen, "split": split}
         summary: dict[str, float] = {}
-        with A.create_artifact(
-            out, "occplan.skeleton", stage="skeletonize", params=params, inputs=[A.input_record(src.path)],
-            geometry=src.geom, force=force,
-        ) as f:  # fmt: skip
-            _write_meta(f, src, rows, chosen)
+        with create_layered(out, "occplan.skeleton", stage="skeletonize", params=params,
+                            inputs=[A.input_record(src.path)], geometry=src.geom, force=force, frame=src.frame[rows],
+                            meta={k: v[rows] for k, v in src.meta.items()},
+                            provenance=_provenance(src, chosen)) as f:  # fmt: skip
             done, total = 0, n * len(chosen)
             for layer in chosen:
-                g = f.create_group(layer)
-                drivable = A.create_frame_dataset(g, "drivable", n, (size, size), np.uint8)
-                skeleton = A.create_frame_dataset(g, "skeleton", n, (size, size), np.uint8)
-                wps, kinds, edges = [], [], []
-                branch = np.zeros(n, np.int32)
-                road_px = np.zeros(n, np.int32)
+                group = SkeletonLayer(f, layer, n, size)
                 for k, r in enumerate(rows):
                     fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
-                    drivable[k] = fs.drivable
-                    skeleton[k] = fs.graph.skeleton
-                    wps.append(fs.graph.waypoints)
-                    kinds.append(fs.graph.kinds)
-                    edges.append(fs.graph.edges)
-                    branch[k] = fs.graph.branch_count
-                    road_px[k] = int(fs.drivable.sum())
+                    g = fs.graph
+                    group.add(k, fs.drivable, g.skeleton, g.waypoints, g.kinds, g.edges, g.branch_count)
                     done += 1
                     if progress is not None:
                         progress(done, total)
-                A.write_ragged(g, "waypoints", [w.reshape(-1, 2).astype(np.float32) for w in wps])
-                A.write_ragged(g, "kinds", [k.astype(np.uint8) for k in kinds])
-                A.write_ragged(g, "edges", [e.reshape(-1, 3).astype(np.float32) for e in edges])
-                A.create_checked_dataset(g, "branch_count", branch)
-                A.create_checked_dataset(g, "road_px", road_px)
-                summary[layer] = float(branch.mean()) if n else 0.0
+                group.close()
+                summary[layer] = float(group.branch.mean()) if n else 0.0
     return summary
 
 
@@ -204,35 +161,18 @@ class _SkeletonCache:
     """Frames of an ``occplan.skeleton`` file that matches the map file, by frame id."""
 
     def __init__(self, path: Path, src: LayerSource) -> None:
-        self.f = A.open_artifact(path, "occplan.skeleton")
-        inputs = json.loads(self.f.attrs.get("inputs", "[]"))
+        self.f = open_skeleton(path)
+        inputs = recorded_inputs(self.f)
         want = A.sha256_file(src.path)
         if not inputs or inputs[0].get("sha256") != want:
             self.f.close()
             raise InputError(path, f"was made from another version of {src.path.name}; run `occplan skeletonize` again")
         self.rows = {int(v): i for i, v in enumerate(self.f["frame"][...])}
-        try:
-            self.layers = set(json.loads(self.f.attrs["layers"]))
-        except (ValueError, TypeError):
+        self.layers = set(provenance_of(self.f, path).layers)
+        if int(self.f.attrs.get("size_px", -1)) != src.geom.size_px:
             self.f.close()
-            raise InputError(path, "is damaged: its layers attribute is not a JSON list") from None
-        try:
-            self._check(path, len(self.rows), src.geom.size_px)
-        except BaseException:
-            self.f.close()
-            raise
+            raise InputError(path, f"has {self.f.attrs.get('size_px')} px maps, {src.path.name} has {src.geom.size_px}")
         self._ragged: dict[tuple[str, str], list[np.ndarray]] = {}
-
-    def _check(self, path: Path, n: int, size: int) -> None:
-        """Every layer's per-frame datasets: the right dtype and one entry per frame."""
-        want = {"drivable": (np.uint8, (n, size, size)), "skeleton": (np.uint8, (n, size, size)),
-                "branch_count": (np.int32, (n,))}  # fmt: skip
-        for layer in self.layers:
-            for name, (dtype, shape) in want.items():
-                ds = self.f[f"{layer}/{name}"]
-                if ds.dtype != dtype or ds.shape != shape:
-                    raise InputError(path, f"dataset '{layer}/{name}' is {ds.dtype} {ds.shape}, expected "
-                                     f"{np.dtype(dtype)} {shape}")  # fmt: skip
 
     def get(self, layer: str, frame: int) -> FrameSkeleton | None:
         if layer not in self.layers or frame not in self.rows:
@@ -291,14 +231,12 @@ def plan_file(
         counts: dict[str, dict[str, int]] = {}
         med: dict[str, float] = {}
         try:
-            with A.create_artifact(
-                out, "occplan.plans", stage="plan", params=params, inputs=inputs, geometry=src.geom, force=force
-            ) as f:
-                _write_meta(f, src, rows, chosen)
-                f.attrs["profile"] = profile
-                f.attrs["planner"] = json.dumps(asdict(cfg), default=list)
-                f.attrs["status_names"] = json.dumps(list(STATUSES))
-                f.attrs["start"] = np.asarray(start_pose(src.geom), dtype=np.float64)
+            attrs = {"profile": profile, "planner": json.dumps(asdict(cfg), default=list),
+                     "status_names": json.dumps(list(STATUSES)),
+                     "start": np.asarray(start_pose(src.geom), dtype=np.float64)}  # fmt: skip
+            with create_layered(out, "occplan.plans", stage="plan", params=params, inputs=inputs, geometry=src.geom,
+                                force=force, frame=src.frame[rows], meta={k: v[rows] for k, v in src.meta.items()},
+                                provenance=_provenance(src, chosen), extra_attrs=attrs) as f:  # fmt: skip
                 done, total = 0, n * len(chosen)
                 for layer in chosen:
                     paths, local = [], np.full((n, 2), np.nan, np.float32)
@@ -328,10 +266,6 @@ def plan_file(
             if cache is not None:
                 cache.close()
     return PlanSummary(n, counts, med, cache is not None)
-
-
-#: Datasets every reader of ``occplan.plans`` (and ``occplan.skeleton``) may rely on.
-PLANS_DATASETS = {"frame": (np.int32, 1), **{k: (v, 2 if k == "goal_px" else 1) for k, v in FRAME_META.items()}}
 
 
 def _plan_one(task: tuple[np.ndarray, str, np.ndarray, BevGeometry, PlannerConfig]) -> tuple:
@@ -376,17 +310,3 @@ def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, cfg: PlannerConf
         maps = src.layers[layer][np.sort(block)][np.argsort(np.argsort(block))]
         tasks = [(m, layer, src.goal_px[r], src.geom, cfg) for m, r in zip(maps, block, strict=True)]
         yield from _worker_pool(workers).imap(_plan_one, tasks, chunksize=4)
-
-
-def open_plans(path: str | Path) -> h5py.File:
-    """Open and check an ``occplan.plans`` file (schema, version, frame metadata)."""
-    f = A.open_artifact(path, "occplan.plans", datasets=PLANS_DATASETS)
-    try:
-        n = f["frame"].shape[0]
-        for name in PLANS_DATASETS:
-            if f[name].shape[0] != n:
-                raise InputError(path, f"dataset {name!r} has {f[name].shape[0]} frames, 'frame' has {n}")
-    except BaseException:
-        f.close()
-        raise
-    return f

@@ -18,6 +18,7 @@ import numpy as np
 
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.frames import write_frames_header
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import HARD, EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
@@ -125,11 +126,6 @@ def render_sequence(
         "split": asdict(split_cfg),
     }
     with A.create_artifact(out, "occplan.frames", stage="render", params=params, geometry=geom, force=force) as f:
-        f.attrs["seq"] = seq
-        f.attrs["source"] = source
-        f.attrs["frames_without_pose"] = len(plan.no_pose)
-        f.attrs["frames_without_scan"] = len(plan.no_scan)
-        turns = f.create_group("turns")
         turn_columns = {
             "id": np.array([e.id for e in ev.events], dtype=np.int32),
             "first_frame": np.array([plan.frames[e.first_frame_index] for e in ev.events], dtype=np.int32),
@@ -138,17 +134,15 @@ def render_sequence(
             "entry_s_m": np.array([e.entry_s_m for e in ev.events], dtype=np.float32),
             "exit_s_m": np.array([e.exit_s_m for e in ev.events], dtype=np.float32),
         }
-        for name, column in turn_columns.items():
-            A.create_checked_dataset(turns, name, column)
-        A.create_checked_dataset(f, "pose", plan.world_from_ego.astype(np.float64))
-        A.create_checked_dataset(f, "frame", plan.frames.astype(np.int32))
-        A.create_checked_dataset(f, "split", split.astype(np.uint8))
-        A.create_checked_dataset(f, "turn_id", ev.turn_id.astype(np.int32))
-        A.create_checked_dataset(f, "difficulty", ev.difficulty.astype(np.uint8))
-        A.create_checked_dataset(f, "goal_px", ev.goal_px.astype(np.float32))
-        A.create_checked_dataset(f, "goal_clipped", ev.goal_clipped.astype(np.uint8))
-        A.create_checked_dataset(f, "goal_turn_deg", ev.goal_turn_deg.astype(np.float32))
-        A.create_checked_dataset(f, "route_s_m", ev.route_s_m.astype(np.float64))
+        columns: dict[str, np.ndarray] = {
+            "pose": plan.world_from_ego.astype(np.float64), "frame": plan.frames.astype(np.int32),
+            "split": split.astype(np.uint8), "turn_id": ev.turn_id.astype(np.int32),
+            "difficulty": ev.difficulty.astype(np.uint8), "goal_px": ev.goal_px.astype(np.float32),
+            "goal_clipped": ev.goal_clipped.astype(np.uint8), "goal_turn_deg": ev.goal_turn_deg.astype(np.float32),
+            "route_s_m": ev.route_s_m.astype(np.float64),
+        }  # fmt: skip
+        write_frames_header(f, seq=seq, source=source, frames_without_pose=len(plan.no_pose),
+                            frames_without_scan=len(plan.no_scan), turns=turn_columns, columns=columns)  # fmt: skip
 
         # Frames are rendered range by range into <out>.parts/, so a killed run resumes there.
         key = run_key({**{k: v for k, v in params.items() if k != "workers"}, "files": sequence.paths.fingerprint()})

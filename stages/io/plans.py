@@ -1,0 +1,193 @@
+"""``occplan.skeleton`` and ``occplan.plans`` artifacts: written and read here, nowhere else.
+
+Both hold the frame ids and per-frame metadata of the frames they were made from
+(:func:`write_frame_meta`), the provenance that links them to their frames file (``layers``,
+``source_file``, ``source_schema``, ``frames_sha256``, ``model``, ``fps``) and one group per
+layer (``lidar``, ``gt``, ``pred``). Datasets are declared in :mod:`stages.io.schemas`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.io.frames import FRAME_META
+from stages.io.schemas import layer_names
+
+#: A per-frame image stack (N, H, W) of an open artifact, read row by row.
+FrameStack = h5py.Dataset
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """What links a skeleton or plan file to the map it was made from."""
+
+    layers: list[str]
+    source_file: str
+    source_schema: str
+    frames_sha256: str
+    model: str = ""
+    fps: float = float("nan")
+
+
+@contextlib.contextmanager
+def create_layered(
+    out: str | Path, schema: str, *, stage: str, params: Mapping[str, Any], inputs: list[dict[str, str]],
+    geometry: BevGeometry, force: bool, frame: np.ndarray, meta: Mapping[str, np.ndarray], provenance: Provenance,
+    extra_attrs: Mapping[str, Any] | None = None,
+) -> Iterator[h5py.File]:  # fmt: skip
+    """A new skeleton or plan file (atomic, locked) with its frame metadata and provenance
+    written; the caller adds one group per layer (:func:`write_plan_layer`, :class:`SkeletonLayer`)."""
+    with A.create_artifact(out, schema, stage=stage, params=params, inputs=inputs, geometry=geometry,
+                           force=force) as f:  # fmt: skip
+        write_frame_meta(f, frame=frame, meta=meta, provenance=provenance)
+        for k, v in (extra_attrs or {}).items():
+            f.attrs[k] = v
+        yield f
+
+
+def write_frame_meta(
+    f: h5py.File, *, frame: np.ndarray, meta: Mapping[str, np.ndarray], provenance: Provenance
+) -> None:
+    """The frame ids, :data:`~stages.io.frames.FRAME_META` and provenance that skeleton and plan
+    files share (docs/artifacts.md)."""
+    f.attrs["layers"] = json.dumps(provenance.layers)
+    f.attrs["source_file"] = provenance.source_file
+    f.attrs["source_schema"] = provenance.source_schema
+    f.attrs["frames_sha256"] = provenance.frames_sha256
+    f.attrs["model"] = provenance.model
+    f.attrs["fps"] = provenance.fps
+    A.create_checked_dataset(f, "frame", np.asarray(frame, dtype=np.int32))
+    for name, dtype in FRAME_META.items():
+        A.create_checked_dataset(f, name, np.asarray(meta[name], dtype=dtype))
+
+
+def write_plan_layer(
+    f: h5py.File, layer: str, *, paths: list[np.ndarray], status: np.ndarray, cost_m: np.ndarray,
+    expansions: np.ndarray, ms: np.ndarray, local_goal: np.ndarray, branch_count: np.ndarray,
+) -> None:  # fmt: skip
+    """One layer's group of an ``occplan.plans`` file (docs/artifacts.md)."""
+    g = f.create_group(layer)
+    A.write_ragged(g, "path", [np.asarray(p, dtype=np.float32).reshape(-1, 3) for p in paths])
+    columns = {
+        "status": status.astype(np.uint8), "success": (status == 0).astype(np.uint8),
+        "cost_m": cost_m.astype(np.float32), "expansions": expansions.astype(np.int32), "ms": ms.astype(np.float32),
+        "local_goal": local_goal.astype(np.float32), "branch_count": branch_count.astype(np.int32),
+    }  # fmt: skip
+    for name, data in columns.items():
+        A.create_checked_dataset(g, name, data)
+
+
+class SkeletonLayer:
+    """One layer's group of an ``occplan.skeleton`` file, filled frame by frame."""
+
+    def __init__(self, f: h5py.File, layer: str, n: int, size: int) -> None:
+        self.g = f.create_group(layer)
+        self.drivable = A.create_frame_dataset(self.g, "drivable", n, (size, size), np.uint8)
+        self.skeleton = A.create_frame_dataset(self.g, "skeleton", n, (size, size), np.uint8)
+        self.waypoints: list[np.ndarray] = []
+        self.kinds: list[np.ndarray] = []
+        self.edges: list[np.ndarray] = []
+        self.branch = np.zeros(n, np.int32)
+        self.road_px = np.zeros(n, np.int32)
+
+    def add(self, k: int, drivable: np.ndarray, skeleton: np.ndarray, waypoints: np.ndarray, kinds: np.ndarray,
+            edges: np.ndarray, branch_count: int) -> None:  # fmt: skip
+        """Frame ``k``: its masks (H, W) bool and its waypoint graph."""
+        self.drivable[k] = drivable
+        self.skeleton[k] = skeleton
+        self.waypoints.append(waypoints.reshape(-1, 2).astype(np.float32))
+        self.kinds.append(kinds.astype(np.uint8))
+        self.edges.append(edges.reshape(-1, 3).astype(np.float32))
+        self.branch[k] = branch_count
+        self.road_px[k] = int(drivable.sum())
+
+    def close(self) -> None:
+        """Write the ragged graph datasets and the per-frame counts."""
+        A.write_ragged(self.g, "waypoints", self.waypoints)
+        A.write_ragged(self.g, "kinds", self.kinds)
+        A.write_ragged(self.g, "edges", self.edges)
+        A.create_checked_dataset(self.g, "branch_count", self.branch)
+        A.create_checked_dataset(self.g, "road_px", self.road_px)
+
+
+def open_plans(path: str | Path) -> h5py.File:
+    """Open and check an ``occplan.plans`` file (every dataset as :mod:`stages.io.schemas` declares)."""
+    return A.open_checked(path, "occplan.plans")
+
+
+def open_skeleton(path: str | Path) -> h5py.File:
+    """Open and check an ``occplan.skeleton`` file."""
+    return A.open_checked(path, "occplan.skeleton")
+
+
+def provenance_of(f: h5py.File, path: Path) -> Provenance:
+    """The provenance attributes of an open skeleton or plan file."""
+    return Provenance(layer_names(f, path), str(f.attrs.get("source_file", "")), str(f.attrs.get("source_schema", "")),
+                      str(f.attrs.get("frames_sha256", "")), str(f.attrs.get("model", "")),
+                      float(f.attrs.get("fps", math.nan)))  # fmt: skip
+
+
+def recorded_inputs(f: h5py.File) -> list[dict[str, str]]:
+    """The ``inputs`` provenance record of an open artifact (``[]`` when it is unreadable)."""
+    try:
+        inputs = json.loads(f.attrs.get("inputs", "[]"))
+    except (ValueError, TypeError):
+        return []
+    return inputs if isinstance(inputs, list) else []
+
+
+@dataclass
+class LayerPlans:
+    """One layer's plans, a row per frame: paths ``(K, 3)`` px, px, rad; status; local goal; branches."""
+
+    path: list[np.ndarray]
+    status: np.ndarray
+    success: np.ndarray
+    local_goal: np.ndarray
+    branch_count: np.ndarray
+
+
+@dataclass
+class PlansFile:
+    """What scoring and drawing read from one ``occplan.plans`` file."""
+
+    path: Path
+    provenance: Provenance
+    frame: np.ndarray
+    meta: dict[str, np.ndarray]
+    geometry: BevGeometry
+    layers: dict[str, LayerPlans] = field(default_factory=dict)
+
+
+def read_plans(path: str | Path) -> PlansFile:
+    """Every layer's plans and the frame metadata of a plan file, checked (one line naming it
+    when it is unusable)."""
+    path = Path(path)
+    with open_plans(path) as f:
+        prov = provenance_of(f, path)
+        if not prov.frames_sha256:
+            raise InputError(path, "does not record which frames file it was planned from; plan it again")
+        out = PlansFile(path, prov, f["frame"][...], {k: f[k][...] for k in FRAME_META}, A.geometry_of(f))
+        for layer in prov.layers:
+            g = f[layer]
+            out.layers[layer] = LayerPlans(A.read_ragged(g, "path"), g["status"][...], g["success"][...].astype(bool),
+                                           g["local_goal"][...], g["branch_count"][...].astype(np.int64))  # fmt: skip
+    return out
+
+
+def plan_frames(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(frame ids, turn ids) of a plan file."""
+    with open_plans(path) as f:
+        return f["frame"][...], f["turn_id"][...]
