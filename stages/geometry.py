@@ -85,16 +85,6 @@ class BevGeometry:
         }
 
 
-def heading_ego_to_theta(heading_rad: np.ndarray | float) -> np.ndarray | float:
-    """Ego-frame heading (0 = +x forward, CCW from above) -> planner theta (0 = image right)."""
-    return wrap_angle(np.asarray(heading_rad) + math.pi / 2.0)
-
-
-def theta_to_heading_ego(theta_rad: np.ndarray | float) -> np.ndarray | float:
-    """Planner theta (0 = image right, CCW on screen) -> ego-frame heading."""
-    return wrap_angle(np.asarray(theta_rad) - math.pi / 2.0)
-
-
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap radians to [-pi, pi)."""
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi

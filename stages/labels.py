@@ -69,8 +69,6 @@ LABELS: tuple[Label, ...] = (
     Label("unknown object", 44, 255, (32, 32, 32)),
 )
 
-NAME_TO_ID: dict[str, int] = {lab.name: lab.id for lab in LABELS}
-MAX_ID = max(lab.id for lab in LABELS)
 
 UNLABELED = 0
 GROUND = 6

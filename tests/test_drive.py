@@ -177,8 +177,17 @@ def test_drive_cli_with_a_fill_writes_summary_and_video(side_street, tmp_path):
                              env={"COLUMNS": "200"})  # fmt: skip
     assert res.exit_code == 0, res.output
     assert "commitment distance" in res.output and "latency total" in res.output
-    written = video if video.exists() else video.with_suffix(".gif")
-    assert written.stat().st_size > 1000 and still.read_bytes()[:4] == b"\x89PNG"
+    assert video.stat().st_size > 1000 and still.read_bytes()[:4] == b"\x89PNG"
+    assert not video.with_name("d.partial.mp4").exists()
+    # H.264 in yuv420p: what browsers and repository previews play (mp4v was not).
+    import subprocess
+
+    import imageio_ffmpeg
+
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(video)], capture_output=True,
+                           text=True)  # fmt: skip
+    stream = next(line for line in probe.stderr.splitlines() if "Video:" in line)
+    assert "h264" in stream and "yuv420p" in stream, stream
     assert summarise_drive_files([out]).frames == N
     res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--mode", "prob", "--out", str(tmp_path / "x.h5")],
                              env={"COLUMNS": "200"})  # fmt: skip

@@ -7,10 +7,7 @@ from stages import labels as L
 from stages.geometry import (
     BevGeometry,
     ego_from_sensor,
-    heading_ego_to_theta,
     invert_rigid,
-    theta_to_heading_ego,
-    wrap_angle,
 )
 
 
@@ -51,13 +48,6 @@ def test_ego_forward_is_up_and_left_is_left():
 def test_px_round_trip(xy):
     g = BevGeometry(size_px=200, m_per_px=0.25)
     assert np.allclose(g.px_to_ego(g.ego_to_px(np.array(xy))), xy)
-
-
-def test_heading_conversions():
-    assert heading_ego_to_theta(0.0) == pytest.approx(math.pi / 2)  # ego heading is up on screen
-    assert heading_ego_to_theta(math.pi / 2) == pytest.approx(-math.pi)  # left of ego is theta = pi
-    for h in np.linspace(-3, 3, 7):
-        assert float(wrap_angle(theta_to_heading_ego(heading_ego_to_theta(h)) - h)) == pytest.approx(0.0, abs=1e-12)
 
 
 def test_geometry_rejects_nonsense():

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from occplan_cli.app import app
 from stages.geometry import BevGeometry
 from stages.render.pipeline import render_sequence
-from stages.render.stats import BANDS, KITTI360_SEQ0, frames_statistics, outside_bands
+from stages.render.stats import BANDS, KITTI360_SEQ0, frames_statistics, statistics_rows
 from stages.synth.generate import default_spec, generate_sequence
 
 
@@ -20,6 +20,11 @@ def default_town_frames(tmp_path_factory: pytest.TempPathFactory):
     out = root.parent / "frames.h5"
     render_sequence(root, 0, out, geom=BevGeometry(), workers=2, source="synthetic")
     return out
+
+
+def outside_bands(fractions: dict[str, dict[str, float]]) -> list[str]:
+    """The table's lines outside their band, as `occplan stats` marks them red."""
+    return [f"{r.layer} {r.group}: {r.fraction:.3f}" for r in statistics_rows(fractions) if r.outside_band]
 
 
 def test_default_town_is_within_the_bands(default_town_frames):

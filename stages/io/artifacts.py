@@ -564,24 +564,3 @@ def geometry_of(f: h5py.File) -> BevGeometry:
         return BevGeometry(size_px=int(f.attrs["size_px"]), m_per_px=float(f.attrs["m_per_px"]))
     except (KeyError, ValueError) as err:
         raise InputError(_file_of(f), f"has no valid BEV geometry attributes ({err})") from None
-
-
-def is_up_to_date(target: str | Path, schema: str, inputs: Sequence[str | Path], params: Mapping[str, Any]) -> bool:
-    """Whether ``target`` is a complete artifact of ``schema`` made from exactly these input
-    files (same content hashes) with these parameters (each given key has the given value)."""
-    target = Path(target)
-    if not target.exists():
-        return False
-    try:
-        with open_artifact(target, schema) as f:
-            recorded = {(i["path"], i["sha256"]) for i in json.loads(f.attrs.get("inputs", "[]"))}
-            got = json.loads(f.attrs.get("params", "{}"))
-    except (InputError, ValueError, KeyError):
-        return False
-    want = {(str(Path(p)), sha256_file(p)) for p in inputs}
-    if not want <= recorded:
-        return False
-    return all(
-        json.dumps(got.get(k), sort_keys=True, default=str) == json.dumps(v, sort_keys=True, default=str)
-        for k, v in params.items()
-    )

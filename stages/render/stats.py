@@ -96,12 +96,6 @@ def frames_statistics(
     return {layer: group_shares(counts) for layer, counts in sums.items()}, len(rows)
 
 
-def outside_bands(fractions: dict[str, dict[str, float]]) -> list[str]:
-    """The (layer, group) fractions outside :data:`BANDS`, as readable lines."""
-    return [f"{r.layer} {r.group}: {r.fraction:.3f} outside [{r.band[0]}, {r.band[1]}]"
-            for r in statistics_rows(fractions) if r.outside_band and r.band is not None]  # fmt: skip
-
-
 @dataclass(frozen=True)
 class StatisticsRow:
     """One line of the class-fraction table (``occplan stats``, ``results/town_stats.md``)."""
