@@ -1,4 +1,4 @@
-"""Closed-loop figures of a drive: commitment, stability, safety, latency (arrays in, dicts out).
+"""Log-replay figures of a drive: commitment, stability, safety, latency (arrays in, dicts out).
 
 * **Commitment distance** of a turn event: how many metres before the turn's entry the plan
   takes the correct turn (:func:`~stages.metrics.registry.takes_the_turn` of the route's turn
@@ -172,7 +172,7 @@ class Spread:
 
 @dataclass
 class DriveFigures:
-    """Every closed-loop figure of a drive (the module docstring says what each is).
+    """Every log-replay figure of a drive (the module docstring says what each is).
 
     Attributes
     ----------
@@ -227,7 +227,7 @@ def _share(x: np.ndarray) -> float:
 
 
 def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> DriveFigures:
-    """Every closed-loop figure of the module docstring, with 95 % intervals where rows are compared."""
+    """Every log-replay figure of the module docstring, with 95 % intervals where rows are compared."""
     commit = _event_commitments(d)
     commit_arr = np.array(list(commit.values()))
     commitment, committed = None, None

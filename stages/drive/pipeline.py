@@ -5,7 +5,7 @@ Frames are taken in driving order (frame id); a gap of more than :data:`MAX_GAP_
 plan is forgotten and no stability pair spans it. Per frame the artifact keeps the plan,
 its status, whether it was reused, the stage timings, its safety against the frame's GT and
 whether it takes the turn (in turn windows). ``summarise_drive_files`` pools drives (several
-sequences, one configuration) into the closed-loop table.
+sequences, one configuration) into the log-replay table.
 """
 
 from __future__ import annotations
@@ -272,7 +272,7 @@ def read_drive_frames(paths: list[Path]) -> DriveFrames:
 
 
 def summarise_drive_files(paths: list[Path]) -> DriveFigures:
-    """The closed-loop figures of one configuration driven over several frames files."""
+    """The log-replay figures of one configuration driven over several frames files."""
     return summarise(read_drive_frames(paths))
 
 
