@@ -65,14 +65,15 @@ def _resume_interrupted(opts: RunOptions) -> dict[str, bool]:
     return {"continue_same_run": not opts.force}
 
 
-def _train(p: Prepared, opts: RunOptions, key: str, model: str, overrides: dict[str, Any] | None = None,
-           seed: int | None = None) -> Path:  # fmt: skip
+def _train(p: Prepared, opts: RunOptions, key: str, model: str, variant: Variant | None = None) -> Path:
+    """The training step of a table model (``variant`` None) or of an ablation variant."""
     from stages.models.pipeline import train_model
 
     out = opts.models / f"{key}.h5"
+    overrides = dict(variant.overrides) if variant is not None and variant.overrides else None
     extra: dict[str, Any] = {"overrides": overrides} if overrides else {}
-    if seed is not None:
-        extra["seed"] = seed
+    if variant is not None:  # a variant's step has always named its seed (None: the preset's), so keys stay
+        extra["seed"] = variant.seed
     p.steps.run(f"train {key}", out, train_model, p.train_files, model_name=model, frames_files=p.train_files,
                 out=out, preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
                 run_dir=out.with_name(out.stem + ".run"), identity=training_identity(model, opts.preset, overrides),
@@ -245,7 +246,7 @@ def run_ablations(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentRes
     p = prepare(spec, opts, log)
     trained = {m: report.TrainedRow(display_name(m), f, m) for m, f in p.model_files.items()}
     for v in _variants(spec, opts):
-        out = _train(p, opts, v.key, v.model, dict(v.overrides) or None, v.seed)
+        out = _train(p, opts, v.key, v.model, v)
         trained[v.key] = report.TrainedRow(v.row, out, v.model)
     val = _val_rows(p, opts, spec, trained) if spec.val_diagnosis else {}
     plans = _ablation_plans(p, opts, spec, trained)
