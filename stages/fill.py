@@ -68,7 +68,7 @@ def fill_file(
     from stages.errors import InputError
     from stages.io import artifacts as A
     from stages.io.frames import open_frames
-    from stages.io.maps import create_maps, set_inference
+    from stages.io.maps import create_map_stacks, create_maps, set_inference, write_map_frames
     from stages.render.split import split_rows
 
     if out.exists() and not force:
@@ -83,8 +83,7 @@ def fill_file(
         params = {"fill": method, "split": split, "max_m": NEAREST_MAX_M}
         with create_maps(out, frames_file=frames_file, model=FILL_DISPLAY[method], geometry=geom, params=params,
                          force=force) as m:  # fmt: skip
-            pred = A.create_frame_dataset(m, "pred", n, (size, size), np.uint8)
-            road = A.create_frame_dataset(m, "road_prob", n, (size, size), np.float16)
+            pred, road = create_map_stacks(m, n, size)
             seconds = 0.0
             for a in range(0, n, 256):
                 scans = f["lidar"][rows[a : a + 256]]
@@ -96,5 +95,5 @@ def fill_file(
                     progress(min(a + 256, n), n)
             fps = n / seconds if seconds > 0 else float("nan")
             set_inference(m, fps, "cpu (1 thread)")
-            A.create_checked_dataset(m, "frame", f["frame"][...][rows].astype(np.int32))
+            write_map_frames(m, f["frame"][...][rows])
     return n, fps

@@ -92,7 +92,16 @@ def clean_maps_file(
     from stages.errors import InputError
     from stages.io import artifacts as A
     from stages.io.frames import open_frames
-    from stages.io.maps import create_maps, linked_frames_file, maps_device, maps_row, open_maps, set_inference
+    from stages.io.maps import (
+        create_map_stacks,
+        create_maps,
+        linked_frames_file,
+        maps_device,
+        maps_row,
+        open_maps,
+        set_inference,
+        write_map_frames,
+    )
 
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
@@ -114,8 +123,7 @@ def clean_maps_file(
                       "maps_file": str(maps_file)}  # fmt: skip
             with create_maps(out, frames_file=frames_file, model=model + CLEANUP_SUFFIX, geometry=geom,
                              params=params, force=force, model_file=maps_file) as o:  # fmt: skip
-                pred = A.create_frame_dataset(o, "pred", n, (size, size), np.uint8)
-                road = A.create_frame_dataset(o, "road_prob", n, (size, size), np.float16)
+                pred, road = create_map_stacks(o, n, size)
                 has_prob = "road_prob" in m
                 seconds = 0.0
                 for a in range(0, n, 256):
@@ -134,5 +142,5 @@ def clean_maps_file(
                 per_frame = seconds / max(n, 1) + (1.0 / model_fps if model_fps > 0 else 0.0)
                 fps = 1.0 / per_frame if per_frame > 0 else float("nan")
                 set_inference(o, fps, maps_device(m))
-                A.create_checked_dataset(o, "frame", ids.astype(np.int32))
+                write_map_frames(o, ids)
     return n, fps

@@ -74,7 +74,7 @@ def _other_dtype(dtype: np.dtype) -> np.dtype:
 def _mutate(f: h5py.File, name: str, mutation: str) -> None:
     data = f[name][...]
     if mutation == "dtype":
-        new = np.nan_to_num(data).astype(_other_dtype(data.dtype))
+        new = np.nan_to_num(data, nan=0.0, posinf=0.0, neginf=0.0).astype(_other_dtype(data.dtype))
     elif mutation == "shape":
         new = np.stack([data, data], axis=-1)
     else:

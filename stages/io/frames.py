@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 
 from stages.errors import InputError
-from stages.io.artifacts import create_checked_dataset, open_checked
+from stages.io.artifacts import create_checked_dataset, create_frame_dataset, open_checked
 
 #: Per-frame metadata that travels from a frames file into the skeleton and plan files made
 #: from it (name -> dtype): what scoring needs besides the paths.
@@ -65,3 +65,12 @@ def write_frames_header(
         create_checked_dataset(g, name, column)
     for name, column in columns.items():
         create_checked_dataset(f, name, column)
+
+
+def create_frame_stacks(f: h5py.File, n: int, size: int) -> dict[str, h5py.Dataset]:
+    """The per-frame stacks of a frames file, to fill: ``lidar`` and ``gt`` (N, size, size) uint8
+    ids, ``scan_points`` (N,) int32 and ``labelled_fraction`` (N,) float32."""
+    return {"lidar": create_frame_dataset(f, "lidar", n, (size, size), np.uint8),
+            "gt": create_frame_dataset(f, "gt", n, (size, size), np.uint8),
+            "scan_points": create_frame_dataset(f, "scan_points", n, (), np.int32),
+            "labelled_fraction": create_frame_dataset(f, "labelled_fraction", n, (), np.float32)}  # fmt: skip

@@ -83,6 +83,17 @@ def open_maps(path: str | Path) -> h5py.File:
     return open_checked(path, "occplan.maps")
 
 
+def create_map_stacks(m: h5py.File, n: int, size: int) -> tuple[h5py.Dataset, h5py.Dataset]:
+    """The ``pred`` (uint8 ids) and ``road_prob`` (float16) stacks of N (size x size) maps, to fill."""
+    return (create_frame_dataset(m, "pred", n, (size, size), np.uint8),
+            create_frame_dataset(m, "road_prob", n, (size, size), np.float16))  # fmt: skip
+
+
+def write_map_frames(m: h5py.File, frame_ids: np.ndarray) -> None:
+    """The frame ids (rows of the frames file) the maps are of."""
+    create_checked_dataset(m, "frame", np.asarray(frame_ids, dtype=np.int32))
+
+
 def set_inference(m: h5py.File, fps: float, device: str) -> None:
     """Record how fast the maps were made (Table 1's FPS) and where, in a maps file being written."""
     m.attrs["fps"] = float(fps)

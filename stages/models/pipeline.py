@@ -17,7 +17,7 @@ from stages.errors import InputError, first_line
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
-from stages.io.maps import create_maps, set_inference
+from stages.io.maps import create_map_stacks, create_maps, set_inference, write_map_frames
 from stages.io.model_artifact import read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.models.base import InpaintModel
@@ -310,9 +310,8 @@ def inpaint_file(
                 done += b - a
             fps = measure_fps(model, sample, tcfg.work_px, dev, bf16=bf16, runs=fps_runs)
             set_inference(m, fps, dev_name)
-            A.create_frame_dataset(m, "pred", n, (size, size), np.uint8)
-            A.create_frame_dataset(m, "road_prob", n, (size, size), np.float16)
-            A.create_checked_dataset(m, "frame", ids.astype(np.int32))
+            create_map_stacks(m, n, size)
+            write_map_frames(m, ids)
             parts.copy_into(m, ranges)
     parts.remove()
     return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed)

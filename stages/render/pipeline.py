@@ -18,7 +18,7 @@ import numpy as np
 
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
-from stages.io.frames import write_frames_header
+from stages.io.frames import create_frame_stacks, write_frames_header
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import HARD, EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
@@ -152,10 +152,7 @@ def render_sequence(
         resumed = sum(b - a for a, b in finished)
         _render_ranges(plan, [r for r in ranges if r not in finished], parts, (str(root), seq, geom, cfg), workers,
                        progress, resumed, n)  # fmt: skip
-        A.create_frame_dataset(f, "lidar", n, (size, size), np.uint8)
-        A.create_frame_dataset(f, "gt", n, (size, size), np.uint8)
-        A.create_frame_dataset(f, "scan_points", n, (), np.int32)
-        A.create_frame_dataset(f, "labelled_fraction", n, (), np.float32)
+        create_frame_stacks(f, n, size)
         parts.copy_into(f, ranges)
     parts.remove()
     counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
