@@ -680,6 +680,7 @@ def drive(
     """
     from stages.drive.online import DriveConfig
     from stages.drive.pipeline import drive_with_video
+    from stages.metrics.formatting import value_pm
 
     if model is not None and fill is not None:
         fail("give at most one of --model and --fill")
@@ -698,7 +699,7 @@ def drive(
     sm = s.summary
     c, u = sm.commitment_m, sm.shares["unsafe_plans_pct"]
     rows = [["turn events", f"{sm.turn_events}"],
-            ["commitment distance (m, mean ± 95 %)", _pm(c.value, c.low, c.high, 1) if c else "N/A"],
+            ["commitment distance (m, mean ± 95 %)", value_pm(c.value, c.low, c.high, 1) if c else "N/A"],
             ["stability median / p95 (m)", f"{sm.stability_median_m:.2f} / {sm.stability_p95_m:.2f}"],
             ["unsafe plans (%)", f"{u.value:.1f}"], ["failed plans (%)", f"{sm.failed_pct:.1f}"],
             *([f"latency {k} median / p95 / max (ms)", f"{v.median:.1f} / {v.p95:.1f} / {v.max:.0f}"]
@@ -709,12 +710,6 @@ def drive(
     for what, path in (("the video", s.video), ("the still", s.still)):
         if path is not None:
             console.print(f"wrote {what} {path}")
-
-
-def _pm(value: float, low: float, high: float, digits: int) -> str:
-    from stages.metrics.formatting import value_pm
-
-    return value_pm(value, low, high, digits)
 
 
 @app.command()

@@ -225,8 +225,9 @@ def _fmt(value: float | None, spec: str) -> str:
 
 
 def _markdown_table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows]) + "\n"
+    from stages.metrics.tables import to_markdown
+
+    return to_markdown(header, [[(cell, False) for cell in row] for row in rows])
 
 
 def _val_table(val: dict[str, dict]) -> str:

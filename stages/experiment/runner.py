@@ -245,7 +245,8 @@ def run_ablations(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentRes
 
     p = prepare(spec, opts, log)
     trained = {m: report.TrainedRow(display_name(m), f, m) for m, f in p.model_files.items()}
-    for v in _variants(spec, opts):
+    variants = _variants(spec, opts)
+    for v in variants:
         out = _train(p, opts, v.key, v.model, v)
         trained[v.key] = report.TrainedRow(v.row, out, v.model)
     val = _val_rows(p, opts, spec, trained) if spec.val_diagnosis else {}
@@ -254,9 +255,7 @@ def run_ablations(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentRes
         summary = score_plans(
             plans, results, split="test", force=True, name="ablations", figures_on=False, staged=False
         )
-        report.ablations_markdown(
-            results, summary, val, trained, spec, opts, p.commit, _variants(spec, opts), table_models(spec)
-        )
+        report.ablations_markdown(results, summary, val, trained, spec, opts, p.commit, variants, table_models(spec))
     return ExperimentResult(summary.markdown1, [], p.steps.table())
 
 

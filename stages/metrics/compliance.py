@@ -105,15 +105,20 @@ def box_offsets_px(m_per_px: float, length_m: float = CAR_LENGTH_M, width_m: flo
     return np.stack([a.ravel(), b.ravel()], axis=1) / m_per_px
 
 
-def pose_depths_px(poses: np.ndarray, field: DepthField, offsets_px: np.ndarray) -> np.ndarray:
-    """(P,) deepest point (px) of the box at each pose ``(px, py, theta)``."""
-    if len(poses) == 0:
-        return np.zeros(0)
+def box_points_px(poses: np.ndarray, offsets_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y), each (P, Q): the box points ``offsets_px`` (Q, 2) placed at poses ``(px, py, theta)``."""
     cos, sin = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
     # Heading theta points (cos, -sin) in pixels (image y grows downwards); "left" is (-sin, -cos).
     x = poses[:, :1] + offsets_px[None, :, 0] * cos - offsets_px[None, :, 1] * sin
     y = poses[:, 1:2] - offsets_px[None, :, 0] * sin - offsets_px[None, :, 1] * cos
-    return field.depth_px(x, y).max(axis=1)
+    return x, y
+
+
+def pose_depths_px(poses: np.ndarray, field: DepthField, offsets_px: np.ndarray) -> np.ndarray:
+    """(P,) deepest point (px) of the box at each pose ``(px, py, theta)``."""
+    if len(poses) == 0:
+        return np.zeros(0)
+    return field.depth_px(*box_points_px(poses, offsets_px)).max(axis=1)
 
 
 @dataclass(frozen=True)
@@ -159,7 +164,8 @@ def path_compliance(path_px: np.ndarray, gt: np.ndarray, m_per_px: float, *, sca
         return Compliance(0.0, True, float("inf"), 0.0, None)
     field = field if field is not None else DepthField.of(gt_drivable(gt))
     poses = resample_path(path, POSE_STEP_M / m_per_px)
-    depths = pose_depths_px(poses, field, box_offsets_px(m_per_px)) * m_per_px
+    offsets = box_offsets_px(m_per_px)
+    depths = pose_depths_px(poses, field, offsets) * m_per_px
     s_m = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))]) * m_per_px
     h, w = gt.shape
     c = np.clip(np.floor(poses[:, 0] + 0.5).astype(int), 0, w - 1)
@@ -171,11 +177,8 @@ def path_compliance(path_px: np.ndarray, gt: np.ndarray, m_per_px: float, *, sca
     first = int(bad[0])
     seen = None
     if scan is not None:
-        pose = poses[first : first + 1]
-        offsets = box_offsets_px(m_per_px)
-        cos, sin = np.cos(pose[0, 2]), np.sin(pose[0, 2])
-        x = pose[0, 0] + offsets[:, 0] * cos - offsets[:, 1] * sin
-        y = pose[0, 1] - offsets[:, 0] * sin - offsets[:, 1] * cos
+        xs, ys = box_points_px(poses[first : first + 1], offsets)
+        x, y = xs[0], ys[0]
         k = int(np.argmax(field.depth_px(x, y)))
         seen = bool(
             scan[int(np.clip(np.floor(y[k] + 0.5), 0, h - 1)), int(np.clip(np.floor(x[k] + 0.5), 0, w - 1))] > 0
