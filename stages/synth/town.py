@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from scipy.ndimage import minimum_filter1d
 
 from stages import labels as L
 from stages.catalog import TOWN_STYLE_NAMES
@@ -790,11 +791,16 @@ def _walk_route(
     tan = np.gradient(xy, axis=0)
     tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-9)[:, None]
     right = np.stack([tan[:, 1], -tan[:, 0]], axis=1)
-    piece_start_m = np.concatenate([[0.0], np.cumsum([np.sum(np.hypot(*np.diff(p, axis=0).T)) for p in pieces])])[:-1]
+    # Where each piece starts on the joined centreline (a piece after the first lacks its first
+    # node, so its own length misses the segment that joins it: count points, not lengths).
+    piece_start_m = s[np.concatenate([[0], np.cumsum([len(p) for p in pieces])[:-1]])]
     piece = np.clip(np.searchsorted(piece_start_m, q, side="right") - 1, 0, len(pieces) - 1)
-    # The lane offset follows the street, blended over the corner smoothing so it does not jump.
+    # The lane offset follows the street, blended over the corner smoothing so it does not jump;
+    # the blend never exceeds a street's own offset (a minimum over the kernel's reach first):
+    # the car moves over before it reaches a parked lane, not ten metres into it.
     lane_raw = np.minimum(0.22 * np.asarray(widths)[piece], np.asarray(max_lane)[piece])
-    lane = np.convolve(np.pad(lane_raw, 3 * sigma, mode="edge"), kernel, mode="valid")
+    lane_min = minimum_filter1d(lane_raw, size=6 * sigma + 1, mode="nearest")
+    lane = np.convolve(np.pad(lane_min, 3 * sigma, mode="edge"), kernel, mode="valid")
     xy = xy + right * lane[:, None]
     seg = np.hypot(*np.diff(xy, axis=0).T)
     s = np.concatenate([[0.0], np.cumsum(seg)])
