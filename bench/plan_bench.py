@@ -1,17 +1,25 @@
 """Planning benchmark: skeletonize and Hybrid A* on GT maps of the synthetic test split.
 
-Usage: python bench/plan_bench.py [--frames F.h5 ...] [--baseline-maps 10]
+Usage: python bench/plan_bench.py [--frames F.h5 ...] [--baseline-maps 10] [--skeleton-baseline REV]
 
 Default frames: data/frames_seq00.h5, _seq02 and _seq03 (rendered from the synthetic
 town when missing). Prints, for the test-split GT maps (256 x 256, 0.4 m/px): skeletonize
 ms per map; plan ms per map (median, p95), success rate, expansions/s and mean path cost for
 the default and paper profiles; then the same default-profile search run uncompiled (numba
 disabled, i.e. plain Python) on the first maps, in a subprocess of this run, and the ratio.
+
+With ``--skeleton-baseline REV`` (a git revision) the skeleton stage of that revision
+(``stages/planning/skeleton.py`` as it was: mask, closing, skeleton, graph) is loaded beside
+today's and both are timed on the same maps, interleaved, in this process: the medians, their
+ratio, and whether the two give the same waypoint graphs of the same mask. Today's stage also
+finds the road arms (:mod:`stages.planning.arms`) and keeps GT's obstacles in GT's mask, which
+that of 2ce2748 did not.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import subprocess
@@ -58,6 +66,44 @@ def _run_plans(items: list[tuple[np.ndarray, tuple, tuple]], geom: BevGeometry, 
     return out
 
 
+def _old_skeleton(rev: str):  # noqa: ANN202
+    """The module ``stages/planning/skeleton.py`` of git revision ``rev``, loaded under another name."""
+    text = subprocess.run(["git", "show", f"{rev}:stages/planning/skeleton.py"], capture_output=True, text=True,
+                          check=True).stdout  # fmt: skip
+    tmp = Path(tempfile.mkdtemp()) / f"skeleton_{rev}.py"
+    tmp.write_text(text)
+    spec = importlib.util.spec_from_file_location(tmp.stem, tmp)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[tmp.stem] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compare_skeletons(cases: list[dict], geom: BevGeometry, rev: str) -> None:
+    old = _old_skeleton(rev)
+    t_old, t_new, same = [], [], True
+    for c in cases * 2:  # twice, interleaved: the first pass warms both
+        t = time.perf_counter()
+        d = old.drivable_mask(c["gt"], m_per_px=geom.m_per_px, kind="map", ego_px=geom.ego_px)
+        g_old = old.skeleton_graph(d, m_per_px=geom.m_per_px)
+        t_old.append(1000 * (time.perf_counter() - t))
+        t = time.perf_counter()
+        fs = skeletonize_frame(c["gt"], "gt", geom)
+        t_new.append(1000 * (time.perf_counter() - t))
+        # The graphs of the same mask must agree (GT's mask itself now keeps its obstacles).
+        g, g_ref = fs.graph, old.skeleton_graph(fs.drivable, m_per_px=geom.m_per_px)
+        same &= bool(np.array_equal(g_ref.waypoints, g.waypoints) and np.array_equal(g_ref.edges, g.edges)
+                     and g_ref.branch_count == g.branch_count)  # fmt: skip
+        del g_old
+    n = len(cases)
+    mo, mn = np.median(t_old[n:]), np.median(t_new[n:])
+    print(
+        f"skeleton stage, {rev} vs today (arms included), same {n} maps interleaved: median {mo:.2f} vs {mn:.2f} ms "
+        f"per map, today / {rev} = {mn / mo:.3f}; same waypoint graphs: {same}"
+    )
+
+
 def _report(name: str, res: list[dict]) -> None:
     ms = np.array([r["ms"] for r in res])
     ok = np.array([r["ok"] for r in res])
@@ -74,6 +120,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=Path, nargs="*")
     ap.add_argument("--baseline-maps", type=int, default=10)
+    ap.add_argument("--skeleton-baseline", help="git revision whose skeleton stage to time beside today's")
     ap.add_argument("--_baseline", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._baseline is not None:  # the uncompiled child
@@ -93,14 +140,15 @@ def main() -> None:
         t = time.perf_counter()
         fs = skeletonize_frame(c["gt"], "gt", geom)
         t_skel.append(1000 * (time.perf_counter() - t))
-        half_width_m = profile_config("default", geom.m_per_px).half_width_m
-        prob = plan_problem(fs.drivable, fs.graph, c["goal_px"], geom, half_width_m=half_width_m)
+        prob = plan_problem(fs.drivable, fs.graph, c["goal_px"], geom, profile_config("default", geom.m_per_px))
         if prob.goal is not None:
             items.append((fs.drivable, prob.start, (float(prob.goal[0]), float(prob.goal[1]))))
     print(
         f"skeletonize (mask, closing, skeleton, graph): median {np.median(t_skel):.2f} ms, "
         f"p95 {np.percentile(t_skel, 95):.2f} ms per map"
     )
+    if args.skeleton_baseline:
+        _compare_skeletons(cases, geom, args.skeleton_baseline)
     print(f"plans ({len(items)} maps with a local goal):")
     _run_plans(items[:2], geom, "default")  # load the compiled code
     default = _run_plans(items, geom, "default")

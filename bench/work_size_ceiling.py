@@ -22,7 +22,7 @@ from stages.models.common import N_KNOWN
 from stages.models.data import expand_classes, pool_classes
 from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 
-COLUMNS = ("road_iou", "miou", "road_islands_per_km2", "road_holes_per_km2", "branch_acc_pct", "branch_ratio_pct")
+COLUMNS = ("road_iou", "miou", "road_islands_per_km2", "road_holes_per_km2", "branch_f1_pct", "branch_ratio_pct")
 
 
 def main() -> None:

@@ -336,17 +336,19 @@ def skeletonize(
 
     The road (id 7) plus the ego's blind circle is closed (dilate then erode: 3.2 / 2.6 m for
     the sparse scan, 2.0 / 2.0 m for dense maps), small holes are filled and only the part the
-    car can reach is kept; its skeleton's junctions and ends are the waypoints. The branch
-    count (turns that can be taken at the intersections in view) feeds the scoring.
+    car can reach is kept (GT keeps the obstacles it knows); its skeleton's junctions and ends
+    are the waypoints. The road arms (roads leaving rings of 15-45 m about the car, at least a
+    car wide) are the branches the scoring matches against GT's; the skeleton's branch count
+    (the paper's) is kept beside them.
     """
     from stages.planning.pipeline import default_out, skeletonize_file
 
     target = out or default_out(map_file, "skeleton")
     refuse_existing(target, force)
     with progress_bar("skeletonize", unit="maps") as update:
-        mean_branches = skeletonize_file(map_file, target, layers=layer, split=split, force=force, progress=update)
-    per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_branches.items())
-    console.print(f"skeletons -> {target}\n  mean branch count per frame: {per_layer}")
+        mean_arms = skeletonize_file(map_file, target, layers=layer, split=split, force=force, progress=update)
+    per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_arms.items())
+    console.print(f"skeletons -> {target}\n  mean road arms per frame (every ring): {per_layer}")
 
 
 @app.command()
@@ -697,11 +699,12 @@ def drive(
         s = drive_with_video(frames, out, cfg, model_file=model, fill=fill, split=split, device=device, first=first,
                              last=last, video=video, still=still, force=force, progress=update)  # fmt: skip
     sm = s.summary
-    c, u = sm.commitment_m, sm.shares["unsafe_plans_pct"]
+    c, ok, near = sm.commitment_m, sm.shares["compliant_pct"], sm.shares["noncompliant_10m_pct"]
     rows = [["turn events", f"{sm.turn_events}"],
-            ["commitment distance (m, mean ± 95 %)", value_pm(c.value, c.low, c.high, 1) if c else "N/A"],
+            ["safe commitment distance (m, mean ± 95 %)", value_pm(c.value, c.low, c.high, 1) if c else "N/A"],
             ["stability median / p95 (m)", f"{sm.stability_median_m:.2f} / {sm.stability_p95_m:.2f}"],
-            ["unsafe plans (%)", f"{u.value:.1f}"], ["failed plans (%)", f"{sm.failed_pct:.1f}"],
+            ["compliant plans, of all frames (%)", f"{ok.value:.1f}"],
+            ["non-compliant within 10 m (%)", f"{near.value:.1f}"], ["failed plans (%)", f"{sm.failed_pct:.1f}"],
             *([f"latency {k} median / p95 / max (ms)", f"{v.median:.1f} / {v.p95:.1f} / {v.max:.0f}"]
               for k, v in sm.latency_ms.items()),
             ["frames over 100 ms (%)", f"{sm.over_budget_pct:.1f}"]]  # fmt: skip

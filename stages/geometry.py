@@ -18,6 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The car (m): a mid-size car's box, the footprint the yardstick checks and the planner covers.
+CAR_LENGTH_M = 4.5
+CAR_WIDTH_M = 1.9
+
 ORIENTATION = "heading-up"
 
 

@@ -231,7 +231,18 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
     assert res.exit_code == 0, res.output
     with h5py.File(tmp_path / "im.plan.h5") as f, h5py.File(plans) as g:
         assert list(f.attrs["layers"][:]) and "pred" in f
-        assert np.array_equal(f["pred/status"][...], g["gt/status"][...])  # pred == gt gives the gt plans
+        # A map equal to GT plans as GT's own plans wherever GT's kept obstacles do not matter
+        # (a prediction's mask closes over what it labels; GT's keeps its obstacles), and as
+        # the frame-level planner plans that map as a prediction everywhere.
+        from stages.planning.frame import plan_frame, skeletonize_frame
+        from stages.planning.hybrid_astar import STATUSES, PlannerConfig
+
+        want = []
+        for m, goal in zip(gt, g["goal_px"][...], strict=True):
+            fs = skeletonize_frame(m, "pred", TINY_GEOM)
+            want.append(STATUSES.index(plan_frame(fs.drivable, fs.graph, goal, TINY_GEOM, PlannerConfig())[1].status))
+        assert f["pred/status"][...].tolist() == want
+        assert (f["pred/status"][...] == g["gt/status"][...]).mean() > 0.6
     # Refusals: an existing output, a missing layer, a bad split, a file of another schema.
     res = _run("plan", "--map", frames)
     assert res.exit_code == 2 and "already exists" in res.output and "--force" in res.output
@@ -297,8 +308,10 @@ def test_score_writes_tables_and_figures(tiny_frames, tmp_path):
     assert list(t1) == ["OL", "Ours", "GT"]
     # A model that predicts the GT plans exactly the GT paths.
     ours = {k: v["all"]["value"] for k, v in t1["Ours"].items()}
-    assert ours["frechet_px"] == 0.0 and ours["length_acc_pct"] == 100.0 and ours["fps"] == 12.5
-    assert ours["unsafe_plans_pct"] == 0.0 and ours["branch_acc_pct"] == 100.0
+    # A model that predicts GT plans (nearly) GT's paths: its mask closes over what GT keeps as
+    # obstacles (parked cars), so not exactly; GT's own plans keep to GT's road.
+    assert ours["frechet_px"] < 5.0 and ours["branch_f1_pct"] > 90.0 and ours["fps"] == 12.5
+    assert t1["GT"]["noncompliant_pct"]["all"]["value"] == 0.0 and t1["GT"]["branch_f1_pct"]["all"]["value"] == 100.0
     assert t1["OL"]["fps"]["all"]["value"] is None and 0 <= t1["OL"]["failed_pct"]["all"]["value"] <= 100
     for stem in ("table1", "table2"):
         for ext in ("md", "csv", "json", "tex"):
@@ -357,8 +370,11 @@ def test_score_of_a_split_only_plan_file_measures_safety_on_the_right_frames(tin
         out = tmp_path / f"res_{split}"
         assert _run("score", "--plans", plans, "--out", out, "--split", "val").exit_code == 0
         cells[split] = json.loads((out / "table1.json").read_text())["rows"]
-    assert cells["val"]["GT"]["unsafe_plans_pct"]["all"]["value"] == 0.0
-    assert cells["val"]["OL"]["unsafe_length_pct"] == cells["all"]["OL"]["unsafe_length_pct"]
+    for row in ("OL", "GT"):
+        for key in ("noncompliant_pct", "unsafe_length_pct", "compliant_pct"):
+            assert cells["val"][row][key] == cells["all"][row][key], (row, key)
+    assert cells["all"]["GT"]["noncompliant_pct"]["all"]["value"] in (0.0, None)  # GT's plans keep to GT's road
+    assert cells["val"]["OL"]["compliant_pct"]["all"]["value"] is not None
 
 
 def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):

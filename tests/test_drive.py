@@ -12,59 +12,18 @@ from typer.testing import CliRunner
 
 from occplan_cli.app import app
 from stages import labels as L
-from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference, summarise
+from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference, summarise, takes_safely
 from stages.drive.online import DriveConfig
 from stages.drive.pipeline import drive_differences_table, drive_file, read_drive_frames, summarise_drive_files
-from stages.geometry import BevGeometry
+from stages.metrics.safety import FrameSafety
+from stages.planning.arms import Arms
 from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar
-from tests.handmade_frames import write_frames
-
-GEOM = BevGeometry(size_px=128, m_per_px=0.5)  # 64 m square
-N = 30  # frames, 1 m apart, driving north
-SIDE_Y = 40.0  # the side street to the left crosses at world y = 40 m
-VISIBLE_FROM = 16  # the scan shows the side street from this frame on (20-28 m ahead, inside the view)
-
-
-def _world(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """A road north (|x| <= 4 m) with a side street to the west (|y - 40| <= 4 m, x <= 0),
-    sidewalk along both, buildings in the blocks."""
-    road = (np.abs(x) <= 4) | ((np.abs(y - SIDE_Y) <= 4) & (x <= 0))
-    walk = (np.abs(x) <= 6.5) | ((np.abs(y - SIDE_Y) <= 6.5) & (x <= 0))
-    return np.where(road, L.ROAD, np.where(walk, L.SIDEWALK, L.BUILDING)).astype(np.uint8)
-
-
-def _frame(s: float) -> tuple[np.ndarray, np.ndarray]:
-    """World coordinates of every pixel of the frame whose car stands at (0, s), heading north."""
-    py, px = np.mgrid[0 : GEOM.size_px, 0 : GEOM.size_px] + 0.5
-    ego = GEOM.px_to_ego(np.stack([px, py], axis=-1))  # x forward (north), y left (west)
-    return -ego[..., 1], s + ego[..., 0]
+from tests.handmade_frames import SIDE_Y, VISIBLE_FROM, N, side_street_frames
 
 
 @pytest.fixture(scope="module")
 def side_street(tmp_path_factory: pytest.TempPathFactory):
-    s = np.arange(N, dtype=np.float64)
-    gt, lidar, goals = [], [], []
-    for k, sk in enumerate(s):
-        x, y = _frame(sk)
-        world = _world(x, y)
-        gt.append(world)
-        scan = world.copy()
-        scan[(np.abs(x) > 6.5) & ((k < VISIBLE_FROM) | (np.abs(y - SIDE_Y) > 6.5))] = 0  # unseen blocks
-        if k < VISIBLE_FROM:
-            scan[(x < -6.5)] = 0  # the side street is hidden behind the corner building
-        lidar.append(scan)
-        goals.append(GEOM.ego_to_px(np.array([SIDE_Y - sk, 30.0])))  # 30 m down the side street, clipped
-    goals = np.array(goals)
-    goals[:, 0] = np.clip(goals[:, 0], 1.0, GEOM.size_px - 2.0)
-    poses = np.tile(np.eye(4), (N, 1, 1))
-    poses[:, 1, 3] = s
-    poses[:, :2, :2] = [[0.0, -1.0], [1.0, 0.0]]  # heading north: ego x = world y
-    window = s < SIDE_Y - 8.0  # the turn window ends before the entry (at y = 32 m)
-    path = tmp_path_factory.mktemp("drive") / "frames.h5"
-    write_frames(path, lidar=np.array(lidar), gt=np.array(gt), poses=poses, goal_px=goals,
-                 turn_id=np.where(window, 0, -1), goal_turn_deg=np.where(window, 90.0, 0.0), route_s_m=s,
-                 turns_entry_s_m={0: SIDE_Y - 8.0}, geom=GEOM)  # fmt: skip
-    return path
+    return side_street_frames(tmp_path_factory.mktemp("drive") / "frames.h5")
 
 
 def test_commitment_distance_by_hand():
@@ -74,9 +33,12 @@ def test_commitment_distance_by_hand():
     assert commitment_distance(s, np.array([1] * 9 + [0], bool), 12.0) == 0.0  # lost it at the end: never committed
 
 
-def _records(commit_from: np.ndarray, unsafe: float, failed_every: int = 0) -> DriveFrames:
+def _records(commit_from: np.ndarray, unsafe: float, failed_every: int = 0, violation_m: float = np.inf,
+             end_to_route_m: float = 0.5) -> DriveFrames:  # fmt: skip
     """Five turn events of 10 frames (1 m apart, entry 2 m after the window) and 20 straight
-    frames; event k takes its turn from frame ``commit_from[k]`` of its window on."""
+    frames; event k takes its turn from frame ``commit_from[k]`` of its window on. Every plan
+    touches ``unsafe`` of its length, leaves GT's drivable area (0.6 m deep) ``violation_m``
+    along it (inf: never) and ends ``end_to_route_m`` from the car's route."""
     n_ev, per = 5, 10
     turn = np.concatenate([np.repeat(np.arange(n_ev), per), np.full(20, -1)])
     s_m = np.arange(len(turn), dtype=float)
@@ -86,9 +48,26 @@ def _records(commit_from: np.ndarray, unsafe: float, failed_every: int = 0) -> D
     if failed_every:
         ok[::failed_every] = False
     share = np.where(ok, unsafe, np.nan)
+    on = lambda v: np.where(ok, v, np.nan)  # noqa: E731
+    safety = FrameSafety(share, on(0.6 if np.isfinite(violation_m) else 0.0), on(violation_m), on(0.0),
+                         on(1.0 if np.isfinite(violation_m) else np.nan))  # fmt: skip
     entries = {(0, k): float(s_m[turn == k][-1] + 2.0) for k in range(n_ev)}
     return DriveFrames(np.zeros(len(turn), int), turn, s_m, np.zeros(len(turn), int), ok, np.zeros(len(turn), bool),
-                       takes, share, np.full(len(turn), np.nan), {"total": np.ones(len(turn))}, entries)  # fmt: skip
+                       takes, safety, on(end_to_route_m), np.full(len(turn), np.nan), {"total": np.ones(len(turn))},
+                       entries)  # fmt: skip
+
+
+def test_commitment_is_safe_commitment():
+    safe = summarise(_records(np.array([8, 6, 9, 5, 7]), unsafe=0.0))
+    assert safe.commitment_m is not None and safe.commitment_m.value > 0
+    # The same turns, each plan off road 6 m ahead (what the car drives), or ending in no branch of the route.
+    for bad in (_records(np.array([8, 6, 9, 5, 7]), 0.0, violation_m=6.0),
+                _records(np.array([8, 6, 9, 5, 7]), 0.0, end_to_route_m=9.0)):  # fmt: skip
+        s = summarise(bad)
+        assert s.commitment_m is not None and s.commitment_m.value == 0.0 and s.committed_pct == 0.0
+    late = summarise(_records(np.array([8, 6, 9, 5, 7]), 0.0, violation_m=14.0))  # beyond 10 m, 0.6 m deep: allowed
+    assert late.commitment_m is not None and late.commitment_m.value == safe.commitment_m.value
+    assert late.shares["compliant_pct"].value == 0.0 and safe.shares["compliant_pct"].value == 100.0
 
 
 def test_paired_difference_of_drives_by_hand():
@@ -116,13 +95,18 @@ def test_paired_difference_of_drives_by_hand():
 
 def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
     out = tmp_path / "ol.h5"
-    s = drive_file(side_street, out, DriveConfig(layer="lidar", planner=PlannerConfig()), row="OL")
+    s = drive_file(side_street, out, DriveConfig(layer="lidar", planner=PlannerConfig()), row="OL", split="test")
     d = read_drive_frames([out])
     window = d.turn_id == 0
     takes = d.takes[window]
     assert (takes[:VISIBLE_FROM] == 0).all() and (takes[VISIBLE_FROM:] == 1).all(), takes
-    assert s.summary.commitment_m.value == pytest.approx((SIDE_Y - 8.0) - VISIBLE_FROM)
-    gt = drive_file(side_street, tmp_path / "gt.h5", DriveConfig(layer="gt"), row="GT")
+    # Commitment is safe commitment: OL's closing rounds the corner's kerb, so the last frames'
+    # plans clip it within their first 10 m and the event is not committed to from frame 16.
+    safe = takes_safely(d)[window]
+    assert not (safe & (takes != 1)).any() and safe[VISIBLE_FROM : VISIBLE_FROM + 8].all()
+    entry = SIDE_Y - 8.0
+    assert s.summary.commitment_m.value == pytest.approx(commitment_distance(d.route_s_m[window], safe, entry))
+    gt = drive_file(side_street, tmp_path / "gt.h5", DriveConfig(layer="gt"), row="GT", split="test")
     # GT has the whole side street (y 36-44 m) inside its view from frame 13 (the view reaches 32 m ahead).
     assert gt.summary.commitment_m.value == pytest.approx((SIDE_Y - 8.0) - 13)
     assert gt.summary.shares["unsafe_plans_pct"].value == 0.0
@@ -133,8 +117,8 @@ def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
 
 
 def test_consecutive_plans_on_a_static_road_are_stable_and_reused(side_street, tmp_path):
-    warm = drive_file(side_street, tmp_path / "w.h5", DriveConfig(layer="gt"), row="GT")
-    cold = drive_file(side_street, tmp_path / "c.h5", DriveConfig(layer="gt", warm_start=False), row="GT")
+    warm = drive_file(side_street, tmp_path / "w.h5", DriveConfig(layer="gt"), row="GT", split="test")
+    cold = drive_file(side_street, tmp_path / "c.h5", DriveConfig(layer="gt", warm_start=False), row="GT", split="test")
     # The car follows the route it drove, not the plan: a plan is kept only while the car is on it.
     assert warm.summary.reused_pct > 20 and cold.summary.reused_pct == 0
     # A kept plan moves along with the car (what differs is the car's offset from it, < 0.5 m + rounding).
@@ -161,7 +145,8 @@ def test_cost_map_keeps_the_plan_on_cheap_road():
     plain = hybrid_astar(free, start, goal, m_per_px=0.4)
     aware = hybrid_astar(free, start, goal, m_per_px=0.4, cost_map=cost)
     assert plain.success and aware.success
-    assert np.mean(aware.path[:, 0] > 52) > 0.6 > np.mean(plain.path[:, 0] > 52)  # it moves to the cheap half
+    cheap = lambda p: np.mean(p[:, 0] >= 51.5)  # noqa: E731 -- on pixel columns 52 and up (pixel 52 starts at 51.5)
+    assert cheap(aware.path) > 0.6 > cheap(plain.path)  # it moves to the cheap half
     assert aware.cost > plain.cost  # the cost it reports is the weighted one
 
 
@@ -173,7 +158,7 @@ def test_probability_mode_needs_a_prediction():
 def test_drive_cli_with_a_fill_writes_summary_and_video(side_street, tmp_path):
     out, video, still = tmp_path / "d.h5", tmp_path / "d.mp4", tmp_path / "d.png"
     res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--fill", "nearest", "--mode", "prob",
-                                   "--out", str(out), "--video", str(video), "--still", str(still)],
+                                   "--split", "test", "--out", str(out), "--video", str(video), "--still", str(still)],
                              env={"COLUMNS": "200"})  # fmt: skip
     assert res.exit_code == 0, res.output
     assert "commitment distance" in res.output and "latency total" in res.output
@@ -204,9 +189,10 @@ def test_score_and_drive_read_one_definition_of_each_metric(monkeypatch):
     d = _records(np.array([8, 6, 9, 5, 7]), unsafe=0.25, failed_every=10)
     n = len(d.ok)
     line = np.column_stack([np.full(10, 64.0), np.linspace(100.0, 40.0, 10), np.full(10, math.pi / 2)])
+    no_arms = [Arms.none()] * n
     row = registry.RowFrames([line if ok else np.zeros((0, 3)) for ok in d.ok], [line] * n, d.ok, np.ones(n, bool),
-                             np.full(n, 2), np.full(n, 2), d.unsafe_share, np.zeros(n, np.uint8), np.zeros(n),
-                             math.nan)  # fmt: skip
+                             np.full(n, 2), np.full(n, 2), no_arms, no_arms, d.safety, np.zeros(n, np.uint8),
+                             np.zeros(n), math.nan, 0.4)  # fmt: skip
     key = "unsafe_plans_pct"
     assert per_frame_values({"R": row})["R"][key][d.ok].min() == 100.0  # every plan touches something
     assert summarise(d).shares[key].value == pytest.approx(100.0)

@@ -12,8 +12,9 @@ from typer.testing import CliRunner
 from occplan_cli.app import app
 from stages import labels as L
 from stages.geometry import BevGeometry
-from stages.metrics.map_quality import branch_counts, branch_summary, map_quality, speckle_counts
+from stages.metrics.map_quality import MapBranches, branch_summary, map_branches, map_quality, speckle_counts
 from stages.models.common import N_KNOWN
+from stages.planning.arms import Arms
 from stages.postprocess import clean_map, speck_mask
 
 M_PER_PX = 0.4  # a car (9 m²) is 56 px
@@ -53,21 +54,27 @@ def test_a_speckled_map_scores_worse_than_the_clean_one():
     assert bad["road_holes_per_km2"] > good["road_holes_per_km2"]
 
 
-def test_branch_summary_penalises_invented_and_missed_branches():
-    n_gt = np.array([2, 2, 0, 3])
-    assert branch_summary(n_gt, n_gt) == {"branch_acc_pct": 100.0, "branch_ratio_pct": 100.0,
-                                          "branches_per_frame": 1.75}  # fmt: skip
-    invented = branch_summary(np.array([4, 6, 2, 3]), n_gt)
-    missed = branch_summary(np.array([1, 0, 0, 3]), n_gt)
-    assert invented["branch_acc_pct"] < 100 and invented["branch_ratio_pct"] == pytest.approx(1500 / 7)
-    assert missed["branch_acc_pct"] < 100 and missed["branch_ratio_pct"] == pytest.approx(400 / 7)
+def _arms(*deg: float) -> Arms:
+    t = np.radians(np.array(deg, float))
+    return Arms(
+        np.stack([64 + 40 * np.cos(t), 64 - 40 * np.sin(t)], axis=1), t, np.full(len(deg), 7.0), np.full(len(deg), 15.0)
+    )
 
 
-def test_branch_counts_see_a_t_junction():
+def test_branch_summary_penalises_invented_and_missed_arms():
+    gt = MapBranches(np.array([2, 0]), [_arms(90, 180, 270), _arms(90, 270)])
+    assert branch_summary(gt, gt) == {"branch_f1_pct": 100.0, "branch_ratio_pct": 100.0, "arms_per_frame": 2.5}
+    invented = branch_summary(MapBranches(np.array([3, 2]), [_arms(0, 90, 180, 270), _arms(90, 180, 270)]), gt)
+    missed = branch_summary(MapBranches(np.array([0, 0]), [_arms(90, 270), _arms(90)]), gt)
+    assert invented["branch_f1_pct"] < 100 and invented["branch_ratio_pct"] == pytest.approx(250)
+    assert missed["branch_f1_pct"] == pytest.approx(100 * (4 / 5 + 2 / 3) / 2) and missed["branch_ratio_pct"] == 0
+
+
+def test_map_branches_see_a_t_junction():
     m = _street()
     m[:54, 54:74] = 1  # a side street leaving upwards
-    counts = branch_counts(np.stack([_street(), m]), BevGeometry(128, M_PER_PX), "gt")
-    assert counts.tolist() == [0, 2]
+    b = map_branches(np.stack([_street(), m]), BevGeometry(128, M_PER_PX), "gt")
+    assert b.counts.tolist() == [0, 2] and [len(a) for a in b.arms] == [2, 3]
 
 
 def test_clean_map_removes_specks_keeps_observations_and_large_regions():

@@ -9,9 +9,10 @@ from hypothesis import strategies as st
 
 from stages import labels as L
 from stages.geometry import BevGeometry, resample_path
+from stages.metrics.compliance import path_compliance
 from stages.metrics.paths import average_angle_difference, discrete_frechet, heading_change_deg, path_length
 from stages.metrics.registry import BY_KEY, METRICS, RowFrames, in_table, reference_markdown
-from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.safety import CAR_HALF_WIDTH_M, FrameSafety, footprint_hits, gt_nondrivable, unsafe_share
 from stages.metrics.score import (
     Clusters,
     frame_clusters,
@@ -22,6 +23,7 @@ from stages.metrics.score import (
     table_cells,
 )
 from stages.metrics.tables import table_text, to_latex, to_markdown
+from stages.planning.arms import Arms
 from stages.render.events import EASY, HARD, NEITHER
 
 
@@ -103,19 +105,32 @@ def _left_turn():
     return np.concatenate([a, b[1:]])
 
 
-def _rows(paths: dict[str, list[np.ndarray | None]], branches=None, subset=None, turn=None, unsafe=None):
+def _safety(ok, unsafe=None, first=None, depth=None):
+    """FrameSafety of plans: compliant unless ``first`` (m) / ``depth`` (m) say otherwise; NaN where failed."""
+    n = len(ok)
+    nan = np.full(n, np.nan)
+    v = lambda x, default: np.where(ok, np.asarray(x if x is not None else np.full(n, default), float), np.nan)  # noqa: E731
+    first_v = v(first, np.inf)
+    seen = np.where(np.isfinite(first_v), 1.0, nan)
+    return FrameSafety(v(unsafe, 0.0), v(depth, 0.0), first_v, v(None, 0.0), seen)
+
+
+def _rows(paths: dict[str, list[np.ndarray | None]], branches=None, subset=None, turn=None, unsafe=None, arms=None,
+          first=None, depth=None):  # fmt: skip
     """RowFrames of each row over the same frames; None = a failed plan. GT is ``paths["GT"]``."""
     gt = [p if p is not None else np.zeros((0, 3)) for p in paths["GT"]]
     n = len(gt)
     out = {}
+    arm = lambda name: [a if a is not None else Arms.none() for a in (arms or {}).get(name, [None] * n)]  # noqa: E731
     for name, ps in paths.items():
         ok = np.array([p is not None for p in ps])
+        safety = _safety(ok, (unsafe or {}).get(name), (first or {}).get(name), (depth or {}).get(name))
         out[name] = RowFrames(
             [p if p is not None else np.zeros((0, 3)) for p in ps], gt, ok, np.array([p is not None for p in paths["GT"]]),
             np.asarray((branches or {}).get(name, np.zeros(n)), int), np.asarray((branches or {}).get("GT", np.zeros(n)), int),
-            np.asarray((unsafe or {}).get(name, np.where(ok, 0.0, np.nan)), float),
+            arm(name), arm("GT"), safety,
             np.asarray(subset if subset is not None else np.full(n, HARD), np.uint8),
-            np.asarray(turn if turn is not None else np.full(n, 90.0), float), float("nan"),
+            np.asarray(turn if turn is not None else np.full(n, 90.0), float), float("nan"), 0.4,
         )  # fmt: skip
     return out
 
@@ -133,7 +148,7 @@ def test_a_failed_plan_never_wins_a_column():
     gt = _left_turn()
     wrong_way = np.concatenate([_line(64, 120, 64, 80), _line(64, 80, 124, 80)[1:]])  # turns right: bad success
     rows = _rows({"Fails": [None], "Bad": [wrong_way], "GT": [gt]}, branches={"Fails": [0], "Bad": [0], "GT": [2]},
-                 unsafe={"Fails": [np.nan], "Bad": [0.3]})  # fmt: skip
+                 unsafe={"Bad": [0.3]}, first={"Bad": [3.0]}, depth={"Bad": [0.9]})  # fmt: skip
     cells = _cells(rows)
     for m in METRICS:
         if m.best is None or m.aggregate == "constant":
@@ -146,23 +161,51 @@ def test_a_failed_plan_never_wins_a_column():
     assert math.isnan(cells["Fails"]["frechet_px"].value) and math.isnan(cells["Fails"]["aad_deg"].value)
     assert cells["Fails"]["length_acc_pct"].value == 0.0  # a path that stays at the start
     assert math.isnan(cells["Fails"]["unsafe_plans_pct"].value)  # a car that does not move is not "safe"
+    assert cells["Fails"]["compliant_pct"].value == 0.0  # ... nor a compliant plan
+    assert math.isnan(cells["Fails"]["noncompliant_pct"].value) and cells["Bad"]["noncompliant_pct"].value == 100.0
 
 
-def test_branch_accuracy_is_bounded_and_punishes_invention():
+def _t_arms(*deg: float) -> Arms:
+    """Arms at these directions (deg) from the ego of a 128 px map."""
+    t = np.radians(np.array(deg, float))
+    return Arms(
+        np.stack([64 + 50 * np.cos(t), 64 - 50 * np.sin(t)], axis=1), t, np.full(len(deg), 7.0), np.full(len(deg), 20.0)
+    )
+
+
+def test_branch_f1_matches_arms_by_direction_and_punishes_invention_and_mirroring():
     gt = _left_turn()
-    rows = _rows({"Over": [gt] * 3, "Under": [gt] * 3, "Exact": [gt] * 3, "GT": [gt] * 3},
-                 branches={"Over": [6, 4, 1], "Under": [1, 1, 0], "Exact": [3, 2, 0], "GT": [3, 2, 0]})  # fmt: skip
+    t = _t_arms(90, 180, 270)  # a T: ahead, left, back
+    rows = _rows({"Exact": [gt] * 2, "Over": [gt] * 2, "Under": [gt] * 2, "Mirror": [gt] * 2, "GT": [gt] * 2},
+                 branches={"Exact": [2, 0], "Over": [3, 1], "Under": [1, 0], "Mirror": [2, 0], "GT": [2, 0]},
+                 arms={"Exact": [t, None], "Over": [_t_arms(80, 185, 265, 0), _t_arms(90, 270)],
+                       "Under": [_t_arms(90, 270), None], "Mirror": [_t_arms(90, 0, 270), None],
+                       "GT": [t, None]})  # fmt: skip
     cells = _cells(rows)
-    acc, ratio = lambda r: cells[r]["branch_acc_pct"].value, lambda r: cells[r]["branch_ratio_pct"].value
-    assert acc("Exact") == 100.0 and acc("Over") < 100.0 and acc("Under") < 100.0
-    assert acc("Over") == pytest.approx(100 * (0.5 + 0.5 + 0.0) / 3)  # 3/6, 2/4, and 1 branch where GT has 0
-    assert ratio("Over") == pytest.approx(100 * (2 + 2) / 2) and ratio("Over") > 100  # the paper's ratio exceeds 100
-    per = per_frame_values(rows)["Under"]
-    assert np.allclose(per["branch_acc_pct"][:2], per["branch_ratio_pct"][:2])  # equal where N <= N_gt ...
-    assert acc("Under") == pytest.approx(100 * (1 / 3 + 1 / 2 + 1) / 3)  # ... and 0 vs 0 agrees
-    _header, text = table_text([cells], [BY_KEY["branch_acc_pct"], BY_KEY["branch_ratio_pct"]])
+    f1, ratio = lambda r: cells[r]["branch_f1_pct"].value, lambda r: cells[r]["branch_ratio_pct"].value
+    assert f1("Exact") == 100.0  # the second frame: neither map has an arm, 1
+    assert f1("Over") == pytest.approx(100 * (6 / 7 + 0) / 2)  # 3 of 4 matched within 30 deg; 2 invented arms
+    assert f1("Under") == pytest.approx(100 * (4 / 5 + 1) / 2)
+    assert f1("Mirror") == pytest.approx(100 * (4 / 6 + 1) / 2)  # the side street on the wrong side: both costs
+    assert ratio("Mirror") == 100.0  # ... which the paper's count ratio cannot see
+    assert cells["Over"]["arm_precision_pct"].value < 100 and cells["Over"]["arm_recall_pct"].value == 100.0
+    assert cells["Under"]["arm_precision_pct"].value == 100.0 and cells["Under"]["arm_recall_pct"].value < 100
+    _header, text = table_text([cells], [BY_KEY["branch_f1_pct"], BY_KEY["branch_ratio_pct"]])
     bold = {row[0][0]: (row[1][1], row[2][1]) for row in text}
     assert bold["Exact"] == (True, False) and not any(b[1] for b in bold.values())  # raw ratio never bold
+
+
+def test_a_safety_column_bolds_no_row_that_fails_more_than_ol():
+    gt = _left_turn()
+    # "Refuses" fails half its frames and touches nothing when it plans; OL plans every frame, once unsafely.
+    rows = _rows({"OL": [gt] * 4, "Refuses": [gt, None, gt, None], "GT": [gt] * 4},
+                 first={"OL": [2.0, np.inf, np.inf, np.inf]}, depth={"OL": [0.5, 0, 0, 0]})  # fmt: skip
+    cells = _cells(rows)
+    assert cells["Refuses"]["noncompliant_pct"].value < cells["OL"]["noncompliant_pct"].value
+    _header, text = table_text([cells], [BY_KEY["noncompliant_pct"], BY_KEY["compliant_pct"], BY_KEY["frechet_px"]])
+    bold = {row[0][0]: [c[1] for c in row[1:]] for row in text}
+    assert bold["Refuses"] == [False, False, True]  # best on non-compliance, but it fails more: not bold
+    assert bold["OL"] == [True, True, True]
 
 
 def test_frames_ahead_ranks_rows_and_gt_is_scored_like_any_row():
@@ -234,14 +277,16 @@ def test_a_map_that_invents_road_loses_on_safety():
     goal = np.array([2.0, 30.0])
     invented = gt.copy()  # a model that invents a road across the corner's building (a shortcut)
     cv2.line(invented, (64, 64), (0, 34), int(L.ROAD), 18)
-    shares = {}
-    for name, m in (("GT", gt), ("invented", invented)):
-        fs = skeletonize_frame(m, "gt", geom)
+    shares, compliance = {}, {}
+    for name, m, layer in (("GT", gt, "gt"), ("invented", invented, "pred")):
+        fs = skeletonize_frame(m, layer, geom)
         _, res = plan_frame(fs.drivable, fs.graph, goal, geom, PlannerConfig())
         assert res.success, name
         shares[name] = unsafe_share(res.path, hits)
-    assert shares["GT"] == 0.0  # the planner's own rule: a path planned on GT is safe against GT
-    assert shares["invented"] > 0.1  # it cuts across the corner's building
+        compliance[name] = path_compliance(res.path, gt, geom.m_per_px)
+    assert shares["GT"] == 0.0 and compliance["GT"].compliant  # a path planned on GT keeps to GT's road
+    assert shares["invented"] > 0.1  # it cuts across the corner's building ...
+    assert not compliance["invented"].compliant and compliance["invented"].depth_m > 2.0  # ... deep into it
     assert np.isnan(unsafe_share(np.zeros((0, 3)), hits))
 
 
@@ -300,3 +345,18 @@ def test_docs_list_every_metric_of_the_registry():
     docs = (Path(__file__).parents[1] / "docs" / "metrics.md").read_text()
     assert reference_markdown() in docs, "regenerate the table in docs/metrics.md from reference_markdown()"
     assert [m.key for m in in_table("table1")][:2] == ["frechet_px", "aad_deg"]
+
+
+def test_commitment_counts_only_safe_turns_into_gts_branch():
+    gt = _left_turn()
+    invented = np.concatenate([_line(64, 120, 64, 100), _line(64, 100, 24, 100)[1:]])  # left, 8 m early: no street
+    rows = _rows({"Safe": [gt] * 4, "Invented": [invented] * 4, "Crashes": [gt] * 4, "Grazes": [gt] * 4,
+                  "GT": [gt] * 4},
+                 first={"Crashes": [6.0] * 4, "Grazes": [14.0] * 4},
+                 depth={"Crashes": [0.6] * 4, "Grazes": [0.8] * 4})  # fmt: skip
+    cells = _cells(rows, which="hard")
+    assert cells["Safe"]["ahead_frames"].value == 4.0 and cells["Grazes"]["ahead_frames"].value == 4.0
+    assert cells["Invented"]["ahead_frames"].value == 0.0  # the right way, into no branch of GT's
+    assert cells["Crashes"]["ahead_frames"].value == 0.0  # off road within the first 10 m
+    deep = _rows({"Deep": [gt] * 4, "GT": [gt] * 4}, first={"Deep": [14.0] * 4}, depth={"Deep": [1.5] * 4})
+    assert _cells(deep, which="hard")["Deep"]["ahead_frames"].value == 0.0  # through a building beyond 10 m

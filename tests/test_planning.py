@@ -70,12 +70,16 @@ def check_path(res, free, start, goal, cfg):
     assert res.success and res.status == "ok" and len(p) >= 2
     assert np.allclose(p[0], start, atol=1e-6)
     assert math.hypot(p[-1, 0] - goal[0], p[-1, 1] - goal[1]) <= cfg.goal_tol_m / M + 1e-6
-    # Margin: every sample's pixel keeps the half-width from non-free pixels (edge-padded EDT).
+    # Margin: every footprint disc's centre keeps the discs' radius from non-free pixels (edge-padded EDT).
     pad = 10
     clear = distance_transform_edt(np.pad(free, pad, mode="edge"))[pad:-pad, pad:-pad]
-    cols, rows = np.floor(p[:, 0] + 0.5).astype(int), np.floor(p[:, 1] + 0.5).astype(int)
-    assert ((cols >= 0) & (cols < free.shape[1]) & (rows >= 0) & (rows < free.shape[0])).all()
-    assert (clear[rows, cols] >= max(cfg.half_width_m / M, 1.0) - 1e-9).all()
+    for off in np.asarray(cfg.disc_offsets_m) / M:
+        x, y = p[:, 0] + off * np.cos(p[:, 2]), p[:, 1] - off * np.sin(p[:, 2])
+        cols, rows = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
+        if off == 0:
+            assert ((cols >= 0) & (cols < free.shape[1]) & (rows >= 0) & (rows < free.shape[0])).all()
+        cols, rows = np.clip(cols, 0, free.shape[1] - 1), np.clip(rows, 0, free.shape[0] - 1)  # the edge continues
+        assert (clear[rows, cols] >= max(cfg.clearance_m / M, 1.0) - 1e-9).all()
     # Curvature: heading change per distance never exceeds 1 / min radius.
     ds = np.hypot(*np.diff(p[:, :2], axis=0).T)
     dth = np.abs((np.diff(p[:, 2]) + math.pi) % (2 * math.pi) - math.pi)

@@ -20,17 +20,17 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     rows = t1["rows"]
     assert list(rows) == ["OL", "DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours", "Nearest fill", "GT"]
     for name, row in rows.items():
-        for key in ("frechet_px", "aad_deg", "length_acc_pct", "failed_pct", "branch_acc_pct"):
+        for key in ("frechet_px", "aad_deg", "length_acc_pct", "failed_pct", "branch_f1_pct"):
             cell = row[key]["all"]
             v = cell["value"]
             assert v is None or (math.isfinite(v) and v >= 0), (name, key, v)
             if v is not None and cell["low"] is not None:
                 assert cell["low"] <= v <= cell["high"], (name, key, cell)
-        assert row["branch_acc_pct"]["all"]["value"] <= 100
+        assert row["branch_f1_pct"]["all"]["value"] <= 100
         assert (row["fps"]["all"]["value"] is None) == (name in ("OL", "GT"))
     assert t1["counts"]["frames"] > 0 and "turn_events" in t1["counts"]
-    gt = {k: rows["GT"][k]["all"]["value"] for k in ("frechet_px", "aad_deg", "branch_acc_pct", "length_acc_pct")}
-    assert gt == {"frechet_px": 0.0, "aad_deg": 0.0, "branch_acc_pct": 100.0, "length_acc_pct": 100.0}
+    gt = {k: rows["GT"][k]["all"]["value"] for k in ("frechet_px", "aad_deg", "branch_f1_pct", "length_acc_pct")}
+    assert gt == {"frechet_px": 0.0, "aad_deg": 0.0, "branch_f1_pct": 100.0, "length_acc_pct": 100.0}
     # The runner's Table 1 is what `occplan score` writes from the same plan files.
     plans = sorted(str(p) for p in (tmp_path / "data").glob("*_seq0[023].plan.h5"))
     res = runner.invoke(app, ["score", "--plans", *plans, "--out", str(tmp_path / "again")], env={"COLUMNS": "200"})

@@ -1,16 +1,20 @@
 """Log-replay figures of a drive: commitment, stability, safety, latency (arrays in, dicts out).
 
 * **Commitment distance** of a turn event: how many metres before the turn's entry the plan
-  takes the correct turn (:func:`~stages.metrics.registry.takes_the_turn` of the route's turn
-  to the goal) in *every* later frame of the event's window up to the entry; 0 when the last
-  window frame does not take it. An event's frames are its window's frames in the drive.
+  takes the correct turn *safely* in *every* later frame of the event's window up to the
+  entry; 0 when the last window frame does not. A frame takes it safely when its plan makes
+  the route's turn (:func:`~stages.metrics.registry.takes_the_turn`) and is
+  :func:`~stages.metrics.registry.safely_committed` (complies within its first 10 m, stays
+  within 1 m of GT's drivable area beyond, ends within 4 m of the car's own future route): the
+  rule of ``occplan score``'s frames planned ahead. An event's frames are its window's frames
+  in the drive.
 * **Stability**: the discrete Frechet distance (m) between consecutive plans in a common
   frame: the previous plan, moved into this frame by the pose change and trimmed to start at
   its node nearest the car, against this plan (both resampled to 1 px). Pairs of successful
   plans of consecutive frames only; median and 95th percentile.
-* **Safety**: as ``occplan score`` measures it (:mod:`stages.metrics.safety`): the share of
-  successful plans whose 2 m footprint touches a pixel the frame's GT knows is not drivable,
-  and the share of path length that does.
+* **Safety**: as ``occplan score`` measures it (:mod:`stages.metrics.safety`), the registry's
+  definitions (:data:`SAFETY_KEYS`): compliant plans of every frame, non-compliant successful
+  plans (whole plan and first 10 m), and the zero-tolerance touch shares beside them.
 * **Latency**: per stage (inpaint, skeleton, plan) and end to end, median, p95 and max (ms),
   and the share of frames over the 100 ms budget of a 10 Hz lidar.
 
@@ -27,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stages.metrics.paths import frechet_many, resample_xy
+from stages.metrics.safety import FrameSafety
 from stages.metrics.score import Clusters, frame_clusters, percentile_interval, replicate_weights
 from stages.render.events import HARD
 
@@ -76,8 +81,9 @@ class DriveFrames:
     """Per-frame records of one or more drives, pooled (N frames).
 
     ``group`` tells drives apart (events and location chunks are per group); ``takes`` is
-    1 / 0 where the frame is in a turn window (-1 elsewhere); ``entry_s_m`` maps
-    ``(group, turn id)`` to the turn's entry.
+    1 / 0 where the frame is in a turn window (-1 elsewhere), whether the plan makes the turn
+    (safe or not); ``end_to_route_m`` is how far the plan ends from the car's future route;
+    ``entry_s_m`` maps ``(group, turn id)`` to the turn's entry.
     """
 
     group: np.ndarray
@@ -87,20 +93,32 @@ class DriveFrames:
     ok: np.ndarray
     reused: np.ndarray
     takes: np.ndarray
-    unsafe_share: np.ndarray
+    safety: FrameSafety
+    end_to_route_m: np.ndarray
     stability_m: np.ndarray
     ms: dict[str, np.ndarray]
     entry_s_m: dict[tuple[int, int], float] = field(default_factory=dict)
 
 
+def takes_safely(d: DriveFrames) -> np.ndarray:
+    """(N,) bool: the frame's plan makes the turn and is safely committed (the registry's rule)."""
+    from stages.metrics.registry import safely_committed
+
+    s = d.safety
+    return np.array([t == 1 and safely_committed(float(f), float(dep), float(e))
+                     for t, f, dep, e in zip(d.takes, s.first_violation_m, s.depth_m, d.end_to_route_m,
+                                             strict=True)], dtype=bool)  # fmt: skip
+
+
 def _event_commitments(d: DriveFrames) -> dict[tuple[int, int], float]:
-    """Commitment distance (m) of every turn event of a drive, keyed by (group, turn id)."""
+    """Safe commitment distance (m) of every turn event of a drive, keyed by (group, turn id)."""
     events = sorted({(int(g), int(t)) for g, t in zip(d.group, d.turn_id, strict=True) if t >= 0} & set(d.entry_s_m))
+    safe = takes_safely(d)
     out = {}
     for g, t in events:
         sel = (d.group == g) & (d.turn_id == t) & (d.takes >= 0)
         order = np.argsort(d.route_s_m[sel])
-        out[(g, t)] = commitment_distance(d.route_s_m[sel][order], d.takes[sel][order] == 1, d.entry_s_m[(g, t)])
+        out[(g, t)] = commitment_distance(d.route_s_m[sel][order], safe[sel][order], d.entry_s_m[(g, t)])
     return out
 
 
@@ -109,7 +127,14 @@ def _clusters(d: DriveFrames) -> Clusters:
 
 
 #: The drive's per-frame shares, defined once in the metric registry (``occplan score``'s).
-SAFETY_KEYS = ("unsafe_plans_pct", "unsafe_length_pct", "failed_pct")
+SAFETY_KEYS = (
+    "compliant_pct",
+    "noncompliant_pct",
+    "noncompliant_10m_pct",
+    "unsafe_plans_pct",
+    "unsafe_length_pct",
+    "failed_pct",
+)
 
 
 def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -117,11 +142,12 @@ def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarr
 
     The per-frame values are the metric registry's (:data:`SAFETY_KEYS`), so ``score`` and
     ``drive`` cannot disagree on what an unsafe or failed plan is: unsafe shares are over
-    successful plans (a failed plan has no path to touch anything); failures over every frame.
+    successful plans (a failed plan has no path to touch anything); compliant plans and failures
+    over every frame. (No per-frame function of these reads the resolution.)
     """
     from stages.metrics import registry
 
-    outcome = registry.RowFrames.outcomes_only(np.asarray(d.ok, bool), np.asarray(d.unsafe_share, float))
+    outcome = registry.RowFrames.outcomes_only(np.asarray(d.ok, bool), d.safety, float("nan"))
     out = {}
     for key in SAFETY_KEYS:
         v = registry.BY_KEY[key].per_frame(outcome)
@@ -254,7 +280,7 @@ def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> DriveFigures
 
 
 #: What :func:`paired_difference` compares.
-DIFFERENCE_KEYS = ("commitment_m", "unsafe_plans_pct", "unsafe_length_pct", "failed_pct")
+DIFFERENCE_KEYS = ("commitment_m", "compliant_pct", "noncompliant_10m_pct", "unsafe_plans_pct", "failed_pct")
 
 
 def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000, seed: int = 0) -> dict[str, Estimate]:

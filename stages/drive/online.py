@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stages.catalog import LAYER_NAMES, MODE_NAMES
-from stages.geometry import BevGeometry, path_to_other_frame, wrap_angle
+from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
 from stages.planning.frame import plan_problem, skeletonize_frame, solve, start_pose
-from stages.planning.hybrid_astar import PlannerConfig, PlanResult
+from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
 from stages.planning.skeleton import SkeletonGraph
 from stages.planning.uncertainty import observed_road, probability_drivable, road_cost_map
 
@@ -86,7 +86,8 @@ def reuse_previous(
     prev_path: np.ndarray, safe: np.ndarray, local_goal: np.ndarray | None, geom: BevGeometry, cfg: PlannerConfig,
 ) -> np.ndarray | None:  # fmt: skip
     """The previous plan (already in this frame's pixels) from the car on, when it still holds
-    (module docstring); None otherwise. ``safe`` is where the car's centre may be."""
+    (module docstring); None otherwise. ``safe`` is where the centres of the car's footprint
+    discs may be (:func:`~stages.planning.hybrid_astar.safe_mask` for ``cfg.clearance_m``)."""
     if local_goal is None or len(prev_path) < 2:
         return None
     start = np.array(start_pose(geom))
@@ -98,15 +99,8 @@ def reuse_previous(
     rest = np.vstack([start, prev_path[i + 1 :]])
     if len(rest) < 2 or np.hypot(*(rest[-1, :2] - local_goal)) * geom.m_per_px > cfg.goal_tol_m:
         return None
-    # Every node, and points every 0.5 px between them, must be safe on this frame's map.
-    seg = np.hypot(*np.diff(rest[:, :2], axis=0).T)
-    pts = [rest[:1, :2]]
-    for (a, b), n in zip(zip(rest[:-1, :2], rest[1:, :2], strict=True), np.ceil(seg / 0.5).astype(int), strict=True):
-        pts.append(a + (b - a) * (np.arange(1, max(n, 1) + 1)[:, None] / max(n, 1)))
-    pts_all = np.concatenate(pts)
-    c, r = np.floor(pts_all[:, 0] + 0.5).astype(int), np.floor(pts_all[:, 1] + 0.5).astype(int)
-    h, w = safe.shape
-    if not ((c >= 0) & (c < w) & (r >= 0) & (r < h)).all() or not safe[r, c].all():
+    # Every pose every 0.5 px, the car's footprint discs at each, must be safe on this frame's map.
+    if not poses_safe(safe, resample_path(rest, 0.5), cfg, geom.m_per_px):
         return None
     return rest
 
@@ -136,8 +130,7 @@ class OnlinePlanner:
         else:
             class_map = scan if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
-        layer = "lidar" if self.cfg.layer == "lidar" else "pred"  # the closing of a scan or of a dense map
-        fs = skeletonize_frame(class_map, layer, self.geom)
+        fs = skeletonize_frame(class_map, self.cfg.layer, self.geom)  # the layer's closing and obstacle rule
         drivable, cost = fs.drivable, None
         if self.cfg.mode == "prob":
             assert road_prob is not None  # prob mode is pred only, and a predictor returns it
@@ -145,7 +138,7 @@ class OnlinePlanner:
             drivable = probability_drivable(fs.drivable, road_prob, observed)
             cost = road_cost_map(road_prob, observed)
         t2 = time.perf_counter()
-        prob = plan_problem(drivable, fs.graph, goal_px, self.geom, half_width_m=self.cfg.planner.half_width_m)
+        prob = plan_problem(drivable, fs.graph, goal_px, self.geom, self.cfg.planner)
         result, reused = None, False
         if self.cfg.warm_start and self.prev_path is not None and self.prev_world_from_ego is not None:
             cur_from_prev = np.linalg.inv(world_from_ego) @ self.prev_world_from_ego

@@ -36,12 +36,15 @@ from stages.io.drive import read_drive, write_drive
 from stages.io.frames import open_frames
 from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.paths import heading_change_deg
-from stages.metrics.registry import takes_the_turn
-from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.registry import end_to_path_px, takes_the_turn
+from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.tables import finite_or_none
 from stages.planning.frame import start_pose
 from stages.planning.hybrid_astar import STATUSES
 from stages.render.split import split_rows
+
+#: The drive artifact's columns of :class:`FrameSafety`, in its field order.
+SAFETY_COLUMNS = ("unsafe_share", "depth_m", "first_violation_m", "unknown_share", "violation_seen")
 
 #: Frame ids further apart than this start a new stretch of driving.
 MAX_GAP_FRAMES = 3
@@ -151,10 +154,11 @@ def drive_file(
                 prev = None
             scan, gt = f["lidar"][r], f["gt"][r]
             step = planner.step(scan, gt, meta["goal_px"][r], meta["pose"][r])
-            rec.add(k, step, gt, geom, meta, r, prev)
+            future_px = _future_route(meta, ids, r, geom)
+            rec.add(k, step, scan, gt, geom, meta, r, prev, future_px)
             if on_frame is not None:
                 on_frame({"step": step, "scan": scan, "gt": gt, "frame": int(ids[r]), "geom": geom,
-                          "future_px": _future_route(meta, ids, r, geom), "turn_id": int(meta["turn_id"][r]),
+                          "future_px": future_px, "turn_id": int(meta["turn_id"][r]),
                           "to_entry_m": _to_entry(meta, turns, r), "row": row})  # fmt: skip
             rec.prev_path = step.plan.path if step.plan.success else None
             prev = r
@@ -183,14 +187,15 @@ class _Recorder:
         self.reused = np.zeros(n, bool)
         self.local_goal = np.full((n, 2), np.nan, np.float32)
         self.ms = {s: np.zeros(n, np.float32) for s in STAGES}
-        self.unsafe = np.full(n, np.nan, np.float32)
+        self.safety = FrameSafety.empty(n)
+        self.end_to_route_m = np.full(n, np.nan)
         self.takes = np.full(n, -1, np.int8)
         self.stability = np.full(n, np.nan, np.float32)
         self.heading_change = np.full(n, np.nan, np.float32)
         self.prev_path: np.ndarray | None = None
 
-    def add(self, k: int, step: StepResult, gt: np.ndarray, geom: BevGeometry, meta: dict, r: int,
-            prev: int | None) -> None:  # fmt: skip
+    def add(self, k: int, step: StepResult, scan: np.ndarray, gt: np.ndarray, geom: BevGeometry, meta: dict, r: int,
+            prev: int | None, future_px: np.ndarray) -> None:  # fmt: skip
         plan = step.plan
         self.paths.append(plan.path.astype(np.float32))
         self.status[k] = STATUSES.index(plan.status)
@@ -200,9 +205,10 @@ class _Recorder:
         for s in STAGES:
             self.ms[s][k] = step.ms[s]
         if plan.success:
-            hits = footprint_hits(gt_nondrivable(gt, geom), CAR_HALF_WIDTH_M / geom.m_per_px)
-            self.unsafe[k] = unsafe_share(plan.path, hits)
+            SafetyJudge(gt, geom, scan).judge(plan.path, self.safety, k)
             self.heading_change[k] = heading_change_deg(plan.path)
+            # GT's path in a log replay is the car's own future route.
+            self.end_to_route_m[k] = end_to_path_px(plan.path, future_px) * geom.m_per_px
         if meta["turn_id"][r] >= 0:
             ok = plan.success and takes_the_turn(self.heading_change[k], float(meta["goal_turn_deg"][r]))
             self.takes[k] = int(ok)
@@ -216,8 +222,8 @@ class _Recorder:
         n = len(rows)
         return DriveFrames(
             np.zeros(n, int), meta["turn_id"][rows], meta["route_s_m"][rows], meta["difficulty"][rows],
-            self.status == 0, self.reused, self.takes, self.unsafe, self.stability, dict(self.ms),
-            {(0, t): e for t, e in turns.items()},
+            self.status == 0, self.reused, self.takes, self.safety, self.end_to_route_m, self.stability,
+            dict(self.ms), {(0, t): e for t, e in turns.items()},
         )  # fmt: skip
 
 
@@ -244,7 +250,13 @@ def _write(
     cols = {"frame": ids.astype(np.int32), **{k: meta[k][rows] for k in ("turn_id", "difficulty", "goal_turn_deg",
                                                                          "route_s_m")},
             "status": rec.status, "reused": rec.reused.astype(np.uint8), "local_goal": rec.local_goal,
-            "unsafe_share": rec.unsafe, "takes_turn": rec.takes, "stability_m": rec.stability,
+            "unsafe_share": rec.safety.unsafe_share.astype(np.float32),
+            "depth_m": rec.safety.depth_m.astype(np.float32),
+            "first_violation_m": rec.safety.first_violation_m.astype(np.float32),
+            "unknown_share": rec.safety.unknown_share.astype(np.float32),
+            "violation_seen": rec.safety.violation_seen.astype(np.float32),
+            "end_to_route_m": rec.end_to_route_m.astype(np.float32), "takes_turn": rec.takes,
+            "stability_m": rec.stability,
             "heading_change_deg": rec.heading_change, **{f"ms_{k}": v for k, v in rec.ms.items()}}  # fmt: skip
     write_drive(out, params=params, frames_file=frames_file, frames_sha=frames_sha, geometry=geom, force=force,
                 summary_json=json.dumps(finite_or_none(summary.as_json())), status_names=list(STATUSES),
@@ -256,8 +268,8 @@ def read_drive_frames(paths: list[Path]) -> DriveFrames:
     parts = []
     entries: dict[tuple[int, int], float] = {}
     for g, p in enumerate(paths):
-        names = ("turn_id", "route_s_m", "difficulty", "status", "reused", "takes_turn", "unsafe_share",
-                 "stability_m", *(f"ms_{s}" for s in STAGES))  # fmt: skip
+        names = ("turn_id", "route_s_m", "difficulty", "status", "reused", "takes_turn", *SAFETY_COLUMNS,
+                 "end_to_route_m", "stability_m", *(f"ms_{s}" for s in STAGES))  # fmt: skip
         cols, turns = read_drive(p, names)
         n = len(cols["status"])
         cols["group"] = np.full(n, g)
@@ -266,8 +278,9 @@ def read_drive_frames(paths: list[Path]) -> DriveFrames:
     cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     return DriveFrames(
         cat["group"], cat["turn_id"], cat["route_s_m"], cat["difficulty"], cat["status"] == 0,
-        cat["reused"].astype(bool), cat["takes_turn"], cat["unsafe_share"], cat["stability_m"],
-        {s: cat[f"ms_{s}"] for s in STAGES}, entries,
+        cat["reused"].astype(bool), cat["takes_turn"],
+        FrameSafety(*(cat[k].astype(np.float64) for k in SAFETY_COLUMNS)), cat["end_to_route_m"].astype(np.float64),
+        cat["stability_m"], {s: cat[f"ms_{s}"] for s in STAGES}, entries,
     )  # fmt: skip
 
 
@@ -278,9 +291,10 @@ def summarise_drive_files(paths: list[Path]) -> DriveFigures:
 
 def drive_table(rows: dict[str, DriveFigures]) -> str:
     """The log-replay table (Markdown): a row per configuration."""
-    header = ["Drive", "Commitment (m)", "Committed events (%)", "Stability median / p95 (m)", "Unsafe plans (%)",
-              "Unsafe length (%)", "Failed (%)", "Reused (%)", "Latency median / p95 / max (ms)",
-              "Over 100 ms (%)", "Frames", "Turn events"]  # fmt: skip
+    header = ["Drive", "Safe commitment (m)", "Committed events (%)", "Stability median / p95 (m)",
+              "Compliant, of all frames (%)", "Non-compliant (%)", "Non-compliant within 10 m (%)",
+              "Touching plans (%)", "Failed (%)", "Reused (%)", "Latency median / p95 / max (ms)", "Over 100 ms (%)",
+              "Frames", "Turn events"]  # fmt: skip
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     nan = float("nan")
     for name, s in rows.items():
@@ -289,8 +303,9 @@ def drive_table(rows: dict[str, DriveFigures]) -> str:
         cells = [
             name, value_pm(c.value, c.low, c.high, 1) if c else "N/A",
             f"{s.committed_pct if s.committed_pct is not None else nan:.0f}",
-            f"{s.stability_median_m:.2f} / {s.stability_p95_m:.2f}", _pm(s.shares["unsafe_plans_pct"], 1),
-            _pm(s.shares["unsafe_length_pct"], 2), f"{s.failed_pct:.1f}", f"{s.reused_pct:.0f}",
+            f"{s.stability_median_m:.2f} / {s.stability_p95_m:.2f}", _pm(s.shares["compliant_pct"], 1),
+            _pm(s.shares["noncompliant_pct"], 1), _pm(s.shares["noncompliant_10m_pct"], 1),
+            _pm(s.shares["unsafe_plans_pct"], 1), f"{s.failed_pct:.1f}", f"{s.reused_pct:.0f}",
             f"{lat.median:.1f} / {lat.p95:.1f} / {lat.max:.0f}", f"{s.over_budget_pct:.1f}", str(s.frames),
             str(s.turn_events),
         ]  # fmt: skip
@@ -305,13 +320,20 @@ def _pm(e: Estimate, digits: int) -> str:
 def drive_differences_table(diffs: dict[str, dict[str, Estimate]]) -> str:
     """Paired differences of drives (Markdown): a row per ``"B - A"`` comparison, the 95 % interval
     in brackets, in bold where it excludes 0."""
-    header = ["Difference", "Commitment (m)", "Unsafe plans (%)", "Unsafe length (%)", "Failed (%)"]
+    header = [
+        "Difference",
+        "Safe commitment (m)",
+        "Compliant, of all frames (%)",
+        "Non-compliant within 10 m (%)",
+        "Touching plans (%)",
+        "Failed (%)",
+    ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, d in diffs.items():
         cells = [name]
         for key in DIFFERENCE_KEYS:
             e = d.get(key)
-            digits = 2 if key == "unsafe_length_pct" else 1
+            digits = 1
             cells.append(value_interval(e.value, e.low, e.high, digits, bold=True) if e else "N/A")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

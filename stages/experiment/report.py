@@ -93,7 +93,8 @@ def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment
     seqs = ", ".join(map(str, spec.sequences))
     md = (f"Log replays over the test splits of seqs {seqs} (`occplan drive`: the car follows the recorded "
           "route whatever it plans); ± = half the 95 % interval (commitment: over turn events; safety: over "
-          "turn events and location chunks).\n\n" + drive_table(rows) + "\nPaired differences on the same "
+          "turn events and location chunks). Commitment is safe commitment, as `occplan score`'s frames planned "
+          "ahead count it (docs/drive.md).\n\n" + drive_table(rows) + "\nPaired differences on the same "
           "frames and turn events (both drives resampled with the same draws; 95 % interval in brackets, bold "
           "where it excludes 0):\n\n" + drive_differences_table(diffs))  # fmt: skip
     (results / "drive.md").write_text(md)
@@ -197,16 +198,16 @@ A video of the probability-aware drive through the first test turn of seq 0: `dr
 # ----------------------------------------------------------------- ablations
 
 #: Metrics of the seed-spread, ablation and cleanup tables (keys of the metric registry).
-SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_acc_pct", "ahead_frames", "length_acc_pct", "unsafe_plans_pct",
-               "failed_pct")  # fmt: skip
+SPREAD_KEYS = ("frechet_px", "aad_deg", "branch_f1_pct", "ahead_frames", "length_acc_pct", "compliant_pct",
+               "noncompliant_10m_pct", "failed_pct")  # fmt: skip
 #: Val figures of the diagnosis table: (key, header, format).
 VAL_COLUMNS = (
     ("road_iou", "road IoU, unseen", "{:.3f}"),
     ("miou", "mIoU, unseen", "{:.3f}"),
     ("road_islands_per_km2", "road islands / km²", "{:.0f}"),
     ("road_holes_per_km2", "road holes / km²", "{:.0f}"),
-    ("branches_per_frame", "branches / frame", "{:.2f}"),
-    ("branch_acc_pct", "branch acc %", "{:.1f}"),
+    ("arms_per_frame", "arms / frame", "{:.2f}"),
+    ("branch_f1_pct", "branch F1 %", "{:.1f}"),
     ("branch_ratio_pct", "branch ratio %", "{:.0f}"),
 )
 #: Per-epoch val columns of the training logs (work size): (log key, header, format).
@@ -215,7 +216,7 @@ EPOCH_COLUMNS = (
     ("val_miou_unknown", "mIoU", "{:.3f}"),
     ("val_road_islands_per_km2", "islands / km²", "{:.0f}"),
     ("val_road_holes_per_km2", "holes / km²", "{:.0f}"),
-    ("val_branch_acc_pct", "branch acc %", "{:.1f}"),
+    ("val_branch_f1_pct", "branch F1 %", "{:.1f}"),
     ("val_branch_ratio_pct", "branch ratio %", "{:.0f}"),
 )
 

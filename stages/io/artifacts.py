@@ -42,11 +42,11 @@ from stages.geometry import BevGeometry
 SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.frames": 2,  # 2: difficulty 2 = neither; goal_turn_deg, route_s_m; sealed
     "occplan.maps": 2,  # 2: sealed
-    "occplan.skeleton": 2,  # 2: goal_turn_deg, route_s_m in the frame metadata; sealed
-    "occplan.plans": 2,  # 2: as skeleton
+    "occplan.skeleton": 3,  # 2: goal_turn_deg, route_s_m in the frame metadata; sealed; 3: arms
+    "occplan.plans": 3,  # 2, 3: as skeleton
     "occplan.scores": 2,  # 2: the metric registry's columns, intervals
     "occplan.model": 2,  # 2: sealed
-    "occplan.drive": 1,
+    "occplan.drive": 2,  # 2: box compliance and the plan's end to the route (safe commitment)
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

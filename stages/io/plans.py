@@ -75,11 +75,13 @@ def write_frame_meta(
 
 def write_plan_layer(
     f: h5py.File, layer: str, *, paths: list[np.ndarray], status: np.ndarray, cost_m: np.ndarray,
-    expansions: np.ndarray, ms: np.ndarray, local_goal: np.ndarray, branch_count: np.ndarray,
+    expansions: np.ndarray, ms: np.ndarray, local_goal: np.ndarray, branch_count: np.ndarray, arms: list[np.ndarray],
 ) -> None:  # fmt: skip
-    """One layer's group of an ``occplan.plans`` file (docs/artifacts.md)."""
+    """One layer's group of an ``occplan.plans`` file (docs/artifacts.md); ``arms`` are
+    :meth:`stages.planning.arms.Arms.as_rows` of each frame."""
     g = f.create_group(layer)
     A.write_ragged(g, "path", [np.asarray(p, dtype=np.float32).reshape(-1, 3) for p in paths])
+    A.write_ragged(g, "arms", [np.asarray(a, dtype=np.float32).reshape(-1, 5) for a in arms])
     columns = {
         "status": status.astype(np.uint8), "success": (status == 0).astype(np.uint8),
         "cost_m": cost_m.astype(np.float32), "expansions": expansions.astype(np.int32), "ms": ms.astype(np.float32),
@@ -99,17 +101,19 @@ class SkeletonLayer:
         self.waypoints: list[np.ndarray] = []
         self.kinds: list[np.ndarray] = []
         self.edges: list[np.ndarray] = []
+        self.arms: list[np.ndarray] = []
         self.branch = np.zeros(n, np.int32)
         self.road_px = np.zeros(n, np.int32)
 
     def add(self, k: int, drivable: np.ndarray, skeleton: np.ndarray, waypoints: np.ndarray, kinds: np.ndarray,
-            edges: np.ndarray, branch_count: int) -> None:  # fmt: skip
-        """Frame ``k``: its masks (H, W) bool and its waypoint graph."""
+            edges: np.ndarray, branch_count: int, arms: np.ndarray) -> None:  # fmt: skip
+        """Frame ``k``: its masks (H, W) bool, its waypoint graph and its arms' rows (A, 5)."""
         self.drivable[k] = drivable
         self.skeleton[k] = skeleton
         self.waypoints.append(waypoints.reshape(-1, 2).astype(np.float32))
         self.kinds.append(kinds.astype(np.uint8))
         self.edges.append(edges.reshape(-1, 3).astype(np.float32))
+        self.arms.append(arms.reshape(-1, 5).astype(np.float32))
         self.branch[k] = branch_count
         self.road_px[k] = int(drivable.sum())
 
@@ -118,6 +122,7 @@ class SkeletonLayer:
         A.write_ragged(self.g, "waypoints", self.waypoints)
         A.write_ragged(self.g, "kinds", self.kinds)
         A.write_ragged(self.g, "edges", self.edges)
+        A.write_ragged(self.g, "arms", self.arms)
         A.create_checked_dataset(self.g, "branch_count", self.branch)
         A.create_checked_dataset(self.g, "road_px", self.road_px)
 
@@ -150,13 +155,15 @@ def recorded_inputs(f: h5py.File) -> list[dict[str, str]]:
 
 @dataclass
 class LayerPlans:
-    """One layer's plans, a row per frame: paths ``(K, 3)`` px, px, rad; status; local goal; branches."""
+    """One layer's plans, a row per frame: paths ``(K, 3)`` px, px, rad; status; local goal;
+    branches; arms ``(A, 5)`` (:meth:`stages.planning.arms.Arms.from_rows`)."""
 
     path: list[np.ndarray]
     status: np.ndarray
     success: np.ndarray
     local_goal: np.ndarray
     branch_count: np.ndarray
+    arms: list[np.ndarray]
 
 
 @dataclass
@@ -183,7 +190,8 @@ def read_plans(path: str | Path) -> PlansFile:
         for layer in prov.layers:
             g = f[layer]
             out.layers[layer] = LayerPlans(A.read_ragged(g, "path"), g["status"][...], g["success"][...].astype(bool),
-                                           g["local_goal"][...], g["branch_count"][...].astype(np.int64))  # fmt: skip
+                                           g["local_goal"][...], g["branch_count"][...].astype(np.int64),
+                                           A.read_ragged(g, "arms"))  # fmt: skip
     return out
 
 

@@ -34,11 +34,8 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from stages import labels as L
-from stages.geometry import resample_path
+from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, resample_path
 
-#: The car's box (m): a mid-size car.
-CAR_LENGTH_M = 4.5
-CAR_WIDTH_M = 1.9
 #: How far past the drivable area a box may reach and still comply (m; nuPlan's figure).
 TOLERANCE_M = 0.3
 #: Largest gap between the poses checked along a path (m).

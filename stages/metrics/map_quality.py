@@ -21,6 +21,7 @@ shadows), a speckled prediction many more.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -28,6 +29,7 @@ import numpy as np
 from stages.geometry import BevGeometry
 from stages.labels import from_compact
 from stages.metrics.safety import CAR_HALF_WIDTH_M
+from stages.planning.arms import Arms, match_arms
 
 #: Length of the car (m); its width is the safety check's (2 x CAR_HALF_WIDTH_M).
 CAR_LENGTH_M = 4.5
@@ -106,40 +108,54 @@ def speckle_per_km2(maps: np.ndarray, m_per_px: float) -> tuple[float, float]:
     return float(islands), float(holes)
 
 
-def branch_counts(maps: np.ndarray, geom: BevGeometry, layer: str) -> np.ndarray:
-    """Skeleton branch count (as the planner counts them) of each (N, H, W) compact map."""
+@dataclass(frozen=True)
+class MapBranches:
+    """The branch figures of N maps: the paper's skeleton branch counts and the road arms."""
+
+    counts: np.ndarray  # (N,) int64, sum over junctions of (degree - 1)
+    arms: list[Arms]
+
+
+def map_branches(maps: np.ndarray, geom: BevGeometry, layer: str, gt: np.ndarray | None = None) -> MapBranches:
+    """Skeleton branch counts and road arms (as the planner finds them) of (N, H, W) compact
+    maps; with ``gt`` (N, H, W) compact, arms whose exit GT does not know are flagged
+    (:meth:`~stages.planning.arms.Arms.flag_unknown`)."""
     from stages.planning.frame import skeletonize_frame
 
-    return np.array([skeletonize_frame(from_compact(m), layer, geom).graph.branch_count for m in maps], np.int64)
+    frames = [skeletonize_frame(from_compact(m), layer, geom) for m in maps]
+    arms = [fs.arms for fs in frames]
+    if gt is not None:
+        arms = [a.flag_unknown(from_compact(g)) for a, g in zip(arms, gt, strict=True)]
+    return MapBranches(np.array([fs.graph.branch_count for fs in frames], np.int64), arms)
 
 
-def branch_summary(n: np.ndarray, n_gt: np.ndarray) -> dict[str, float]:
-    """Bounded branch accuracy (mean over frames, %), branch ratio (sum N / sum N_gt, %) and
-    the mean branch count.
+def branch_summary(b: MapBranches, gt: MapBranches) -> dict[str, float]:
+    """Branch F1 of the arms matched to GT's (mean over frames, %), the paper's branch ratio
+    (sum N / sum N_gt of skeleton counts, %) and the mean number of arms a frame.
 
     The ratio of sums, unlike the mean of per-frame ratios, is not dominated by frames with
     one GT branch; above 100 % the map invents branches, below it misses them.
     """
-    from stages.metrics.registry import branch_accuracy_pct
-
-    total_gt = float(np.sum(n_gt))
-    return {"branch_acc_pct": float(np.mean(branch_accuracy_pct(n, n_gt))) if len(n) else math.nan,
-            "branch_ratio_pct": 100.0 * float(np.sum(n)) / total_gt if total_gt else math.nan,
-            "branches_per_frame": float(np.mean(n)) if len(n) else math.nan}  # fmt: skip
+    n = len(b.arms)
+    f1 = [match_arms(a, g).f1 for a, g in zip(b.arms, gt.arms, strict=True)]
+    total_gt = float(np.sum(gt.counts))
+    return {"branch_f1_pct": 100.0 * float(np.mean(f1)) if n else math.nan,
+            "branch_ratio_pct": 100.0 * float(np.sum(b.counts)) / total_gt if total_gt else math.nan,
+            "arms_per_frame": float(np.mean([len(a) for a in b.arms])) if n else math.nan}  # fmt: skip
 
 
 def map_quality(
     pred: np.ndarray, x: np.ndarray, y: np.ndarray, geom: BevGeometry, n_known: int,
-    gt_branches: np.ndarray | None = None,
+    gt_branches: MapBranches | None = None,
 ) -> dict[str, float]:  # fmt: skip
     """Every figure of the module for (N, H, W) compact prediction, scan and GT at ``geom``.
 
-    ``gt_branches`` (the GT maps' branch counts) can be passed in when the same GT is scored
-    every epoch. Keys: those of :func:`unseen_iou`, ``road_islands_per_km2``,
-    ``road_holes_per_km2``, ``branch_acc_pct``, ``branch_ratio_pct``, ``branches_per_frame``.
+    ``gt_branches`` (the GT maps' :func:`map_branches`) can be passed in when the same GT is
+    scored every epoch. Keys: those of :func:`unseen_iou`, ``road_islands_per_km2``,
+    ``road_holes_per_km2``, ``branch_f1_pct``, ``branch_ratio_pct``, ``arms_per_frame``.
     """
     out = unseen_iou(pred, x, y, n_known)
     out["road_islands_per_km2"], out["road_holes_per_km2"] = speckle_per_km2(pred, geom.m_per_px)
-    gt_n = branch_counts(y, geom, "gt") if gt_branches is None else gt_branches
-    out |= branch_summary(branch_counts(pred, geom, "pred"), gt_n)
+    gt_b = map_branches(y, geom, "gt") if gt_branches is None else gt_branches
+    out |= branch_summary(map_branches(pred, geom, "pred", gt=y), gt_b)
     return out

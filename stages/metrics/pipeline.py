@@ -29,7 +29,7 @@ from stages.io.scores import write_scores
 from stages.metrics import registry
 from stages.metrics.paths import heading_change_deg
 from stages.metrics.registry import STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
-from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.score import (
     Cell,
     Clusters,
@@ -41,6 +41,7 @@ from stages.metrics.score import (
     table_cells,
 )
 from stages.metrics.tables import differences_markdown, finite_or_none, write_table
+from stages.planning.arms import Arms
 from stages.render.events import DIFFICULTY_NAMES, EASY, HARD, NEITHER
 from stages.render.split import split_rows
 
@@ -57,6 +58,7 @@ class PlanFile:
     fps: float
     frame: np.ndarray
     meta: dict[str, np.ndarray]
+    m_per_px: float
     data: dict[str, LayerPlans] = field(default_factory=dict)
 
 
@@ -65,7 +67,7 @@ def load_plan_file(path: str | Path) -> PlanFile:
     p = read_plans(path)
     prov = p.provenance
     return PlanFile(p.path, prov.frames_sha256, Path(prov.source_file), prov.layers, prov.model, prov.fps, p.frame,
-                    p.meta, dict(p.layers))  # fmt: skip
+                    p.meta, p.geometry.m_per_px, dict(p.layers))  # fmt: skip
 
 
 @dataclass
@@ -128,13 +130,14 @@ def _frames_of(ref: PlanFile) -> Path:
     return frames
 
 
-def _safety(frames: Path, frame_ids: np.ndarray, paths: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
-    """Share of each row's path nodes on GT-known non-drivable pixels, frame by frame, against
-    the GT maps of the frames file (found by frame id: a plan file may hold a split only)."""
-    out = {name: np.full(len(frame_ids), np.nan) for name in paths}
+def _against_gt(frames: Path, frame_ids: np.ndarray, aligned: dict[str, _Aligned]) -> None:
+    """Each row's :class:`FrameSafety` against the GT maps (and scans) of the frames file,
+    frame by frame (found by frame id: a plan file may hold a split only), and its arms flagged
+    where GT does not know their exit; both set on the rows."""
+    for row in aligned.values():
+        row.safety = FrameSafety.empty(len(frame_ids))
     with open_frames(frames) as f:
         geom = A.geometry_of(f)
-        half = CAR_HALF_WIDTH_M / geom.m_per_px
         index = {int(v): i for i, v in enumerate(f["frame"][...])}
         missing = [int(v) for v in frame_ids if int(v) not in index]
         if missing:
@@ -144,13 +147,14 @@ def _safety(frames: Path, frame_ids: np.ndarray, paths: dict[str, list[np.ndarra
             block = rows[a : a + 256]
             order = np.argsort(block)
             gts = np.empty((len(block), *f["gt"].shape[1:]), np.uint8)
+            scans = np.empty_like(gts)
             gts[order] = f["gt"][block[order]]  # h5py reads increasing indices
-            for k, gt in enumerate(gts):
-                hits = footprint_hits(gt_nondrivable(gt, geom), half)
-                for name, ps in paths.items():
-                    if len(ps[a + k]):
-                        out[name][a + k] = unsafe_share(ps[a + k], hits)
-    return out
+            scans[order] = f["lidar"][block[order]]
+            for k, (gt, scan) in enumerate(zip(gts, scans, strict=True)):
+                judge = SafetyJudge(gt, geom, scan)
+                for row in aligned.values():
+                    judge.judge(row.paths[a + k], row.safety, a + k)
+                    row.arms[a + k] = row.arms[a + k].flag_unknown(gt)
 
 
 @dataclass
@@ -160,9 +164,10 @@ class _Aligned:
     paths: list[np.ndarray]
     ok: np.ndarray
     branches: np.ndarray
+    arms: list[Arms]
     present: np.ndarray
     fps: float
-    unsafe: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    safety: FrameSafety = field(default_factory=lambda: FrameSafety.empty(0))
 
 
 def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict, dict[str, _Aligned]]:
@@ -195,22 +200,22 @@ def _score_group(g: Group, gi: int, split: str, notes: list[str]) -> tuple[dict,
                 [np.asarray(d.path[i], np.float64) if i >= 0 else np.zeros((0, 3)) for i in at],
                 np.array([bool(d.success[i]) if i >= 0 else False for i in at]),
                 np.array([int(d.branch_count[i]) if i >= 0 else 0 for i in at]),
+                [Arms.from_rows(d.arms[i]) if i >= 0 else Arms.none() for i in at],
                 at >= 0, p.fps if p.model else math.nan,
             )  # fmt: skip
-    unsafe = _safety(_frames_of(ref), ids, {name: a.paths for name, a in aligned.items()})
-    for name, a in aligned.items():
-        a.unsafe = unsafe[name]
+    _against_gt(_frames_of(ref), ids, aligned)
     frame_cols = {
         "frame": ids, "group": np.full(len(ids), gi), "turn_id": ref.meta["turn_id"][rows],
         "route_s_m": ref.meta["route_s_m"][rows], "subset": subset, "goal_turn_deg": ref.meta["goal_turn_deg"][rows],
         "gt_paths": gt_paths, "gt_ok": gt_ok, "gt_branches": gt.branch_count[rows],
+        "gt_arms": [Arms.from_rows(gt.arms[r]) for r in rows], "m_per_px": np.full(len(ids), ref.m_per_px),
     }  # fmt: skip
     return frame_cols, aligned
 
 
 def _absent(n: int) -> _Aligned:
-    return _Aligned([np.zeros((0, 3))] * n, np.zeros(n, bool), np.zeros(n, int), np.zeros(n, bool), math.nan,
-                    np.full(n, np.nan))  # fmt: skip
+    return _Aligned([np.zeros((0, 3))] * n, np.zeros(n, bool), np.zeros(n, int), [Arms.none()] * n,
+                    np.zeros(n, bool), math.nan, FrameSafety.empty(n))  # fmt: skip
 
 
 def score_groups(groups: list[Group], split: str) -> ScoredFrames:
@@ -220,6 +225,7 @@ def score_groups(groups: list[Group], split: str) -> ScoredFrames:
     per_group = [_score_group(g, gi, split, notes) for gi, g in enumerate(groups)]
     cols = {k: [c[k] for c, _ in per_group] for k in per_group[0][0]}
     gt_paths: list[np.ndarray] = sum(cols.pop("gt_paths"), [])
+    gt_arms: list[Arms] = sum(cols.pop("gt_arms"), [])
     frame_cols = {k: np.concatenate(v) for k, v in cols.items()}
     names: list[str] = []
     for _, aligned in per_group:
@@ -234,9 +240,9 @@ def score_groups(groups: list[Group], split: str) -> ScoredFrames:
         fps = [a.fps for a in parts if math.isfinite(a.fps)]
         rows[name] = RowFrames(
             sum((a.paths for a in parts), []), gt_paths, np.concatenate([a.ok for a in parts]), frame_cols["gt_ok"],
-            np.concatenate([a.branches for a in parts]), frame_cols["gt_branches"],
-            np.concatenate([a.unsafe for a in parts]), frame_cols["subset"], frame_cols["goal_turn_deg"],
-            float(np.mean(fps)) if fps else math.nan,
+            np.concatenate([a.branches for a in parts]), frame_cols["gt_branches"], sum((a.arms for a in parts), []),
+            gt_arms, FrameSafety.concatenate([a.safety for a in parts]), frame_cols["subset"],
+            frame_cols["goal_turn_deg"], float(np.mean(fps)) if fps else math.nan, float(frame_cols["m_per_px"][0]),
         )  # fmt: skip
         present[name] = np.concatenate([a.present for a in parts])
     return ScoredFrames(rows, present, frame_cols["frame"], frame_cols["group"], frame_cols["turn_id"],

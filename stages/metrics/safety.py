@@ -1,5 +1,11 @@
 """Safety: does a planned path cross what the GT map knows is not drivable?
 
+Two measures, both against the GT class map of the frame. The yardstick's is *compliance*
+(:mod:`stages.metrics.compliance`: the car's box, a 0.3 m tolerance, GT's raw road); the
+zero-tolerance *touch* rule below is kept beside it as a column. :class:`FrameSafety` holds
+both for a row's plans; :class:`SafetyJudge` measures them, one GT map at a time, for ``score``
+and ``drive`` alike.
+
 A map that invents road lets the planner cut across blocks; Frechet distance and angle
 difference cannot see that when the local goal sits near the GT path's end. This module
 measures it against the GT class map of the same frame.
@@ -18,10 +24,13 @@ distance), so a path planned on GT is never unsafe against GT.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from stages.geometry import BevGeometry
+from stages.metrics.compliance import DepthField, gt_drivable, path_compliance
 from stages.planning.skeleton import drivable_area
 
 #: Half the width of the car whose swept footprint is checked (m): a 2 m wide car.
@@ -68,3 +77,51 @@ def unsafe_share(path: np.ndarray, hits: np.ndarray) -> float:
     c = np.clip(np.floor(np.asarray(path)[:, 0] + 0.5).astype(int), 0, w - 1)
     r = np.clip(np.floor(np.asarray(path)[:, 1] + 0.5).astype(int), 0, h - 1)
     return float(np.mean(hits[r, c]))
+
+
+@dataclass
+class FrameSafety:
+    """A row's plans against their frames' GT, (N,) float each; NaN where the plan failed.
+
+    Attributes
+    ----------
+    unsafe_share : share of the path's nodes whose 2 m disc touches GT-known non-drivable pixels
+    depth_m : deepest the car's box goes past GT's drivable area (m)
+    first_violation_m : distance along the path of the first pose past the tolerance (m; inf: none)
+    unknown_share : share of the path's poses over pixels GT does not know
+    violation_seen : 1 where the first violation is on a pixel the scan saw, 0 where not; NaN
+        where the plan complies
+    """
+
+    unsafe_share: np.ndarray
+    depth_m: np.ndarray
+    first_violation_m: np.ndarray
+    unknown_share: np.ndarray
+    violation_seen: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int) -> FrameSafety:
+        return cls(*(np.full(n, np.nan) for _ in range(5)))
+
+    @classmethod
+    def concatenate(cls, parts: list[FrameSafety]) -> FrameSafety:
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in cls.__dataclass_fields__))
+
+
+class SafetyJudge:
+    """Both safety measures of paths against one frame's GT map (H, W) uint8 (and its scan,
+    which tells seen violations from predicted ones)."""
+
+    def __init__(self, gt: np.ndarray, geom: BevGeometry, scan: np.ndarray | None = None) -> None:
+        self.gt, self.scan, self.m_per_px = gt, scan, geom.m_per_px
+        self.hits = footprint_hits(gt_nondrivable(gt, geom), CAR_HALF_WIDTH_M / geom.m_per_px)
+        self.field = DepthField.of(gt_drivable(gt))
+
+    def judge(self, path: np.ndarray, out: FrameSafety, k: int) -> None:
+        """Fill row ``k`` of ``out`` for ``path`` (K, 3) px, px, rad (a failed plan: leave it NaN)."""
+        if len(path) == 0:
+            return
+        out.unsafe_share[k] = unsafe_share(path, self.hits)
+        c = path_compliance(path, self.gt, self.m_per_px, scan=self.scan, field=self.field)
+        out.depth_m[k], out.first_violation_m[k], out.unknown_share[k] = c.depth_m, c.first_violation_m, c.unknown_share
+        out.violation_seen[k] = np.nan if c.violation_seen is None else float(c.violation_seen)

@@ -1,8 +1,10 @@
 """Tables 1 and 2 as Markdown, CSV, JSON and LaTeX, read off the metric registry.
 
 A cell shows ``value ± half-width`` of its 95 % interval (the JSON holds the bounds); the
-best row of a column (GT excluded, ``best`` of the metric) is bold. Table 2 shows
-``hard / easy`` in each cell.
+best row of a column (GT excluded, ``best`` of the metric) is bold; on a safety column
+(:attr:`~stages.metrics.registry.Metric.safety`) only rows that fail no more often than OL can
+be (a planner that refuses to plan must not win safety). Table 2 shows ``hard / easy`` in each
+cell.
 """
 
 from __future__ import annotations
@@ -28,8 +30,23 @@ def fmt_cell(cell: Cell | None, digits: int) -> str:
     return "N/A" if cell is None else value_pm(cell.value, cell.low, cell.high, digits)
 
 
+#: The row whose failed share bounds who may be bold on a safety column.
+FAILURE_BOUND_ROW = "OL"
+
+
+def may_be_bold(rows: dict[str, dict[str, Cell]], name: str, m: Metric) -> bool:
+    """Whether row ``name`` may be bold on ``m``: not a reference row, and on a safety column
+    failing no more often than :data:`FAILURE_BOUND_ROW` (when the table has it)."""
+    if name in REFERENCE_ROWS:
+        return False
+    ol, me = rows.get(FAILURE_BOUND_ROW, {}).get("failed_pct"), rows[name].get("failed_pct")
+    if not m.safety or ol is None or me is None or not math.isfinite(ol.value):
+        return True
+    return bool(math.isfinite(me.value) and me.value <= ol.value + 1e-9)
+
+
 def _best_value(rows: dict[str, dict[str, Cell]], m: Metric) -> float | None:
-    vals = [r[m.key].value for name, r in rows.items() if name not in REFERENCE_ROWS and m.key in r]
+    vals = [r[m.key].value for name, r in rows.items() if may_be_bold(rows, name, m) and m.key in r]
     vals = [v for v in vals if math.isfinite(v)]
     if m.best is None or not vals:
         return None
@@ -50,8 +67,9 @@ def table_text(
         for m in metrics:
             parts = [col[name].get(m.key) for col in columns]
             text = sep.join(fmt_cell(c, m.digits) for c in parts)
-            bold = name not in REFERENCE_ROWS and all(
-                c is not None and b[m.key] is not None and c.value == b[m.key] for c, b in zip(parts, best, strict=True)
+            bold = all(
+                may_be_bold(col, name, m) and c is not None and b[m.key] is not None and c.value == b[m.key]
+                for c, b, col in zip(parts, best, columns, strict=True)
             )
             line.append((text, bold))
         out.append(line)

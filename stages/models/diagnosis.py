@@ -18,7 +18,7 @@ from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
 from stages.labels import to_compact
-from stages.metrics.map_quality import branch_counts, map_quality, speckle_per_km2
+from stages.metrics.map_quality import map_branches, map_quality, speckle_per_km2
 from stages.models.common import N_KNOWN
 from stages.render.split import split_rows
 
@@ -67,7 +67,7 @@ def val_diagnosis(
     if model_file is None and fill is None:  # GT's own figures: the reference
         figures = {"frames": float(len(y))}
         figures["road_islands_per_km2"], figures["road_holes_per_km2"] = speckle_per_km2(y, geom.m_per_px)
-        figures["branches_per_frame"] = float(np.mean(branch_counts(y, geom, "gt")))
+        figures["arms_per_frame"] = float(np.mean([len(a) for a in map_branches(y, geom, "gt").arms]))
     else:
         if model_file is not None:
             dev = resolve_device(device)

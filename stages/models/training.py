@@ -38,6 +38,8 @@ from stages.models.registry import TrainConfig
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
 
+    from stages.metrics.map_quality import MapBranches
+
 
 @dataclass
 class Dist:
@@ -69,7 +71,7 @@ def lr_factor(epoch: int, cfg: TrainConfig) -> float:
 @torch.no_grad()
 def evaluate(
     model: InpaintModel, x: np.ndarray, y: np.ndarray, device: torch.device, batch: int = 8,
-    geom: BevGeometry | None = None, gt_branches: np.ndarray | None = None,
+    geom: BevGeometry | None = None, gt_branches: MapBranches | None = None,
 ) -> dict[str, float]:  # fmt: skip
     """Validation figures of ``model`` on compact scans ``x`` and maps ``y`` (N, h, w).
 
@@ -260,9 +262,9 @@ def train(
     has_val = dd.main and len(val_x) > 0
     gt_branches = None
     if has_val and val_geom is not None:
-        from stages.metrics.map_quality import branch_counts
+        from stages.metrics.map_quality import map_branches
 
-        gt_branches = branch_counts(val_y, val_geom, "gt")
+        gt_branches = map_branches(val_y, val_geom, "gt")
     for epoch in range(run.start_epoch, total_epochs):
         for opt in (run.opt_g, run.opt_d):
             for group in opt.param_groups:

@@ -8,12 +8,16 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from stages.geometry import BevGeometry
-from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask
+from stages.geometry import CAR_LENGTH_M, BevGeometry
+from stages.planning.arms import Arms, road_arms
+from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
 from stages.planning.skeleton import SkeletonConfig, SkeletonGraph, component_at, drivable_mask, skeleton_graph
 
 #: Which closing sizes a layer gets: the sparse scan, or a dense map (GT, inpainted).
 LAYER_KIND = {"lidar": "scan", "gt": "map", "pred": "map"}
+#: Layers whose known obstacles no closing, filling or ego disc may make drivable: GT's own
+#: plans are the reference row, and the yardstick checks them against GT's raw road.
+KEEPS_OBSTACLES = frozenset({"gt"})
 
 
 def layer_kind(layer: str) -> str:
@@ -57,14 +61,22 @@ def local_goal(
 class FrameSkeleton:
     drivable: np.ndarray  # (H, W) bool
     graph: SkeletonGraph
+    arms: Arms
 
 
 def skeletonize_frame(
     class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None
 ) -> FrameSkeleton:
-    """Drivable mask and skeleton graph of one layer's class map."""
-    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px)
-    return FrameSkeleton(drivable, skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig()))
+    """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map."""
+    drivable = drivable_mask(
+        class_map,
+        m_per_px=geom.m_per_px,
+        kind=layer_kind(layer),
+        ego_px=geom.ego_px,
+        keep_obstacles=layer in KEEPS_OBSTACLES,
+    )
+    graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig())
+    return FrameSkeleton(drivable, graph, road_arms(drivable, geom.ego_px, geom.m_per_px))
 
 
 @dataclass
@@ -79,19 +91,30 @@ class PlanProblem:
 
 
 def plan_problem(
-    drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, *,
-    half_width_m: float, snap_m: float = 6.0,
+    drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, *,
+    snap_m: float = 6.0,
 ) -> PlanProblem:  # fmt: skip
-    """Start (the ego), safe set and local goal (see :func:`local_goal`) of one frame."""
+    """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
+    of one frame.
+
+    A local goal within :data:`~stages.geometry.CAR_LENGTH_M` of the start is no goal (status
+    ``goal_at_start``): a map whose skeleton collapses onto the ego (every pixel road) gives no
+    way to go, and a plan that never moves must not score as a success.
+    """
     start = start_pose(geom)
-    safe = safe_mask(drivable, half_width_m / geom.m_per_px)
+    safe = safe_mask(drivable, cfg.clearance_m / geom.m_per_px)
     reachable = component_at(safe, start[0], start[1], search_px=0.0)
-    goal = local_goal(graph, goal_px, reachable, snap_m / geom.m_per_px)
+    # The goal is a place the car can stop on, its whole box on the road (not the tip of a road
+    # that ends, where only its centre would fit).
+    standable = reachable & standable_mask(safe, cfg, geom.m_per_px)
+    goal = local_goal(graph, goal_px, standable if standable.any() else reachable, snap_m / geom.m_per_px)
     failure = None
     if goal is None:
         failure = (
             "no_road" if len(graph.waypoints) == 0 else ("start_blocked" if not reachable.any() else "goal_blocked")
         )
+    elif math.hypot(goal[0] - start[0], goal[1] - start[1]) * geom.m_per_px < CAR_LENGTH_M:
+        goal, failure = None, "goal_at_start"
     return PlanProblem(drivable, safe, start, goal, failure)
 
 
@@ -123,5 +146,5 @@ def plan_frame(
         None when no waypoint qualifies (status ``no_road``, ``start_blocked`` or ``goal_blocked``).
     result : PlanResult
     """
-    prob = plan_problem(drivable, graph, goal_px, geom, half_width_m=cfg.half_width_m, snap_m=snap_m)
+    prob = plan_problem(drivable, graph, goal_px, geom, cfg, snap_m=snap_m)
     return prob.goal, solve(prob, geom, cfg, cost_map)

@@ -9,10 +9,13 @@ angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
 * **Motion primitives**: arcs of length ``step_m`` at curvatures spread evenly over
   ``[-1/R, +1/R]`` (``n_steer`` of them) for a kinematic bicycle with minimum turning
   radius R = ``min_turn_radius_m``; forward only unless ``reverse``.
-* **Collision**: every primitive is sampled every 0.5 px; a sample is safe when it is inside
-  the image and its pixel's clearance (Euclidean distance transform of the free mask, the
-  mask padded with its own edge so roads leaving the image are not walled in) is at least
-  the vehicle half-width ``half_width_m`` (at least 1 px: the pixel itself must be free).
+* **Collision**: every primitive is sampled every 0.5 px; a sample (a pose) is safe when the
+  centre of every disc covering the car's box (``box_discs`` in a row along the heading,
+  :attr:`PlannerConfig.clearance_m` each) lies inside the image on a pixel whose clearance
+  (Euclidean distance transform of the free mask, the mask padded with its own edge so roads
+  leaving the image are not walled in) is at least that radius (at least 1 px: the pixel
+  itself must be free). The discs cover the box the yardstick checks
+  (:mod:`stages.metrics.compliance`), ends and corners included.
 * **Heuristic**: max(obstacle-aware 8-connected Dijkstra distance from the goal over the
   safe pixels, divided by 1.0824 -- the largest factor by which an octile grid distance
   exceeds the Euclidean one -- minus 1 px for pixel rounding; obstacle-free Dubins distance).
@@ -35,16 +38,19 @@ import math
 import time
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from stages.catalog import PROFILE_NAMES
-from stages.geometry import resample_path
+from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, resample_path
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 
-STATUSES = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit")
-OK, NO_PATH, START_BLOCKED, GOAL_BLOCKED, NO_ROAD, NODE_LIMIT = range(6)
+#: ``goal_at_start``: the local goal lies within a car length of the start -- no plan (a path
+#: that goes nowhere would otherwise win every column it is not failed on).
+STATUSES = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit", "goal_at_start")
+OK, NO_PATH, START_BLOCKED, GOAL_BLOCKED, NO_ROAD, NODE_LIMIT, GOAL_AT_START = range(7)
 #: The largest factor by which an 8-connected grid distance exceeds the Euclidean one.
 OCTILE_OVER_EUCLID = 1.0824
 
@@ -59,8 +65,16 @@ class PlannerConfig:
     curvatures_per_m: tuple[float, ...] | None = None  # explicit set (the paper profile)
     heading_bins: int = 72
     cell_px: float = 2.0
+    #: The car's footprint for collision: ``box_discs`` discs in a row along the heading that
+    #: cover its ``car_length_m`` x ``car_width_m`` box (4: radius 1.10 m at -1.69, -0.56, +0.56,
+    #: +1.69 m for the 4.5 x 1.9 m car the yardstick checks; 3 discs of 1.21 m left the ego
+    #: unable to start beside a parked car 1.2 m off); 0 discs: a point at the pose, widened by
+    #: ``half_width_m`` (the paper's point robot has 0).
+    box_discs: int = 4
+    car_length_m: float = CAR_LENGTH_M
+    car_width_m: float = CAR_WIDTH_M
     half_width_m: float = 1.0
-    goal_tol_m: float = 1.0
+    goal_tol_m: float = 2.0  # the box must fit at the goal too: 1.0 m failed 7 of 111 val scans (2.0: 2)
     goal_heading_tol_deg: float = 15.0
     reverse: bool = False
     reverse_cost: float = 2.0
@@ -71,6 +85,21 @@ class PlannerConfig:
     analytic_near_m: float = 15.0
     max_expansions: int = 30_000
     path_spacing_m: float = 0.8
+
+    @property
+    def clearance_m(self) -> float:
+        """The clearance every disc centre needs (m): the covering discs' radius."""
+        if self.box_discs <= 0:
+            return self.half_width_m
+        return math.hypot(self.car_length_m / (2 * self.box_discs), self.car_width_m / 2)
+
+    @property
+    def disc_offsets_m(self) -> tuple[float, ...]:
+        """Where the discs' centres sit along the heading, from the pose (m)."""
+        if self.box_discs <= 0:
+            return (0.0,)
+        n, length = self.box_discs, self.car_length_m
+        return tuple((i + 0.5) * length / n - length / 2 for i in range(n))
 
     def curvatures(self) -> np.ndarray:
         if self.curvatures_per_m is not None:
@@ -92,6 +121,7 @@ def paper_profile(m_per_px: float) -> PlannerConfig:
         max_expansions=10_000,
         heuristic="euclidean",
         analytic=False,
+        box_discs=0,
         half_width_m=0.0,
         cell_px=5.0,
     )
@@ -220,28 +250,46 @@ def _safe_at(safe, x, y):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def _arc_cost(safe, cost_map, x, y, th, kappa, s):  # noqa: ANN001, ANN202
+def _pose_safe(safe, offs, x, y, th):  # noqa: ANN001, ANN202
+    """The pose is in the image and every disc centre of the car's footprint (``offs``: px
+    along the heading) is safe; a disc centre beyond the border takes the border pixel's
+    answer (the mask continues its edge, as the clearance does: a car nosing out of the view
+    along a road is not off it)."""
+    if not _safe_at(safe, x, y):
+        return False
+    h, w = safe.shape
+    ct, st = math.cos(th), math.sin(th)
+    for k in range(offs.shape[0]):
+        c = min(max(int(math.floor(x + offs[k] * ct + 0.5)), 0), w - 1)
+        r = min(max(int(math.floor(-(y + offs[k] * st) + 0.5)), 0), h - 1)
+        if not safe[r, c]:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _arc_cost(safe, offs, cost_map, x, y, th, kappa, s):  # noqa: ANN001, ANN202
     """Mean of ``cost_map`` over an arc sampled every 0.5 px, or -1 when a sample is unsafe
     (``cost_map`` of shape (1, 1) means unit cost everywhere)."""
     n = max(1, int(math.ceil(abs(s) / 0.5)))
     unit = cost_map.shape[0] == 1
     total = 0.0
     for i in range(1, n + 1):
-        xi, yi, _ = arc_end(x, y, th, kappa, s * i / n)
-        if not _safe_at(safe, xi, yi):
+        xi, yi, thi = arc_end(x, y, th, kappa, s * i / n)
+        if not _pose_safe(safe, offs, xi, yi, thi):
             return -1.0
         total += 1.0 if unit else cost_map[int(math.floor(-yi + 0.5)), int(math.floor(xi + 0.5))]
     return total / n
 
 
 @numba.njit(cache=True)
-def _segs_cost(safe, cost_map, x, y, th, segs):  # noqa: ANN001, ANN202
+def _segs_cost(safe, offs, cost_map, x, y, th, segs):  # noqa: ANN001, ANN202
     """Cost (length x mean cost) of a Dubins shot's segments, or -1 when one is unsafe."""
     total = 0.0
     for i in range(segs.shape[0]):
         if segs[i, 1] <= 0.0:
             continue
-        c = _arc_cost(safe, cost_map, x, y, th, segs[i, 0], segs[i, 1])
+        c = _arc_cost(safe, offs, cost_map, x, y, th, segs[i, 0], segs[i, 1])
         if c < 0.0:
             return -1.0
         total += c * segs[i, 1]
@@ -276,6 +324,7 @@ def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # 
 @numba.njit(cache=True)
 def _search(  # noqa: ANN201, PLR0913
     safe,
+    offs,
     cost_map,
     h2d,
     sx,
@@ -357,7 +406,7 @@ def _search(  # noqa: ANN201, PLR0913
                     length = dubins_pose(x, y, th, gx, gy, gth, radius, shot)
                 else:
                     length = dubins_point(x, y, th, gx, gy, radius, shot)
-                shot_cost = _segs_cost(safe, cost_map, x, y, th, shot) if np.isfinite(length) else -1.0
+                shot_cost = _segs_cost(safe, offs, cost_map, x, y, th, shot) if np.isfinite(length) else -1.0
                 if shot_cost >= 0.0 and not queue_shots:
                     return OK, node, expansions, nodes[:count], shot, True
                 if shot_cost >= 0.0:
@@ -373,7 +422,7 @@ def _search(  # noqa: ANN201, PLR0913
             s = step if d == 0 else -step
             for k in range(curv.shape[0]):
                 kap = curv[k]
-                mean_cost = _arc_cost(safe, cost_map, x, y, th, kap, s)
+                mean_cost = _arc_cost(safe, offs, cost_map, x, y, th, kap, s)
                 if mean_cost < 0.0:
                     continue
                 cost = step * mean_cost * (1.0 if d == 0 else reverse_cost)
@@ -411,6 +460,46 @@ def safe_mask(free: np.ndarray, margin_px: float) -> np.ndarray:
     return clearance >= max(margin_px, 1.0)
 
 
+def standable_mask(safe: np.ndarray, cfg: PlannerConfig, m_per_px: float, n_headings: int = 16) -> np.ndarray:
+    """(H, W) bool: pixels of ``safe`` where the car's footprint discs all fit for at least one
+    of ``n_headings`` headings (a goal the car's centre can stop on with its nose on the road:
+    at the tip of a road that ends, 2.7 m short of it for the default car)."""
+    offs = [o / m_per_px for o in cfg.disc_offsets_m if o != 0.0]
+    if not offs:
+        return safe.copy()
+    h, w = safe.shape
+    src = safe.astype(np.uint8)
+    out = np.zeros_like(safe)
+    for theta in np.arange(n_headings) * (math.pi / n_headings):  # the discs are symmetric: half a turn
+        fits = safe.copy()
+        for off in offs:
+            dx, dy = off * math.cos(theta), -off * math.sin(theta)
+            # fits[r, c] needs safe at (c + dx, r + dy): sample the mask moved by (-dx, -dy); edge continued.
+            moved = cv2.warpAffine(src, np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]]), (w, h), flags=cv2.INTER_NEAREST,
+                                   borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+            fits &= moved.astype(bool)
+        out |= fits
+    return out
+
+
+def poses_safe(safe: np.ndarray, poses_px: np.ndarray, cfg: PlannerConfig, m_per_px: float) -> bool:
+    """Whether the car's footprint discs (:attr:`PlannerConfig.disc_offsets_m`) are on ``safe``
+    (its :func:`safe_mask` for ``cfg.clearance_m``) at every pose ``px, py, theta`` (K, 3)."""
+    poses = np.asarray(poses_px, dtype=np.float64).reshape(-1, 3)
+    h, w = safe.shape
+    c, r = np.floor(poses[:, 0] + 0.5).astype(int), np.floor(poses[:, 1] + 0.5).astype(int)
+    if not ((c >= 0) & (c < w) & (r >= 0) & (r < h)).all():
+        return False
+    for off in np.asarray(cfg.disc_offsets_m) / m_per_px:  # beyond the border: the border's answer
+        x = poses[:, 0] + off * np.cos(poses[:, 2])
+        y = poses[:, 1] - off * np.sin(poses[:, 2])  # image rows grow downwards
+        c = np.clip(np.floor(x + 0.5).astype(int), 0, w - 1)
+        r = np.clip(np.floor(y + 0.5).astype(int), 0, h - 1)
+        if not safe[r, c].all():
+            return False
+    return True
+
+
 def _sample_segments(x: float, y: float, th: float, segs: list[tuple[float, float]]) -> np.ndarray:
     pts = [(x, y, th)]
     for kappa, s in segs:
@@ -446,7 +535,7 @@ def hybrid_astar(
     cfg : PlannerConfig
         Planner options (:func:`profile_config` gives the named profiles).
     safe : (H, W) bool, optional
-        :func:`safe_mask` of ``free`` for ``cfg.half_width_m``, when the caller has it.
+        :func:`safe_mask` of ``free`` for ``cfg.clearance_m``, when the caller has it.
     cost_map : (H, W) float, optional
         Cost per pixel of path, at least 1 (the uncertainty-aware mode,
         :mod:`stages.planning.uncertainty`); None: the cost is the path's length. The
@@ -470,13 +559,14 @@ def hybrid_astar(
     if not (np.all(np.isfinite(start)) and np.all(np.isfinite(goal))):
         return fail(NO_PATH)
     if safe is None:
-        safe = safe_mask(free, cfg.half_width_m / m_per_px)
+        safe = safe_mask(free, cfg.clearance_m / m_per_px)
+    offs = np.asarray(cfg.disc_offsets_m, dtype=np.float64) / m_per_px
     h, w = free.shape
     sx, sy, sth = float(start[0]), -float(start[1]), float(start[2])
     has_gth = len(goal) == 3
     gx, gy = float(goal[0]), -float(goal[1])
     gth = float(goal[2]) if has_gth else 0.0  # type: ignore[misc]
-    if not _safe_at(safe, sx, sy):
+    if not _pose_safe(safe, offs, sx, sy, sth):
         return fail(START_BLOCKED)
     goal_tol_px = cfg.goal_tol_m / m_per_px
     gr, gc = int(math.floor(-gy + 0.5)), int(math.floor(gx + 0.5))
@@ -500,7 +590,7 @@ def hybrid_astar(
     radius_px = cfg.min_turn_radius_m / m_per_px
     costs = np.ones((1, 1)) if cost_map is None else np.ascontiguousarray(np.maximum(cost_map, 1.0), np.float64)
     status, node, exps, nodes, shot, used_shot = _search(
-        safe, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
+        safe, offs, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
         cfg.reverse, cfg.reverse_cost, cfg.cell_px, cfg.heading_bins, goal_tol_px,
         math.radians(cfg.goal_heading_tol_deg), radius_px, use_grid and not cfg.reverse, cfg.heuristic_weight,
         cfg.analytic, max(1, cfg.analytic_every), cfg.analytic_near_m / m_per_px, cfg.max_expansions,
@@ -517,14 +607,14 @@ def hybrid_astar(
     cost_px = float(nodes[int(node), 3])
     if used_shot:
         segs += [(float(a), float(b)) for a, b in shot if b > 0]
-        cost_px += float(_segs_cost(safe, costs, float(nodes[int(node), 0]), float(nodes[int(node), 1]),
+        cost_px += float(_segs_cost(safe, offs, costs, float(nodes[int(node), 0]), float(nodes[int(node), 1]),
                                     float(nodes[int(node), 2]), shot))  # fmt: skip
     dense = _sample_segments(sx, sy, sth, segs)
     path = resample_path(dense, cfg.path_spacing_m / m_per_px)
     # The search checks arcs every 0.5 px, which can step over the corner of an unsafe pixel,
     # and the reported path is sampled elsewhere. Never report a success the margin does not
     # hold for (hypothesis found such a map, seed 615): check every point handed out.
-    if not all(_safe_at(safe, float(x), float(y)) for x, y in path[:, :2]):
+    if not all(_pose_safe(safe, offs, float(x), float(y), float(t)) for x, y, t in path):
         return fail(NO_PATH, int(exps))
     out = np.stack([path[:, 0], -path[:, 1], (path[:, 2] + math.pi) % (2 * math.pi) - math.pi], axis=1)
     return PlanResult(out, True, "ok", cost_px * m_per_px, int(exps), 1000 * (time.perf_counter() - t0))

@@ -32,6 +32,7 @@ from stages.io.plans import (
     recorded_inputs,
     write_plan_layer,
 )
+from stages.planning.arms import Arms
 from stages.planning.frame import FrameSkeleton, plan_frame, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
 from stages.planning.skeleton import SkeletonGraph
@@ -130,7 +131,7 @@ def skeletonize_file(
 ) -> dict[str, float]:
     """Write the drivable masks, skeletons and waypoint graphs of every chosen layer and frame.
 
-    Returns the mean branch count per layer.
+    Returns the mean number of road arms per frame, per layer.
     """
     with open_layers(map_file) as src:
         chosen = check_layers(src, layers)
@@ -148,12 +149,14 @@ def skeletonize_file(
                 for k, r in enumerate(rows):
                     fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
                     g = fs.graph
-                    group.add(k, fs.drivable, g.skeleton, g.waypoints, g.kinds, g.edges, g.branch_count)
+                    group.add(
+                        k, fs.drivable, g.skeleton, g.waypoints, g.kinds, g.edges, g.branch_count, fs.arms.as_rows()
+                    )
                     done += 1
                     if progress is not None:
                         progress(done, total)
                 group.close()
-                summary[layer] = float(group.branch.mean()) if n else 0.0
+                summary[layer] = float(np.mean([len(a) for a in group.arms])) if n else 0.0
     return summary
 
 
@@ -179,14 +182,14 @@ class _SkeletonCache:
             return None
         i = self.rows[frame]
         g = self.f[layer]
-        for name in ("waypoints", "kinds", "edges"):
+        for name in ("waypoints", "kinds", "edges", "arms"):
             if (layer, name) not in self._ragged:
                 self._ragged[(layer, name)] = A.read_ragged(g, name)
         graph = SkeletonGraph(
             g["skeleton"][i].astype(bool), self._ragged[(layer, "waypoints")][i], self._ragged[(layer, "kinds")][i],
             self._ragged[(layer, "edges")][i], int(g["branch_count"][i]),
         )  # fmt: skip
-        return FrameSkeleton(g["drivable"][i].astype(bool), graph)
+        return FrameSkeleton(g["drivable"][i].astype(bool), graph, Arms.from_rows(self._ragged[(layer, "arms")][i]))
 
     def close(self) -> None:
         self.f.close()
@@ -245,20 +248,22 @@ def plan_file(
                     exps = np.zeros(n, np.int32)
                     ms = np.zeros(n, np.float32)
                     branch = np.zeros(n, np.int32)
+                    arms: list[np.ndarray] = []
                     results = _plan_layer(src, layer, rows, cfg, cache, workers)
-                    for k, (goal, res, n_branches) in enumerate(results):
+                    for k, (goal, res, n_branches, arm_rows) in enumerate(results):
                         paths.append(res.path.astype(np.float32))
                         if goal is not None:
                             local[k] = goal
                         status[k] = STATUSES.index(res.status)
                         cost[k], exps[k], ms[k] = res.cost, res.expansions, res.ms
                         branch[k] = n_branches
+                        arms.append(arm_rows)
                         done += 1
                         if progress is not None:
                             progress(done, total)
                     write_plan_layer(
                         f, layer, paths=paths, status=status, cost_m=cost, expansions=exps, ms=ms, local_goal=local,
-                        branch_count=branch,
+                        branch_count=branch, arms=arms,
                     )  # fmt: skip
                     counts[layer] = {STATUSES[s]: int((status == s).sum()) for s in np.unique(status)}
                     med[layer] = float(np.median(ms)) if n else 0.0
@@ -273,7 +278,7 @@ def _plan_one(task: tuple[np.ndarray, str, np.ndarray, BevGeometry, PlannerConfi
     class_map, layer, goal_px, geom, cfg = task
     fs = skeletonize_frame(class_map, layer, geom)
     goal, res = plan_frame(fs.drivable, fs.graph, goal_px, geom, cfg)
-    return goal, res, fs.graph.branch_count
+    return goal, res, fs.graph.branch_count, fs.arms.as_rows()
 
 
 _POOL: tuple[int, multiprocessing.pool.Pool] | None = None
@@ -295,7 +300,7 @@ def _worker_pool(workers: int) -> multiprocessing.pool.Pool:
 
 def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, cfg: PlannerConfig, cache: _SkeletonCache | None,
                 workers: int) -> Iterator[tuple]:  # fmt: skip
-    """``(local goal, PlanResult, branch count)`` of every row of one layer, in order."""
+    """``(local goal, PlanResult, branch count, arm rows)`` of every row of one layer, in order."""
     if cache is not None or workers <= 1:
         for r in rows:
             fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
@@ -303,7 +308,7 @@ def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, cfg: PlannerConf
                 yield _plan_one((src.layers[layer][int(r)], layer, src.goal_px[r], src.geom, cfg))
             else:
                 goal, res = plan_frame(fs.drivable, fs.graph, src.goal_px[r], src.geom, cfg)
-                yield goal, res, fs.graph.branch_count
+                yield goal, res, fs.graph.branch_count, fs.arms.as_rows()
         return
     for a in range(0, len(rows), 64):  # read a block of maps, plan it in the workers
         block = rows[a : a + 64]

@@ -35,9 +35,8 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 from skimage.morphology import skeletonize
 
 from stages import labels as L
@@ -100,6 +99,8 @@ class SkeletonGraph:
 
 def road_mask(class_map: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
     """(H, W) bool: pixels whose KITTI-360 id is in ``free_ids``."""
+    if len(free_ids) == 1:  # the default (road): a comparison is several times faster than isin
+        return np.asarray(class_map == free_ids[0])
     return np.isin(class_map, free_ids)
 
 
@@ -157,20 +158,27 @@ def drivable_area(
     free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS,
     max_hole_m2: float = 25.0,
     ego_free_radius_m: float = 4.0,
+    keep_obstacles: bool = False,
 ) -> np.ndarray:
     """Every drivable pixel, reachable or not, (H, W) bool.
 
     Free classes, plus a disc of ``ego_free_radius_m`` around the ego (the car stands on the
     road; an HDL-64E at 1.73 m sees no ground within ~3.7 m), closed with the
     :data:`CLOSING_M` sizes of ``kind`` ("scan" or "map"), holes under ``max_hole_m2`` filled.
+    With ``keep_obstacles`` the closing, the filling and the disc only ever turn pixels of
+    unknown class (0) drivable: a pixel the map knows is not free (a parked car, a kerb)
+    stays an obstacle (GT's own plans: a parked car of 8.5 m^2 is no 25 m^2 lidar shadow).
     """
     dilate_m, erode_m = CLOSING_M[kind]
-    road = road_mask(class_map, free_ids)
+    free = road = road_mask(class_map, free_ids)
     if ego_free_radius_m > 0:
         yy, xx = np.ogrid[: road.shape[0], : road.shape[1]]
         road = road | ((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= (ego_free_radius_m / m_per_px) ** 2)
     closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m)
-    return fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
+    area = fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
+    if keep_obstacles:
+        area &= (class_map == L.UNLABELED) | free
+    return area
 
 
 def drivable_mask(class_map: np.ndarray, *, m_per_px: float, kind: str, ego_px: tuple[float, float],
@@ -215,22 +223,23 @@ def _graph(skel: np.ndarray, merge_px: float) -> tuple[np.ndarray, np.ndarray, n
         sr, sc = np.nonzero(seg)
         sid = seg_lab[sr, sc]
         length = np.bincount(sid, minlength=n_seg).astype(np.float64) + 1.0
-        h, w = skel.shape
+        framed = np.pad(node_lab, 1)  # a frame of "no node": neighbours off the image need no clipping
         touching: list[np.ndarray] = []
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                if dr or dc:
-                    r2, c2 = np.clip(sr + dr, 0, h - 1), np.clip(sc + dc, 0, w - 1)
-                    nid = node_lab[r2, c2]
+        for dr in (0, 1, 2):
+            for dc in (0, 1, 2):
+                if dr != 1 or dc != 1:
+                    nid = framed[sr + dr, sc + dc]
                     hit = nid > 0
                     touching.append(np.stack([sid[hit], nid[hit]], axis=1))
-        pairs = np.unique(np.concatenate(touching), axis=0)
-        rows = []
-        for s_id in np.unique(pairs[:, 0]):
-            ends = pairs[pairs[:, 0] == s_id, 1] - 1
-            if len(ends) == 2:
-                rows.append((ends[0], ends[1], length[s_id]))
-        edges = np.array(rows, dtype=np.float64).reshape(-1, 3)
+        # Unique (segment, node) pairs, sorted by segment then node: one int64 key per pair
+        # (np.unique over rows is many times slower than over a flat array).
+        both = np.concatenate(touching).astype(np.int64)
+        keys = np.unique(both[:, 0] * (n_lab + 1) + both[:, 1])
+        pairs = np.stack([keys // (n_lab + 1), keys % (n_lab + 1)], axis=1)
+        seg_ids, first, count = np.unique(pairs[:, 0], return_index=True, return_counts=True)
+        two = count == 2  # a segment joins the two nodes at its ends (else a loop or a tangle: no edge)
+        a, b = pairs[first[two], 1] - 1, pairs[first[two] + 1, 1] - 1
+        edges = np.stack([a, b, length[seg_ids[two]]], axis=1).astype(np.float64).reshape(-1, 3)
     return _merge(wp, kinds, edges, merge_px)
 
 
@@ -242,7 +251,18 @@ def _merge(
     if n == 0:
         return wp, kinds, edges
     close = np.hypot(*(wp[:, None, :] - wp[None, :, :]).transpose(2, 0, 1)) < merge_px
-    n_clusters, cluster = connected_components(csr_matrix(close), directed=False)
+    # Transitive closure by propagating the smallest index over "close" (a frame has tens of
+    # waypoints: a few dense steps beat a sparse graph's overhead); clusters are numbered by
+    # their smallest member, as scipy's connected_components numbers them.
+    label = np.arange(n)
+    while True:
+        nxt = np.where(close, label[None, :], n).min(axis=1)
+        if np.array_equal(nxt, label):
+            break
+        label = nxt
+    _, cluster = np.unique(label, return_inverse=True)
+    cluster = cluster.reshape(-1)
+    n_clusters = int(cluster.max()) + 1
     count = np.bincount(cluster, minlength=n_clusters)
     new_wp = np.stack([np.bincount(cluster, wp[:, i], n_clusters) for i in range(2)], axis=1) / count[:, None]
     junction = np.bincount(cluster, kinds == JUNCTION, n_clusters) > 0
@@ -362,23 +382,28 @@ def _drop_pass_through(
 def _erase_spur(skel: np.ndarray, end_px: np.ndarray, max_steps: int) -> None:
     """Walk from an end pixel along the skeleton until a junction, deleting pixels."""
     r, c = int(round(end_px[1])), int(round(end_px[0]))
-    h, w = skel.shape
     # Start from the skeleton pixel nearest to the (possibly merged) end position.
     rr, cc = np.nonzero(skel[max(r - 3, 0) : r + 4, max(c - 3, 0) : c + 4])
     if len(rr) == 0:
         return
     k = int(np.argmin((rr + max(r - 3, 0) - r) ** 2 + (cc + max(c - 3, 0) - c) ** 2))
-    r, c = int(rr[k] + max(r - 3, 0)), int(cc[k] + max(c - 3, 0))
+    _walk_and_erase(skel, int(rr[k] + max(r - 3, 0)), int(cc[k] + max(c - 3, 0)), max_steps)
+
+
+@numba.njit(cache=True)
+def _walk_and_erase(skel, r, c, max_steps):  # noqa: ANN001, ANN202
+    # Compiled: a spur's walk visits each pixel's eight neighbours, thousands of times a map.
+    h, w = skel.shape
     for _ in range(max_steps):
-        nbrs = [
-            (r + dr, c + dc)
-            for dr in (-1, 0, 1)
-            for dc in (-1, 0, 1)
-            if (dr or dc) and 0 <= r + dr < h and 0 <= c + dc < w and skel[r + dr, c + dc]
-        ]
-        if len(nbrs) != 1:
-            if len(nbrs) == 0:
+        n, nr, nc = 0, -1, -1
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                if (dr or dc) and 0 <= r + dr < h and 0 <= c + dc < w and skel[r + dr, c + dc]:
+                    n += 1
+                    nr, nc = r + dr, c + dc
+        if n != 1:
+            if n == 0:
                 skel[r, c] = False
             return
         skel[r, c] = False
-        r, c = nbrs[0]
+        r, c = nr, nc

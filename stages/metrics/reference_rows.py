@@ -1,0 +1,111 @@
+"""Reckless reference rows: planners the yardstick must rank below OL.
+
+A metric that can be won by a planner that ignores the world, or by one that never moves, is
+not a yardstick. Three such planners, each scored exactly as a model's row (``occplan score``'s
+pipeline, in memory):
+
+* **Optimistic map**: the classic "unknown is free": every pixel the scan did not see is road,
+  planned by the normal planner (layer ``pred``). Its skeleton collapses onto the ego, so its
+  local goal sits at the start: the ``goal_at_start`` failure, never a success that goes nowhere.
+* **Map-blind**: Hybrid A* straight to the route's goal on a map where every pixel is road.
+* **Always-left**: Hybrid A* on an all-road map to a point :data:`LEFT_AHEAD_M` ahead and as
+  far to the left, whatever the route does (it used to get full credit on every left turn).
+
+Each must lose to OL on the headline safety figure (compliant plans of all frames) and on safe
+commitment (frames planned ahead), and none may be bold (``tests/test_reference_rows.py``,
+``bench/reference_rows_bench.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from stages import labels as L
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.io.frames import FRAME_META, open_frames
+from stages.io.plans import LayerPlans
+from stages.metrics.pipeline import PlanFile
+from stages.planning.frame import plan_frame, skeletonize_frame, start_pose
+from stages.planning.hybrid_astar import STATUSES, PlannerConfig, PlanResult, hybrid_astar
+from stages.render.split import split_rows
+
+#: How far ahead, and as far to the left, the always-left planner aims (m).
+LEFT_AHEAD_M = 15.0
+
+
+def optimistic_map(scan: np.ndarray) -> np.ndarray:
+    """The scan (H, W) uint8 with every pixel it did not see (class 0) made road."""
+    return np.where(scan == L.UNLABELED, L.ROAD, scan).astype(np.uint8)
+
+
+def _blind(goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig) -> PlanResult:
+    free = np.ones((geom.size_px, geom.size_px), bool)
+    return hybrid_astar(free, start_pose(geom), (float(goal_px[0]), float(goal_px[1])), m_per_px=geom.m_per_px, cfg=cfg)
+
+
+def _left_goal(geom: BevGeometry) -> np.ndarray:
+    cx, cy = start_pose(geom)[:2]
+    return np.array([cx - LEFT_AHEAD_M / geom.m_per_px, cy - LEFT_AHEAD_M / geom.m_per_px])
+
+
+#: Row name -> planner of one frame: ``(scan, goal_px, geom, cfg) -> (path, status, arm rows)``.
+Planner = Callable[[np.ndarray, np.ndarray, BevGeometry, PlannerConfig], tuple[np.ndarray, str, np.ndarray]]
+
+
+def _optimistic(scan: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig):  # noqa: ANN202
+    fs = skeletonize_frame(optimistic_map(scan), "pred", geom)
+    _, res = plan_frame(fs.drivable, fs.graph, goal_px, geom, cfg)
+    return res.path, res.status, fs.arms.as_rows()
+
+
+def _all_road_arms(geom: BevGeometry) -> np.ndarray:
+    return skeletonize_frame(np.full((geom.size_px, geom.size_px), L.ROAD, np.uint8), "pred", geom).arms.as_rows()
+
+
+def _map_blind(scan: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig):  # noqa: ANN202
+    res = _blind(goal_px, geom, cfg)
+    return res.path, res.status, _all_road_arms(geom)
+
+
+def _always_left(scan: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig):  # noqa: ANN202
+    res = _blind(_left_goal(geom), geom, cfg)
+    return res.path, res.status, _all_road_arms(geom)
+
+
+REFERENCE_ROWS: dict[str, Planner] = {"Optimistic map": _optimistic, "Map-blind": _map_blind,
+                                      "Always-left": _always_left}  # fmt: skip
+
+
+def reference_plan_files(frames_file: Path, split: str | None, cfg: PlannerConfig | None = None) -> list[PlanFile]:
+    """One in-memory plan file per :data:`REFERENCE_ROWS` row over the ``split`` frames of a
+    frames file, as ``occplan plan`` would write it (layer ``pred``, the row's name as model):
+    score them with the frames file's own plan file (``occplan.metrics.pipeline``)."""
+    frames_file = Path(frames_file)
+    with open_frames(frames_file) as f:
+        geom = A.geometry_of(f)
+        rows = split_rows(f["split"][...], split)
+        scans = f["lidar"][...][rows]
+        meta = {k: f[k][...][rows] for k in FRAME_META}
+        frame = f["frame"][...][rows]
+    cfg = cfg or PlannerConfig()
+    sha = A.sha256_file(frames_file)
+    out = []
+    for name, planner in REFERENCE_ROWS.items():
+        paths, status, arms = [], [], []
+        for scan, goal in zip(scans, meta["goal_px"], strict=True):
+            path, st, arm_rows = planner(scan, goal, geom, cfg)
+            paths.append(np.asarray(path, np.float32).reshape(-1, 3))
+            status.append(STATUSES.index(st))
+            arms.append(arm_rows)
+        st_arr = np.array(status, np.uint8)
+        n = len(paths)
+        plans = LayerPlans(paths, st_arr, st_arr == 0, np.full((n, 2), math.nan, np.float32), np.zeros(n, np.int64),
+                           arms)  # fmt: skip
+        out.append(PlanFile(Path(f"{name}.plan.h5"), sha, frames_file, ["pred"], name, math.nan, frame, meta,
+                            geom.m_per_px, {"pred": plans}))  # fmt: skip
+    return out

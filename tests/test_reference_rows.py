@@ -1,0 +1,53 @@
+"""Reckless planners lose to OL on the headline safety figure and on safe commitment, and are
+never bold (issue 23: a yardstick a reckless planner cannot win)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stages.metrics.pipeline import aggregate, group_plan_files, load_plan_file, score_groups
+from stages.metrics.reference_rows import REFERENCE_ROWS, optimistic_map, reference_plan_files
+from stages.metrics.registry import BY_KEY, in_table
+from stages.metrics.tables import table_text
+from stages.planning.pipeline import plan_file
+from tests.handmade_frames import side_street_frames
+
+HEADLINE_SAFETY, COMMITMENT = "compliant_pct", "ahead_frames"
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory):
+    """The side-street drive's test frames (a left turn the scan sees from frame 16 on, the main
+    road's left kerb hidden until frame 22), OL, GT and the reckless rows, scored as ``occplan score`` does."""
+    frames = side_street_frames(tmp_path_factory.mktemp("refs") / "frames.h5", left_kerb_hidden_until=22)
+    out = frames.with_name("frames.plan.h5")
+    plan_file(frames, out, split="test")
+    files = [load_plan_file(out), *reference_plan_files(frames, "test")]
+    return aggregate(score_groups(group_plan_files(files), "test"))
+
+
+def test_every_reckless_row_loses_safety_and_commitment_to_ol(scored):
+    t1, hard = scored.table1, scored.table2["hard"]  # the drive's frames are one turn window: no easy events
+    ol = t1["OL"]
+    assert ol[HEADLINE_SAFETY].value > 50 and hard["OL"][COMMITMENT].value > 5
+    for name in REFERENCE_ROWS:
+        assert t1[name][HEADLINE_SAFETY].value < ol[HEADLINE_SAFETY].value, name
+        assert hard[name][COMMITMENT].value < hard["OL"][COMMITMENT].value, name
+
+
+def test_no_reckless_row_is_bold_on_a_safety_or_commitment_column(scored):
+    keys = [m for m in in_table("table1") if m.safety or m.key in (COMMITMENT, "ahead_of_gt_pct")]
+    _header, cells = table_text([scored.table1], keys)
+    _header, hard = table_text([scored.table2["hard"]], keys)
+    for row in cells + hard:
+        if row[0][0] in REFERENCE_ROWS:
+            assert not any(bold for _, bold in row[1:]), row
+
+
+def test_the_optimistic_map_goes_nowhere_and_that_is_a_failure(scored):
+    # Closing and hole filling make its map all road: the skeleton collapses onto the ego.
+    assert scored.table1["Optimistic map"]["failed_pct"].value > 40  # 14 of 30 frames
+    scan = np.zeros((8, 8), np.uint8)
+    assert (optimistic_map(scan) == 7).all()
+    assert BY_KEY[HEADLINE_SAFETY].safety and BY_KEY[HEADLINE_SAFETY].headline
