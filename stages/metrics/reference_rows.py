@@ -18,6 +18,7 @@ commitment (frames planned ahead), and none may be bold (``tests/test_reference_
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -63,7 +64,9 @@ def _optimistic(scan: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: P
     return res.path, res.status, fs.arms.as_rows()
 
 
+@functools.lru_cache(maxsize=4)
 def _all_road_arms(geom: BevGeometry) -> np.ndarray:
+    """The arms of an all-road map (one per ring: the whole circle), computed once per geometry."""
     return skeletonize_frame(np.full((geom.size_px, geom.size_px), L.ROAD, np.uint8), "pred", geom).arms.as_rows()
 
 
