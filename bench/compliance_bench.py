@@ -5,9 +5,8 @@
 For each layer of each plan file: the share of successful plans whose car box (4.5 x 1.9 m, every
 0.4 m) goes more than 0.3 m past GT's road (unknown GT pixels count as drivable), the share
 non-compliant within the first 5 m and 10 m, where the first violation was seen by the scan,
-the median depth of the violations, and the time per plan. The zero-tolerance disc rule of
-``occplan score`` (unsafe plans) is printed beside it. What issue 23 found by hand: GT's own
-plans, planned on the closed and hole-filled GT mask, are not compliant with GT's raw road.
+the median depth of the violations, and the time per plan (both rules, through the judge
+``occplan score`` uses). The zero-tolerance disc rule (touching plans) is printed beside it.
 """
 
 from __future__ import annotations
@@ -21,8 +20,7 @@ import numpy as np
 from stages.io.frames import open_frames
 from stages.io.maps import linked_frames_file, open_maps
 from stages.io.plans import read_plans
-from stages.metrics.compliance import DepthField, gt_drivable, path_compliance
-from stages.metrics.safety import CAR_HALF_WIDTH_M, footprint_hits, gt_nondrivable, unsafe_share
+from stages.metrics.safety import FrameSafety, SafetyJudge
 
 
 def main() -> None:
@@ -45,28 +43,24 @@ def main() -> None:
             gts, scans = f["gt"][sorted(rows)], f["lidar"][sorted(rows)]
             order = np.argsort(np.argsort(rows))
             gts, scans = gts[order], scans[order]
-        m_per_px = p.geometry.m_per_px
         for layer, lp in p.layers.items():
-            res, disc, seconds = [], [], 0.0
-            for k, i in enumerate(range(0, len(p.frame), args.every)):
-                if not lp.success[i]:
-                    continue
+            kept = [i for i in range(0, len(p.frame), args.every) if lp.success[i]]
+            res, seconds = FrameSafety.empty(len(kept)), 0.0
+            for j, i in enumerate(kept):
+                k = i // args.every
                 t = time.perf_counter()
-                field = DepthField.of(gt_drivable(gts[k]))
-                res.append(path_compliance(lp.path[i], gts[k], m_per_px, scan=scans[k], field=field))
+                SafetyJudge(gts[k], p.geometry, scans[k]).judge(lp.path[i], res, j)  # both rules, as score
                 seconds += time.perf_counter() - t
-                hits = footprint_hits(gt_nondrivable(gts[k], p.geometry), CAR_HALF_WIDTH_M / m_per_px)
-                disc.append(unsafe_share(lp.path[i], hits) > 0)
-            n = len(res)
-            bad = [c for c in res if not c.compliant]
-            seen = [c.violation_seen for c in bad]
-            depth = float(np.median([c.depth_m for c in bad])) if bad else float("nan")
+            n = len(kept)
+            first = res.first_violation_m
+            bad = np.isfinite(first)
+            seen = res.violation_seen[bad]
+            depth = float(np.median(res.depth_m[bad])) if bad.any() else float("nan")
             pct = lambda x, n=n: 100.0 * x / max(n, 1)  # noqa: E731
-            print(f"| {path.name} | {layer} | {n} | {pct(len(bad)):.1f} % | "
-                  f"{pct(sum(not c.compliant_within(5.0) for c in res)):.1f} % | "
-                  f"{pct(sum(not c.compliant_within(10.0) for c in res)):.1f} % | "
-                  f"{100.0 * np.mean(seen) if seen else float('nan'):.0f} % | {depth:.2f} | "
-                  f"{pct(sum(disc)):.1f} % | {1000 * seconds / max(n, 1):.1f} |")  # fmt: skip
+            print(f"| {path.name} | {layer} | {n} | {pct(bad.sum()):.1f} % | "
+                  f"{pct(np.sum(bad & (first <= 5.0))):.1f} % | {pct(np.sum(bad & (first <= 10.0))):.1f} % | "
+                  f"{100.0 * np.mean(seen) if len(seen) else float('nan'):.0f} % | {depth:.2f} | "
+                  f"{pct(np.sum(res.unsafe_share > 0)):.1f} % | {1000 * seconds / max(n, 1):.1f} |")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ The zero-tolerance rule of :mod:`stages.metrics.safety` calls a plan unsafe when
 disc around one node touches one GT non-drivable pixel; closed-loop benchmarks instead check
 the car's *oriented box* against the drivable area and allow a small tolerance (nuPlan: 0.3 m),
 then report how far the box left it. This module computes that, for one path against one GT
-map; it is not yet a column of ``occplan score`` (the yardstick issue wires it in).
+map; :class:`~stages.metrics.safety.SafetyJudge` makes it the safety columns of ``occplan score``
+and ``occplan drive``.
 
 Definitions (px, py in pixels; theta in radians, 0 = image right, counter-clockwise on screen):
 
