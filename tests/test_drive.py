@@ -116,6 +116,29 @@ def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
     assert out.with_suffix(".md").read_text().count("|") > 20 and out.with_suffix(".json").exists()
 
 
+def test_the_future_route_reaches_the_goal_of_a_turn():
+    """GT's path of a log replay runs until the route first leaves the view: in a turn the goal
+    lies further along the route than the 60 m it was once cut at."""
+    from stages.drive.pipeline import _future_route
+    from stages.geometry import BevGeometry
+
+    geom = BevGeometry()  # 256 px x 0.4 m: the view reaches 51.2 m each way
+    # 30 m north, then a left turn and 70 m west; a pose every metre, heading with the road.
+    xy = [(float(x), 0.0, 0.0) for x in range(31)] + [(30.0, float(y), math.pi / 2) for y in range(1, 71)]
+    pose = np.zeros((len(xy), 4, 4))
+    for i, (x, y, h) in enumerate(xy):
+        pose[i] = [[math.cos(h), -math.sin(h), 0, x], [math.sin(h), math.cos(h), 0, y], [0, 0, 1, 0], [0, 0, 0, 1]]
+    s_m = np.arange(len(xy), dtype=float)
+    ids = np.arange(len(xy))
+    route = _future_route({"route_s_m": s_m, "pose": pose}, ids, 0, geom)
+    # It ends where the route leaves the image (51 m to the left), 81 m along the route.
+    assert len(route) == 30 + 51
+    far = geom.ego_to_px(np.array([30.0, 51.0]))
+    assert np.hypot(*(route[-1] - far)) < 1.0 / geom.m_per_px
+    assert np.all((route >= 0) & (route <= geom.size_px - 1))
+    assert len(_future_route({"route_s_m": s_m, "pose": pose}, ids, len(xy) - 1, geom)) == 0
+
+
 def test_consecutive_plans_on_a_static_road_are_stable_and_reused(side_street, tmp_path):
     warm = drive_file(side_street, tmp_path / "w.h5", DriveConfig(layer="gt"), row="GT", split="test")
     cold = drive_file(side_street, tmp_path / "c.h5", DriveConfig(layer="gt", warm_start=False), row="GT", split="test")

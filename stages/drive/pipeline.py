@@ -227,15 +227,27 @@ class _Recorder:
         )  # fmt: skip
 
 
-def _future_route(meta: dict, ids: np.ndarray, r: int, geom: BevGeometry, ahead_m: float = 60.0) -> np.ndarray:
-    """The car's own future positions (px) in frame ``r``'s image, up to ``ahead_m``."""
+def _future_route(meta: dict, ids: np.ndarray, r: int, geom: BevGeometry) -> np.ndarray:
+    """The car's own future positions (px) in frame ``r``'s image, from now until it first leaves
+    the image.
+
+    This is GT's path of a log replay: the frame's route goal is the route's point at the end of
+    the turn (plus a margin), clipped where the route first leaves the view
+    (:func:`stages.render.events.frame_events`), so the future route must reach at least as far
+    as the goal. A cap by route distance (it was 60 m) cut it short of the goal in turns, and
+    GT's own plans then "ended" up to 34 m from it.
+    """
     s = meta["route_s_m"]
-    later = np.nonzero((s > s[r]) & (s <= s[r] + ahead_m) & (ids >= ids[r]))[0]
+    later = np.nonzero((s > s[r]) & (ids >= ids[r]))[0]
     if len(later) == 0:
         return np.zeros((0, 2))
+    later = later[np.argsort(s[later], kind="stable")]
     ego_from_world = np.linalg.inv(meta["pose"][r])
     xyz = (ego_from_world @ meta["pose"][later][:, :, 3].T).T[:, :2]
-    return geom.ego_to_px(xyz)
+    px = geom.ego_to_px(xyz)
+    inside = np.all((px >= 0) & (px <= geom.size_px - 1), axis=1)
+    n_in = len(px) if inside.all() else int(np.argmin(inside))
+    return px[:n_in]
 
 
 def _to_entry(meta: dict, turns: dict[int, float], r: int) -> float:
