@@ -1,0 +1,238 @@
+"""Calibration of a predicted road probability: per pixel, and for the event a planner uses.
+
+A risk-aware planner (issue 24) reads ``road_prob`` as "the chance this is road". That is only
+honest if, among the pixels the model gives 0.8, about 80 % are road. This module measures it.
+
+* **Per pixel** (:func:`pixel_outcomes`, :func:`reliability`): over the pixels the scan did not
+  see and GT knows, the predicted probability against whether GT calls the pixel road, in bins
+  of probability (a reliability diagram) and in bands of distance to the nearest seen pixel
+  (:data:`DISTANCE_BANDS_M`): a prediction 30 m into the unseen should be less sure than one
+  next to the scan. The expected calibration error (:attr:`Reliability.ece`) is the
+  count-weighted mean of ``|frequency - mean probability|`` over the bins.
+* **Per box** (:func:`box_outcomes`): a planner asks whether the car's box at a pose is off the
+  road, not whether one pixel is. Neighbouring pixels are strongly correlated, so the box's risk
+  is not fixed by the pixels' risks; three pooling rules bracket it, from the pixels'
+  off-road probabilities ``q_i`` of the box (shrunk by the yardstick's tolerance):
+  ``max q_i`` (fully correlated pixels; a lower bound on the union's probability),
+  ``1 - prod(1 - q_i)`` (independent pixels) and ``min(1, sum q_i)`` (Boole's bound, an upper
+  bound whatever the correlation). The outcome is the yardstick's: the box goes more than
+  :data:`~stages.metrics.compliance.TOLERANCE_M` past GT's drivable area
+  (:mod:`stages.metrics.compliance`).
+* **Temperature scaling** (:func:`fit_temperature`): the one-parameter recalibration
+  ``sigmoid(logit(p) / T)``, fitted by likelihood on one set of pixels (val) and applied to
+  another.
+
+All functions take plain arrays: ``road_prob`` (H, W) float in [0, 1], ``scan`` and ``gt``
+(H, W) KITTI-360 ids (0 = unknown), ``m_per_px`` the BEV resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+from scipy.optimize import minimize_scalar
+
+from stages import labels as L
+from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M
+from stages.metrics.compliance import TOLERANCE_M, DepthField, box_offsets_px, box_points_px, gt_drivable
+
+#: Bands of distance (m) from the nearest pixel the scan saw: [0, 2), [2, 5), ... [20, inf).
+DISTANCE_BANDS_M: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 20.0, float("inf"))
+#: Probability bins of the reliability diagrams.
+N_BINS = 10
+#: The box pooling rules, in order from the most optimistic to the most pessimistic.
+POOLINGS: tuple[str, ...] = ("max", "independent", "boole")
+#: Probabilities are clipped into [EPS, 1 - EPS] before a logit (float16 maps hold exact 0 and 1).
+EPS = 1e-4
+
+
+@dataclass(frozen=True)
+class Reliability:
+    """A reliability diagram: per probability bin, the mean prediction and the observed frequency.
+
+    Attributes
+    ----------
+    edges : (B + 1,) float
+        Bin edges in [0, 1]; the last bin includes 1.
+    mean_prob, frequency : (B,) float
+        Mean predicted probability and share of positive outcomes per bin (nan where empty).
+    count : (B,) int
+        Samples per bin.
+    """
+
+    edges: np.ndarray
+    mean_prob: np.ndarray
+    frequency: np.ndarray
+    count: np.ndarray
+
+    @property
+    def total(self) -> int:
+        """Samples over all bins."""
+        return int(self.count.sum())
+
+    @property
+    def ece(self) -> float:
+        """Expected calibration error: count-weighted mean |frequency - mean_prob|; nan when empty."""
+        if self.total == 0:
+            return float("nan")
+        full = self.count > 0
+        gap = np.abs(self.frequency[full] - self.mean_prob[full])
+        return float(np.sum(gap * self.count[full]) / self.total)
+
+    @property
+    def base_rate(self) -> float:
+        """Share of positive outcomes over all samples."""
+        full = self.count > 0
+        return float(np.sum(self.frequency[full] * self.count[full]) / max(self.total, 1))
+
+
+def reliability(prob: np.ndarray, outcome: np.ndarray, n_bins: int = N_BINS) -> Reliability:
+    """The reliability diagram of predictions ``prob`` (N,) in [0, 1] of binary ``outcome`` (N,)."""
+    p = np.clip(np.asarray(prob, dtype=np.float64).ravel(), 0.0, 1.0)
+    y = np.asarray(outcome, dtype=bool).ravel()
+    if p.shape != y.shape:
+        raise ValueError(f"prob and outcome differ in size: {p.shape} vs {y.shape}")
+    edges = np.linspace(0.0, 1.0, n_bins + 1)
+    b = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, n_bins - 1)
+    count = np.bincount(b, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_prob = np.bincount(b, weights=p, minlength=n_bins) / count
+        frequency = np.bincount(b, weights=y.astype(np.float64), minlength=n_bins) / count
+    return Reliability(edges, mean_prob, frequency, count)
+
+
+def distance_to_scan_m(scan: np.ndarray, m_per_px: float) -> np.ndarray:
+    """(H, W) float: distance (m) from each pixel to the nearest pixel the scan saw (0 on them;
+    inf everywhere when the scan saw nothing)."""
+    seen = np.asarray(scan) != L.UNLABELED
+    if not seen.any():
+        return np.full(seen.shape, np.inf)
+    return distance_transform_edt(~seen) * m_per_px
+
+
+@dataclass(frozen=True)
+class PixelOutcomes:
+    """Unseen, GT-known pixels of some frames: prediction, outcome and distance to the scan."""
+
+    prob: np.ndarray  # (N,) float: predicted road probability
+    is_road: np.ndarray  # (N,) bool: GT calls it road
+    distance_m: np.ndarray  # (N,) float: distance to the nearest seen pixel
+
+    def band(self, lo_m: float, hi_m: float) -> PixelOutcomes:
+        """The pixels whose distance to the scan lies in ``[lo_m, hi_m)``."""
+        sel = (self.distance_m >= lo_m) & (self.distance_m < hi_m)
+        return PixelOutcomes(self.prob[sel], self.is_road[sel], self.distance_m[sel])
+
+    @classmethod
+    def concatenate(cls, parts: list[PixelOutcomes]) -> PixelOutcomes:
+        """Pool several frames' outcomes."""
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("prob", "is_road", "distance_m")))
+
+
+def pixel_outcomes(road_prob: np.ndarray, scan: np.ndarray, gt: np.ndarray, m_per_px: float) -> PixelOutcomes:
+    """The predictions of one frame on the pixels the scan did not see and GT knows."""
+    dist = distance_to_scan_m(scan, m_per_px)
+    sel = (np.asarray(scan) == L.UNLABELED) & (np.asarray(gt) != L.UNLABELED)
+    prob = np.asarray(road_prob, dtype=np.float64)[sel]
+    return PixelOutcomes(prob, np.isin(gt[sel], (L.ROAD,)), dist[sel])
+
+
+@dataclass(frozen=True)
+class BoxOutcomes:
+    """Sampled boxes of some frames: each pooling rule's off-road risk and the outcome."""
+
+    risk: dict[str, np.ndarray]  # pooling -> (N,) float
+    off_road: np.ndarray  # (N,) bool: the box goes more than the tolerance past GT's road
+
+    @classmethod
+    def concatenate(cls, parts: list[BoxOutcomes]) -> BoxOutcomes:
+        """Pool several frames' boxes."""
+        return cls({k: np.concatenate([p.risk[k] for p in parts]) for k in POOLINGS},
+                   np.concatenate([p.off_road for p in parts]))  # fmt: skip
+
+
+def pooled_risk(q: np.ndarray) -> dict[str, np.ndarray]:
+    """Off-road risk of boxes from their pixels' off-road probabilities ``q`` (N, Q), per pooling rule."""
+    q = np.clip(np.asarray(q, dtype=np.float64), 0.0, 1.0)
+    return {
+        "max": q.max(axis=1),
+        "independent": 1.0 - np.exp(np.sum(np.log1p(-np.minimum(q, 1.0 - 1e-12)), axis=1)),
+        "boole": np.minimum(q.sum(axis=1), 1.0),
+    }
+
+
+def box_outcomes(road_prob: np.ndarray, scan: np.ndarray, gt: np.ndarray, m_per_px: float, n_boxes: int,
+                 rng: np.random.Generator, *, min_prob: float = 0.5) -> BoxOutcomes:  # fmt: skip
+    """Risk and outcome of up to ``n_boxes`` car boxes of one frame, at the poses a planner would try.
+
+    Poses are drawn uniformly among pixels the scan did not see and the model calls road
+    (``road_prob >= min_prob``), with a uniform heading, keeping only boxes that lie inside the
+    image over pixels GT knows (the outcome must be decidable). A box's pixels are those under
+    the points of the box shrunk by the yardstick's tolerance (a point of the full box past the
+    tolerance lies in that shrunk box's non-road pixels), one sample per distinct pixel.
+    """
+    h, w = gt.shape
+    cand_r, cand_c = np.nonzero((np.asarray(scan) == L.UNLABELED) & (np.asarray(road_prob) >= min_prob))
+    empty = BoxOutcomes({k: np.zeros(0) for k in POOLINGS}, np.zeros(0, bool))
+    if len(cand_r) == 0 or n_boxes <= 0:
+        return empty
+    pick = rng.choice(len(cand_r), size=min(n_boxes * 3, len(cand_r)), replace=False)
+    poses = np.c_[cand_c[pick], cand_r[pick], rng.uniform(-np.pi, np.pi, len(pick))].astype(np.float64)
+    tol_px = TOLERANCE_M / m_per_px
+    inner = box_offsets_px(m_per_px, CAR_LENGTH_M - 2 * TOLERANCE_M, CAR_WIDTH_M - 2 * TOLERANCE_M)
+    x, y = box_points_px(poses, inner)
+    c, r = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
+    inside = ((c >= 0) & (c < w) & (r >= 0) & (r < h)).all(axis=1)
+    c, r = np.clip(c, 0, w - 1), np.clip(r, 0, h - 1)
+    known = (gt[r, c] != L.UNLABELED).all(axis=1)
+    keep = np.nonzero(inside & known)[0][:n_boxes]
+    if len(keep) == 0:
+        return empty
+    field = DepthField.of(gt_drivable(gt))
+    full = box_offsets_px(m_per_px)
+    fx, fy = box_points_px(poses[keep], full)
+    off = field.depth_px(fx, fy).max(axis=1) > tol_px
+    q = 1.0 - np.asarray(road_prob, dtype=np.float64)[r[keep], c[keep]]
+    # One sample per distinct pixel: the box's points are 0.2 m apart, its pixels 0.4 m.
+    flat = r[keep] * w + c[keep]
+    order = np.argsort(flat, axis=1)
+    flat_sorted = np.take_along_axis(flat, order, axis=1)
+    q_sorted = np.take_along_axis(q, order, axis=1)
+    first = np.ones_like(flat_sorted, dtype=bool)
+    first[:, 1:] = flat_sorted[:, 1:] != flat_sorted[:, :-1]
+    q_distinct = np.where(first, q_sorted, 0.0)
+    return BoxOutcomes(pooled_risk(q_distinct), off)
+
+
+def _logit(p: np.ndarray) -> np.ndarray:
+    p = np.clip(np.asarray(p, dtype=np.float64), EPS, 1.0 - EPS)
+    return np.log(p) - np.log1p(-p)
+
+
+def apply_temperature(prob: np.ndarray, temperature: float) -> np.ndarray:
+    """``sigmoid(logit(prob) / temperature)``: T > 1 softens, T < 1 sharpens."""
+    return 1.0 / (1.0 + np.exp(-_logit(prob) / temperature))
+
+
+def fit_temperature(prob: np.ndarray, outcome: np.ndarray) -> float:
+    """The temperature in [0.05, 100] that maximises the likelihood of ``outcome`` (N,) bool under
+    ``sigmoid(logit(prob) / T)`` (N,)."""
+    z = _logit(prob).ravel()
+    y = np.asarray(outcome, dtype=np.float64).ravel()
+    if len(z) == 0:
+        raise ValueError("no samples to fit a temperature on")
+
+    def nll(log_t: float) -> float:
+        s = z / np.exp(log_t)
+        # -log sigmoid(s) for y = 1, -log(1 - sigmoid(s)) for y = 0, in a stable form.
+        return float(np.mean(np.logaddexp(0.0, -s) * y + np.logaddexp(0.0, s) * (1.0 - y)))
+
+    res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(100.0)), method="bounded")
+    return float(np.exp(res.x))
+
+
+def brier(prob: np.ndarray, outcome: np.ndarray) -> float:
+    """Mean squared error of probabilities against binary outcomes."""
+    return float(np.mean((np.asarray(prob, np.float64) - np.asarray(outcome, np.float64)) ** 2))
