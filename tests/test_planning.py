@@ -6,6 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.ndimage import distance_transform_edt
 
+from stages import labels as L
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar, profile_config
 from stages.planning.skeleton import END, JUNCTION, close_mask, road_mask, skeleton_graph
@@ -233,3 +234,29 @@ def test_empty_mask_and_closing():
     closed = close_mask(sparse, m_per_px=M, dilate_m=3.2, erode_m=2.6)
     assert closed[:, 30:34].all()
     assert road_mask(np.array([[7, 8], [0, 7]], np.uint8)).tolist() == [[True, False], [False, True]]
+
+
+def test_odd_kernels_close_symmetrically_and_even_ones_do_not():
+    """An even square has no centre pixel: OpenCV anchors it off-centre and the closing grows the
+    mask towards the right and bottom only (issue 24); odd sides close symmetrically."""
+    block = np.zeros((64, 64), bool)
+    block[24:40, 24:40] = True  # symmetric about the image centre
+    even = close_mask(block, m_per_px=0.4, dilate_m=3.2, erode_m=2.6)  # the shipped 8 / 6 px
+    assert not np.array_equal(even, even[::-1, ::-1])
+    assert even[24:40, 40].all() and not even[24:40, 23].any()  # grew right, not left
+    odd = close_mask(block, m_per_px=0.4, dilate_m=3.2, erode_m=2.6, odd=True)  # 9 / 7 px
+    assert np.array_equal(odd, odd[::-1, ::-1]) and np.array_equal(odd, odd.T)
+    assert odd.sum() == (16 + 2) ** 2  # 9 - 7 = 2 px of growth, one a side
+
+
+def test_seen_obstacles_stay_obstacles_through_closing_filling_and_the_ego_disc():
+    from stages.planning.skeleton import drivable_area
+
+    scan = np.zeros((64, 64), np.uint8)
+    scan[::2, 20:44] = L.ROAD  # sparse rings of road, as a scan sees it
+    scan[30:33, 30:33] = L.CAR  # a car seen in the middle of the road, next to the ego
+    seen = (scan != 0) & (scan != L.ROAD)
+    kw = {"m_per_px": 0.4, "kind": "scan", "ego_px": (32.0, 32.0)}
+    assert drivable_area(scan, **kw)[30:33, 30:33].all()  # closing and the ego disc made it road
+    kept = drivable_area(scan, **kw, obstacles=seen)
+    assert not kept[30:33, 30:33].any() and kept[10:20, 26:38].all()

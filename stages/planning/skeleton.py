@@ -104,19 +104,23 @@ def road_mask(class_map: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_
     return np.isin(class_map, free_ids)
 
 
-def _square(size_m: float, m_per_px: float) -> np.ndarray | None:
-    k = int(round(size_m / m_per_px))
+def _square(size_m: float, m_per_px: float, odd: bool = False) -> np.ndarray | None:
+    """A square structuring element of about ``size_m``; ``odd`` rounds its side to the nearest
+    odd number of pixels. An even side has no centre pixel: OpenCV anchors it off-centre, so a
+    dilation grows the mask one pixel more to the right and bottom than to the left and top."""
+    k = 2 * int(round((size_m / m_per_px - 1) / 2)) + 1 if odd else int(round(size_m / m_per_px))
     if k <= 1:
         return None
     return np.ones((k, k), dtype=np.uint8)
 
 
-def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: float) -> np.ndarray:
-    """Dilate by a ``dilate_m`` square, then erode by an ``erode_m`` square; (H, W) bool."""
+def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: float, odd: bool = False) -> np.ndarray:
+    """Dilate by a ``dilate_m`` square, then erode by an ``erode_m`` square (sides odd with
+    ``odd``, see :func:`_square`); (H, W) bool."""
     out: np.ndarray = mask.astype(np.uint8)
-    if (k := _square(dilate_m, m_per_px)) is not None:
+    if (k := _square(dilate_m, m_per_px, odd)) is not None:
         out = cv2.dilate(out, k, borderType=cv2.BORDER_REPLICATE)
-    if (k := _square(erode_m, m_per_px)) is not None:
+    if (k := _square(erode_m, m_per_px, odd)) is not None:
         out = cv2.erode(out, k, borderType=cv2.BORDER_REPLICATE)
     return out.astype(bool)
 
@@ -159,6 +163,9 @@ def drivable_area(
     max_hole_m2: float = 25.0,
     ego_free_radius_m: float = 4.0,
     keep_obstacles: bool = False,
+    obstacles: np.ndarray | None = None,
+    closing_m: tuple[float, float] | None = None,
+    odd_kernels: bool = False,
 ) -> np.ndarray:
     """Every drivable pixel, reachable or not, (H, W) bool.
 
@@ -168,16 +175,21 @@ def drivable_area(
     With ``keep_obstacles`` the closing, the filling and the disc only ever turn pixels of
     unknown class (0) drivable: a pixel the map knows is not free (a parked car, a kerb)
     stays an obstacle (GT's own plans: a parked car of 8.5 m^2 is no 25 m^2 lidar shadow).
+    ``obstacles`` (H, W) bool are pixels that stay non-drivable whatever the class map says
+    (what the scan saw as non-road, under a prediction). ``closing_m`` overrides the closing of
+    ``kind`` (dilate, erode in m); ``odd_kernels`` gives its squares odd sides (centred).
     """
-    dilate_m, erode_m = CLOSING_M[kind]
+    dilate_m, erode_m = closing_m if closing_m is not None else CLOSING_M[kind]
     free = road = road_mask(class_map, free_ids)
     if ego_free_radius_m > 0:
         yy, xx = np.ogrid[: road.shape[0], : road.shape[1]]
         road = road | ((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= (ego_free_radius_m / m_per_px) ** 2)
-    closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m)
+    closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m, odd=odd_kernels)
     area = fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
     if keep_obstacles:
         area &= (class_map == L.UNLABELED) | free
+    if obstacles is not None:
+        area &= ~obstacles
     return area
 
 
