@@ -119,13 +119,13 @@ def _panel_images(p: PlanPanel, geom: BevGeometry, scale: int) -> tuple[np.ndarr
     r = max(2, 2 * scale)
     up = lambda a: cv2.resize(a, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)  # noqa: E731
     sem = draw_ego_and_goal(up(L.colorize(p.class_map)), geom, p.goal_px, scale)
-    sk = np.zeros((*p.drivable.shape, 3), np.uint8)
+    sk: np.ndarray = np.zeros((*p.drivable.shape, 3), np.uint8)
     sk[p.drivable] = (70, 70, 70)
     sk = up(sk)
     sk[up(p.skeleton.astype(np.uint8)) > 0] = BLUE
     for w in p.waypoints:
         _dot(sk, w, scale, BLUE, r + 1)
-    pl = np.zeros((*p.drivable.shape, 3), np.uint8)
+    pl: np.ndarray = np.zeros((*p.drivable.shape, 3), np.uint8)
     pl[p.drivable] = (255, 255, 255)
     pl = up(pl)
     for q in p.path:
