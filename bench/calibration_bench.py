@@ -137,6 +137,7 @@ def _figure(results: dict, out: Path) -> None:
             # Short names: the legend has 70 px; the ECEs are in the printed tables.
             series[name.split()[0].lower()[:10]] = (100 * rel.mean_prob[full], 100 * rel.frequency[full])
         panels.append(line_plot(series, title, "predicted %", "observed %", size=(520, 340)))
+    out.parent.mkdir(parents=True, exist_ok=True)
     write_png(str(out), grid(panels, 2))
 
 
