@@ -15,17 +15,13 @@ split (the yardstick is tuned on val).
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
+from _frames import split_sample
 
-from stages.io.artifacts import geometry_of
-from stages.io.frames import open_frames
 from stages.metrics.invariance import MOTIONS, branch_f1_under, plan_shift_m
 from stages.planning.hybrid_astar import profile_config
-from stages.render.split import split_rows
 
 
 def main() -> None:
@@ -35,14 +31,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=200, help="GT maps for the branch figures")
     ap.add_argument("--plans", type=int, default=60, help="of them, planned for the path figures")
     args = ap.parse_args()
-    if not args.frames.exists():
-        subprocess.run([sys.executable, "-m", "occplan_cli", "render", "--seq", "0", "--workers", "2"], check=True)
-    with open_frames(args.frames) as f:
-        geom = geometry_of(f)
-        rows = split_rows(f["split"][...], args.split)
-        pick = rows[np.linspace(0, len(rows) - 1, min(args.n, len(rows))).astype(int)]
-        gts = [f["gt"][int(i)] for i in pick]
-        goals = f["goal_px"][...][pick]
+    sample = split_sample(args.frames, args.split, args.n)
+    geom, gts, goals = sample.geom, sample.gts, sample.goals
     cfg = profile_config("default", geom.m_per_px)
     step = max(1, len(gts) // args.plans)
     print(

@@ -15,11 +15,11 @@ its successful plans. Default frames: data/frames_seq00.h5 (rendered when missin
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _frames import ensure_frames
 
 from stages.metrics.pipeline import aggregate, group_plan_files, load_plan_file, score_groups
 from stages.metrics.reference_rows import REFERENCE_ROWS, reference_plan_files
@@ -38,8 +38,7 @@ def main() -> None:
     ap.add_argument("--split", default="val")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    if not args.frames.exists():
-        subprocess.run([sys.executable, "-m", "occplan_cli", "render", "--seq", "0", "--workers", "2"], check=True)
+    ensure_frames(args.frames)
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
         plans = Path(tmp) / "frames.plan.h5"

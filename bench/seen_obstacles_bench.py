@@ -22,17 +22,14 @@ yardstick (GT's drivable area, GT's arms) never moves: only the planner's mask d
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from _frames import split_sample
 
 from stages import labels as L
-from stages.io.artifacts import geometry_of
-from stages.io.frames import open_frames
 from stages.metrics.registry import (
     RowFrames,
     compliant_per_frame,
@@ -44,7 +41,6 @@ from stages.planning.arms import match_arms, road_arms
 from stages.planning.frame import plan_problem, skeletonize_frame, solve
 from stages.planning.hybrid_astar import profile_config
 from stages.planning.skeleton import CLOSING_M, SkeletonConfig, component_at, drivable_area, skeleton_graph
-from stages.render.split import split_rows
 
 
 @dataclass(frozen=True)
@@ -108,15 +104,8 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=300)
     ap.add_argument("--model", type=Path, default=None, help="also plan this model's argmax maps (layer pred)")
     args = ap.parse_args()
-    if not args.frames.exists():
-        subprocess.run([sys.executable, "-m", "occplan_cli", "render", "--seq", "0", "--workers", "2"], check=True)
-    with open_frames(args.frames) as f:
-        geom = geometry_of(f)
-        rows = split_rows(f["split"][...], args.split)
-        pick = rows[np.unique(np.linspace(0, len(rows) - 1, min(args.n, len(rows))).astype(int))]
-        scans = [f["lidar"][int(i)] for i in pick]
-        gts = [f["gt"][int(i)] for i in pick]
-        goals = f["goal_px"][...][pick]
+    sample = split_sample(args.frames, args.split, args.n)
+    geom, scans, gts, goals = sample.geom, sample.scans, sample.gts, sample.goals
     cfg = profile_config("default", geom.m_per_px)
     gt_arms = [skeletonize_frame(g, "gt", geom).arms for g in gts]
     layers = [("OL", "scan", scans)]
