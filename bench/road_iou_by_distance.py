@@ -19,16 +19,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy import ndimage
 
 from stages.labels import to_compact
+from stages.metrics.calibration import DISTANCE_BANDS_M, distance_to_scan_m
 from stages.models.data import expand_classes, pool_classes
 from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 from stages.models.inference import predict_maps
 from stages.models.pipeline import load_trained
 
-#: Distance bands (metres from the nearest observed pixel), upper bounds inclusive.
-BANDS_M = ((0.0, 2.0), (2.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, np.inf), (0.0, np.inf))
+#: Distance bands (metres from the nearest observed pixel; the calibration's edges, and all
+#: of them), upper bounds inclusive.
+BANDS_M = (*zip(DISTANCE_BANDS_M[:-1], DISTANCE_BANDS_M[1:], strict=True), (0.0, np.inf))
 
 
 def road_iou_by_band(
@@ -55,7 +56,7 @@ def main() -> None:
     torch.set_num_threads(2)
     scans, gt, geom = val_frames(args.frames, args.per_file)
     x, y = to_compact(scans), to_compact(gt)
-    dist_m = np.stack([ndimage.distance_transform_edt(xi == 0) for xi in x]) * geom.m_per_px
+    dist_m = np.stack([distance_to_scan_m(xi, geom.m_per_px) for xi in x])
     print(f"{len(y)} val frames, {geom.size_px} px at {geom.m_per_px} m/px")
     bands = [f"{lo:g}-{hi:g} m" if np.isfinite(hi) else (f"> {lo:g} m" if lo > 0 else "all") for lo, hi in BANDS_M]
     print("| row | " + " | ".join(bands) + " |")
