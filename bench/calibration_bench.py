@@ -48,13 +48,12 @@ from stages.models.diagnosis import val_frames
 def _predictions(model_file: Path | None, scans: np.ndarray, m_per_px: float) -> np.ndarray:
     if model_file is None:
         return np.stack([nearest_fill(s, m_per_px)[1] for s in scans]).astype(np.float32)
-    from stages.models.inference import predict_maps
+    from stages.models.inference import inpaint_all
     from stages.models.pipeline import load_trained, resolve_device
 
     dev = resolve_device("cpu")
     model, tcfg, _, _ = load_trained(model_file, dev)
-    return np.concatenate([predict_maps(model, scans[i : i + 8], tcfg.work_px, dev)[1]
-                           for i in range(0, len(scans), 8)]).astype(np.float32)  # fmt: skip
+    return inpaint_all(model, lambda a, b: scans[a:b], len(scans), tcfg.work_px, dev)[1].astype(np.float32)
 
 
 def _band_label(lo: float, hi: float) -> str:

@@ -30,6 +30,7 @@ import numpy as np
 from _frames import split_sample
 
 from stages import labels as L
+from stages.geometry import BevGeometry
 from stages.metrics.registry import (
     RowFrames,
     compliant_per_frame,
@@ -37,9 +38,9 @@ from stages.metrics.registry import (
     noncompliant_per_frame,
 )
 from stages.metrics.safety import FrameSafety, SafetyJudge
-from stages.planning.arms import match_arms, road_arms
+from stages.planning.arms import Arms, match_arms, road_arms
 from stages.planning.frame import plan_problem, skeletonize_frame, solve
-from stages.planning.hybrid_astar import profile_config
+from stages.planning.hybrid_astar import PlannerConfig, profile_config
 from stages.planning.skeleton import CLOSING_M, SkeletonConfig, component_at, drivable_area, skeleton_graph
 
 
@@ -53,12 +54,13 @@ class MaskVariant:
     keep_seen: bool
 
 
-def _variants() -> list[MaskVariant]:
+def _variants(m_per_px: float) -> list[MaskVariant]:
+    """The shipped mask, and odd closings given in pixels of this resolution."""
     out = [MaskVariant("shipped", None, False, False), MaskVariant("shipped, seen obstacles kept", None, False, True)]
     for d_px, e_px in ((5, 5), (7, 7), (9, 9), (9, 7), (11, 9), (13, 11), (15, 13)):
         for keep in (False, True):
             name = f"odd {d_px}/{e_px} px" + (", seen obstacles kept" if keep else "")
-            out.append(MaskVariant(name, (d_px * 0.4, e_px * 0.4), True, keep))
+            out.append(MaskVariant(name, (d_px * m_per_px, e_px * m_per_px), True, keep))
     return out
 
 
@@ -67,7 +69,7 @@ def _seen_obstacles(scan: np.ndarray) -> np.ndarray:
 
 
 def _run(maps: list[np.ndarray], scans: list[np.ndarray], gts: list[np.ndarray], goals: np.ndarray, kind: str,
-         v: MaskVariant, geom, cfg, gt_arms: list) -> dict[str, float]:  # noqa: ANN001  # fmt: skip
+         v: MaskVariant, geom: BevGeometry, cfg: PlannerConfig, gt_arms: list[Arms]) -> dict[str, float]:  # fmt: skip
     n = len(maps)
     safety = FrameSafety.empty(n)
     ok = np.zeros(n, bool)
@@ -110,15 +112,13 @@ def main() -> None:
     gt_arms = [skeletonize_frame(g, "gt", geom).arms for g in gts]
     layers = [("OL", "scan", scans)]
     if args.model is not None:
-        from stages.models.inference import predict_maps
+        from stages.models.inference import inpaint_all
         from stages.models.pipeline import load_trained, resolve_device
 
         dev = resolve_device("cpu")
         model, tcfg, _, _ = load_trained(args.model, dev)
         arr = np.stack(scans)
-        pred = np.concatenate(
-            [predict_maps(model, arr[i : i + 8], tcfg.work_px, dev)[0] for i in range(0, len(arr), 8)]
-        )
+        pred = inpaint_all(model, lambda a, b: arr[a:b], len(arr), tcfg.work_px, dev)[0]
         layers.append((args.model.stem, "map", list(pred)))
     print(f"{len(scans)} frames of the {args.split} split of {args.frames} ({geom.size_px} px, {geom.m_per_px} m/px)")
     for label, kind, maps in layers:
@@ -126,7 +126,7 @@ def main() -> None:
         print("| mask | compliant, of all (%) | non-compliant (%) | non-compliant within 10 m (%) | failed (%) "
               "| branch F1 (%) | ms / frame |")  # fmt: skip
         print("|---|---|---|---|---|---|---|")
-        for v in _variants():
+        for v in _variants(geom.m_per_px):
             r = _run(maps, scans, gts, goals, kind, v, geom, cfg, gt_arms)
             print(f"| {v.name} | {r['compliant_pct']:.1f} | {r['noncompliant_pct']:.1f} | "
                   f"{r['noncompliant_10m_pct']:.1f} | {r['failed_pct']:.1f} | {r['branch_f1_pct']:.1f} | "
