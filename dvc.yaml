@@ -131,6 +131,38 @@ stages:
     cmd: occplan inpaint --fill nearest --frames data/frames_seq09.h5 --split all --out data/nearest_seq09.h5 --force && occplan plan --map data/nearest_seq09.h5 --out data/nearest_seq09.plan.h5 --force --workers 2
     deps: [data/frames_seq09.h5]
     outs: [data/nearest_seq09.plan.h5]
+  calibrate_ours:
+    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq00.h5 --split val --out data/ours_val_seq00.h5 --force && occplan inpaint --model models/ours.h5 --frames data/frames_seq02.h5 --split val --out data/ours_val_seq02.h5 --force && occplan inpaint --model models/ours.h5 --frames data/frames_seq03.h5 --split val --out data/ours_val_seq03.h5 --force && occplan calibrate --maps data/ours_val_seq00.h5 --maps data/ours_val_seq02.h5 --maps data/ours_val_seq03.h5 --out data/ours.calibration.h5 --force
+    deps: [models/ours.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
+    outs: [data/ours.calibration.h5]
+  plan_ours_risk_seq00:
+    cmd: occplan plan --map data/ours_seq00.h5 --mode risk --calibration data/ours.calibration.h5 --out data/ours_risk_seq00.plan.h5 --force --workers 2
+    deps: [data/ours_seq00.plan.h5, data/ours.calibration.h5]
+    outs: [data/ours_risk_seq00.plan.h5]
+  plan_ours_risk_seq02:
+    cmd: occplan plan --map data/ours_seq02.h5 --mode risk --calibration data/ours.calibration.h5 --out data/ours_risk_seq02.plan.h5 --force --workers 2
+    deps: [data/ours_seq02.plan.h5, data/ours.calibration.h5]
+    outs: [data/ours_risk_seq02.plan.h5]
+  plan_ours_risk_seq03:
+    cmd: occplan plan --map data/ours_seq03.h5 --mode risk --calibration data/ours.calibration.h5 --out data/ours_risk_seq03.plan.h5 --force --workers 2
+    deps: [data/ours_seq03.plan.h5, data/ours.calibration.h5]
+    outs: [data/ours_risk_seq03.plan.h5]
+  plan_ours_risk_seq09:
+    cmd: occplan plan --map data/ours_seq09.h5 --mode risk --calibration data/ours.calibration.h5 --out data/ours_risk_seq09.plan.h5 --force --workers 2
+    deps: [data/ours_seq09.plan.h5, data/ours.calibration.h5]
+    outs: [data/ours_risk_seq09.plan.h5]
+  plan_legacy_seq00:
+    cmd: occplan plan --map data/frames_seq00.h5 --split test --mask legacy --out data/frames_seq00_legacy.plan.h5 --force --workers 2 && occplan plan --map data/deepfillv2_seq00.h5 --mask legacy --out data/deepfillv2_seq00_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pix_seq00.h5 --mask legacy --out data/pix2pix_seq00_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pixhd_seq00.h5 --mask legacy --out data/pix2pixhd_seq00_legacy.plan.h5 --force --workers 2 && occplan plan --map data/ours_seq00.h5 --mask legacy --out data/ours_seq00_legacy.plan.h5 --force --workers 2 && occplan plan --map data/nearest_seq00.h5 --mask legacy --out data/nearest_seq00_legacy.plan.h5 --force --workers 2
+    deps: [data/frames_seq00.h5, data/deepfillv2_seq00.plan.h5, data/pix2pix_seq00.plan.h5, data/pix2pixhd_seq00.plan.h5, data/ours_seq00.plan.h5, data/nearest_seq00.plan.h5]
+    outs: [data/frames_seq00_legacy.plan.h5, data/deepfillv2_seq00_legacy.plan.h5, data/pix2pix_seq00_legacy.plan.h5, data/pix2pixhd_seq00_legacy.plan.h5, data/ours_seq00_legacy.plan.h5, data/nearest_seq00_legacy.plan.h5]
+  plan_legacy_seq02:
+    cmd: occplan plan --map data/frames_seq02.h5 --split test --mask legacy --out data/frames_seq02_legacy.plan.h5 --force --workers 2 && occplan plan --map data/deepfillv2_seq02.h5 --mask legacy --out data/deepfillv2_seq02_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pix_seq02.h5 --mask legacy --out data/pix2pix_seq02_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pixhd_seq02.h5 --mask legacy --out data/pix2pixhd_seq02_legacy.plan.h5 --force --workers 2 && occplan plan --map data/ours_seq02.h5 --mask legacy --out data/ours_seq02_legacy.plan.h5 --force --workers 2 && occplan plan --map data/nearest_seq02.h5 --mask legacy --out data/nearest_seq02_legacy.plan.h5 --force --workers 2
+    deps: [data/frames_seq02.h5, data/deepfillv2_seq02.plan.h5, data/pix2pix_seq02.plan.h5, data/pix2pixhd_seq02.plan.h5, data/ours_seq02.plan.h5, data/nearest_seq02.plan.h5]
+    outs: [data/frames_seq02_legacy.plan.h5, data/deepfillv2_seq02_legacy.plan.h5, data/pix2pix_seq02_legacy.plan.h5, data/pix2pixhd_seq02_legacy.plan.h5, data/ours_seq02_legacy.plan.h5, data/nearest_seq02_legacy.plan.h5]
+  plan_legacy_seq03:
+    cmd: occplan plan --map data/frames_seq03.h5 --split test --mask legacy --out data/frames_seq03_legacy.plan.h5 --force --workers 2 && occplan plan --map data/deepfillv2_seq03.h5 --mask legacy --out data/deepfillv2_seq03_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pix_seq03.h5 --mask legacy --out data/pix2pix_seq03_legacy.plan.h5 --force --workers 2 && occplan plan --map data/pix2pixhd_seq03.h5 --mask legacy --out data/pix2pixhd_seq03_legacy.plan.h5 --force --workers 2 && occplan plan --map data/ours_seq03.h5 --mask legacy --out data/ours_seq03_legacy.plan.h5 --force --workers 2 && occplan plan --map data/nearest_seq03.h5 --mask legacy --out data/nearest_seq03_legacy.plan.h5 --force --workers 2
+    deps: [data/frames_seq03.h5, data/deepfillv2_seq03.plan.h5, data/pix2pix_seq03.plan.h5, data/pix2pixhd_seq03.plan.h5, data/ours_seq03.plan.h5, data/nearest_seq03.plan.h5]
+    outs: [data/frames_seq03_legacy.plan.h5, data/deepfillv2_seq03_legacy.plan.h5, data/pix2pix_seq03_legacy.plan.h5, data/pix2pixhd_seq03_legacy.plan.h5, data/ours_seq03_legacy.plan.h5, data/nearest_seq03_legacy.plan.h5]
   drive_ol_seq00:
     cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer lidar --mode argmax --out data/drive_ol_seq00.h5 --force
     deps: [data/frames_seq00.h5]
@@ -167,27 +199,33 @@ stages:
     cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode argmax --model models/ours.h5 --out data/drive_ours_seq03.h5 --force
     deps: [data/frames_seq03.h5, models/ours.h5]
     outs: [data/drive_ours_seq03.h5]
-  drive_ours_prob_seq00:
-    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode prob --model models/ours.h5 --out data/drive_ours_prob_seq00.h5 --force
-    deps: [data/frames_seq00.h5, models/ours.h5]
-    outs: [data/drive_ours_prob_seq00.h5]
-  drive_ours_prob_seq02:
-    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode prob --model models/ours.h5 --out data/drive_ours_prob_seq02.h5 --force
-    deps: [data/frames_seq02.h5, models/ours.h5]
-    outs: [data/drive_ours_prob_seq02.h5]
-  drive_ours_prob_seq03:
-    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode prob --model models/ours.h5 --out data/drive_ours_prob_seq03.h5 --force
-    deps: [data/frames_seq03.h5, models/ours.h5]
-    outs: [data/drive_ours_prob_seq03.h5]
+  drive_ours_risk_seq00:
+    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq00.h5 --force
+    deps: [data/frames_seq00.h5, models/ours.h5, data/ours.calibration.h5]
+    outs: [data/drive_ours_risk_seq00.h5]
+  drive_ours_risk_seq02:
+    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq02.h5 --force
+    deps: [data/frames_seq02.h5, models/ours.h5, data/ours.calibration.h5]
+    outs: [data/drive_ours_risk_seq02.h5]
+  drive_ours_risk_seq03:
+    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq03.h5 --force
+    deps: [data/frames_seq03.h5, models/ours.h5, data/ours.calibration.h5]
+    outs: [data/drive_ours_risk_seq03.h5]
   score:
-    cmd: occplan score --out results --split test --force --plans data/frames_seq00.plan.h5 data/frames_seq02.plan.h5 data/frames_seq03.plan.h5 data/deepfillv2_seq00.plan.h5 data/deepfillv2_seq02.plan.h5 data/deepfillv2_seq03.plan.h5 data/pix2pix_seq00.plan.h5 data/pix2pix_seq02.plan.h5 data/pix2pix_seq03.plan.h5 data/pix2pixhd_seq00.plan.h5 data/pix2pixhd_seq02.plan.h5 data/pix2pixhd_seq03.plan.h5 data/ours_seq00.plan.h5 data/ours_seq02.plan.h5 data/ours_seq03.plan.h5 data/nearest_seq00.plan.h5 data/nearest_seq02.plan.h5 data/nearest_seq03.plan.h5
-    deps: [data/frames_seq00.plan.h5, data/frames_seq02.plan.h5, data/frames_seq03.plan.h5, data/deepfillv2_seq00.plan.h5, data/deepfillv2_seq02.plan.h5, data/deepfillv2_seq03.plan.h5, data/pix2pix_seq00.plan.h5, data/pix2pix_seq02.plan.h5, data/pix2pix_seq03.plan.h5, data/pix2pixhd_seq00.plan.h5, data/pix2pixhd_seq02.plan.h5, data/pix2pixhd_seq03.plan.h5, data/ours_seq00.plan.h5, data/ours_seq02.plan.h5, data/ours_seq03.plan.h5, data/nearest_seq00.plan.h5, data/nearest_seq02.plan.h5, data/nearest_seq03.plan.h5]
+    cmd: occplan score --out results --split test --force --plans data/frames_seq00.plan.h5 data/frames_seq02.plan.h5 data/frames_seq03.plan.h5 data/deepfillv2_seq00.plan.h5 data/deepfillv2_seq02.plan.h5 data/deepfillv2_seq03.plan.h5 data/pix2pix_seq00.plan.h5 data/pix2pix_seq02.plan.h5 data/pix2pix_seq03.plan.h5 data/pix2pixhd_seq00.plan.h5 data/pix2pixhd_seq02.plan.h5 data/pix2pixhd_seq03.plan.h5 data/ours_seq00.plan.h5 data/ours_seq02.plan.h5 data/ours_seq03.plan.h5 data/nearest_seq00.plan.h5 data/nearest_seq02.plan.h5 data/nearest_seq03.plan.h5 data/ours_risk_seq00.plan.h5 data/ours_risk_seq02.plan.h5 data/ours_risk_seq03.plan.h5
+    deps: [data/frames_seq00.plan.h5, data/frames_seq02.plan.h5, data/frames_seq03.plan.h5, data/deepfillv2_seq00.plan.h5, data/deepfillv2_seq02.plan.h5, data/deepfillv2_seq03.plan.h5, data/pix2pix_seq00.plan.h5, data/pix2pix_seq02.plan.h5, data/pix2pix_seq03.plan.h5, data/pix2pixhd_seq00.plan.h5, data/pix2pixhd_seq02.plan.h5, data/pix2pixhd_seq03.plan.h5, data/ours_seq00.plan.h5, data/ours_seq02.plan.h5, data/ours_seq03.plan.h5, data/nearest_seq00.plan.h5, data/nearest_seq02.plan.h5, data/nearest_seq03.plan.h5, data/ours_risk_seq00.plan.h5, data/ours_risk_seq02.plan.h5, data/ours_risk_seq03.plan.h5]
     outs:
       - results/table1.md:
           cache: false
   score_heldout:
-    cmd: occplan score --out results --split all --name heldout --force --plans data/frames_seq09.plan.h5 data/deepfillv2_seq09.plan.h5 data/pix2pix_seq09.plan.h5 data/pix2pixhd_seq09.plan.h5 data/ours_seq09.plan.h5 data/nearest_seq09.plan.h5
-    deps: [data/frames_seq09.plan.h5, data/deepfillv2_seq09.plan.h5, data/pix2pix_seq09.plan.h5, data/pix2pixhd_seq09.plan.h5, data/ours_seq09.plan.h5, data/nearest_seq09.plan.h5]
+    cmd: occplan score --out results --split all --name heldout --force --plans data/frames_seq09.plan.h5 data/deepfillv2_seq09.plan.h5 data/pix2pix_seq09.plan.h5 data/pix2pixhd_seq09.plan.h5 data/ours_seq09.plan.h5 data/nearest_seq09.plan.h5 data/ours_risk_seq09.plan.h5
+    deps: [data/frames_seq09.plan.h5, data/deepfillv2_seq09.plan.h5, data/pix2pix_seq09.plan.h5, data/pix2pixhd_seq09.plan.h5, data/ours_seq09.plan.h5, data/nearest_seq09.plan.h5, data/ours_risk_seq09.plan.h5]
     outs:
       - results/heldout.table1.md:
+          cache: false
+  score_mask_legacy:
+    cmd: occplan score --out results --split test --name mask_legacy --force --plans data/frames_seq00_legacy.plan.h5 data/frames_seq02_legacy.plan.h5 data/frames_seq03_legacy.plan.h5 data/deepfillv2_seq00_legacy.plan.h5 data/deepfillv2_seq02_legacy.plan.h5 data/deepfillv2_seq03_legacy.plan.h5 data/pix2pix_seq00_legacy.plan.h5 data/pix2pix_seq02_legacy.plan.h5 data/pix2pix_seq03_legacy.plan.h5 data/pix2pixhd_seq00_legacy.plan.h5 data/pix2pixhd_seq02_legacy.plan.h5 data/pix2pixhd_seq03_legacy.plan.h5 data/ours_seq00_legacy.plan.h5 data/ours_seq02_legacy.plan.h5 data/ours_seq03_legacy.plan.h5 data/nearest_seq00_legacy.plan.h5 data/nearest_seq02_legacy.plan.h5 data/nearest_seq03_legacy.plan.h5
+    deps: [data/frames_seq00_legacy.plan.h5, data/frames_seq02_legacy.plan.h5, data/frames_seq03_legacy.plan.h5, data/deepfillv2_seq00_legacy.plan.h5, data/deepfillv2_seq02_legacy.plan.h5, data/deepfillv2_seq03_legacy.plan.h5, data/pix2pix_seq00_legacy.plan.h5, data/pix2pix_seq02_legacy.plan.h5, data/pix2pix_seq03_legacy.plan.h5, data/pix2pixhd_seq00_legacy.plan.h5, data/pix2pixhd_seq02_legacy.plan.h5, data/pix2pixhd_seq03_legacy.plan.h5, data/ours_seq00_legacy.plan.h5, data/ours_seq02_legacy.plan.h5, data/ours_seq03_legacy.plan.h5, data/nearest_seq00_legacy.plan.h5, data/nearest_seq02_legacy.plan.h5, data/nearest_seq03_legacy.plan.h5]
+    outs:
+      - results/mask_legacy.table1.md:
           cache: false

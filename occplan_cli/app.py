@@ -27,6 +27,7 @@ from stages.catalog import (
     DeviceName,
     FillName,
     LayerName,
+    MaskRuleName,
     ModeName,
     PresetName,
     ProfileName,
@@ -36,6 +37,8 @@ from stages.catalog import (
 
 if TYPE_CHECKING:
     from rich.table import Table
+
+    from stages.planning.risk import RiskCalibration
 
 app = typer.Typer(
     name="occplan",
@@ -319,6 +322,33 @@ Layers = Annotated[
     list[str] | None, typer.Option("--layer", help="Layer to process (repeatable). Default: every layer of the file.")
 ]
 Split = Annotated[SplitName, typer.Option("--split", help="Frames to process (all = every frame).")]
+MaskRule = Annotated[
+    MaskRuleName,
+    typer.Option(
+        "--mask",
+        help="fixed: odd (centred) closing kernels, and nothing the scan saw as non-road becomes drivable "
+        "(not by the closing, the hole filling, the ego disc or a model's map). legacy: the mask before "
+        "issue 24 (even kernels that grow it right and down), for ablations.",
+    ),
+]  # fmt: skip
+Mode = Annotated[
+    ModeName,
+    typer.Option(
+        "--mode",
+        help="argmax: plan on the layer's road mask. risk: bound the chance that the car's box is off "
+        "the road -- tightly over the first 10 m it will drive before replanning, loosely beyond -- "
+        "and prefer sure, wide road (docs/planning.md, risk-aware planning). On lidar and gt the "
+        "chance is 0 or 1.",
+    ),
+]  # fmt: skip
+Calibration = Annotated[
+    Path | None,
+    typer.Option(
+        "--calibration",
+        help="With --mode risk on a model's maps: the occplan.calibration file (`occplan calibrate`) that "
+        "turns its road probability into a chance. Without it the probability is taken as it is.",
+    ),
+]  # fmt: skip
 
 
 @app.command()
@@ -330,13 +360,15 @@ def skeletonize(
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.skeleton.h5 beside the map.")
     ] = None,
+    mask: MaskRule = "fixed",
     force: Force = False,
 ) -> None:
     """Road mask -> Zhang skeleton -> waypoints, for every frame and layer of a map file.
 
-    The road (id 7) plus the ego's blind circle is closed (dilate then erode: 3.2 / 2.6 m for
-    the sparse scan, 2.0 / 2.0 m for dense maps), small holes are filled and only the part the
-    car can reach is kept (GT keeps the obstacles it knows); its skeleton's junctions and ends
+    The road (id 7) plus the ego's blind circle is closed (dilate then erode with centred
+    squares: 5.2 / 4.4 m for the sparse scan, 2.0 / 2.0 m for dense maps), small holes are
+    filled and only the part the car can reach is kept; what the scan saw as non-road (and,
+    on GT, what GT knows is not road) stays an obstacle. Its skeleton's junctions and ends
     are the waypoints. The road arms (roads leaving rings of 15-45 m about the car, at least a
     car wide) are the branches the scoring matches against GT's; the skeleton's branch count
     (the paper's) is kept beside them.
@@ -346,7 +378,8 @@ def skeletonize(
     target = out or default_out(map_file, "skeleton")
     refuse_existing(target, force)
     with progress_bar("skeletonize", unit="maps") as update:
-        mean_arms = skeletonize_file(map_file, target, layers=layer, split=split, force=force, progress=update)
+        mean_arms = skeletonize_file(map_file, target, layers=layer, split=split, rule=mask, force=force,
+                                     progress=update)  # fmt: skip
     per_layer = ", ".join(f"{k} {v:.2f}" for k, v in mean_arms.items())
     console.print(f"skeletons -> {target}\n  mean road arms per frame (every ring): {per_layer}")
 
@@ -374,6 +407,17 @@ def plan(
     out: Annotated[
         Path | None, typer.Option("--out", help="Output file. Default: FILE.plan.h5 beside the map.")
     ] = None,
+    mode: Mode = "argmax",
+    mask: MaskRule = "fixed",
+    calibration: Calibration = None,
+    row: Annotated[
+        str | None,
+        typer.Option(
+            "--row",
+            help="Row name of a maps file's plans in the tables [default: the maps' row; in "
+            "--mode risk with ', risk-aware' added, so both modes can be scored side by side].",
+        ),
+    ] = None,  # fmt: skip
     workers: Workers = 1,
     force: Force = False,
 ) -> None:
@@ -381,24 +425,82 @@ def plan(
 
     The local goal is the waypoint nearest the frame's evaluation goal; the start is the ego
     (image centre, heading up). A failed plan is recorded with its status (no_path,
-    start_blocked, goal_blocked, no_road, node_limit), never an error.
+    start_blocked, goal_blocked, no_road, node_limit, goal_at_start), never an error. A
+    skeleton file is used only when it was made with the same --mask.
     """
-    from stages.planning.pipeline import default_out, plan_file
+    from stages.planning.pipeline import default_out, plan_file, skeleton_mask_rule
 
     target = out or default_out(map_file, "plan")
     refuse_existing(target, force)
-    if skeleton is None and default_out(map_file, "skeleton").exists():
-        skeleton = default_out(map_file, "skeleton")
+    if calibration is not None and mode != "risk":
+        fail("--calibration is read by --mode risk only")
+    cal = _read_calibration(calibration)
+    beside = default_out(map_file, "skeleton")
+    if skeleton is None and beside.exists() and skeleton_mask_rule(beside) == mask:
+        skeleton = beside  # one made with another --mask is not this plan's: computed instead
     with progress_bar("plan", unit="plans") as update:
         s = plan_file(map_file, target, layers=layer, skeleton_file=skeleton, profile=profile, split=split,
-                      force=force, workers=workers, progress=update)  # fmt: skip
-    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile} profile) -> {target}"]
+                      mode=mode, rule=mask, calibration=cal, row=row, force=force, workers=workers,
+                      progress=update)  # fmt: skip
+    lines = [f"planned {s.frames} frames x {len(s.layers)} layers ({profile} profile, {mode} mode) -> {target}"]
     if s.used_skeleton_file:
         lines.append(f"  skeletons from {skeleton}")
     for name, counts in s.layers.items():
         st = ", ".join(f"{k} {v}" for k, v in counts.items())
         lines.append(f"  {name}: {st}; median {s.median_ms[name]:.1f} ms a plan")
     console.print("\n".join(lines))
+
+
+def _read_calibration(path: Path | None) -> RiskCalibration | None:
+    if path is None:
+        return None
+    from stages.io.calibration import read_calibration
+
+    return read_calibration(path)[0]
+
+
+@app.command()
+@clear_errors
+def calibrate(
+    maps: Annotated[
+        list[Path], typer.Option("--maps", help="occplan.maps files of one model (repeatable), with road_prob.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="The occplan.calibration file to write.")],
+    split: Annotated[
+        SplitName, typer.Option("--split", help="Frames to fit on: val (never test: it is what is scored).")
+    ] = "val",
+    max_frames: Annotated[
+        int, typer.Option("--max-frames", min=1, help="At most this many frames, evenly spread over the files.")
+    ] = 300,
+    mask: MaskRule = "fixed",
+    force: Force = False,
+) -> None:
+    """Fit what turns a model's road probability into a chance, for `plan` / `drive --mode risk`.
+
+    Two fits on the chosen split: (1) a temperature per band of distance to the scan (0-2, 2-5,
+    5-10, 10-20, 20+ m), by likelihood over the pixels the scan did not see and GT knows; (2) a
+    monotone map from a pose's pooled risk (the largest pixel risk under the car's footprint
+    discs) to how often the car's box there really leaves GT's road by more than 0.3 m. Prints
+    the expected calibration error before and after, per band and per box (in-sample: measured
+    on the frames it was fitted on; docs/planning.md).
+    """
+    from stages.metrics.calibration import DISTANCE_BANDS_M as DISTANCE_BANDS
+    from stages.planning.pipeline import calibrate_file
+
+    if split == "test":
+        fail("--split test: calibrate on val; test is what the tables score")
+    refuse_existing(out, force)
+    with progress_bar("calibrate", unit="frames") as update:
+        s = calibrate_file(maps, out, split=split, rule=mask, max_frames=max_frames, force=force, progress=update)
+    r = s.report
+    bands = [f"{lo:g}-{hi:g} m" if hi != float("inf") else f"{lo:g}+ m"
+             for lo, hi in zip(DISTANCE_BANDS, DISTANCE_BANDS[1:], strict=False)]  # fmt: skip
+    cols = (bands, r.band_pixels, s.calibration.band_temperatures, r.band_ece_before, r.band_ece_after)
+    rows = [[name, f"{n:,}", f"{t:.2f}", f"{b:.3f}", f"{a:.3f}"] for name, n, t, b, a in zip(*cols, strict=True)]
+    console.print(_table(f"calibration of {s.model} on {s.frames} {split} frames", ["distance to the scan", "pixels",
+                         "temperature", "ECE before", "ECE after"], rows))  # fmt: skip
+    console.print(f"boxes: {r.boxes:,}, {r.box_off_road_pct:.1f} % off road; box ECE {r.box_ece_before:.3f} -> "
+                  f"{r.box_ece_after:.3f}\nwrote {out}")  # fmt: skip
 
 
 @app.command()
@@ -647,14 +749,9 @@ def drive(
             "prediction (pred). Default: pred with --model or --fill, else lidar.",
         ),
     ] = None,  # fmt: skip
-    mode: Annotated[
-        ModeName,
-        typer.Option(
-            "--mode",
-            help="argmax map, or prob: plan on the road probability (needs a model; "
-            "docs/planning.md, uncertainty-aware planning).",
-        ),
-    ] = "argmax",  # fmt: skip
+    mode: Mode = "argmax",
+    mask: MaskRule = "fixed",
+    calibration: Calibration = None,
     warm_start: Annotated[
         bool, typer.Option("--warm-start/--no-warm-start", help="Reuse the previous plan while it still holds.")
     ] = True,
@@ -691,10 +788,11 @@ def drive(
         fail("--layer pred needs --model FILE or --fill METHOD")
     if chosen != "pred" and (model or fill):
         fail(f"--layer {chosen} plans on the frames file's own layer; drop --model / --fill")
-    if mode == "prob" and chosen != "pred":
-        fail("--mode prob needs a model's road probability (--model or --fill)")
+    if calibration is not None and (mode != "risk" or chosen != "pred"):
+        fail("--calibration is read by --mode risk on a model's prediction only")
     refuse_existing(out, force)
-    cfg = DriveConfig(layer=chosen, mode=mode, warm_start=warm_start)
+    cfg = DriveConfig(layer=chosen, mode=mode, warm_start=warm_start, rule=mask,
+                      calibration=_read_calibration(calibration))  # fmt: skip
     with progress_bar(f"drive ({mode})") as update:
         s = drive_with_video(frames, out, cfg, model_file=model, fill=fill, split=split, device=device, first=first,
                              last=last, video=video, still=still, force=force, progress=update)  # fmt: skip

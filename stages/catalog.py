@@ -21,8 +21,11 @@ FillName = Literal["nearest"]
 StyleName = Literal["mixed", "inner-city", "suburb"]
 #: Layers a drive can plan on (:class:`stages.drive.online.DriveConfig`).
 LayerName = Literal["lidar", "gt", "pred"]
-#: Planner modes of a drive.
-ModeName = Literal["argmax", "prob"]
+#: Planner modes (:mod:`stages.planning.risk`): the argmax map, or a chance constraint on the
+#: car's box being off road.
+ModeName = Literal["argmax", "risk"]
+#: How the planner's mask treats what the scan saw (:data:`stages.planning.skeleton.CLOSING_M`).
+MaskRuleName = Literal["fixed", "legacy"]
 #: Where torch runs.
 DeviceName = Literal["auto", "cpu", "cuda"]
 
@@ -32,6 +35,7 @@ PRESET_NAMES: tuple[str, ...] = get_args(PresetName)
 TOWN_STYLE_NAMES: tuple[str, ...] = get_args(StyleName)
 LAYER_NAMES: tuple[str, ...] = get_args(LayerName)
 MODE_NAMES: tuple[str, ...] = get_args(ModeName)
+MASK_RULE_NAMES: tuple[str, ...] = get_args(MaskRuleName)
 #: Non-learned fills: CLI name -> table row name.
 FILL_DISPLAY: dict[str, str] = {"nearest": "Nearest fill"}
 assert tuple(FILL_DISPLAY) == get_args(FillName)

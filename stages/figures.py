@@ -43,6 +43,7 @@ def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list[PlanPanel] |
     layers = p.provenance.layers
     source = Path(p.provenance.source_file)
     model = p.provenance.model or "IM"
+    rule = p.mask_rule
     planned = {name: (lp.path[k], lp.local_goal[k], STATUSES[int(lp.status[k])]) for name, lp in p.layers.items()}
     goal_px = p.meta["goal_px"][k]
     panels = []
@@ -52,7 +53,7 @@ def plan_panels(plan_path: str | Path, frame_id: int) -> tuple[list[PlanPanel] |
             raise InputError(source, f"has no frame {frame_id}, which {Path(plan_path).name} planned")
         r = int(hit[0])
         for name in layers:
-            fs = skeletonize_frame(src.layers[name][r], name, src.geom)
+            fs = skeletonize_frame(src.layers[name][r], name, src.geom, scan=src.scan(r), rule=rule)
             path, local, status = planned[name]
             label = {"lidar": "OL", "gt": "GT"}.get(name, model)
             panels.append(

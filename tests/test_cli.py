@@ -222,7 +222,7 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
     assert res.exit_code == 0 and png.read_bytes()[:4] == b"\x89PNG", res.output
     # The same planner on a maps file (as `occplan inpaint` writes): its layer is `pred`.
     with h5py.File(frames) as f:
-        gt, ids = f["gt"][...], f["frame"][...]
+        gt, ids, scans = f["gt"][...], f["frame"][...], f["lidar"][...]
     maps = tmp_path / "im.h5"
     write_maps(
         maps, gt, ids, frames_file=frames, model="copy-of-gt", fps=0.0, device="cpu", geometry=TINY_GEOM, params={}
@@ -233,13 +233,13 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
         assert list(f.attrs["layers"][:]) and "pred" in f
         # A map equal to GT plans as GT's own plans wherever GT's kept obstacles do not matter
         # (a prediction's mask closes over what it labels; GT's keeps its obstacles), and as
-        # the frame-level planner plans that map as a prediction everywhere.
+        # the frame-level planner plans that map as a prediction of its scan everywhere.
         from stages.planning.frame import plan_frame, skeletonize_frame
         from stages.planning.hybrid_astar import STATUSES, PlannerConfig
 
         want = []
-        for m, goal in zip(gt, g["goal_px"][...], strict=True):
-            fs = skeletonize_frame(m, "pred", TINY_GEOM)
+        for m, scan, goal in zip(gt, scans, g["goal_px"][...], strict=True):
+            fs = skeletonize_frame(m, "pred", TINY_GEOM, scan=scan)
             want.append(STATUSES.index(plan_frame(fs.drivable, fs.graph, goal, TINY_GEOM, PlannerConfig())[1].status))
         assert f["pred/status"][...].tolist() == want
         assert (f["pred/status"][...] == g["gt/status"][...]).mean() > 0.6

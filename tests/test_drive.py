@@ -1,5 +1,5 @@
 """occplan drive on hand-made sequences with known answers: commitment distance, stability,
-safety and latency; plan reuse; the probability-aware planner; the CLI and its video."""
+safety and latency; plan reuse; the risk-aware planner; the CLI and its video."""
 
 from __future__ import annotations
 
@@ -154,9 +154,14 @@ def test_a_plan_that_crosses_a_building_is_unsafe(side_street, tmp_path):
         cv2.line(out, (64, 64), (0, 20), int(L.ROAD), 16)  # a road through the corner building
         return out, np.where(out == L.ROAD, 1.0, 0.0).astype(np.float32)
 
-    s = drive_file(side_street, tmp_path / "bad.h5", DriveConfig(layer="pred"), predictor=invent_shortcut,
-                   row="Bad", last=3)  # fmt: skip
+    # The legacy mask lets a model's map paint road over what the scan saw: the yardstick must see it.
+    s = drive_file(side_street, tmp_path / "bad.h5", DriveConfig(layer="pred", rule="legacy"),
+                   predictor=invent_shortcut, row="Bad", last=3)  # fmt: skip
     assert s.summary.shares["unsafe_plans_pct"].value == 100.0 and s.summary.shares["unsafe_length_pct"].value > 5
+    # The fixed mask keeps the building the scan saw an obstacle, whatever the model paints.
+    kept = drive_file(side_street, tmp_path / "kept.h5", DriveConfig(layer="pred"), predictor=invent_shortcut,
+                      row="Bad", last=3)  # fmt: skip
+    assert kept.summary.shares["unsafe_plans_pct"].value == 0.0
 
 
 def test_cost_map_keeps_the_plan_on_cheap_road():
@@ -173,14 +178,23 @@ def test_cost_map_keeps_the_plan_on_cheap_road():
     assert aware.cost > plain.cost  # the cost it reports is the weighted one
 
 
-def test_probability_mode_needs_a_prediction():
-    with pytest.raises(ValueError, match="road probability"):
+def test_a_mode_or_mask_rule_it_does_not_know_is_refused():
+    with pytest.raises(ValueError, match="mode one of"):
         DriveConfig(layer="lidar", mode="prob")
+    with pytest.raises(ValueError, match="rule one of"):
+        DriveConfig(layer="lidar", rule="loose")
+
+
+def test_the_risk_mode_drives_the_scan_as_argmax_does_where_its_risk_is_0_or_1(side_street, tmp_path):
+    argmax = drive_file(side_street, tmp_path / "a.h5", DriveConfig(layer="lidar"), last=5)
+    risk = drive_file(side_street, tmp_path / "r.h5", DriveConfig(layer="lidar", mode="risk"), last=5)
+    assert risk.summary.failed_pct == argmax.summary.failed_pct  # the same poses are admissible
+    assert risk.summary.shares["noncompliant_pct"].value <= argmax.summary.shares["noncompliant_pct"].value
 
 
 def test_drive_cli_with_a_fill_writes_summary_and_video(side_street, tmp_path):
     out, video, still = tmp_path / "d.h5", tmp_path / "d.mp4", tmp_path / "d.png"
-    res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--fill", "nearest", "--mode", "prob",
+    res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--fill", "nearest", "--mode", "risk",
                                    "--split", "test", "--out", str(out), "--video", str(video), "--still", str(still)],
                              env={"COLUMNS": "200"})  # fmt: skip
     assert res.exit_code == 0, res.output
@@ -197,9 +211,9 @@ def test_drive_cli_with_a_fill_writes_summary_and_video(side_street, tmp_path):
     stream = next(line for line in probe.stderr.splitlines() if "Video:" in line)
     assert "h264" in stream and "yuv420p" in stream, stream
     assert summarise_drive_files([out]).frames == N
-    res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--mode", "prob", "--out", str(tmp_path / "x.h5")],
-                             env={"COLUMNS": "200"})  # fmt: skip
-    assert res.exit_code == 2 and "prob needs" in res.output
+    res = CliRunner().invoke(app, ["drive", "--frames", str(side_street), "--mode", "risk", "--calibration",
+                                   str(out), "--out", str(tmp_path / "x.h5")], env={"COLUMNS": "200"})  # fmt: skip
+    assert res.exit_code == 2 and "--calibration is read by --mode risk on a model's prediction only" in res.output
 
 
 def test_score_and_drive_read_one_definition_of_each_metric(monkeypatch):

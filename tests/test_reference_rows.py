@@ -46,8 +46,15 @@ def test_no_reckless_row_is_bold_on_a_safety_or_commitment_column(scored):
 
 
 def test_the_optimistic_map_goes_nowhere_and_that_is_a_failure(scored):
-    # Closing and hole filling make its map all road: the skeleton collapses onto the ego.
-    assert scored.table1["Optimistic map"]["failed_pct"].value > 40  # 14 of 30 frames
-    scan = np.zeros((8, 8), np.uint8)
+    # Where the scan saw nothing, its map is all road: the skeleton collapses onto the ego and
+    # the local goal sits at the start -- a failure, never a success that goes nowhere.
+    from stages.planning.frame import plan_frame, skeletonize_frame
+    from stages.planning.hybrid_astar import PlannerConfig
+    from tests.handmade_frames import GEOM
+
+    scan = np.zeros((GEOM.size_px, GEOM.size_px), np.uint8)
     assert (optimistic_map(scan) == 7).all()
+    fs = skeletonize_frame(optimistic_map(scan), "pred", GEOM, scan=scan)
+    goal, res = plan_frame(fs.drivable, fs.graph, np.array([64.0, 0.0]), GEOM, PlannerConfig())
+    assert goal is None and res.status == "goal_at_start" and not res.success
     assert BY_KEY[HEADLINE_SAFETY].safety and BY_KEY[HEADLINE_SAFETY].headline

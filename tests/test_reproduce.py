@@ -18,7 +18,7 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     out = tmp_path / "results"
     t1 = json.loads((out / "table1.json").read_text())
     rows = t1["rows"]
-    assert list(rows) == ["OL", "DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours", "Nearest fill", "GT"]
+    assert list(rows) == ["OL", "DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours", "Nearest fill", "Ours, risk-aware", "GT"]
     for name, row in rows.items():
         for key in ("frechet_px", "aad_deg", "length_acc_pct", "failed_pct", "branch_f1_pct"):
             cell = row[key]["all"]
@@ -41,15 +41,18 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     t2 = (out / "table2.md").read_text()
     assert "(hard / easy)" in t2 and t2.count("\n|") >= 8
     for name in ("figure1.png", "figure3.png", "table1.tex", "table1.csv", "score.h5", "differences.md",
-                 "heldout.md", "heldout.table1.json", "drive.md", "drive.json", "town_stats.md"):  # fmt: skip
+                 "heldout.md", "heldout.table1.json", "drive.md", "drive.json", "town_stats.md", "mask_legacy.md",
+                 "mask_legacy.table1.json"):  # fmt: skip
         assert (out / name).stat().st_size > 100, name
+    assert list(json.loads((out / "mask_legacy.table1.json").read_text())["rows"]) == [
+        "OL", "DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours", "Nearest fill", "GT"]  # fmt: skip
+    assert "Ours, risk-aware" in json.loads((out / "heldout.table1.json").read_text())["rows"]
+    assert "mask ablation" in (out / "README.md").read_text()
     readme = (out / "README.md").read_text()
     assert "machine:" in readme and "commit:" in readme and "Time per stage" in readme and "held-out" in readme
     drive_md = (out / "drive.md").read_text()
-    assert "Log replay" in readme and "Ours, probability-aware (prob)" in drive_md
-    assert "Ours probability-aware - Ours argmax" in drive_md and "differences" in json.loads(
-        (out / "drive.json").read_text()
-    )
+    assert "Log replay" in readme and "Ours, risk-aware (risk)" in drive_md
+    assert "Ours risk-aware - Ours argmax" in drive_md and "differences" in json.loads((out / "drive.json").read_text())
     # A second run finds every step up to date and only scores again.
     before = (tmp_path / "models" / "ours.h5").stat().st_mtime_ns
     res = runner.invoke(app, ARGS, env={"COLUMNS": "200"})

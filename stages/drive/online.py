@@ -9,7 +9,9 @@ change, is kept when the car is still on it (within :data:`REUSE_MAX_OFFSET_M` a
 :data:`REUSE_MAX_HEADING_DEG` of its nearest node), every remaining node is safe on this
 frame's map, and it still ends at this frame's local goal (within the goal tolerance). Else
 Hybrid A* plans from scratch. Reuse is what a real planner does to stay consistent and cheap;
-``occplan drive --no-warm-start`` turns it off.
+``occplan drive --no-warm-start`` turns it off. In the risk mode the kept plan is re-checked
+against this frame's risk: its first ``executed_m`` on the tight bound, the rest on the guide
+bound (:mod:`stages.planning.risk`).
 """
 
 from __future__ import annotations
@@ -23,14 +25,14 @@ import numpy as np
 
 from stages.catalog import LAYER_NAMES, MODE_NAMES
 from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
-from stages.planning.frame import plan_problem, skeletonize_frame, solve, start_pose
+from stages.planning.frame import plan_problem, risk_skeleton, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
-from stages.planning.skeleton import SkeletonGraph
-from stages.planning.uncertainty import observed_road, probability_drivable, road_cost_map
+from stages.planning.risk import RiskCalibration, RiskConfig, pixel_risk
+from stages.planning.skeleton import MASK_RULES, SkeletonGraph
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
 LAYERS = LAYER_NAMES
-#: Planner modes: the argmax map, or the road probability (:mod:`stages.planning.uncertainty`).
+#: Planner modes: the argmax map, or the chance constraint (:mod:`stages.planning.risk`).
 MODES = MODE_NAMES
 #: The car must be this close to the previous plan, and this well aligned, to keep it.
 REUSE_MAX_OFFSET_M = 0.5
@@ -49,23 +51,30 @@ class DriveConfig:
     layer : str
         One of :data:`LAYERS`.
     mode : str
-        One of :data:`MODES`; ``prob`` needs a road probability (``pred``).
+        One of :data:`MODES`; ``risk`` on the lidar and GT layers plans on their masks' 0/1 risk.
     warm_start : bool
         Reuse the previous plan when it still holds.
     planner : PlannerConfig
         Hybrid A*'s options.
+    rule : str
+        The mask rule (:data:`~stages.planning.skeleton.MASK_RULES`).
+    risk : RiskConfig
+        The risk mode's bounds and costs.
+    calibration : RiskCalibration or None
+        Turns the model's road probability into a chance (risk mode, layer pred).
     """
 
     layer: str = "pred"
     mode: str = "argmax"
     warm_start: bool = True
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    rule: str = "fixed"
+    risk: RiskConfig = field(default_factory=RiskConfig)
+    calibration: RiskCalibration | None = None
 
     def __post_init__(self) -> None:
-        if self.layer not in LAYERS or self.mode not in MODES:
-            raise ValueError(f"layer must be one of {LAYERS} and mode one of {MODES}")
-        if self.mode == "prob" and self.layer != "pred":
-            raise ValueError("the probability-aware mode needs a model's road probability (layer pred)")
+        if self.layer not in LAYERS or self.mode not in MODES or self.rule not in MASK_RULES:
+            raise ValueError(f"layer must be one of {LAYERS}, mode one of {MODES} and rule one of {MASK_RULES}")
 
 
 @dataclass
@@ -74,7 +83,7 @@ class StepResult:
 
     class_map: np.ndarray  # (H, W) uint8 the map planned on
     road_prob: np.ndarray | None  # (H, W) float32, pred only
-    drivable: np.ndarray  # (H, W) bool, after the probability mask in prob mode
+    drivable: np.ndarray  # (H, W) bool, the risk mode's drivable set in that mode
     graph: SkeletonGraph
     local_goal: np.ndarray | None
     plan: PlanResult
@@ -84,10 +93,12 @@ class StepResult:
 
 def reuse_previous(
     prev_path: np.ndarray, safe: np.ndarray, local_goal: np.ndarray | None, geom: BevGeometry, cfg: PlannerConfig,
+    *, safe_near: np.ndarray | None = None, near_m: float = 0.0,
 ) -> np.ndarray | None:  # fmt: skip
     """The previous plan (already in this frame's pixels) from the car on, when it still holds
     (module docstring); None otherwise. ``safe`` is where the centres of the car's footprint
-    discs may be (:func:`~stages.planning.hybrid_astar.safe_mask` for ``cfg.clearance_m``)."""
+    discs may be (:func:`~stages.planning.hybrid_astar.safe_mask` for ``cfg.clearance_m``);
+    ``safe_near``, when given, is where they may be within the first ``near_m`` of the plan."""
     if local_goal is None or len(prev_path) < 2:
         return None
     start = np.array(start_pose(geom))
@@ -100,7 +111,14 @@ def reuse_previous(
     if len(rest) < 2 or np.hypot(*(rest[-1, :2] - local_goal)) * geom.m_per_px > cfg.goal_tol_m:
         return None
     # Every pose every 0.5 px, the car's footprint discs at each, must be safe on this frame's map.
-    if not poses_safe(safe, resample_path(rest, 0.5), cfg, geom.m_per_px):
+    dense = resample_path(rest, 0.5)
+    if safe_near is not None:
+        along_m = np.r_[0.0, np.cumsum(np.hypot(*np.diff(dense[:, :2], axis=0).T))] * geom.m_per_px
+        near = along_m <= near_m
+        if not poses_safe(safe_near, dense[near], cfg, geom.m_per_px):
+            return None
+        dense = dense[~near]
+    if len(dense) and not poses_safe(safe, dense, cfg, geom.m_per_px):
         return None
     return rest
 
@@ -130,28 +148,32 @@ class OnlinePlanner:
         else:
             class_map = scan if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
-        fs = skeletonize_frame(class_map, self.cfg.layer, self.geom)  # the layer's closing and obstacle rule
-        drivable, cost = fs.drivable, None
-        if self.cfg.mode == "prob":
-            assert road_prob is not None  # prob mode is pred only, and a predictor returns it
-            observed = observed_road(scan, self.geom.m_per_px)
-            drivable = probability_drivable(fs.drivable, road_prob, observed)
-            cost = road_cost_map(road_prob, observed)
+        cfg = self.cfg
+        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule)
+        cost = safe_near = None
+        if cfg.mode == "risk":
+            q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
+                           calibration=cfg.calibration)  # fmt: skip
+            fs, risk = risk_skeleton(fs, q, self.geom, cfg.planner, cfg.risk, cfg.calibration)
+            cost, safe_near = risk.cost, risk.safe_near
+            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner, safe=risk.safe_far)
+        else:
+            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner)
         t2 = time.perf_counter()
-        prob = plan_problem(drivable, fs.graph, goal_px, self.geom, self.cfg.planner)
+        near_m = cfg.risk.executed_m if safe_near is not None else 0.0
         result, reused = None, False
-        if self.cfg.warm_start and self.prev_path is not None and self.prev_world_from_ego is not None:
+        if cfg.warm_start and self.prev_path is not None and self.prev_world_from_ego is not None:
             cur_from_prev = np.linalg.inv(world_from_ego) @ self.prev_world_from_ego
             kept = reuse_previous(path_to_other_frame(self.prev_path, self.geom, cur_from_prev), prob.safe, prob.goal,
-                                  self.geom, self.cfg.planner)  # fmt: skip
+                                  self.geom, cfg.planner, safe_near=safe_near, near_m=near_m)  # fmt: skip
             if kept is not None:
                 length = float(np.sum(np.hypot(*np.diff(kept[:, :2], axis=0).T))) * self.geom.m_per_px
                 result, reused = PlanResult(kept, True, "ok", length, 0, 0.0), True
         if result is None:
-            result = solve(prob, self.geom, self.cfg.planner, cost)
+            result = solve(prob, self.geom, cfg.planner, cost, safe_near=safe_near, near_m=near_m)
         t3 = time.perf_counter()
         self.prev_path = result.path if result.success else None
         self.prev_world_from_ego = np.asarray(world_from_ego, np.float64)
         ms = {"inpaint": 1000 * (t1 - t0), "skeleton": 1000 * (t2 - t1), "plan": 1000 * (t3 - t2),
               "total": 1000 * (t3 - t0)}  # fmt: skip
-        return StepResult(class_map, road_prob, drivable, fs.graph, prob.goal, result, reused, ms)
+        return StepResult(class_map, road_prob, fs.drivable, fs.graph, prob.goal, result, reused, ms)

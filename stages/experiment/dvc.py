@@ -56,25 +56,61 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
                     f"    cmd: occplan inpaint {source} --frames data/frames_seq{_seq(s)}.h5 --split {split} "
                     f"--out {maps}.h5 --force && occplan plan --map {maps}.h5 --out {maps}.plan.h5 --force --workers 2",
                     f"    deps: [{', '.join(deps)}]", f"    outs: [{maps}.plan.h5]"]  # fmt: skip
+    for key in spec.risk_models:  # calibrated on the training sequences' val splits, then test planned in risk mode
+        val_maps = [f"data/{key}_val_seq{_seq(s)}.h5" for s in seqs]
+        cal = f"data/{key}.calibration.h5"
+        inpaints = [f"occplan inpaint --model models/{key}.h5 --frames data/frames_seq{_seq(s)}.h5 --split val "
+                    f"--out {m} --force" for s, m in zip(seqs, val_maps, strict=True)]  # fmt: skip
+        calibrate = f"occplan calibrate {' '.join('--maps ' + m for m in val_maps)} --out {cal} --force"
+        out += [f"  calibrate_{key}:", "    cmd: " + " && ".join([*inpaints, calibrate]),
+                f"    deps: [models/{key}.h5, {frames.replace(' ', ', ')}]", f"    outs: [{cal}]"]  # fmt: skip
+        for s in every:
+            maps = f"data/{key}_seq{_seq(s)}"
+            risk_plan = f"data/{key}_risk_seq{_seq(s)}.plan.h5"
+            out += [f"  plan_{key}_risk_seq{_seq(s)}:",
+                    f"    cmd: occplan plan --map {maps}.h5 --mode risk --calibration {cal} --out {risk_plan} --force "
+                    "--workers 2", f"    deps: [{maps}.plan.h5, {cal}]", f"    outs: [{risk_plan}]"]  # fmt: skip
+    if spec.mask_ablation:
+        for s in seqs:
+            f = f"data/frames_seq{_seq(s)}"
+            cmds = [
+                f"occplan plan --map {f}.h5 --split test --mask legacy --out {f}_legacy.plan.h5 --force --workers 2"
+            ]
+            cmds += [f"occplan plan --map data/{row}_seq{_seq(s)}.h5 --mask legacy --out "
+                     f"data/{row}_seq{_seq(s)}_legacy.plan.h5 --force --workers 2" for row in rows]  # fmt: skip
+            deps = [f"{f}.h5"] + [f"data/{row}_seq{_seq(s)}.plan.h5" for row in rows]
+            outs = [f"{f}_legacy.plan.h5"] + [f"data/{row}_seq{_seq(s)}_legacy.plan.h5" for row in rows]
+            out += [f"  plan_legacy_seq{_seq(s)}:", "    cmd: " + " && ".join(cmds), f"    deps: [{', '.join(deps)}]",
+                    f"    outs: [{', '.join(outs)}]"]  # fmt: skip
     for d in spec.drives:
         source = f" --model models/{d.model}.h5" if d.model else ""
+        risk = d.mode == "risk" and d.model in spec.risk_models
+        cal = f" --calibration data/{d.model}.calibration.h5" if risk else ""
         for s in seqs:
             target = f"data/drive_{d.key}_seq{_seq(s)}.h5"
             deps = [f"data/frames_seq{_seq(s)}.h5"] + ([f"models/{d.model}.h5"] if d.model else [])
+            deps += [f"data/{d.model}.calibration.h5"] if risk else []
             out += [f"  drive_{d.key}_seq{_seq(s)}:",
                     f"    cmd: occplan drive --frames data/frames_seq{_seq(s)}.h5 --split test --layer {d.layer} "
-                    f"--mode {d.mode}{source} --out {target} --force",
+                    f"--mode {d.mode}{source}{cal} --out {target} --force",
                     f"    deps: [{', '.join(deps)}]", f"    outs: [{target}]"]  # fmt: skip
     for name, split, group in (("score", "test", seqs), ("score_heldout", "all", held)):
         if not group:
             continue
         plans = [f"data/frames_seq{_seq(s)}.plan.h5" for s in group]
         plans += [f"data/{row}_seq{_seq(s)}.plan.h5" for row in rows for s in group]
+        plans += [f"data/{key}_risk_seq{_seq(s)}.plan.h5" for key in spec.risk_models for s in group]
         named = " --name heldout" if name == "score_heldout" else ""
         first = "table1.md" if not named else "heldout.table1.md"
         out += [f"  {name}:", f"    cmd: occplan score --out results --split {split}{named} --force --plans "
                 + " ".join(plans), f"    deps: [{', '.join(plans)}]", "    outs:", f"      - results/{first}:",
                 "          cache: false"]  # fmt: skip
+    if spec.mask_ablation:
+        plans = [f"data/frames_seq{_seq(s)}_legacy.plan.h5" for s in seqs]
+        plans += [f"data/{row}_seq{_seq(s)}_legacy.plan.h5" for row in rows for s in seqs]
+        out += ["  score_mask_legacy:", "    cmd: occplan score --out results --split test --name mask_legacy --force "
+                "--plans " + " ".join(plans), f"    deps: [{', '.join(plans)}]", "    outs:",
+                "      - results/mask_legacy.table1.md:", "          cache: false"]  # fmt: skip
     return "\n".join(out) + "\n"
 
 

@@ -141,8 +141,10 @@ def _differences_text(summary: ScoreSummary, label: str) -> str:
 def results_readme(
     results: Path, opts: RunOptions, spec: Experiment, source: str, root: Path, main: ScoreSummary,
     held: ScoreSummary | None, drive_md: str, town_md: str, timing: str, commit_text: str, models: list[str],
+    old_mask: ScoreSummary | None = None,
 ) -> None:  # fmt: skip
-    """``results/README.md``: what produced the results, Table 1, what the intervals support."""
+    """``results/README.md``: what produced the results, Table 1, what the intervals support, and
+    (with ``old_mask``) Table 1 again under the planner's mask before issue 24."""
     from stages.models.registry import display_name
 
     c = main.scores.counts
@@ -182,9 +184,9 @@ CSV, JSON and LaTeX; per-frame scores in `score.h5`; figures: `figure1.png`, `fi
 ## Log replay (`drive.md`)
 
 {drive_md}
-A video of the probability-aware drive through the first test turn of seq 0: `drive.mp4`
+A video of the risk-aware drive through the first test turn of seq 0: `drive.mp4`
 (H.264; still: `drive_frame.png`).
-
+{_old_mask_text(old_mask)}
 ## The synthetic town against real KITTI-360 (`town_stats.md`)
 
 {town_md}
@@ -193,6 +195,21 @@ A video of the probability-aware drive through the first test turn of seq 0: `dr
 {timing}
 """
     (results / "README.md").write_text(text)
+
+
+def _old_mask_text(old_mask: ScoreSummary | None) -> str:
+    if old_mask is None:
+        return ""
+    return f"""
+## The mask ablation (`mask_legacy.md`)
+
+Every row of Table 1 planned again on the same maps with the planner's mask before issue 24
+(`--mask legacy`: even closing kernels that grow the mask right and down; the closing, the
+hole filling, the ego disc and a model's map may make what the scan saw as non-road
+drivable). Table 1 above is the fixed mask; the risk-aware row is the fixed mask plus the
+risk-aware planner. The yardstick (GT's drivable area and arms) is the same in both.
+
+{old_mask.markdown1}"""
 
 
 # ----------------------------------------------------------------- ablations

@@ -30,13 +30,26 @@ Log = Callable[[str], None]
 
 def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, model_file: Path | None,
                       split: str = "test", device: str = "auto", first: int | None = None, last: int | None = None,
-                      video: Path | None = None, still: Path | None = None) -> None:  # fmt: skip
+                      video: Path | None = None, still: Path | None = None, rule: str = "fixed",
+                      calibration_file: Path | None = None) -> None:  # fmt: skip
     """One ``occplan drive`` run, with plain arguments the step memo can record."""
     from stages.drive.online import DriveConfig
     from stages.drive.pipeline import drive_with_video
+    from stages.io.calibration import read_calibration
 
-    drive_with_video(frames_file, out, DriveConfig(layer=layer, mode=mode), model_file=model_file, split=split,
-                     device=device, first=first, last=last, video=video, still=still)  # fmt: skip
+    cal = read_calibration(calibration_file)[0] if calibration_file is not None else None
+    drive_with_video(frames_file, out, DriveConfig(layer=layer, mode=mode, rule=rule, calibration=cal),
+                     model_file=model_file, split=split, device=device, first=first, last=last, video=video,
+                     still=still)  # fmt: skip
+
+
+def plan_risk_file(map_file: Path, out: Path, *, calibration_file: Path, row: str, workers: int) -> None:
+    """``occplan plan --mode risk --calibration FILE`` with plain arguments the step memo can record."""
+    from stages.io.calibration import read_calibration
+    from stages.planning.pipeline import plan_file
+
+    plan_file(map_file, out, mode="risk", calibration=read_calibration(calibration_file)[0], row=row, force=True,
+              workers=workers)  # fmt: skip
 
 
 @dataclass
@@ -110,14 +123,19 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
     return p
 
 
-def plan_own_layers(p: Prepared, opts: RunOptions, seq: int, split: str) -> Path:
-    """OL and GT plans of one sequence's ``split`` (the file every row is scored against)."""
+def plan_own_layers(p: Prepared, opts: RunOptions, seq: int, split: str, rule: str = "fixed") -> Path:
+    """OL and GT plans of one sequence's ``split`` (the file every row is scored against), under
+    mask rule ``rule``."""
     from stages.planning.pipeline import plan_file
 
-    own = opts.data / f"frames_seq{seq:02d}.plan.h5"
-    p.steps.run(f"plan seq {seq} OL+GT", own, plan_file, [p.frames[seq]], map_file=p.frames[seq], out=own,
-                split=split, force=True, workers=opts.workers)  # fmt: skip
+    own = opts.data / f"frames_seq{seq:02d}{_rule_suffix(rule)}.plan.h5"
+    p.steps.run(f"plan seq {seq} OL+GT{_rule_suffix(rule)}", own, plan_file, [p.frames[seq]], map_file=p.frames[seq],
+                out=own, split=split, rule=rule, force=True, workers=opts.workers)  # fmt: skip
     return own
+
+
+def _rule_suffix(rule: str) -> str:
+    return "" if rule == "fixed" else f"_{rule}"
 
 
 def plan_model_row(p: Prepared, opts: RunOptions, seq: int, key: str, model: Path | None, split: str,
@@ -140,14 +158,58 @@ def plan_model_row(p: Prepared, opts: RunOptions, seq: int, key: str, model: Pat
     return maps, plan_maps(p, opts, seq, key, maps)
 
 
-def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path) -> Path:
-    """The plans of one maps file."""
+def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path, rule: str = "fixed") -> Path:
+    """The plans of one maps file under mask rule ``rule``."""
     from stages.planning.pipeline import plan_file
 
-    mplan = opts.data / f"{key}_seq{seq:02d}.plan.h5"
-    p.steps.run(f"plan {key} seq {seq}", mplan, plan_file, [maps], map_file=maps, out=mplan, force=True,
-                workers=opts.workers)  # fmt: skip
+    mplan = opts.data / f"{key}_seq{seq:02d}{_rule_suffix(rule)}.plan.h5"
+    p.steps.run(f"plan {key} seq {seq}{_rule_suffix(rule)}", mplan, plan_file, [maps], map_file=maps, out=mplan,
+                rule=rule, force=True, workers=opts.workers)  # fmt: skip
     return mplan
+
+
+def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) -> Path:
+    """The risk calibration of table model ``key``, fitted on the val splits of the training
+    sequences (its maps of them, inpainted for this), never on test."""
+    from stages.models.pipeline import inpaint_file
+    from stages.planning.pipeline import calibrate_file
+
+    model = p.model_files[key]
+    val_maps = []
+    for seq in spec.sequences:
+        maps = opts.data / f"{key}_val_seq{seq:02d}.h5"
+        p.steps.run(f"inpaint {key} val seq {seq}", maps, inpaint_file, [model, p.frames[seq]], model_file=model,
+                    frames_file=p.frames[seq], out=maps, split="val", device=opts.device, force=True,
+                    fps_runs=opts.fps_runs)  # fmt: skip
+        val_maps.append(maps)
+    out = opts.data / f"{key}.calibration.h5"
+    p.steps.run(f"calibrate {key}", out, calibrate_file, val_maps, map_files=val_maps, out=out, split="val",
+                force=True)  # fmt: skip
+    return out
+
+
+def _risk_rows(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, calibrations: dict[str, Path]) -> list[Path]:
+    """The risk-aware rows of one sequence: each risk model's maps planned with ``--mode risk``."""
+    from stages.models.registry import display_name
+
+    out = []
+    for key, cal in calibrations.items():
+        maps = opts.data / f"{key}_seq{seq:02d}.h5"
+        target = opts.data / f"{key}_risk_seq{seq:02d}.plan.h5"
+        p.steps.run(f"plan {key} risk seq {seq}", target, plan_risk_file, [maps, cal], map_file=maps, out=target,
+                    calibration_file=cal, row=f"{display_name(key)}, risk-aware", workers=opts.workers)  # fmt: skip
+        out.append(target)
+    return out
+
+
+def _legacy_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int) -> list[Path]:
+    """OL/GT and every model and fill row of one sequence's test split under the mask before
+    issue 24 (their maps are the tables' own): the ablation that separates the mask fix from
+    the risk-aware planner."""
+    plans = [plan_own_layers(p, opts, seq, "test", rule="legacy")]
+    for key in [*table_models(spec), *spec.fills]:
+        plans.append(plan_maps(p, opts, seq, key, opts.data / f"{key}_seq{seq:02d}.h5", rule="legacy"))
+    return plans
 
 
 def _rows_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, split: str) -> list[Path]:
@@ -158,27 +220,28 @@ def _rows_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, split
     return plans + [plan_model_row(p, opts, seq, key, model, split)[1] for key, model in rows]
 
 
-def _drives(p: Prepared, opts: RunOptions, spec: Experiment) -> dict[str, list[Path]]:
+def _drives(p: Prepared, opts: RunOptions, spec: Experiment, calibrations: dict[str, Path]) -> dict[str, list[Path]]:
     """Every drive of the spec over every test split: {label: drive files}."""
     out: dict[str, list[Path]] = {}
     for d in spec.drives:
         model_file = p.model_files[d.model] if d.model else None
+        cal = calibrations.get(d.model or "") if d.mode == "risk" else None
         for seq in spec.sequences:
             target = opts.data / f"drive_{d.key}_seq{seq:02d}.h5"
-            inputs = [p.frames[seq]] + ([model_file] if model_file else [])
+            inputs = [p.frames[seq]] + ([model_file] if model_file else []) + ([cal] if cal else [])
             p.steps.run(f"drive {d.row} seq {seq}", target, drive_frames_file, inputs, frames_file=p.frames[seq],
-                        out=target, layer=d.layer, mode=d.mode, model_file=model_file,
-                        device=opts.device)  # fmt: skip
+                        out=target, layer=d.layer, mode=d.mode, model_file=model_file, device=opts.device,
+                        calibration_file=cal)  # fmt: skip
             out.setdefault(d.label, []).append(target)
     return out
 
 
-def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path) -> None:
-    """A video of the probability-aware drive of the spec's first prob drive through the first
-    turn window of the first sequence's test split, and a still, copied into ``results``."""
+def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path, calibrations: dict[str, Path]) -> None:
+    """A video of the spec's first risk-aware drive of a model through the first turn window of
+    the first sequence's test split, and a still, copied into ``results``."""
     from stages.io.frames import turn_windows
 
-    prob = [d for d in spec.drives if d.mode == "prob" and d.model]
+    prob = [d for d in spec.drives if d.mode == "risk" and d.model]
     if not prob:
         return
     seq = spec.sequences[0]
@@ -189,9 +252,11 @@ def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path)
     out = opts.data / f"drive_video_seq{seq:02d}.h5"
     video, still = out.with_suffix(".mp4"), out.with_suffix(".png")
     model_file = p.model_files[prob[0].model or ""]
-    p.steps.run(f"drive video seq {seq}", out, drive_frames_file, [p.frames[seq], model_file],
-                frames_file=p.frames[seq], out=out, layer="pred", mode="prob", model_file=model_file, split="test",
-                device=opts.device, first=first, last=last, video=video, still=still)  # fmt: skip
+    cal = calibrations.get(prob[0].model or "")
+    p.steps.run(f"drive video seq {seq}", out, drive_frames_file, [p.frames[seq], model_file, *([cal] if cal else [])],
+                frames_file=p.frames[seq], out=out, layer="pred", mode="risk", model_file=model_file, split="test",
+                device=opts.device, first=first, last=last, video=video, still=still,
+                calibration_file=cal)  # fmt: skip
     for src, name in ((video, "drive.mp4"), (still, "drive_frame.png")):
         if src.exists():
             shutil.copyfile(src, results / name)
@@ -213,19 +278,27 @@ def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult
     p = prepare(spec, opts, log)
     plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
     held_plans = _rows_plans(p, opts, spec, spec.heldout, "all") if spec.heldout is not None else []
-    drives = _drives(p, opts, spec)
+    calibrations = {key: calibration_of(p, opts, spec, key) for key in spec.risk_models}
+    for seq in spec.sequences:
+        plans[seq] += _risk_rows(p, opts, spec, seq, calibrations)
+    if spec.heldout is not None:
+        held_plans += _risk_rows(p, opts, spec, spec.heldout, calibrations)
+    legacy = [f for seq in spec.sequences for f in _legacy_plans(p, opts, spec, seq)] if spec.mask_ablation else []
+    drives = _drives(p, opts, spec, calibrations)
     with staged_folder(opts.results) as results:
-        _drive_video(p, opts, spec, results)
+        _drive_video(p, opts, spec, results, calibrations)
         t = time.perf_counter()
         main = score_plans(sum(plans.values(), []), results, split="test", force=True, staged=False)
         held = (score_plans(held_plans, results, split="all", force=True, name="heldout", staged=False)
                 if held_plans else None)  # fmt: skip
+        old_mask = (score_plans(legacy, results, split="test", force=True, name="mask_legacy", figures_on=False,
+                                staged=False) if legacy else None)  # fmt: skip
         report.figures(results, plans[spec.sequences[0]])
         drive_md = report.drive_results(results, drives, spec)
         town_md = report.town_statistics(results, p.frames)
         p.steps.add_time("score+figures", time.perf_counter() - t)
         report.results_readme(results, opts, spec, p.source, p.root, main, held, drive_md, town_md, p.steps.table(),
-                              p.commit, table_models(spec))  # fmt: skip
+                              p.commit, table_models(spec), old_mask)  # fmt: skip
     return ExperimentResult(main.markdown1, [drive_md], p.steps.table())
 
 

@@ -35,7 +35,7 @@ class DriveRow:
     model : str or None
         The registered model whose predictions are planned on (``pred``).
     mode : str
-        The planner's mode (``argmax`` or ``prob``).
+        The planner's mode (``argmax`` or ``risk``; a model's risk drive reads its calibration).
     """
 
     row: str
@@ -46,7 +46,7 @@ class DriveRow:
     @property
     def key(self) -> str:
         """File key: ``drive_<key>_seqNN.h5``."""
-        return self.row.split(",")[0].lower() + ("_prob" if self.mode == "prob" else "")
+        return self.row.split(",")[0].lower() + ("_risk" if self.mode == "risk" else "")
 
     @property
     def label(self) -> str:
@@ -100,7 +100,13 @@ class Experiment:
     drive_differences : tuple of (name, base label, other label)
         Paired differences of two drives in ``drive.md``.
     video : bool
-        A video of the first model's probability-aware drive through seq 0's first test turn.
+        A video of the first model's risk-aware drive through seq 0's first test turn.
+    risk_models : tuple of str
+        Table models that also get a risk-aware row (``plan --mode risk``), calibrated on the
+        training sequences' val splits.
+    mask_ablation : bool
+        Also plan and score every row of the test splits with the mask before issue 24
+        (``mask_legacy.*``): what the mask fix bought, apart from the risk-aware planner.
     variants : tuple of Variant
         Trainings beside the models (ablations); their seeds come from ``seeded``.
     seeded : tuple of str
@@ -119,6 +125,8 @@ class Experiment:
     drives: tuple[DriveRow, ...] = ()
     drive_differences: tuple[tuple[str, str, str], ...] = ()
     video: bool = False
+    risk_models: tuple[str, ...] = ()
+    mask_ablation: bool = False
     variants: tuple[Variant, ...] = ()
     seeded: tuple[str, ...] = ()
     cleanup: bool = False
@@ -148,21 +156,24 @@ class RunOptions:
     seeds: int = 3
 
 
-_OURS, _OURS_PROB = (
+_OURS, _OURS_RISK = (
     DriveRow("Ours", "pred", "ours", "argmax"),
-    DriveRow("Ours, probability-aware", "pred", "ours", "prob"),
+    DriveRow("Ours, risk-aware", "pred", "ours", "risk"),
 )
 _OL = DriveRow("OL", "lidar", None, "argmax")
 
 #: ``make reproduce-table1``: Tables 1 and 2, the held-out table, the drives.
 TABLE1 = Experiment(
     "table1",
-    drives=(_OL, DriveRow("GT", "gt", None, "argmax"), _OURS, _OURS_PROB),
+    drives=(_OL, DriveRow("GT", "gt", None, "argmax"), _OURS, _OURS_RISK),
     drive_differences=(
-        ("Ours probability-aware - Ours argmax", _OURS.label, _OURS_PROB.label),
+        ("Ours risk-aware - Ours argmax", _OURS.label, _OURS_RISK.label),
+        ("Ours risk-aware - OL", _OL.label, _OURS_RISK.label),
         ("Ours argmax - OL", _OL.label, _OURS.label),
     ),
     video=True,
+    risk_models=("ours",),
+    mask_ablation=True,
 )
 
 #: The paper's model: ours without occplan's L1 to the target (the reference of the ablations).

@@ -176,6 +176,7 @@ class PlansFile:
     meta: dict[str, np.ndarray]
     geometry: BevGeometry
     layers: dict[str, LayerPlans] = field(default_factory=dict)
+    mask_rule: str = "legacy"  # the planner's mask rule (files before it was recorded: legacy)
 
 
 def read_plans(path: str | Path) -> PlansFile:
@@ -186,7 +187,8 @@ def read_plans(path: str | Path) -> PlansFile:
         prov = provenance_of(f, path)
         if not prov.frames_sha256:
             raise InputError(path, "does not record which frames file it was planned from; plan it again")
-        out = PlansFile(path, prov, f["frame"][...], {k: f[k][...] for k in FRAME_META}, A.geometry_of(f))
+        out = PlansFile(path, prov, f["frame"][...], {k: f[k][...] for k in FRAME_META}, A.geometry_of(f),
+                        mask_rule=str(f.attrs.get("mask_rule", "legacy")))  # fmt: skip
         for layer in prov.layers:
             g = f[layer]
             out.layers[layer] = LayerPlans(A.read_ragged(g, "path"), g["status"][...], g["success"][...].astype(bool),

@@ -92,6 +92,11 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
     ),
     # A model's weights are checked against the network they load into (stages.models.pipeline).
     "occplan.model": (),
+    "occplan.calibration": (
+        Dataset("band_temperature", "float64", rows=False), Dataset("band_pixels", "int64", rows=False),
+        Dataset("band_ece_before", "float64", rows=False), Dataset("band_ece_after", "float64", rows=False),
+        Dataset("box_x", "float64", rows=False), Dataset("box_y", "float64", rows=False),
+    ),
 }  # fmt: skip
 
 

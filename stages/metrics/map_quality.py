@@ -116,13 +116,16 @@ class MapBranches:
     arms: list[Arms]
 
 
-def map_branches(maps: np.ndarray, geom: BevGeometry, layer: str, gt: np.ndarray | None = None) -> MapBranches:
+def map_branches(maps: np.ndarray, geom: BevGeometry, layer: str, gt: np.ndarray | None = None,
+                 scans: np.ndarray | None = None) -> MapBranches:  # fmt: skip
     """Skeleton branch counts and road arms (as the planner finds them) of (N, H, W) compact
     maps; with ``gt`` (N, H, W) compact, arms whose exit GT does not know are flagged
-    (:meth:`~stages.planning.arms.Arms.flag_unknown`)."""
+    (:meth:`~stages.planning.arms.Arms.flag_unknown`); with ``scans`` (N, H, W) compact, what
+    each scan saw as non-road stays an obstacle in a prediction's mask, as the planner's."""
     from stages.planning.frame import skeletonize_frame
 
-    frames = [skeletonize_frame(from_compact(m), layer, geom) for m in maps]
+    frames = [skeletonize_frame(from_compact(m), layer, geom, scan=None if scans is None else from_compact(scans[k]))
+              for k, m in enumerate(maps)]  # fmt: skip
     arms = [fs.arms for fs in frames]
     if gt is not None:
         arms = [a.flag_unknown(from_compact(g)) for a, g in zip(arms, gt, strict=True)]
@@ -157,5 +160,5 @@ def map_quality(
     out = unseen_iou(pred, x, y, n_known)
     out["road_islands_per_km2"], out["road_holes_per_km2"] = speckle_per_km2(pred, geom.m_per_px)
     gt_b = map_branches(y, geom, "gt") if gt_branches is None else gt_branches
-    out |= branch_summary(map_branches(pred, geom, "pred", gt=y), gt_b)
+    out |= branch_summary(map_branches(pred, geom, "pred", gt=y, scans=x), gt_b)
     return out

@@ -5,8 +5,10 @@ not a yardstick. Three such planners, each scored exactly as a model's row (``oc
 pipeline, in memory):
 
 * **Optimistic map**: the classic "unknown is free": every pixel the scan did not see is road,
-  planned by the normal planner (layer ``pred``). Its skeleton collapses onto the ego, so its
-  local goal sits at the start: the ``goal_at_start`` failure, never a success that goes nowhere.
+  planned by the normal planner (layer ``pred``). Where its map closes into all road (the legacy
+  mask closed most of the street's frames so), the skeleton collapses onto the ego and the
+  local goal sits at the start: the ``goal_at_start`` failure, never a success that goes
+  nowhere; elsewhere it plans through what it never saw, and the safety figures catch it.
 * **Map-blind**: Hybrid A* straight to the route's goal on a map where every pixel is road.
 * **Always-left**: Hybrid A* on an all-road map to a point :data:`LEFT_AHEAD_M` ahead and as
   far to the left, whatever the route does (it used to get full credit on every left turn).

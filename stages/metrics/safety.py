@@ -31,7 +31,7 @@ import numpy as np
 
 from stages.geometry import BevGeometry
 from stages.metrics.compliance import DepthField, gt_drivable, path_compliance
-from stages.planning.skeleton import drivable_area
+from stages.planning.skeleton import LEGACY_CLOSING_M, drivable_area
 
 #: Half the width of the car whose swept footprint is checked (m): a 2 m wide car.
 CAR_HALF_WIDTH_M = 1.0
@@ -39,7 +39,9 @@ CAR_HALF_WIDTH_M = 1.0
 
 def gt_nondrivable(gt: np.ndarray, geom: BevGeometry) -> np.ndarray:
     """(H, W) bool: pixels the GT class map ``gt`` (H, W) uint8 knows, outside its drivable area."""
-    area = drivable_area(gt, m_per_px=geom.m_per_px, kind="map", ego_px=geom.ego_px)
+    # The yardstick's area is pinned: the planner's mask rules may change, this may not.
+    area = drivable_area(gt, m_per_px=geom.m_per_px, kind="map", ego_px=geom.ego_px,
+                         closing_m=LEGACY_CLOSING_M["map"], odd_kernels=False)  # fmt: skip
     return (gt > 0) & ~area
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from stages.models.common import decode, encode_input, encode_target, straight_through
@@ -72,7 +73,14 @@ class InpaintModel(nn.Module, ABC):
         raise ValueError(f"unknown mode {mode!r}")
 
     @torch.no_grad()
-    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Compact class map (B, H, W) and road probability (B, H, W)."""
-        s = self.scores(x)
-        return decode(s), torch.softmax(s.float(), dim=1)[:, 0]
+    def predict(self, x: torch.Tensor, upsample: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """Compact class map (B, H', W') and road probability (B, H', W'), H' = ``upsample`` * H.
+
+        With ``upsample`` > 1 the class *scores* are upsampled bilinearly before the argmax and
+        the softmax: class borders and probabilities vary smoothly at the finer grid instead of
+        coming back as blocks of ``upsample`` pixels.
+        """
+        s = self.scores(x).float()
+        if upsample > 1:
+            s = F.interpolate(s, scale_factor=upsample, mode="bilinear", align_corners=False)
+        return decode(s), torch.softmax(s, dim=1)[:, 0]

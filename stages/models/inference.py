@@ -11,20 +11,24 @@ import torch
 
 from stages.labels import from_compact, to_compact
 from stages.models.base import InpaintModel
-from stages.models.data import expand_classes, pool_classes
+from stages.models.data import pool_classes
 
 
 def predict_maps(
     model: InpaintModel, lidar_ids: np.ndarray, work_px: int, device: torch.device, *, bf16: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(N, H, W) KITTI-360 id scans -> (N, H, W) predicted ids and road probabilities (float16)."""
+    """(N, H, W) KITTI-360 id scans -> (N, H, W) predicted ids and road probabilities (float16).
+
+    The scans are pooled to the model's ``work_px``; its class scores are upsampled bilinearly
+    back to the frames' size before the argmax and the softmax (:meth:`InpaintModel.predict`).
+    """
     factor = lidar_ids.shape[-1] // work_px
     x = torch.from_numpy(pool_classes(to_compact(lidar_ids), factor)).long().to(device)
     ctx = torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else nullcontext()
     with torch.no_grad(), ctx:
-        cls, road = model.predict(x)
-    pred = from_compact(expand_classes(cls.cpu().numpy().astype(np.uint8), factor))
-    road_p = expand_classes(road.float().cpu().numpy().astype(np.float16), factor)
+        cls, road = model.predict(x, upsample=factor)
+    pred = from_compact(cls.cpu().numpy().astype(np.uint8))
+    road_p = road.float().cpu().numpy().astype(np.float16)
     return pred, road_p
 
 

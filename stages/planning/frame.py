@@ -11,12 +11,22 @@ from scipy.ndimage import distance_transform_edt
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
-from stages.planning.skeleton import SkeletonConfig, SkeletonGraph, component_at, drivable_mask, skeleton_graph
+from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, risk_field
+from stages.planning.skeleton import (
+    SkeletonConfig,
+    SkeletonGraph,
+    component_at,
+    drivable_mask,
+    mask_options,
+    skeleton_graph,
+)
 
 #: Which closing sizes a layer gets: the sparse scan, or a dense map (GT, inpainted).
 LAYER_KIND = {"lidar": "scan", "gt": "map", "pred": "map"}
-#: Layers whose known obstacles no closing, filling or ego disc may make drivable: GT's own
-#: plans are the reference row, and the yardstick checks them against GT's raw road.
+#: Layers whose own known obstacles no closing, filling or ego disc may make drivable under
+#: every mask rule: GT's own plans are the reference row, and the yardstick checks them
+#: against GT's raw road. Under the ``fixed`` rule the scan's are kept too (the lidar layer is
+#: the scan; a prediction is bounded by the scan it was made from, :func:`skeletonize_frame`).
 KEEPS_OBSTACLES = frozenset({"gt"})
 
 
@@ -65,16 +75,22 @@ class FrameSkeleton:
 
 
 def skeletonize_frame(
-    class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None
-) -> FrameSkeleton:
-    """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map."""
-    drivable = drivable_mask(
-        class_map,
-        m_per_px=geom.m_per_px,
-        kind=layer_kind(layer),
-        ego_px=geom.ego_px,
-        keep_obstacles=layer in KEEPS_OBSTACLES,
-    )
+    class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None, *,
+    scan: np.ndarray | None = None, rule: str = "fixed",
+) -> FrameSkeleton:  # fmt: skip
+    """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map.
+
+    ``rule`` is the mask rule (:data:`~stages.planning.skeleton.MASK_RULES`). Under ``fixed``
+    what the scan saw as non-road stays non-drivable: on the lidar layer the class map is the
+    scan; on a prediction (``pred``) pass the ``scan`` it was made from (without it only the
+    prediction's own classes count).
+    """
+    if layer == "lidar":
+        scan = class_map
+    elif layer == "gt":
+        scan = None  # the reference row: GT's own known obstacles, whatever one scan saw
+    opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=layer in KEEPS_OBSTACLES)
+    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)
     graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig())
     return FrameSkeleton(drivable, graph, road_arms(drivable, geom.ego_px, geom.m_per_px))
 
@@ -92,7 +108,7 @@ class PlanProblem:
 
 def plan_problem(
     drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, *,
-    snap_m: float = 6.0,
+    snap_m: float = 6.0, safe: np.ndarray | None = None,
 ) -> PlanProblem:  # fmt: skip
     """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
     of one frame.
@@ -102,7 +118,8 @@ def plan_problem(
     way to go, and a plan that never moves must not score as a success.
     """
     start = start_pose(geom)
-    safe = safe_mask(drivable, cfg.clearance_m / geom.m_per_px)
+    if safe is None:
+        safe = safe_mask(drivable, cfg.clearance_m / geom.m_per_px)
     reachable = component_at(safe, start[0], start[1], search_px=0.0)
     # The goal is a place the car can stop on, its whole box on the road (not the tip of a road
     # that ends, where only its centre would fit).
@@ -118,13 +135,30 @@ def plan_problem(
     return PlanProblem(drivable, safe, start, goal, failure)
 
 
-def solve(prob: PlanProblem, geom: BevGeometry, cfg: PlannerConfig, cost_map: np.ndarray | None = None) -> PlanResult:
+def solve(prob: PlanProblem, geom: BevGeometry, cfg: PlannerConfig, cost_map: np.ndarray | None = None, *,
+          safe_near: np.ndarray | None = None, near_m: float = 0.0) -> PlanResult:  # fmt: skip
     """Hybrid A* on a :class:`PlanProblem`; a problem without a local goal is its failure status."""
     if prob.goal is None:
         return PlanResult(np.zeros((0, 3)), False, prob.failure or "no_path", math.inf, 0, 0.0)
     goal = (float(prob.goal[0]), float(prob.goal[1]))
     return hybrid_astar(prob.drivable, prob.start, goal, m_per_px=geom.m_per_px, cfg=cfg, safe=prob.safe,
-                        cost_map=cost_map)  # fmt: skip
+                        cost_map=cost_map, safe_near=safe_near, near_m=near_m)  # fmt: skip
+
+
+def risk_skeleton(
+    fs: FrameSkeleton, q: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, risk: RiskConfig,
+    calibration: RiskCalibration | None = None, skeleton_cfg: SkeletonConfig | None = None,
+) -> tuple[FrameSkeleton, RiskField]:  # fmt: skip
+    """The risk mode's drivable set, skeleton and arms (:mod:`stages.planning.risk`) of a frame
+    whose argmax skeleton is ``fs`` and pixel risk ``q``. Where ``q`` only says what the mask
+    says (0 on it, 1 off it: the lidar and GT layers) the argmax skeleton is the risk mode's too."""
+    field = risk_field(q, radius_px=cfg.clearance_m / geom.m_per_px, m_per_px=geom.m_per_px, cfg=risk,
+                       calibration=calibration)  # fmt: skip
+    if np.array_equal(field.drivable, fs.drivable):
+        return fs, field
+    drivable = component_at(field.drivable, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
+    graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=skeleton_cfg or SkeletonConfig())
+    return FrameSkeleton(drivable, graph, road_arms(drivable, geom.ego_px, geom.m_per_px)), field
 
 
 def plan_frame(
@@ -138,7 +172,7 @@ def plan_frame(
     cost_map: np.ndarray | None = None,
 ) -> tuple[np.ndarray | None, PlanResult]:
     """Plan from the ego to the local goal on the drivable mask (with an optional per-pixel
-    cost map, :mod:`stages.planning.uncertainty`).
+    cost map).
 
     Returns
     -------
@@ -148,3 +182,13 @@ def plan_frame(
     """
     prob = plan_problem(drivable, graph, goal_px, geom, cfg, snap_m=snap_m)
     return prob.goal, solve(prob, geom, cfg, cost_map)
+
+
+def plan_frame_risk(
+    fs: FrameSkeleton, q: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
+    risk: RiskConfig, calibration: RiskCalibration | None = None,
+) -> tuple[FrameSkeleton, np.ndarray | None, PlanResult]:  # fmt: skip
+    """The risk mode on one frame: its skeleton, local goal and plan (:mod:`stages.planning.risk`)."""
+    rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration)
+    prob = plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
+    return rfs, prob.goal, solve(prob, geom, cfg, field.cost, safe_near=field.safe_near, near_m=risk.executed_m)

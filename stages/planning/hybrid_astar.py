@@ -29,7 +29,9 @@ angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
   the search stops after ``max_expansions`` (status ``node_limit``).
 
 Costs are path length in pixels (reverse length times ``reverse_cost``), each arc weighted
-by the mean of an optional per-pixel cost map (>= 1) along it.
+by the mean of an optional per-pixel cost map (>= 1) along it, a pose's value being the
+largest under its footprint discs' centres. An optional tighter safe set holds for the first
+``near_m`` of path (the risk-aware mode's receding horizon, :mod:`stages.planning.risk`).
 """
 
 from __future__ import annotations
@@ -268,31 +270,49 @@ def _pose_safe(safe, offs, x, y, th):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def _arc_cost(safe, offs, cost_map, x, y, th, kappa, s):  # noqa: ANN001, ANN202
-    """Mean of ``cost_map`` over an arc sampled every 0.5 px, or -1 when a sample is unsafe
-    (``cost_map`` of shape (1, 1) means unit cost everywhere)."""
+def _pose_cost(cost_map, offs, x, y, th):  # noqa: ANN001, ANN202
+    """The largest ``cost_map`` value under the centres of the car's footprint discs (the
+    border's value beyond it): a pose costs what its worst disc costs, not its centre line."""
+    h, w = cost_map.shape
+    ct, st = math.cos(th), math.sin(th)
+    worst = 0.0
+    for k in range(offs.shape[0]):
+        c = min(max(int(math.floor(x + offs[k] * ct + 0.5)), 0), w - 1)
+        r = min(max(int(math.floor(-(y + offs[k] * st) + 0.5)), 0), h - 1)
+        worst = max(worst, cost_map[r, c])
+    return worst
+
+
+@numba.njit(cache=True)
+def _arc_cost(safe_near, safe, offs, cost_map, x, y, th, kappa, s, s0, horizon):  # noqa: ANN001, ANN202
+    """Mean pose cost (:func:`_pose_cost`) over an arc sampled every 0.5 px, or -1 when a sample
+    is unsafe: on ``safe_near`` while the path length so far (``s0`` plus the sample's, px) is
+    within ``horizon``, on ``safe`` beyond (``cost_map`` of shape (1, 1) means unit cost)."""
     n = max(1, int(math.ceil(abs(s) / 0.5)))
     unit = cost_map.shape[0] == 1
     total = 0.0
     for i in range(1, n + 1):
         xi, yi, thi = arc_end(x, y, th, kappa, s * i / n)
-        if not _pose_safe(safe, offs, xi, yi, thi):
+        mask = safe_near if s0 + abs(s) * i / n <= horizon else safe
+        if not _pose_safe(mask, offs, xi, yi, thi):
             return -1.0
-        total += 1.0 if unit else cost_map[int(math.floor(-yi + 0.5)), int(math.floor(xi + 0.5))]
+        total += 1.0 if unit else _pose_cost(cost_map, offs, xi, yi, thi)
     return total / n
 
 
 @numba.njit(cache=True)
-def _segs_cost(safe, offs, cost_map, x, y, th, segs):  # noqa: ANN001, ANN202
-    """Cost (length x mean cost) of a Dubins shot's segments, or -1 when one is unsafe."""
+def _segs_cost(safe_near, safe, offs, cost_map, x, y, th, segs, s0, horizon):  # noqa: ANN001, ANN202
+    """Cost (length x mean cost) of a Dubins shot's segments from path length ``s0``, or -1
+    when one is unsafe."""
     total = 0.0
     for i in range(segs.shape[0]):
         if segs[i, 1] <= 0.0:
             continue
-        c = _arc_cost(safe, offs, cost_map, x, y, th, segs[i, 0], segs[i, 1])
+        c = _arc_cost(safe_near, safe, offs, cost_map, x, y, th, segs[i, 0], segs[i, 1], s0, horizon)
         if c < 0.0:
             return -1.0
         total += c * segs[i, 1]
+        s0 += segs[i, 1]
         x, y, th = arc_end(x, y, th, segs[i, 0], segs[i, 1])
     return total
 
@@ -323,6 +343,8 @@ def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # 
 
 @numba.njit(cache=True)
 def _search(  # noqa: ANN201, PLR0913
+    safe_near,
+    horizon,
     safe,
     offs,
     cost_map,
@@ -358,8 +380,9 @@ def _search(  # noqa: ANN201, PLR0913
     closed = np.zeros(ncx * ncy * n_hb, np.bool_)
     n_dir = 2 if allow_reverse else 1
     cap = max_exp * curv.shape[0] * n_dir + 2
-    # One row per node: x, y, theta, g (cost so far), parent, curvature and length of its arc.
-    nodes = np.empty((cap, 7))
+    # One row per node: x, y, theta, g (cost so far), parent, curvature and length of its arc,
+    # path length from the start (px; which safe set its next arcs are checked on).
+    nodes = np.empty((cap, 8))
     hf = np.empty(cap)
     hi = np.empty(cap, np.int64)
     segs = np.zeros((3, 2))
@@ -369,12 +392,13 @@ def _search(  # noqa: ANN201, PLR0913
     shot_of = np.full(cap if queue_shots else 1, -1, np.int64)
     shot_store = np.zeros((max_exp + 2 if queue_shots else 1, 3, 2))
     n_shots = 0
-    nodes[0, 0], nodes[0, 1], nodes[0, 2], nodes[0, 3], nodes[0, 4], nodes[0, 5], nodes[0, 6] = (
+    nodes[0, 0], nodes[0, 1], nodes[0, 2], nodes[0, 3], nodes[0, 4], nodes[0, 5], nodes[0, 6], nodes[0, 7] = (
         sx,
         sy,
         sth,
         0.0,
         -1,
+        0.0,
         0.0,
         0.0,
     )
@@ -406,13 +430,16 @@ def _search(  # noqa: ANN201, PLR0913
                     length = dubins_pose(x, y, th, gx, gy, gth, radius, shot)
                 else:
                     length = dubins_point(x, y, th, gx, gy, radius, shot)
-                shot_cost = _segs_cost(safe, offs, cost_map, x, y, th, shot) if np.isfinite(length) else -1.0
+                s_here = nodes[node, 7]
+                shot_cost = (_segs_cost(safe_near, safe, offs, cost_map, x, y, th, shot, s_here, horizon)
+                             if np.isfinite(length) else -1.0)  # fmt: skip
                 if shot_cost >= 0.0 and not queue_shots:
                     return OK, node, expansions, nodes[:count], shot, True
                 if shot_cost >= 0.0:
                     nodes[count, 0], nodes[count, 1], nodes[count, 2] = gx, gy, gth
                     nodes[count, 3], nodes[count, 4], nodes[count, 5], nodes[count, 6] = (
                         nodes[node, 3] + shot_cost, node, 0.0, 0.0)  # fmt: skip
+                    nodes[count, 7] = s_here + length
                     shot_store[n_shots] = shot
                     shot_of[count] = n_shots
                     n_heap = _heap_push(hf, hi, n_heap, nodes[count, 3], count)
@@ -422,7 +449,7 @@ def _search(  # noqa: ANN201, PLR0913
             s = step if d == 0 else -step
             for k in range(curv.shape[0]):
                 kap = curv[k]
-                mean_cost = _arc_cost(safe, offs, cost_map, x, y, th, kap, s)
+                mean_cost = _arc_cost(safe_near, safe, offs, cost_map, x, y, th, kap, s, nodes[node, 7], horizon)
                 if mean_cost < 0.0:
                     continue
                 cost = step * mean_cost * (1.0 if d == 0 else reverse_cost)
@@ -444,6 +471,7 @@ def _search(  # noqa: ANN201, PLR0913
                 best[key2] = g2
                 nodes[count, 0], nodes[count, 1], nodes[count, 2], nodes[count, 3] = x2, y2, th2, g2
                 nodes[count, 4], nodes[count, 5], nodes[count, 6] = node, kap, s
+                nodes[count, 7] = nodes[node, 7] + step
                 n_heap = _heap_push(hf, hi, n_heap, g2 + weight * h2, count)
                 count += 1
     return NO_PATH, -1, expansions, nodes[:count], shot, False
@@ -519,6 +547,8 @@ def hybrid_astar(
     cfg: PlannerConfig = PlannerConfig(),  # noqa: B008 (frozen)
     safe: np.ndarray | None = None,
     cost_map: np.ndarray | None = None,
+    safe_near: np.ndarray | None = None,
+    near_m: float = 0.0,
 ) -> PlanResult:
     """Plan a curvature-bounded path on a BEV free-space mask.
 
@@ -537,9 +567,13 @@ def hybrid_astar(
     safe : (H, W) bool, optional
         :func:`safe_mask` of ``free`` for ``cfg.clearance_m``, when the caller has it.
     cost_map : (H, W) float, optional
-        Cost per pixel of path, at least 1 (the uncertainty-aware mode,
-        :mod:`stages.planning.uncertainty`); None: the cost is the path's length. The
-        heuristic stays the unit-cost one, a lower bound since every cost is >= 1.
+        Cost of a pose per pixel of path, at least 1, read at the centres of the car's
+        footprint discs (a pose costs its worst disc's value; the risk-aware mode,
+        :mod:`stages.planning.risk`); None: the cost is the path's length. The heuristic stays
+        the unit-cost one, a lower bound since every cost is >= 1.
+    safe_near : (H, W) bool, optional
+        A tighter safe set for the first ``near_m`` metres of path (the receding horizon of
+        the risk-aware mode: what the car drives before it replans); None: ``safe`` all along.
 
     Returns
     -------
@@ -566,7 +600,9 @@ def hybrid_astar(
     has_gth = len(goal) == 3
     gx, gy = float(goal[0]), -float(goal[1])
     gth = float(goal[2]) if has_gth else 0.0  # type: ignore[misc]
-    if not _pose_safe(safe, offs, sx, sy, sth):
+    horizon_px = near_m / m_per_px if safe_near is not None else -1.0
+    near = np.asarray(safe_near, dtype=bool) if safe_near is not None else safe
+    if not _pose_safe(near if horizon_px >= 0 else safe, offs, sx, sy, sth):
         return fail(START_BLOCKED)
     goal_tol_px = cfg.goal_tol_m / m_per_px
     gr, gc = int(math.floor(-gy + 0.5)), int(math.floor(gx + 0.5))
@@ -590,7 +626,8 @@ def hybrid_astar(
     radius_px = cfg.min_turn_radius_m / m_per_px
     costs = np.ones((1, 1)) if cost_map is None else np.ascontiguousarray(np.maximum(cost_map, 1.0), np.float64)
     status, node, exps, nodes, shot, used_shot = _search(
-        safe, offs, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px, cfg.step_m / m_per_px,
+        near, horizon_px, safe, offs, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px,
+        cfg.step_m / m_per_px,
         cfg.reverse, cfg.reverse_cost, cfg.cell_px, cfg.heading_bins, goal_tol_px,
         math.radians(cfg.goal_heading_tol_deg), radius_px, use_grid and not cfg.reverse, cfg.heuristic_weight,
         cfg.analytic, max(1, cfg.analytic_every), cfg.analytic_near_m / m_per_px, cfg.max_expansions,
@@ -607,14 +644,17 @@ def hybrid_astar(
     cost_px = float(nodes[int(node), 3])
     if used_shot:
         segs += [(float(a), float(b)) for a, b in shot if b > 0]
-        cost_px += float(_segs_cost(safe, offs, costs, float(nodes[int(node), 0]), float(nodes[int(node), 1]),
-                                    float(nodes[int(node), 2]), shot))  # fmt: skip
+        last = nodes[int(node)]
+        cost_px += float(_segs_cost(near, safe, offs, costs, float(last[0]), float(last[1]), float(last[2]), shot,
+                                    float(last[7]), horizon_px))  # fmt: skip
     dense = _sample_segments(sx, sy, sth, segs)
     path = resample_path(dense, cfg.path_spacing_m / m_per_px)
     # The search checks arcs every 0.5 px, which can step over the corner of an unsafe pixel,
     # and the reported path is sampled elsewhere. Never report a success the margin does not
     # hold for (hypothesis found such a map, seed 615): check every point handed out.
-    if not all(_pose_safe(safe, offs, float(x), float(y), float(t)) for x, y, t in path):
+    along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path[:, :2], axis=0).T))]
+    if not all(_pose_safe(near if a <= horizon_px else safe, offs, float(x), float(y), float(t))
+               for (x, y, t), a in zip(path, along, strict=True)):  # fmt: skip
         return fail(NO_PATH, int(exps))
     out = np.stack([path[:, 0], -path[:, 1], (path[:, 2] + math.pi) % (2 * math.pi) - math.pi], axis=1)
     return PlanResult(out, True, "ok", cost_px * m_per_px, int(exps), 1000 * (time.perf_counter() - t0))

@@ -12,7 +12,7 @@ import json
 import multiprocessing.pool
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -33,8 +33,10 @@ from stages.io.plans import (
     write_plan_layer,
 )
 from stages.planning.arms import Arms
-from stages.planning.frame import FrameSkeleton, plan_frame, skeletonize_frame, start_pose
+from stages.planning.calibrate import CalibrationReport
+from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
+from stages.planning.risk import RiskCalibration, RiskConfig, pixel_risk
 from stages.planning.skeleton import SkeletonGraph
 from stages.render.split import split_rows
 
@@ -52,6 +54,18 @@ class LayerSource:
     frames_sha256: str  # content hash of the frames file the rows come from
     model: str  # "" for a frames file
     fps: float  # the model's measured inference FPS (NaN for a frames file)
+    scans: FrameStack  # the frames file's lidar stack: what each row's scan saw
+    gts: FrameStack  # the frames file's GT stack
+    scan_rows: np.ndarray  # (N,) int64: the row of ``scans`` and ``gts`` of each row of the layers
+    road_prob: FrameStack | None = None  # a maps file's road probability, when it has one
+
+    def scan(self, row: int) -> np.ndarray:
+        """(H, W) uint8: the scan of row ``row`` of the layers."""
+        return self.scans[int(self.scan_rows[row])]
+
+    def gt(self, row: int) -> np.ndarray:
+        """(H, W) uint8: the GT map of row ``row`` of the layers."""
+        return self.gts[int(self.scan_rows[row])]
 
     @property
     def goal_px(self) -> np.ndarray:
@@ -93,6 +107,8 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
             recorded = recorded_inputs(maps)
             frames_sha = recorded[0]["sha256"] if recorded else A.sha256_file(linked_frames_file(maps))
             model, fps = maps_row(maps)
+            scans, scan_rows = frames["lidar"], rows
+            road_prob = maps["road_prob"] if "road_prob" in maps else None
         else:
             frames = stack.enter_context(open_frames(path))  # a wrong schema fails here, naming the file
             layers = {"lidar": frames["lidar"], "gt": frames["gt"]}
@@ -101,7 +117,9 @@ def open_layers(map_file: str | Path) -> Iterator[LayerSource]:
             frame = frames["frame"][...]
             schema = "occplan.frames"
             frames_sha, model, fps = A.sha256_file(path), "", float("nan")
-        yield LayerSource(path, schema, layers, frame, meta, geom, frames_sha, model, fps)
+            scans, scan_rows, road_prob = frames["lidar"], np.arange(len(frame), dtype=np.int64), None
+        yield LayerSource(path, schema, layers, frame, meta, geom, frames_sha, model, fps, scans, frames["gt"],
+                          scan_rows, road_prob)  # fmt: skip
 
 
 def select_rows(src: LayerSource, split: str | None) -> np.ndarray:
@@ -116,8 +134,8 @@ def check_layers(src: LayerSource, layers: list[str] | None) -> list[str]:
     return chosen
 
 
-def _provenance(src: LayerSource, layers: list[str]) -> Provenance:
-    return Provenance(layers, str(src.path), src.schema, src.frames_sha256, src.model, src.fps)
+def _provenance(src: LayerSource, layers: list[str], row: str | None = None) -> Provenance:
+    return Provenance(layers, str(src.path), src.schema, src.frames_sha256, row or src.model, src.fps)
 
 
 def skeletonize_file(
@@ -126,10 +144,12 @@ def skeletonize_file(
     *,
     layers: list[str] | None = None,
     split: str | None = None,
+    rule: str = "fixed",
     force: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, float]:
-    """Write the drivable masks, skeletons and waypoint graphs of every chosen layer and frame.
+    """Write the drivable masks, skeletons and waypoint graphs of every chosen layer and frame
+    (the argmax maps under mask rule ``rule``, :data:`~stages.planning.skeleton.MASK_RULES`).
 
     Returns the mean number of road arms per frame, per layer.
     """
@@ -137,7 +157,7 @@ def skeletonize_file(
         chosen = check_layers(src, layers)
         rows = select_rows(src, split)
         n, size = len(rows), src.geom.size_px
-        params = {"layers": chosen, "split": split}
+        params = {"layers": chosen, "split": split, "rule": rule}
         summary: dict[str, float] = {}
         with create_layered(out, "occplan.skeleton", stage="skeletonize", params=params,
                             inputs=[A.input_record(src.path)], geometry=src.geom, force=force, frame=src.frame[rows],
@@ -147,7 +167,7 @@ def skeletonize_file(
             for layer in chosen:
                 group = SkeletonLayer(f, layer, n, size)
                 for k, r in enumerate(rows):
-                    fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom)
+                    fs = skeletonize_frame(src.layers[layer][int(r)], layer, src.geom, scan=src.scan(int(r)), rule=rule)
                     g = fs.graph
                     group.add(
                         k, fs.drivable, g.skeleton, g.waypoints, g.kinds, g.edges, g.branch_count, fs.arms.as_rows()
@@ -160,16 +180,27 @@ def skeletonize_file(
     return summary
 
 
+def skeleton_mask_rule(path: str | Path) -> str:
+    """The mask rule an ``occplan.skeleton`` file was made with (``legacy`` before it was recorded)."""
+    with open_skeleton(path) as f:
+        return str(json.loads(str(f.attrs.get("params", "{}"))).get("rule", "legacy"))
+
+
 class _SkeletonCache:
     """Frames of an ``occplan.skeleton`` file that matches the map file, by frame id."""
 
-    def __init__(self, path: Path, src: LayerSource) -> None:
+    def __init__(self, path: Path, src: LayerSource, rule: str) -> None:
         self.f = open_skeleton(path)
         inputs = recorded_inputs(self.f)
         want = A.sha256_file(src.path)
         if not inputs or inputs[0].get("sha256") != want:
             self.f.close()
             raise InputError(path, f"was made from another version of {src.path.name}; run `occplan skeletonize` again")
+        made = json.loads(str(self.f.attrs.get("params", "{}"))).get("rule", "legacy")
+        if made != rule:
+            self.f.close()
+            raise InputError(path, f"was made with mask rule {made!r}, not {rule!r}; run `occplan skeletonize "
+                             f"--mask {rule}` again")  # fmt: skip
         self.rows = {int(v): i for i, v in enumerate(self.f["frame"][...])}
         self.layers = set(provenance_of(self.f, path).layers)
         if int(self.f.attrs.get("size_px", -1)) != src.geom.size_px:
@@ -203,6 +234,34 @@ class PlanSummary:
     used_skeleton_file: bool
 
 
+@dataclass(frozen=True)
+class FramePlanner:
+    """How every frame of a plan file is planned (a worker's copy travels with each task).
+
+    ``mode`` ``argmax`` plans on the layer's mask; ``risk`` on the chance constraint of
+    :mod:`stages.planning.risk` (``calibration`` turns a model's road probability into a chance;
+    None: the probability as the model gives it). ``rule`` is the mask rule.
+    """
+
+    geom: BevGeometry
+    cfg: PlannerConfig
+    mode: str = "argmax"
+    rule: str = "fixed"
+    risk: RiskConfig = field(default_factory=RiskConfig)
+    calibration: RiskCalibration | None = None
+
+    def plan(self, fs: FrameSkeleton, goal_px: np.ndarray, scan: np.ndarray,
+             road_prob: np.ndarray | None) -> tuple:  # fmt: skip
+        """``(local goal, PlanResult, branch count, arm rows)`` of one frame whose argmax skeleton is ``fs``."""
+        if self.mode == "argmax":
+            goal, res = plan_frame(fs.drivable, fs.graph, goal_px, self.geom, self.cfg)
+            return goal, res, fs.graph.branch_count, fs.arms.as_rows()
+        q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
+                       calibration=self.calibration)  # fmt: skip
+        rfs, goal, res = plan_frame_risk(fs, q, goal_px, self.geom, self.cfg, self.risk, self.calibration)
+        return goal, res, rfs.graph.branch_count, rfs.arms.as_rows()
+
+
 def plan_file(
     map_file: str | Path,
     out: str | Path,
@@ -212,6 +271,11 @@ def plan_file(
     profile: str = "default",
     planner: PlannerConfig | None = None,
     split: str | None = None,
+    mode: str = "argmax",
+    rule: str = "fixed",
+    risk: RiskConfig | None = None,
+    calibration: RiskCalibration | None = None,
+    row: str | None = None,
     force: bool = False,
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
@@ -219,27 +283,37 @@ def plan_file(
     """Plan every chosen frame and layer; a failed plan is a recorded status, never an error.
 
     The planner is configured once here: ``planner`` when given (its ``profile`` name is
-    recorded as given), else the named ``profile`` at the file's resolution. ``workers`` > 1
-    plans frames in that many processes (results do not depend on it; frames come back in
-    order); a skeleton file is read in this process.
+    recorded as given), else the named ``profile`` at the file's resolution. ``mode``, ``rule``,
+    ``risk`` and ``calibration`` are :class:`FramePlanner`'s; ``row`` renames a maps file's row
+    in the tables (default: its own, with ", risk-aware" in the risk mode). ``workers`` > 1 plans frames in
+    that many processes (results do not depend on it; frames come back in order); a skeleton
+    file is read in this process.
     """
     with open_layers(map_file) as src:
         chosen = check_layers(src, layers)
+        if mode == "risk" and "pred" in chosen and src.road_prob is None:
+            raise InputError(src.path, "has no road_prob, which --mode risk plans on; run `occplan inpaint` again")
         rows = select_rows(src, split)
+        if row is None and mode == "risk" and src.model:
+            row = f"{src.model}, risk-aware"  # not the argmax row's name: both are scored side by side
         cfg = planner if planner is not None else profile_config(profile, src.geom.m_per_px)
-        cache = _SkeletonCache(Path(skeleton_file), src) if skeleton_file is not None else None
+        fp = FramePlanner(src.geom, cfg, mode, rule, risk or RiskConfig(), calibration)
+        cache = _SkeletonCache(Path(skeleton_file), src, rule) if skeleton_file is not None else None
         n = len(rows)
-        params = {"layers": chosen, "split": split, "profile": profile, "planner": asdict(cfg)}
+        risky = mode == "risk"
+        params = {"layers": chosen, "split": split, "profile": profile, "planner": asdict(cfg), "mode": mode,
+                  "rule": rule, "risk": asdict(fp.risk) if risky else None,
+                  "calibration": calibration.to_json() if calibration is not None and risky else None}  # fmt: skip
         inputs = [A.input_record(src.path)] + ([A.input_record(skeleton_file)] if skeleton_file else [])
         counts: dict[str, dict[str, int]] = {}
         med: dict[str, float] = {}
         try:
             attrs = {"profile": profile, "planner": json.dumps(asdict(cfg), default=list),
-                     "status_names": json.dumps(list(STATUSES)),
+                     "status_names": json.dumps(list(STATUSES)), "mode": mode, "mask_rule": rule,
                      "start": np.asarray(start_pose(src.geom), dtype=np.float64)}  # fmt: skip
             with create_layered(out, "occplan.plans", stage="plan", params=params, inputs=inputs, geometry=src.geom,
                                 force=force, frame=src.frame[rows], meta={k: v[rows] for k, v in src.meta.items()},
-                                provenance=_provenance(src, chosen), extra_attrs=attrs) as f:  # fmt: skip
+                                provenance=_provenance(src, chosen, row), extra_attrs=attrs) as f:  # fmt: skip
                 done, total = 0, n * len(chosen)
                 for layer in chosen:
                     paths, local = [], np.full((n, 2), np.nan, np.float32)
@@ -249,7 +323,7 @@ def plan_file(
                     ms = np.zeros(n, np.float32)
                     branch = np.zeros(n, np.int32)
                     arms: list[np.ndarray] = []
-                    results = _plan_layer(src, layer, rows, cfg, cache, workers)
+                    results = _plan_layer(src, layer, rows, fp, cache, workers)
                     for k, (goal, res, n_branches, arm_rows) in enumerate(results):
                         paths.append(res.path.astype(np.float32))
                         if goal is not None:
@@ -273,12 +347,14 @@ def plan_file(
     return PlanSummary(n, counts, med, cache is not None)
 
 
-def _plan_one(task: tuple[np.ndarray, str, np.ndarray, BevGeometry, PlannerConfig]) -> tuple:
+PlanTask = tuple[np.ndarray, str, np.ndarray, np.ndarray, "np.ndarray | None", FramePlanner]
+
+
+def _plan_one(task: PlanTask) -> tuple:
     """Skeletonise and plan one frame (a worker's unit of work)."""
-    class_map, layer, goal_px, geom, cfg = task
-    fs = skeletonize_frame(class_map, layer, geom)
-    goal, res = plan_frame(fs.drivable, fs.graph, goal_px, geom, cfg)
-    return goal, res, fs.graph.branch_count, fs.arms.as_rows()
+    class_map, layer, goal_px, scan, road_prob, fp = task
+    fs = skeletonize_frame(class_map, layer, fp.geom, scan=scan, rule=fp.rule)
+    return fp.plan(fs, goal_px, scan, road_prob)
 
 
 _POOL: tuple[int, multiprocessing.pool.Pool] | None = None
@@ -298,20 +374,99 @@ def _worker_pool(workers: int) -> multiprocessing.pool.Pool:
     return _POOL[1]
 
 
-def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, cfg: PlannerConfig, cache: _SkeletonCache | None,
+def _read_rows(stack: FrameStack, block: np.ndarray) -> np.ndarray:
+    """Rows ``block`` of a stack, in that order (h5py reads need increasing indices)."""
+    return stack[np.sort(block)][np.argsort(np.argsort(block))]
+
+
+def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, fp: FramePlanner, cache: _SkeletonCache | None,
                 workers: int) -> Iterator[tuple]:  # fmt: skip
     """``(local goal, PlanResult, branch count, arm rows)`` of every row of one layer, in order."""
+    probs = src.road_prob if layer == "pred" and fp.mode == "risk" else None
     if cache is not None or workers <= 1:
         for r in rows:
+            r = int(r)
+            scan = src.scan(r)
+            prob = probs[r] if probs is not None else None
             fs = cache.get(layer, int(src.frame[r])) if cache is not None else None
             if fs is None:
-                yield _plan_one((src.layers[layer][int(r)], layer, src.goal_px[r], src.geom, cfg))
+                yield _plan_one((src.layers[layer][r], layer, src.goal_px[r], scan, prob, fp))
             else:
-                goal, res = plan_frame(fs.drivable, fs.graph, src.goal_px[r], src.geom, cfg)
-                yield goal, res, fs.graph.branch_count, fs.arms.as_rows()
+                yield fp.plan(fs, src.goal_px[r], scan, prob)
         return
     for a in range(0, len(rows), 64):  # read a block of maps, plan it in the workers
         block = rows[a : a + 64]
-        maps = src.layers[layer][np.sort(block)][np.argsort(np.argsort(block))]
-        tasks = [(m, layer, src.goal_px[r], src.geom, cfg) for m, r in zip(maps, block, strict=True)]
+        maps = _read_rows(src.layers[layer], block)
+        scans = _read_rows(src.scans, src.scan_rows[block])
+        prob_rows = _read_rows(probs, block) if probs is not None else [None] * len(block)
+        tasks = [(m, layer, src.goal_px[r], sc, pr, fp)
+                 for m, r, sc, pr in zip(maps, block, scans, prob_rows, strict=True)]  # fmt: skip
         yield from _worker_pool(workers).imap(_plan_one, tasks, chunksize=4)
+
+
+@dataclass
+class CalibrationSummary:
+    """What ``occplan calibrate`` fitted and measured."""
+
+    calibration: RiskCalibration
+    report: CalibrationReport
+    frames: int
+    model: str
+
+
+def calibrate_file(
+    map_files: list[Path], out: Path, *, split: str = "val", rule: str = "fixed", max_frames: int = 300,
+    force: bool = False, progress: Callable[[int, int], None] | None = None,
+) -> CalibrationSummary:  # fmt: skip
+    """Fit a model's risk calibration (:mod:`stages.planning.calibrate`) on the ``split`` frames of
+    its maps files (at most ``max_frames`` evenly spread over all of them) and write it to ``out``.
+
+    The maps files must be of one model and hold ``road_prob``; scans and GT come from each
+    maps file's frames file.
+    """
+    from stages.io.calibration import write_calibration
+    from stages.planning.calibrate import CalibrationFrame, fit_calibration
+
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    picks: list[tuple[Path, np.ndarray]] = []
+    models, geoms = set(), set()
+    for path in map_files:
+        if A.artifact_schema(path) != "occplan.maps":
+            raise InputError(path, "is not an occplan.maps file (calibration needs a model's road probability)")
+        with open_layers(path) as src:
+            if src.road_prob is None:
+                raise InputError(path, "has no road_prob; run `occplan inpaint` again")
+            picks.append((path, select_rows(src, split)))
+            models.add(src.model)
+            geoms.add(src.geom)
+    if len(models) > 1 or len(geoms) > 1:
+        raise InputError(map_files[0], f"and the other maps files are of different models or geometries ({models})")
+    total = sum(len(r) for _, r in picks)
+    if total == 0:
+        raise InputError(map_files[0], f"has no {split} frames to calibrate on")
+    keep = max(1, min(max_frames, total))
+    chosen_global = set(np.unique(np.linspace(0, total - 1, keep).astype(int)).tolist())
+    frames: list[CalibrationFrame] = []
+    geom = next(iter(geoms))
+    offset = 0
+    for path, rows in picks:
+        with open_layers(path) as src:
+            for k, r in enumerate(rows):
+                if offset + k not in chosen_global:
+                    continue
+                r = int(r)
+                scan = src.scan(r)
+                pred = src.layers["pred"][r]
+                fs = skeletonize_frame(pred, "pred", geom, scan=scan, rule=rule)
+                assert src.road_prob is not None  # checked above
+                frames.append(CalibrationFrame(src.road_prob[r].astype(np.float32), scan, src.gt(r), fs.drivable))
+                if progress is not None:
+                    progress(len(frames), keep)
+        offset += len(rows)
+    cfg = profile_config("default", geom.m_per_px)
+    model = next(iter(models))
+    cal, report = fit_calibration(frames, geom, cfg, fitted_on=f"{split} of {', '.join(p.name for p in map_files)}")
+    write_calibration(out, cal, report, model=model, params={"split": split, "rule": rule, "max_frames": max_frames},
+                      inputs=[A.input_record(p) for p in map_files], force=force)  # fmt: skip
+    return CalibrationSummary(cal, report, len(frames), model)

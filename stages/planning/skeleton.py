@@ -40,11 +40,23 @@ import numpy as np
 from skimage.morphology import skeletonize
 
 from stages import labels as L
+from stages.catalog import MASK_RULE_NAMES
 
 JUNCTION, END = 1, 2
 
-#: (dilate_m, erode_m) for sparse lidar scans and for dense maps (GT, inpainted).
-CLOSING_M: dict[str, tuple[float, float]] = {"scan": (3.2, 2.6), "map": (2.0, 2.0)}
+#: (dilate_m, erode_m) for sparse lidar scans and for dense maps (GT, inpainted), squares of
+#: odd sides (centred). The scan's 5.2 / 4.4 m (13 / 11 px at 0.4 m/px) is the largest closing
+#: that kept OL's plans non-compliant within their first 10 m in <= 1 % of seq 0's val frames,
+#: with seen obstacles kept, without failing more plans than the old mask plus 1 point
+#: (``bench/seen_obstacles_bench.py``, docs/benchmarks.md): the closing joins the scan's
+#: sparse far rings into roads (branch F1 75.7 % against 58.2 % at 7 / 7 px).
+CLOSING_M: dict[str, tuple[float, float]] = {"scan": (5.2, 4.4), "map": (2.0, 2.0)}
+#: The closing before issue 24: even 8 / 6 px squares (anchored off-centre) for the scan.
+LEGACY_CLOSING_M: dict[str, tuple[float, float]] = {"scan": (3.2, 2.6), "map": (2.0, 2.0)}
+#: How the planner's mask treats what the scan saw: ``fixed`` (odd kernels; no closing, hole
+#: filling or ego disc turns a seen obstacle drivable, nor does a model's map) or ``legacy``
+#: (the mask before issue 24, for the ablation that separates the mask fix from the planner).
+MASK_RULES: tuple[str, ...] = MASK_RULE_NAMES
 
 _NEIGHBOURS = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.uint8)
 
@@ -153,6 +165,11 @@ def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0
     return lab == lab[rr[k], cc[k]] if d[k] <= search_px else np.zeros_like(mask, dtype=bool)
 
 
+def seen_obstacles(scan: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
+    """(H, W) bool: pixels the scan saw (labelled) as something the car may not drive on."""
+    return (np.asarray(scan) != L.UNLABELED) & ~road_mask(scan, free_ids)
+
+
 def drivable_area(
     class_map: np.ndarray,
     *,
@@ -165,7 +182,7 @@ def drivable_area(
     keep_obstacles: bool = False,
     obstacles: np.ndarray | None = None,
     closing_m: tuple[float, float] | None = None,
-    odd_kernels: bool = False,
+    odd_kernels: bool = True,
 ) -> np.ndarray:
     """Every drivable pixel, reachable or not, (H, W) bool.
 
@@ -177,7 +194,8 @@ def drivable_area(
     stays an obstacle (GT's own plans: a parked car of 8.5 m^2 is no 25 m^2 lidar shadow).
     ``obstacles`` (H, W) bool are pixels that stay non-drivable whatever the class map says
     (what the scan saw as non-road, under a prediction). ``closing_m`` overrides the closing of
-    ``kind`` (dilate, erode in m); ``odd_kernels`` gives its squares odd sides (centred).
+    ``kind`` (dilate, erode in m); ``odd_kernels`` gives its squares odd sides (centred; False:
+    the nearest whole number of pixels, as before issue 24).
     """
     dilate_m, erode_m = closing_m if closing_m is not None else CLOSING_M[kind]
     free = road = road_mask(class_map, free_ids)
@@ -191,6 +209,22 @@ def drivable_area(
     if obstacles is not None:
         area &= ~obstacles
     return area
+
+
+def mask_options(rule: str, kind: str, scan: np.ndarray | None, *, own_obstacles: bool = False) -> dict[str, object]:
+    """The :func:`drivable_area` options of a mask rule (:data:`MASK_RULES`) for a layer of ``kind``.
+
+    ``fixed``: odd kernels of :data:`CLOSING_M`, the scan's seen obstacles (``scan``, when given)
+    kept, and with ``own_obstacles`` the class map's own known non-road too. ``legacy``: the
+    mask before issue 24 (:data:`LEGACY_CLOSING_M`, even kernels), obstacles kept only with
+    ``own_obstacles``.
+    """
+    if rule == "legacy":
+        return {"closing_m": LEGACY_CLOSING_M[kind], "odd_kernels": False, "keep_obstacles": own_obstacles}
+    if rule != "fixed":
+        raise ValueError(f"unknown mask rule {rule!r}; choose from {', '.join(MASK_RULES)}")
+    return {"closing_m": CLOSING_M[kind], "odd_kernels": True, "keep_obstacles": own_obstacles,
+            "obstacles": None if scan is None else seen_obstacles(scan)}  # fmt: skip
 
 
 def drivable_mask(class_map: np.ndarray, *, m_per_px: float, kind: str, ego_px: tuple[float, float],

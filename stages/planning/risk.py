@@ -1,0 +1,230 @@
+"""Risk-aware planning: a chance constraint on the car's box being off the road.
+
+The argmax map says road or not. A model also says how sure it is (``road_prob``); after
+calibration (:class:`RiskCalibration`, fitted on val by :func:`fit_calibration`) it is the
+chance that a pixel is road. The risk mode of ``occplan plan`` and ``occplan drive`` plans on
+that chance instead of on the argmax:
+
+* **Pixel risk** ``q`` (H, W): ``1 - p`` with ``p`` the calibrated road probability; 0 on road
+  the scan saw, 1 on what the scan saw as non-road and outside the layer's drivable mask (the
+  mask rules of :mod:`stages.planning.skeleton` hold in every mode). On the lidar and GT layers
+  ``p`` is the mask itself, 0 or 1.
+* **Pose risk.** The planner's car is its footprint discs (``PlannerConfig.box_discs`` discs of
+  radius ``clearance_m`` covering the 4.5 x 1.9 m box). A disc centred on a pixel is off road
+  when any pixel within its radius is; neighbouring pixels are strongly correlated, so the
+  disc's risk is pooled by the *maximum* of ``q`` under it (:func:`pooled_disc_risk`, the
+  fully-correlated rule of :mod:`stages.metrics.calibration`), and a pose's pooled risk is the
+  maximum over its discs. That number is then calibrated as an event: on val, the share of
+  boxes with that pooled risk that really leave GT's drivable area by more than the
+  yardstick's tolerance (``RiskCalibration.box_risk``, a monotone fit). The pose is admissible
+  when its calibrated box risk is within a bound, i.e. when every disc centre lies in
+  ``{pooled <= t}`` with ``t`` the largest pooled risk whose box risk is within the bound. For a
+  0/1 ``q`` that set is exactly the argmax mode's safe set (:func:`~stages.planning.hybrid_astar.safe_mask`).
+* **Chance constraint over the executed part** (receding horizon): the car drives the first
+  :attr:`RiskConfig.executed_m` of a plan before it replans. The probability that *any* pose of
+  that part is off road is bounded by Boole's inequality over boxes that do not overlap: the
+  swept area of ``executed_m`` of path is covered by ``n = ceil((executed_m + L) / L)`` boxes of
+  the car's length ``L`` laid end to end, so a bound of ``executed_risk / n`` on every pose's box
+  risk bounds the union by ``executed_risk`` (counting overlapping boxes, every pose sampled
+  along the path, would count the same pixels many times and forbid everything). Beyond it the
+  prediction only guides which way to go, at the looser per-pose bound :attr:`RiskConfig.guide_risk`.
+* **Cost** per metre of path: ``1 + risk_cost * box_risk + clearance_cost * max(0, 1 - margin /
+  clearance_m)``, read at the pose's worst disc; ``margin`` is the distance (m) from the disc
+  centre to the nearest inadmissible centre. Of two admissible paths, the surer and the one
+  further from the edge wins.
+* **Skeleton and local goal** come from the same risk-aware set (``q <= t_guide``), so the car
+  is not sent towards a waypoint on road it doubts.
+
+The constants of :class:`RiskConfig` are documented where they are defined; docs/planning.md
+says how they were chosen (val only).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+
+from stages import labels as L
+from stages.geometry import CAR_LENGTH_M
+from stages.metrics.calibration import DISTANCE_BANDS_M, apply_temperature, distance_to_scan_m
+from stages.planning.skeleton import close_mask, road_mask, seen_obstacles
+
+
+@dataclass(frozen=True)
+class RiskConfig:
+    """The risk mode's bounds and costs.
+
+    Attributes
+    ----------
+    executed_m : float
+        The receding horizon (m): the part of a plan the car drives before it replans. At 10 Hz
+        and up to 50 km/h a frame moves the car 1.4 m; 10 m is about 0.7 s, more than the
+        stopping distance at 30 km/h from 3 m/s^2 braking (11.6 m minus the 1.4 m of a frame).
+    executed_risk : float
+        Bound on the probability that any pose of the executed part is off road.
+    guide_risk : float
+        Bound on each pose's box risk beyond the executed part.
+    risk_cost : float
+        Extra cost per metre per unit of calibrated box risk.
+    clearance_cost : float
+        Extra cost per metre for a disc centre on the edge of the admissible set.
+    clearance_m : float
+        Margin (m) beyond which the clearance cost is 0.
+    """
+
+    executed_m: float = 10.0
+    executed_risk: float = 0.05
+    guide_risk: float = 0.5
+    risk_cost: float = 4.0
+    clearance_cost: float = 0.5
+    clearance_m: float = 1.0
+
+    def executed_boxes(self, car_length_m: float = CAR_LENGTH_M) -> int:
+        """Non-overlapping boxes that cover the executed part's swept area (Boole's bound's terms)."""
+        return int(math.ceil((self.executed_m + car_length_m) / car_length_m))
+
+    def executed_pose_risk(self, car_length_m: float = CAR_LENGTH_M) -> float:
+        """The bound on each pose's box risk within the executed part."""
+        return self.executed_risk / self.executed_boxes(car_length_m)
+
+
+@dataclass(frozen=True)
+class RiskCalibration:
+    """What turns a model's ``road_prob`` into a chance, fitted on val (:func:`fit_calibration`).
+
+    Attributes
+    ----------
+    band_temperatures : tuple of float
+        Temperature of ``sigmoid(logit(p) / T)`` per band of distance to the scan
+        (:data:`~stages.metrics.calibration.DISTANCE_BANDS_M`): the further from what the scan
+        saw, the more a model overstates its confidence.
+    box_x, box_y : tuple of float
+        A monotone map from a pose's pooled risk (the max of the calibrated pixel risks under
+        its discs) to the share of such poses whose box is off road on val (knots, linearly
+        interpolated, flat beyond).
+    fitted_on : str
+        What it was fitted on ("" for the identity).
+    """
+
+    band_temperatures: tuple[float, ...] = (1.0,) * (len(DISTANCE_BANDS_M) - 1)
+    box_x: tuple[float, ...] = (0.0, 1.0)
+    box_y: tuple[float, ...] = (0.0, 1.0)
+    fitted_on: str = ""
+
+    @property
+    def is_identity(self) -> bool:
+        return not self.fitted_on
+
+    def road_prob(self, road_prob: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
+        """(H, W) float32 calibrated road probability, each pixel by its band's temperature."""
+        p = np.asarray(road_prob, dtype=np.float64)
+        out = np.empty_like(p)
+        edges = DISTANCE_BANDS_M
+        band = np.clip(np.searchsorted(edges, distance_m, side="right") - 1, 0, len(edges) - 2)
+        for b, t in enumerate(self.band_temperatures):
+            sel = band == b
+            if sel.any():
+                out[sel] = apply_temperature(p[sel], t) if t != 1.0 else p[sel]
+        return out.astype(np.float32)
+
+    def box_risk(self, pooled: np.ndarray) -> np.ndarray:
+        """Calibrated box risk of poses with pooled risk ``pooled`` (any shape)."""
+        return np.interp(np.asarray(pooled, dtype=np.float64), self.box_x, self.box_y)
+
+    def pooled_threshold(self, box_bound: float) -> float:
+        """The largest pooled risk whose calibrated box risk is within ``box_bound``
+        (-1 when even a pooled risk of 0 exceeds it: nothing predicted is admissible)."""
+        grid = np.linspace(0.0, 1.0, 2001)
+        ok = self.box_risk(grid) <= box_bound + 1e-12
+        if not ok[0]:
+            return -1.0
+        return float(grid[np.nonzero(ok)[0].max()]) if ok.all() else float(grid[int(np.argmin(ok)) - 1])
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> RiskCalibration:
+        d = json.loads(text)
+        return cls(tuple(d["band_temperatures"]), tuple(d["box_x"]), tuple(d["box_y"]), str(d.get("fitted_on", "")))
+
+
+def disc_footprint(radius_px: float) -> np.ndarray:
+    """(K, K) uint8: the pixels strictly within ``max(radius_px, 1)`` of the centre -- the pixels
+    whose being off road makes :func:`~stages.planning.hybrid_astar.safe_mask` reject a centre."""
+    r = max(radius_px, 1.0)
+    k = int(math.ceil(r))
+    yy, xx = np.mgrid[-k : k + 1, -k : k + 1]
+    return ((xx**2 + yy**2) < r * r).astype(np.uint8)
+
+
+def pooled_disc_risk(q: np.ndarray, radius_px: float) -> np.ndarray:
+    """(H, W) float32: the largest pixel risk ``q`` within ``radius_px`` of each pixel (the image
+    continued by its edge, as the safe set's clearance is)."""
+    return cv2.dilate(np.asarray(q, np.float32), disc_footprint(radius_px), borderType=cv2.BORDER_REPLICATE)
+
+
+def observed_road(scan: np.ndarray, m_per_px: float, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
+    """(H, W) bool: road the scan saw, its rings joined by a small odd closing (1.2 m), never over
+    what it saw as non-road."""
+    road = close_mask(road_mask(scan, free_ids), m_per_px=m_per_px, dilate_m=1.2, erode_m=1.2, odd=True)
+    return road & ~seen_obstacles(scan, free_ids)
+
+
+def pixel_risk(
+    drivable: np.ndarray, *, road_prob: np.ndarray | None = None, scan: np.ndarray | None = None,
+    m_per_px: float = 0.4, calibration: RiskCalibration | None = None,
+) -> np.ndarray:  # fmt: skip
+    """(H, W) float32 off-road probability ``q`` of each pixel (module docstring).
+
+    ``drivable`` is the layer's mask (its rules applied); without ``road_prob`` (lidar, GT) ``q``
+    is ``1 - drivable``. With it, ``q = 1 - p_calibrated`` inside the mask, 0 on road the
+    ``scan`` saw, 1 elsewhere.
+    """
+    outside = ~np.asarray(drivable, dtype=bool)
+    if road_prob is None:
+        return outside.astype(np.float32)
+    p = np.clip(np.asarray(road_prob, np.float32), 0.0, 1.0)
+    if scan is not None and calibration is not None and not calibration.is_identity:
+        p = calibration.road_prob(p, distance_to_scan_m(scan, m_per_px))
+    q = 1.0 - p
+    if scan is not None:
+        q = np.where(observed_road(scan, m_per_px), 0.0, q)
+    return np.where(outside, 1.0, q).astype(np.float32)
+
+
+@dataclass
+class RiskField:
+    """The risk mode's view of one frame (module docstring); all (H, W)."""
+
+    q: np.ndarray  # float32 pixel risk
+    pooled: np.ndarray  # float32 disc-pooled risk
+    drivable: np.ndarray  # bool, q <= t_guide: the set the skeleton and local goal come from
+    safe_near: np.ndarray  # bool, disc centres admissible within the executed part
+    safe_far: np.ndarray  # bool, disc centres admissible beyond it
+    cost: np.ndarray  # float32 cost per pixel of path, >= 1
+    thresholds: tuple[float, float] = field(default=(0.0, 0.0))  # pooled (near, guide)
+
+
+def risk_field(q: np.ndarray, *, radius_px: float, m_per_px: float, cfg: RiskConfig = RiskConfig(),  # noqa: B008
+               calibration: RiskCalibration | None = None) -> RiskField:  # fmt: skip
+    """Admissible sets and cost of one frame from its pixel risk ``q`` (:func:`pixel_risk`).
+
+    ``radius_px`` is the footprint discs' radius (``PlannerConfig.clearance_m / m_per_px``).
+    """
+    cal = calibration or RiskCalibration()
+    pooled = pooled_disc_risk(q, radius_px)
+    t_near = cal.pooled_threshold(cfg.executed_pose_risk())
+    t_far = max(cal.pooled_threshold(cfg.guide_risk), t_near)
+    drivable = q <= t_far
+    # pooled <= t is safe_mask(q <= t): the same disc of pixels (strictly within the radius).
+    safe_near, safe_far = pooled <= t_near, pooled <= t_far
+    margin_m = distance_transform_edt(np.pad(safe_far, 1, mode="edge"))[1:-1, 1:-1] * m_per_px
+    cost = (1.0 + cfg.risk_cost * cal.box_risk(np.minimum(pooled, 1.0))
+            + cfg.clearance_cost * np.clip(1.0 - margin_m / cfg.clearance_m, 0.0, 1.0))  # fmt: skip
+    return RiskField(q, pooled, drivable, safe_near, safe_far, cost.astype(np.float32), (t_near, t_far))

@@ -1,0 +1,192 @@
+"""The risk-aware planner (stages.planning.risk): its admissible sets, its calibration, its wall."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner, Result
+
+from occplan_cli.app import app
+from stages import labels as L
+from stages.geometry import BevGeometry
+from stages.io.artifacts import artifact_geometry
+from stages.io.calibration import read_calibration
+from stages.io.maps import write_maps
+from stages.metrics.compliance import path_compliance
+from stages.planning.frame import plan_frame, plan_frame_risk, skeletonize_frame
+from stages.planning.hybrid_astar import PlannerConfig, safe_mask
+from stages.planning.risk import (
+    RiskCalibration,
+    RiskConfig,
+    pixel_risk,
+    pooled_disc_risk,
+    risk_field,
+)
+
+GEOM = BevGeometry(size_px=128, m_per_px=0.4)
+CFG = PlannerConfig()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_on_a_zero_one_risk_the_admissible_set_is_exactly_the_argmax_safe_set(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    drivable = rng.random((96, 96)) > 0.08  # speckled: many edges, border pixels included
+    drivable[40:60, 10:30] = False
+    r_px = CFG.clearance_m / GEOM.m_per_px
+    field = risk_field(pixel_risk(drivable), radius_px=r_px, m_per_px=GEOM.m_per_px)
+    want = safe_mask(drivable, r_px)
+    assert np.array_equal(field.safe_far, want)
+    assert np.array_equal(field.safe_near, want)  # a 0/1 risk: the tight bound admits the same poses
+    assert np.array_equal(field.drivable, drivable)
+    assert field.cost.min() >= 1.0
+
+
+def test_pooled_risk_is_the_worst_pixel_under_the_disc() -> None:
+    q = np.zeros((21, 21), np.float32)
+    q[10, 13] = 0.7  # 3 px right of the centre
+    assert pooled_disc_risk(q, 2.75)[10, 10] == 0.0  # 3 px is outside a 2.75 px disc
+    assert pooled_disc_risk(q, 3.5)[10, 10] == pytest.approx(0.7)
+
+
+def test_the_executed_part_is_bounded_by_boole_over_boxes_end_to_end() -> None:
+    cfg = RiskConfig(executed_m=10.0, executed_risk=0.05)
+    assert cfg.executed_boxes(4.5) == 4  # 14.5 m of swept box: 4 boxes of 4.5 m
+    assert cfg.executed_pose_risk(4.5) == pytest.approx(0.0125)
+
+
+def test_a_box_calibration_moves_the_threshold_it_is_inverted_at() -> None:
+    ident = RiskCalibration()
+    assert ident.pooled_threshold(0.3) == pytest.approx(0.3, abs=1e-3)
+    doubled = RiskCalibration(box_x=(0.0, 0.5, 1.0), box_y=(0.0, 1.0, 1.0), fitted_on="val")
+    assert doubled.pooled_threshold(0.3) == pytest.approx(0.15, abs=1e-3)
+    always = RiskCalibration(box_x=(0.0, 1.0), box_y=(0.2, 1.0), fitted_on="val")
+    assert always.pooled_threshold(0.1) == -1.0  # nothing is sure enough
+    back = RiskCalibration.from_json(doubled.to_json())
+    assert back == doubled
+
+
+def test_band_temperatures_soften_far_pixels_only() -> None:
+    cal = RiskCalibration(band_temperatures=(1.0, 1.0, 1.0, 1.0, 4.0), fitted_on="val")
+    p = np.full((1, 2), 0.99)
+    out = cal.road_prob(p, np.array([[1.0, 30.0]]))
+    assert out[0, 0] == pytest.approx(0.99, abs=1e-6)
+    assert 0.5 < out[0, 1] < 0.8
+
+
+def _corner_with_a_painted_wall() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The ego's road ends 8 m ahead in a T whose right arm the route takes; the model paints
+    road (p = 0.55) over the unseen building inside the corner, a shortcut to the arm. Returns
+    scan, GT, predicted class map, road_prob."""
+    n = GEOM.size_px
+    gt = np.full((n, n), L.BUILDING, np.uint8)
+    gt[44:128, 54:74] = L.ROAD  # the road the car is on, 8 m wide
+    gt[22:44, 54:128] = L.ROAD  # the right arm, 8.8 m wide, leaving the view
+    scan = np.zeros_like(gt)
+    seen = np.zeros((n, n), bool)
+    seen[44:128, 54:74] = True  # the scan saw its own road ...
+    seen[22:44, 54:100] = True  # ... the junction and the first 10 m of the arm
+    scan[seen] = gt[seen]
+    pred = gt.copy()
+    prob = np.where(gt == L.ROAD, 0.93, 0.02).astype(np.float32)
+    wall = np.zeros((n, n), bool)
+    wall[44:84, 74:116] = True  # the building inside the corner, unseen (16 x 17 m)
+    pred[wall] = L.ROAD
+    prob[wall] = 0.55
+    prob[seen] = np.where(scan[seen] == L.ROAD, 1.0, 0.0)
+    return scan, gt, pred, prob
+
+
+def test_the_risk_aware_plan_keeps_out_of_a_wall_the_argmax_plan_drives_into() -> None:
+    scan, gt, pred, prob = _corner_with_a_painted_wall()
+    goal = np.array([127.0, 33.0])  # the route's goal: the right arm where it leaves the view
+    fs = skeletonize_frame(pred, "pred", GEOM, scan=scan)
+    _, argmax = plan_frame(fs.drivable, fs.graph, goal, GEOM, CFG)
+    assert argmax.success
+    q = pixel_risk(fs.drivable, road_prob=prob, scan=scan, m_per_px=GEOM.m_per_px)
+    _, _, risk = plan_frame_risk(fs, q, goal, GEOM, CFG, RiskConfig())
+    assert risk.success, risk.status
+    into_wall = path_compliance(argmax.path, gt, GEOM.m_per_px)
+    kept_out = path_compliance(risk.path, gt, GEOM.m_per_px)
+    assert not into_wall.compliant and into_wall.depth_m > 1.0, into_wall
+    assert kept_out.compliant, kept_out
+
+
+# ----------------------------------------------------------------- the CLI: calibrate, plan --mode risk
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def fill_maps(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The tiny frames (copied) and nearest-fill maps of them, with road_prob."""
+    from stages.fill import fill_file
+
+    d = tmp_path_factory.mktemp("risk")
+    frames = d / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    fill_file(frames, d / "maps.h5", split="all")
+    return frames, d / "maps.h5"
+
+
+def _cli(*args: str) -> Result:
+    return runner.invoke(app, list(args), env={"COLUMNS": "200"})
+
+
+def test_calibrate_then_plan_in_the_risk_mode(fill_maps: tuple[Path, Path], tmp_path: Path) -> None:
+    frames, maps = fill_maps
+    cal = tmp_path / "cal.h5"
+    res = _cli("calibrate", "--maps", str(maps), "--out", str(cal), "--split", "all", "--max-frames", "12")
+    assert res.exit_code == 0, res.output
+    assert "ECE before" in res.output and f"wrote {cal}" in " ".join(res.output.split())
+    calibration, model = read_calibration(cal)
+    assert model == "Nearest fill" and len(calibration.band_temperatures) == 5 and not calibration.is_identity
+    out = tmp_path / "risk.plan.h5"
+    res = _cli("plan", "--map", str(maps), "--mode", "risk", "--calibration", str(cal), "--out", str(out))
+    assert res.exit_code == 0, res.output
+    with h5py.File(out) as f:
+        assert f.attrs["mode"] == "risk" and f.attrs["mask_rule"] == "fixed"
+        assert json.loads(f.attrs["params"])["calibration"] is not None
+    # The scan's own layers plan in the risk mode too (their risk is 0 or 1).
+    res = _cli("plan", "--map", str(frames), "--mode", "risk", "--out", str(tmp_path / "own.plan.h5"))
+    assert res.exit_code == 0, res.output
+
+
+def test_a_skeleton_of_another_mask_rule_is_not_used(fill_maps: tuple[Path, Path], tmp_path: Path) -> None:
+    frames, _ = fill_maps
+    local = tmp_path / "frames.h5"
+    shutil.copy(frames, local)
+    assert _cli("skeletonize", "--map", str(local), "--mask", "legacy").exit_code == 0
+    res = _cli("plan", "--map", str(local))  # the legacy skeleton beside it is not the fixed rule's
+    assert res.exit_code == 0 and "skeletons from" not in res.output, res.output
+    res = _cli("plan", "--map", str(local), "--skeleton", str(tmp_path / "frames.skeleton.h5"), "--force")
+    assert res.exit_code == 2 and "mask rule 'legacy'" in res.output, res.output
+    res = _cli("plan", "--map", str(local), "--mask", "legacy", "--force")
+    assert res.exit_code == 0 and "skeletons from" in res.output, res.output
+
+
+def test_calibrate_and_the_risk_mode_refuse_bad_input_in_one_line(fill_maps: tuple[Path, Path], tmp_path: Path) -> None:
+    frames, maps = fill_maps
+    cases = [
+        (("calibrate", "--maps", str(maps), "--out", str(tmp_path / "c.h5"), "--split", "test"), "calibrate on val"),
+        (("calibrate", "--maps", str(frames), "--out", str(tmp_path / "c.h5")), "is not an occplan.maps file"),
+        (("plan", "--map", str(maps), "--calibration", str(maps), "--out", str(tmp_path / "p.h5")),
+         "--calibration is read by --mode risk only"),
+        (("plan", "--map", str(maps), "--mode", "risk", "--calibration", str(frames), "--out", str(tmp_path / "p.h5")),
+         "has schema 'occplan.frames', expected 'occplan.calibration'"),
+    ]  # fmt: skip
+    bare = tmp_path / "bare.h5"
+    with h5py.File(maps) as f:
+        pred, ids = f["pred"][...], f["frame"][...]
+    write_maps(bare, pred, ids, frames_file=frames, model="bare", fps=1.0, device="cpu", geometry=artifact_geometry(maps),
+               params={})  # fmt: skip
+    cases.append((("plan", "--map", str(bare), "--mode", "risk", "--out", str(tmp_path / "p.h5")), "has no road_prob"))
+    for args, needle in cases:
+        res = _cli(*args)
+        assert res.exit_code == 2, (args, res.output)
+        assert needle in res.output and "Traceback" not in res.output, (args, res.output)
+    assert not (tmp_path / "c.h5").exists() and not (tmp_path / "p.h5").exists()
