@@ -1,12 +1,14 @@
 """Closed-loop latency: ``occplan drive`` frame by frame with a quick model on this CPU.
 
-Usage: python bench/drive_bench.py --frames data/frames_seq00.h5 [--model models/ours.h5] [--n 300]
+Usage: python bench/drive_bench.py --frames data/frames_seq00.h5 [--model models/ours.h5]
+       [--calibration data/ours.calibration.h5] [--n 300]
 
 Drives the first ``--n`` test frames (in driving order) with the model (a trained one when
 given, else an untrained quick Ours: inference costs the same, planning on its maps does not)
-in both planner modes, with and without plan reuse, and prints per-stage median / p95 / max
-and the share of frames over the 100 ms budget. Targets (issue 15): end-to-end median
-<= 50 ms and p95 <= 100 ms on 2 cores. Run it alone on the machine.
+in both planner modes (argmax; risk, with ``--calibration`` when given), with and without plan
+reuse, and prints per-stage median / p95 / max and the share of frames over the 100 ms
+budget. Targets (issues 15 and 24): end-to-end median <= 50 ms and p95 <= 100 ms on 2 cores.
+Run it alone on the machine.
 """
 
 from __future__ import annotations
@@ -41,8 +43,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=Path, default=Path("data/frames_seq00.h5"))
     ap.add_argument("--model", type=Path)
+    ap.add_argument("--calibration", type=Path, help="the model's occplan.calibration file (risk mode)")
     ap.add_argument("--n", type=int, default=300)
     args = ap.parse_args()
+    cal = None
+    if args.calibration is not None:
+        from stages.io.calibration import read_calibration
+
+        cal = read_calibration(args.calibration)[0]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
     predictor = model_predictor(args.model)[0] if args.model else _untrained_predictor()
     from stages.io.frames import open_frames
@@ -51,9 +59,9 @@ def main() -> None:
         ids = f["frame"][...][f["split"][...] == 2]
     last = int(np.sort(ids)[min(args.n, len(ids)) - 1])
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("argmax", "prob"):
+        for mode in ("argmax", "risk"):
             for warm in (True, False):
-                cfg = DriveConfig(layer="pred", mode=mode, warm_start=warm)
+                cfg = DriveConfig(layer="pred", mode=mode, warm_start=warm, calibration=cal if mode == "risk" else None)
                 s = drive_file(args.frames, Path(tmp) / f"{mode}{warm}.h5", cfg, predictor=predictor, split="test",
                                last=last).summary  # fmt: skip
                 parts = "  ".join(f"{k} {v.median:.1f}/{v.p95:.1f}/{v.max:.0f}" for k, v in s.latency_ms.items())
