@@ -85,13 +85,18 @@ def main() -> None:
               f"{report.band_ece_after[b]:.3f} | {raw:.3f} | {after:.3f} |")  # fmt: skip
     print(
         f"\nboxes (fit half): {report.boxes}, {report.box_off_road_pct:.1f} % off road; pooled risk read as box risk:"
-        f" ECE {report.box_ece_before:.3f}, calibrated {report.box_ece_after:.3f}; t(0.0125) = "
-        f"{cal.pooled_threshold(risk.executed_pose_risk()):.3f}, t(0.5) = {cal.pooled_threshold(risk.guide_risk):.3f}"
+        f" ECE {report.box_ece_before:.3f}, calibrated {report.box_ece_after:.3f}; "
+        f"t({risk.executed_pose_risk():g}) = {cal.pooled_threshold(risk.executed_pose_risk()):.3f}, "
+        f"t({risk.guide_risk:g}) = {cal.pooled_threshold(risk.guide_risk):.3f}"
     )
 
+    frames = [CalibrationFrame(roads[k], scans[k], gts[k], fixed[k].drivable) for k in score]
+    risk_held, off_held = _held_boxes(cal, frames, geom, cfg)
+    print(f"boxes (scored half): {len(risk_held)}, {100 * off_held.mean():.1f} % off road; pooled risk read as box "
+          f"risk: ECE {reliability(risk_held, off_held).ece:.3f}, calibrated "
+          f"{reliability(cal.box_risk(risk_held), off_held).ece:.3f}")  # fmt: skip
     if args.figure is not None:
-        frames = [CalibrationFrame(roads[k], scans[k], gts[k], fixed[k].drivable) for k in score]
-        _figure(held, cal, frames, geom, cfg, args.figure)
+        _figure(held, cal, risk_held, off_held, args.figure)
         print(f"\nwrote {args.figure}")
 
     gt_arms = {k: skeletonize_frame(gts[k], "gt", geom).arms for k in score}
@@ -108,7 +113,7 @@ def main() -> None:
             fs = skeletonize_frame(maps[k], layer, geom, scan=scans[k])
             prob = roads[k] if layer == "pred" else None
             q = pixel_risk(fs.drivable, road_prob=prob, scan=scans[k], m_per_px=geom.m_per_px, calibration=c)
-            rfs, _, res = plan_frame_risk(fs, q, goals[k], geom, cfg, risk, c)
+            rfs, _, res = plan_frame_risk(fs, q, goals[k], geom, cfg, risk, c, scan=scans[k])
             return rfs, res
 
         return run
@@ -145,16 +150,19 @@ def main() -> None:
         print(f"| {name} | {text} | {ms:.0f} |")
 
 
-def _figure(held: PixelOutcomes, cal: RiskCalibration, frames: list[CalibrationFrame], geom: BevGeometry,
-            cfg: PlannerConfig, out: Path) -> None:  # fmt: skip
+def _held_boxes(cal: RiskCalibration, frames: list[CalibrationFrame], geom: BevGeometry,
+                cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Pooled risk and outcome of boxes on the scored half (pixels calibrated, as the fit's)."""
+    rng = np.random.default_rng(1)
+    pixels_only = RiskCalibration(cal.band_temperatures, fitted_on=cal.fitted_on)
+    boxes = [box_samples(f, geom, cfg, pixels_only, rng) for f in frames]
+    return np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
+
+
+def _figure(held: PixelOutcomes, cal: RiskCalibration, risk: np.ndarray, off: np.ndarray, out: Path) -> None:
     """Reliability diagrams of the scored half: per pixel (raw, calibrated) and per box (the
     pooled risk read as a box risk, and the calibrated box risk)."""
     from stages.viz import grid, line_plot, write_png
-
-    rng = np.random.default_rng(1)
-    raw_cal = RiskCalibration(cal.band_temperatures, fitted_on=cal.fitted_on)  # pixels calibrated, box map identity
-    boxes = [box_samples(f, geom, cfg, raw_cal, rng) for f in frames]
-    risk, off = np.concatenate([b[0] for b in boxes]), np.concatenate([b[1] for b in boxes])
 
     def curve(p: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rel = reliability(p, y)

@@ -435,6 +435,9 @@ def plan(
     if calibration is not None and mode != "risk":
         fail("--calibration is read by --mode risk only")
     cal = _read_calibration(calibration)
+    if mode == "risk" and cal is None:
+        console.print("--mode risk without --calibration: a model's road probability is read as it gives it "
+                      "(`occplan calibrate` fits it on val)")  # fmt: skip
     beside = default_out(map_file, "skeleton")
     if skeleton is None and beside.exists() and skeleton_mask_rule(beside) == mask:
         skeleton = beside  # one made with another --mask is not this plan's: computed instead
@@ -791,6 +794,9 @@ def drive(
     if calibration is not None and (mode != "risk" or chosen != "pred"):
         fail("--calibration is read by --mode risk on a model's prediction only")
     refuse_existing(out, force)
+    if mode == "risk" and chosen == "pred" and calibration is None:
+        console.print("--mode risk without --calibration: the road probability is read as the model gives it "
+                      "(`occplan calibrate` fits it on val)")  # fmt: skip
     cfg = DriveConfig(layer=chosen, mode=mode, warm_start=warm_start, rule=mask,
                       calibration=_read_calibration(calibration))  # fmt: skip
     with progress_bar(f"drive ({mode})") as update:

@@ -27,7 +27,7 @@ from stages.catalog import LAYER_NAMES, MODE_NAMES
 from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
 from stages.planning.frame import plan_problem, risk_skeleton, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
-from stages.planning.risk import RiskCalibration, RiskConfig, pixel_risk
+from stages.planning.risk import RiskCalibration, RiskConfig, assumed_road, pixel_risk
 from stages.planning.skeleton import MASK_RULES, SkeletonGraph
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
@@ -149,12 +149,13 @@ class OnlinePlanner:
             class_map = scan if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
         cfg = self.cfg
-        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule)
+        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False)
         cost = safe_near = None
         if cfg.mode == "risk":
             q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
                            calibration=cfg.calibration)  # fmt: skip
-            fs, risk = risk_skeleton(fs, q, self.geom, cfg.planner, cfg.risk, cfg.calibration)
+            fs, risk = risk_skeleton(fs, q, self.geom, cfg.planner, cfg.risk, cfg.calibration,
+                                     assumed=assumed_road(scan, self.geom.m_per_px), with_arms=False)  # fmt: skip
             cost, safe_near = risk.cost, risk.safe_near
             prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner, safe=risk.safe_far)
         else:
@@ -170,7 +171,8 @@ class OnlinePlanner:
                 length = float(np.sum(np.hypot(*np.diff(kept[:, :2], axis=0).T))) * self.geom.m_per_px
                 result, reused = PlanResult(kept, True, "ok", length, 0, 0.0), True
         if result is None:
-            result = solve(prob, self.geom, cfg.planner, cost, safe_near=safe_near, near_m=near_m)
+            planner = cfg.risk.planner(cfg.planner) if cfg.mode == "risk" else cfg.planner
+            result = solve(prob, self.geom, planner, cost, safe_near=safe_near, near_m=near_m)
         t3 = time.perf_counter()
         self.prev_path = result.path if result.success else None
         self.prev_world_from_ego = np.asarray(world_from_ego, np.float64)

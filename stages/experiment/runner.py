@@ -278,7 +278,8 @@ def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult
     p = prepare(spec, opts, log)
     plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
     held_plans = _rows_plans(p, opts, spec, spec.heldout, "all") if spec.heldout is not None else []
-    calibrations = {key: calibration_of(p, opts, spec, key) for key in spec.risk_models}
+    # A spec of other rows (a trial model's) keeps only the risk rows of models it trains.
+    calibrations = {key: calibration_of(p, opts, spec, key) for key in spec.risk_models if key in p.model_files}
     for seq in spec.sequences:
         plans[seq] += _risk_rows(p, opts, spec, seq, calibrations)
     if spec.heldout is not None:

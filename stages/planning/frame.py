@@ -11,7 +11,7 @@ from scipy.ndimage import distance_transform_edt
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
-from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, risk_field
+from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, assumed_road, risk_field
 from stages.planning.skeleton import (
     SkeletonConfig,
     SkeletonGraph,
@@ -76,14 +76,15 @@ class FrameSkeleton:
 
 def skeletonize_frame(
     class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None, *,
-    scan: np.ndarray | None = None, rule: str = "fixed",
+    scan: np.ndarray | None = None, rule: str = "fixed", with_arms: bool = True,
 ) -> FrameSkeleton:  # fmt: skip
     """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map.
 
     ``rule`` is the mask rule (:data:`~stages.planning.skeleton.MASK_RULES`). Under ``fixed``
     what the scan saw as non-road stays non-drivable: on the lidar layer the class map is the
     scan; on a prediction (``pred``) pass the ``scan`` it was made from (without it only the
-    prediction's own classes count).
+    prediction's own classes count). Without ``with_arms`` the road arms (a scoring figure,
+    about a third of the time) are left empty: the online loop does not need them.
     """
     if layer == "lidar":
         scan = class_map
@@ -92,7 +93,8 @@ def skeletonize_frame(
     opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=layer in KEEPS_OBSTACLES)
     drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)
     graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig())
-    return FrameSkeleton(drivable, graph, road_arms(drivable, geom.ego_px, geom.m_per_px))
+    arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
+    return FrameSkeleton(drivable, graph, arms)
 
 
 @dataclass
@@ -148,17 +150,19 @@ def solve(prob: PlanProblem, geom: BevGeometry, cfg: PlannerConfig, cost_map: np
 def risk_skeleton(
     fs: FrameSkeleton, q: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, risk: RiskConfig,
     calibration: RiskCalibration | None = None, skeleton_cfg: SkeletonConfig | None = None,
+    assumed: np.ndarray | None = None, with_arms: bool = True,
 ) -> tuple[FrameSkeleton, RiskField]:  # fmt: skip
     """The risk mode's drivable set, skeleton and arms (:mod:`stages.planning.risk`) of a frame
     whose argmax skeleton is ``fs`` and pixel risk ``q``. Where ``q`` only says what the mask
     says (0 on it, 1 off it: the lidar and GT layers) the argmax skeleton is the risk mode's too."""
     field = risk_field(q, radius_px=cfg.clearance_m / geom.m_per_px, m_per_px=geom.m_per_px, cfg=risk,
-                       calibration=calibration)  # fmt: skip
+                       calibration=calibration, assumed=assumed)  # fmt: skip
     if np.array_equal(field.drivable, fs.drivable):
         return fs, field
     drivable = component_at(field.drivable, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
     graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=skeleton_cfg or SkeletonConfig())
-    return FrameSkeleton(drivable, graph, road_arms(drivable, geom.ego_px, geom.m_per_px)), field
+    arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
+    return FrameSkeleton(drivable, graph, arms), field
 
 
 def plan_frame(
@@ -186,9 +190,12 @@ def plan_frame(
 
 def plan_frame_risk(
     fs: FrameSkeleton, q: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
-    risk: RiskConfig, calibration: RiskCalibration | None = None,
+    risk: RiskConfig, calibration: RiskCalibration | None = None, *, scan: np.ndarray | None = None,
 ) -> tuple[FrameSkeleton, np.ndarray | None, PlanResult]:  # fmt: skip
-    """The risk mode on one frame: its skeleton, local goal and plan (:mod:`stages.planning.risk`)."""
-    rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration)
+    """The risk mode on one frame: its skeleton, local goal and plan (:mod:`stages.planning.risk`);
+    ``scan`` gives what the clearance term does not count as room (:func:`~stages.planning.risk.assumed_road`)."""
+    assumed = assumed_road(scan, geom.m_per_px) if scan is not None else None
+    rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration, assumed=assumed)
     prob = plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
-    return rfs, prob.goal, solve(prob, geom, cfg, field.cost, safe_near=field.safe_near, near_m=risk.executed_m)
+    res = solve(prob, geom, risk.planner(cfg), field.cost, safe_near=field.safe_near, near_m=risk.executed_m)
+    return rfs, prob.goal, res

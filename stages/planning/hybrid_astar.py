@@ -19,6 +19,8 @@ angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
 * **Heuristic**: max(obstacle-aware 8-connected Dijkstra distance from the goal over the
   safe pixels, divided by 1.0824 -- the largest factor by which an octile grid distance
   exceeds the Euclidean one -- minus 1 px for pixel rounding; obstacle-free Dubins distance).
+  With a cost map the Dijkstra distance is weighted by the smallest cost a pose there can
+  have (:func:`_grid_lower_bound`), so the heuristic keeps up with the costs it bounds.
   Both are lower bounds, so the search is admissible; ``heuristic_weight`` > 1 inflates it.
   With ``reverse`` the Dubins term is replaced by the Euclidean distance (Dubins is not a
   lower bound for paths that may reverse).
@@ -213,8 +215,12 @@ def _heap_pop(hf, hi, n):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
-def dijkstra_from(safe, gr, gc):  # noqa: ANN001, ANN201
-    """8-connected grid distance (px) from pixel (gr, gc) over ``safe`` pixels; inf elsewhere."""
+def dijkstra_from(safe, gr, gc, weight):  # noqa: ANN001, ANN201
+    """8-connected grid distance (px) from pixel (gr, gc) over ``safe`` pixels; inf elsewhere.
+
+    Each step costs its length times the smaller ``weight`` of its two pixels (``weight`` of
+    shape (1, 1): unit weight)."""
+    unit = weight.shape[0] == 1
     h, w = safe.shape
     dist = np.full((h, w), np.inf)
     if not safe[gr, gc]:
@@ -236,7 +242,8 @@ def dijkstra_from(safe, gr, gc):  # noqa: ANN001, ANN201
                     continue
                 r2, c2 = r + dr, c + dc
                 if 0 <= r2 < h and 0 <= c2 < w and safe[r2, c2]:
-                    nd = d + (diag if dr != 0 and dc != 0 else 1.0)
+                    step = diag if dr != 0 and dc != 0 else 1.0
+                    nd = d + (step if unit else step * min(weight[r, c], weight[r2, c2]))
                     if nd < dist[r2, c2]:
                         dist[r2, c2] = nd
                         n = _heap_push(hf, hi, n, nd, r2 * w + c2)
@@ -324,10 +331,9 @@ def _h_value(h2d, x, y, th, gx, gy, gth, has_gth, radius, use_dubins, segs):  # 
     h, w = h2d.shape
     if not (0 <= r < h and 0 <= c < w):
         return np.inf
-    grid = h2d[r, c]
-    if not np.isfinite(grid):
+    lower = h2d[r, c]  # the grid's lower bound on the cost to go (hybrid_astar computes it)
+    if not np.isfinite(lower):
         return np.inf
-    lower = max(grid / OCTILE_OVER_EUCLID - 1.0, 0.0)
     euclid = math.hypot(gx - x, gy - y)
     free = euclid
     if use_dubins:
@@ -480,6 +486,25 @@ def _search(  # noqa: ANN201, PLR0913
 # ----------------------------------------------------------------- public API
 
 
+def _grid_lower_bound(safe: np.ndarray, gr: int, gc: int, costs: np.ndarray, offs: np.ndarray) -> np.ndarray:
+    """(H, W) lower bound (px of cost) on the cost from each pixel's pose to the goal pixel.
+
+    Unit cost: the 8-connected grid distance over ``safe`` divided by :data:`OCTILE_OVER_EUCLID`,
+    minus 1 px for the rounding of both ends to pixels. With a cost map, a pose costs the largest
+    value under its footprint discs' centres, all within ``max |offs|`` (+ 1 px of rounding) of
+    its own pixel, so it costs at least the smallest value in that square: the grid distance is
+    weighted by that minimum filter (each step by the smaller of its two pixels'), and the
+    rounding slack grows by the largest weight.
+    """
+    if costs.shape[0] == 1:
+        grid = dijkstra_from(safe, gr, gc, costs)
+        return np.maximum(grid / OCTILE_OVER_EUCLID - 1.0, 0.0)
+    k = 2 * (int(math.ceil(float(np.max(np.abs(offs))))) + 1) + 1
+    floor = cv2.erode(costs.astype(np.float32), np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    grid = dijkstra_from(safe, gr, gc, floor.astype(np.float64))
+    return np.maximum(grid / OCTILE_OVER_EUCLID - float(floor.max()), 0.0)
+
+
 def safe_mask(free: np.ndarray, margin_px: float) -> np.ndarray:
     """Pixels whose clearance (EDT, edge-padded) is at least ``max(margin_px, 1)``."""
     pad = int(math.ceil(margin_px)) + 2
@@ -619,12 +644,12 @@ def hybrid_astar(
         gx, gy = float(gc), -float(gr)
         goal_tol_px = max(goal_tol_px - float(d[k]), 0.5)
     use_grid = cfg.heuristic == "dijkstra_dubins"
-    h2d = dijkstra_from(safe, gr, gc) if use_grid else np.zeros((h, w))
+    costs = np.ones((1, 1)) if cost_map is None else np.ascontiguousarray(np.maximum(cost_map, 1.0), np.float64)
+    h2d = _grid_lower_bound(safe, gr, gc, costs, offs) if use_grid else np.zeros((h, w))
     sr, sc = int(math.floor(-sy + 0.5)), int(math.floor(sx + 0.5))
     if not np.isfinite(h2d[sr, sc]):
         return fail(NO_PATH)
     radius_px = cfg.min_turn_radius_m / m_per_px
-    costs = np.ones((1, 1)) if cost_map is None else np.ascontiguousarray(np.maximum(cost_map, 1.0), np.float64)
     status, node, exps, nodes, shot, used_shot = _search(
         near, horizon_px, safe, offs, costs, h2d, sx, sy, sth, gx, gy, gth, has_gth, cfg.curvatures() * m_per_px,
         cfg.step_m / m_per_px,

@@ -258,7 +258,7 @@ class FramePlanner:
             return goal, res, fs.graph.branch_count, fs.arms.as_rows()
         q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
                        calibration=self.calibration)  # fmt: skip
-        rfs, goal, res = plan_frame_risk(fs, q, goal_px, self.geom, self.cfg, self.risk, self.calibration)
+        rfs, goal, res = plan_frame_risk(fs, q, goal_px, self.geom, self.cfg, self.risk, self.calibration, scan=scan)
         return goal, res, rfs.graph.branch_count, rfs.arms.as_rows()
 
 

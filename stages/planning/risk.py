@@ -5,8 +5,9 @@ calibration (:class:`RiskCalibration`, fitted on val by :func:`fit_calibration`)
 chance that a pixel is road. The risk mode of ``occplan plan`` and ``occplan drive`` plans on
 that chance instead of on the argmax:
 
-* **Pixel risk** ``q`` (H, W): ``1 - p`` with ``p`` the calibrated road probability; 0 on road
-  the scan saw, 1 on what the scan saw as non-road and outside the layer's drivable mask (the
+* **Pixel risk** ``q`` (H, W): ``1 - p`` with ``p`` the calibrated road probability; 0 where the
+  scan alone says drivable (:func:`observed_road`: the lidar layer's own mask, ego disc
+  included), 1 on what the scan saw as non-road and outside the layer's drivable mask (the
   mask rules of :mod:`stages.planning.skeleton` hold in every mode). On the lidar and GT layers
   ``p`` is the mask itself, 0 or 1.
 * **Pose risk.** The planner's car is its footprint discs (``PlannerConfig.box_discs`` discs of
@@ -30,7 +31,8 @@ that chance instead of on the argmax:
   prediction only guides which way to go, at the looser per-pose bound :attr:`RiskConfig.guide_risk`.
 * **Cost** per metre of path: ``1 + risk_cost * box_risk + clearance_cost * max(0, 1 - margin /
   clearance_m)``, read at the pose's worst disc; ``margin`` is the distance (m) from the disc
-  centre to the nearest inadmissible centre. Of two admissible paths, the surer and the one
+  centre to the nearest inadmissible centre or pixel taken as road only by assumption (the
+  ego's blind disc, :func:`assumed_road`). Of two admissible paths, the surer and the one
   further from the edge wins.
 * **Skeleton and local goal** come from the same risk-aware set (``q <= t_guide``), so the car
   is not sent towards a waypoint on road it doubts.
@@ -43,16 +45,23 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from stages import labels as L
-from stages.geometry import CAR_LENGTH_M
-from stages.metrics.calibration import DISTANCE_BANDS_M, apply_temperature, distance_to_scan_m
-from stages.planning.skeleton import close_mask, road_mask, seen_obstacles
+from stages.geometry import CAR_LENGTH_M, BevGeometry
+from stages.metrics.calibration import DISTANCE_BANDS_M, EPS, distance_to_scan_m
+from stages.planning.hybrid_astar import PlannerConfig
+from stages.planning.skeleton import (
+    CLOSING_M,
+    EGO_FREE_RADIUS_M,
+    drivable_area,
+    ego_disc,
+    road_mask,
+    seen_obstacles,
+)
 
 
 @dataclass(frozen=True)
@@ -66,7 +75,12 @@ class RiskConfig:
         and up to 50 km/h a frame moves the car 1.4 m; 10 m is about 0.7 s, more than the
         stopping distance at 30 km/h from 3 m/s^2 braking (11.6 m minus the 1.4 m of a frame).
     executed_risk : float
-        Bound on the probability that any pose of the executed part is off road.
+        Bound on the probability that any pose of the executed part is off road. On seq 0's val
+        split (``bench/risk_bench.py``) boxes wholly on the scan's own mask (pooled risk 0) at
+        uniform headings leave GT's road in 1.5 % of cases (OL's plans on it: 0.0 % within
+        10 m), so a per-box bound under 1.5 % forbids the scan's own road; 0.1 over 4 boxes
+        (0.025 a box) is the smallest round bound that admits it, and no calibrated prediction
+        (its smallest pooled risk, 0.05, is off road 8-12 % of the time) comes near it.
     guide_risk : float
         Bound on each pose's box risk beyond the executed part.
     risk_cost : float
@@ -75,14 +89,24 @@ class RiskConfig:
         Extra cost per metre for a disc centre on the edge of the admissible set.
     clearance_m : float
         Margin (m) beyond which the clearance cost is 0.
+    heuristic_weight : float
+        Hybrid A*'s heuristic weight in this mode (weighted A*: a plan costs at most this
+        factor more than the cheapest). The risk and clearance costs lift every metre above
+        the heuristic's bound; on 40 val frames of seq 0 the exact search (1.0) took a median of
+        3,881 expansions and 30 ms, 1.2 took 38 and 7.5 ms for plans 3.5 % dearer.
     """
 
     executed_m: float = 10.0
-    executed_risk: float = 0.05
+    executed_risk: float = 0.1
     guide_risk: float = 0.5
     risk_cost: float = 4.0
     clearance_cost: float = 0.5
     clearance_m: float = 1.0
+    heuristic_weight: float = 1.2
+
+    def planner(self, cfg: PlannerConfig) -> PlannerConfig:
+        """``cfg`` with this mode's heuristic weight (never a smaller one than ``cfg``'s)."""
+        return replace(cfg, heuristic_weight=max(cfg.heuristic_weight, self.heuristic_weight))
 
     def executed_boxes(self, car_length_m: float = CAR_LENGTH_M) -> int:
         """Non-overlapping boxes that cover the executed part's swept area (Boole's bound's terms)."""
@@ -121,16 +145,14 @@ class RiskCalibration:
         return not self.fitted_on
 
     def road_prob(self, road_prob: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
-        """(H, W) float32 calibrated road probability, each pixel by its band's temperature."""
-        p = np.asarray(road_prob, dtype=np.float64)
-        out = np.empty_like(p)
-        edges = DISTANCE_BANDS_M
+        """(H, W) float32 calibrated road probability, each pixel by its band's temperature:
+        ``sigmoid(logit(p) / T)`` (:func:`~stages.metrics.calibration.apply_temperature`), in one pass."""
+        p = np.clip(np.asarray(road_prob, dtype=np.float32), EPS, 1.0 - EPS)
+        edges = np.asarray(DISTANCE_BANDS_M)
         band = np.clip(np.searchsorted(edges, distance_m, side="right") - 1, 0, len(edges) - 2)
-        for b, t in enumerate(self.band_temperatures):
-            sel = band == b
-            if sel.any():
-                out[sel] = apply_temperature(p[sel], t) if t != 1.0 else p[sel]
-        return out.astype(np.float32)
+        inv_t = (1.0 / np.asarray(self.band_temperatures, dtype=np.float32))[band]
+        z = (np.log(p) - np.log1p(-p)) * inv_t
+        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
 
     def box_risk(self, pooled: np.ndarray) -> np.ndarray:
         """Calibrated box risk of poses with pooled risk ``pooled`` (any shape)."""
@@ -169,11 +191,23 @@ def pooled_disc_risk(q: np.ndarray, radius_px: float) -> np.ndarray:
     return cv2.dilate(np.asarray(q, np.float32), disc_footprint(radius_px), borderType=cv2.BORDER_REPLICATE)
 
 
-def observed_road(scan: np.ndarray, m_per_px: float, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
-    """(H, W) bool: road the scan saw, its rings joined by a small odd closing (1.2 m), never over
-    what it saw as non-road."""
-    road = close_mask(road_mask(scan, free_ids), m_per_px=m_per_px, dilate_m=1.2, erode_m=1.2, odd=True)
-    return road & ~seen_obstacles(scan, free_ids)
+def observed_road(scan: np.ndarray, m_per_px: float, ego_px: tuple[float, float]) -> np.ndarray:
+    """(H, W) bool: what the scan itself says is drivable, taken as sure (``q = 0``): the lidar
+    layer's mask under the fixed rule (:func:`~stages.planning.skeleton.drivable_area`: the
+    ego's blind disc, small holes filled, never over what the scan saw as non-road), but closed
+    with equal kernels (the scan's dilation size both ways), so its rings are joined without the
+    mask's outward growth of (dilate - erode) / 2 into what the scan never saw."""
+    size = CLOSING_M["scan"][0]
+    return drivable_area(scan, m_per_px=m_per_px, kind="scan", ego_px=ego_px, obstacles=seen_obstacles(scan),
+                         closing_m=(size, size))  # fmt: skip
+
+
+def assumed_road(scan: np.ndarray, m_per_px: float) -> np.ndarray:
+    """(H, W) bool: pixels drivable only by assumption -- the ego's blind disc where the scan did
+    not see road. The clearance term does not count them as room: centring the car in a disc
+    that is no evidence of road pushed plans over the kerb within 2 m on val."""
+    ego = BevGeometry(size_px=scan.shape[0], m_per_px=m_per_px).ego_px
+    return ego_disc(scan.shape, ego, EGO_FREE_RADIUS_M / m_per_px) & ~road_mask(scan)
 
 
 def pixel_risk(
@@ -183,8 +217,8 @@ def pixel_risk(
     """(H, W) float32 off-road probability ``q`` of each pixel (module docstring).
 
     ``drivable`` is the layer's mask (its rules applied); without ``road_prob`` (lidar, GT) ``q``
-    is ``1 - drivable``. With it, ``q = 1 - p_calibrated`` inside the mask, 0 on road the
-    ``scan`` saw, 1 elsewhere.
+    is ``1 - drivable``. With it, ``q = 1 - p_calibrated`` inside the mask, 0 where the ``scan``
+    alone says drivable (:func:`observed_road`), 1 elsewhere.
     """
     outside = ~np.asarray(drivable, dtype=bool)
     if road_prob is None:
@@ -194,7 +228,8 @@ def pixel_risk(
         p = calibration.road_prob(p, distance_to_scan_m(scan, m_per_px))
     q = 1.0 - p
     if scan is not None:
-        q = np.where(observed_road(scan, m_per_px), 0.0, q)
+        ego = BevGeometry(size_px=q.shape[0], m_per_px=m_per_px).ego_px
+        q = np.where(observed_road(scan, m_per_px, ego), 0.0, q)
     return np.where(outside, 1.0, q).astype(np.float32)
 
 
@@ -212,10 +247,11 @@ class RiskField:
 
 
 def risk_field(q: np.ndarray, *, radius_px: float, m_per_px: float, cfg: RiskConfig = RiskConfig(),  # noqa: B008
-               calibration: RiskCalibration | None = None) -> RiskField:  # fmt: skip
+               calibration: RiskCalibration | None = None, assumed: np.ndarray | None = None) -> RiskField:  # fmt: skip
     """Admissible sets and cost of one frame from its pixel risk ``q`` (:func:`pixel_risk`).
 
-    ``radius_px`` is the footprint discs' radius (``PlannerConfig.clearance_m / m_per_px``).
+    ``radius_px`` is the footprint discs' radius (``PlannerConfig.clearance_m / m_per_px``);
+    ``assumed`` (:func:`assumed_road`) are pixels the clearance term does not count as room.
     """
     cal = calibration or RiskCalibration()
     pooled = pooled_disc_risk(q, radius_px)
@@ -224,7 +260,8 @@ def risk_field(q: np.ndarray, *, radius_px: float, m_per_px: float, cfg: RiskCon
     drivable = q <= t_far
     # pooled <= t is safe_mask(q <= t): the same disc of pixels (strictly within the radius).
     safe_near, safe_far = pooled <= t_near, pooled <= t_far
-    margin_m = distance_transform_edt(np.pad(safe_far, 1, mode="edge"))[1:-1, 1:-1] * m_per_px
+    room = safe_far if assumed is None else safe_far & ~assumed
+    margin_m = distance_transform_edt(np.pad(room, 1, mode="edge"))[1:-1, 1:-1] * m_per_px
     cost = (1.0 + cfg.risk_cost * cal.box_risk(np.minimum(pooled, 1.0))
             + cfg.clearance_cost * np.clip(1.0 - margin_m / cfg.clearance_m, 0.0, 1.0))  # fmt: skip
     return RiskField(q, pooled, drivable, safe_near, safe_far, cost.astype(np.float32), (t_near, t_far))

@@ -53,6 +53,9 @@ JUNCTION, END = 1, 2
 CLOSING_M: dict[str, tuple[float, float]] = {"scan": (5.2, 4.4), "map": (2.0, 2.0)}
 #: The closing before issue 24: even 8 / 6 px squares (anchored off-centre) for the scan.
 LEGACY_CLOSING_M: dict[str, tuple[float, float]] = {"scan": (3.2, 2.6), "map": (2.0, 2.0)}
+#: Radius (m) of the disc around the ego taken as drivable: the car stands on the road, and an
+#: HDL-64E at 1.73 m sees no ground within ~3.7 m, so every scan has a hole under the car.
+EGO_FREE_RADIUS_M = 4.0
 #: How the planner's mask treats what the scan saw: ``fixed`` (odd kernels; no closing, hole
 #: filling or ego disc turns a seen obstacle drivable, nor does a model's map) or ``legacy``
 #: (the mask before issue 24, for the ablation that separates the mask fix from the planner).
@@ -165,6 +168,12 @@ def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0
     return lab == lab[rr[k], cc[k]] if d[k] <= search_px else np.zeros_like(mask, dtype=bool)
 
 
+def ego_disc(shape: tuple[int, ...], ego_px: tuple[float, float], radius_px: float) -> np.ndarray:
+    """(H, W) bool: pixels within ``radius_px`` of the ego (px, py)."""
+    yy, xx = np.ogrid[: shape[0], : shape[1]]
+    return np.asarray((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= radius_px**2)
+
+
 def seen_obstacles(scan: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
     """(H, W) bool: pixels the scan saw (labelled) as something the car may not drive on."""
     return (np.asarray(scan) != L.UNLABELED) & ~road_mask(scan, free_ids)
@@ -178,7 +187,7 @@ def drivable_area(
     ego_px: tuple[float, float],
     free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS,
     max_hole_m2: float = 25.0,
-    ego_free_radius_m: float = 4.0,
+    ego_free_radius_m: float = EGO_FREE_RADIUS_M,
     keep_obstacles: bool = False,
     obstacles: np.ndarray | None = None,
     closing_m: tuple[float, float] | None = None,
@@ -200,8 +209,7 @@ def drivable_area(
     dilate_m, erode_m = closing_m if closing_m is not None else CLOSING_M[kind]
     free = road = road_mask(class_map, free_ids)
     if ego_free_radius_m > 0:
-        yy, xx = np.ogrid[: road.shape[0], : road.shape[1]]
-        road = road | ((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= (ego_free_radius_m / m_per_px) ** 2)
+        road = road | ego_disc(road.shape, ego_px, ego_free_radius_m / m_per_px)
     closed = close_mask(road, m_per_px=m_per_px, dilate_m=dilate_m, erode_m=erode_m, odd=odd_kernels)
     area = fill_small_holes(closed, m_per_px=m_per_px, max_hole_m2=max_hole_m2)
     if keep_obstacles:
