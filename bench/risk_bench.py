@@ -35,7 +35,7 @@ from stages.planning.arms import match_arms
 from stages.planning.calibrate import CalibrationFrame, box_samples, fit_calibration
 from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame
 from stages.planning.hybrid_astar import PlannerConfig, profile_config
-from stages.planning.risk import RiskCalibration, RiskConfig, pixel_risk
+from stages.planning.risk import RiskCalibration, RiskConfig
 
 Planner = Callable[[int], tuple[FrameSkeleton, object]]
 
@@ -112,8 +112,7 @@ def main() -> None:
         def run(k: int) -> tuple[FrameSkeleton, object]:
             fs = skeletonize_frame(maps[k], layer, geom, scan=scans[k])
             prob = roads[k] if layer == "pred" else None
-            q = pixel_risk(fs.drivable, road_prob=prob, scan=scans[k], m_per_px=geom.m_per_px, calibration=c)
-            rfs, _, res = plan_frame_risk(fs, q, goals[k], geom, cfg, risk, c, scan=scans[k])
+            rfs, _, res = plan_frame_risk(fs, prob, goals[k], geom, cfg, risk, c, scan=scans[k])
             return rfs, res
 
         return run

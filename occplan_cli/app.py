@@ -508,6 +508,61 @@ def calibrate(
 
 @app.command()
 @clear_errors
+def reliability(
+    maps: Annotated[
+        list[Path], typer.Option("--maps", help="occplan.maps files of one model (repeatable), with road_prob.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="The occplan.reliability file to write.")],
+    calibration: Annotated[
+        Path | None,
+        typer.Option(
+            "--calibration",
+            help="An occplan.calibration file (from `occplan calibrate` on val) to check beside the raw probability.",
+        ),
+    ] = None,
+    split: Annotated[SplitName, typer.Option("--split", help="Frames to check on (test: what the fit never saw).")] = (
+        "test"
+    ),
+    max_frames: Annotated[
+        int, typer.Option("--max-frames", min=1, help="At most this many frames, evenly spread over the files.")
+    ] = 300,
+    figure: Annotated[
+        Path | None, typer.Option("--figure", help="Also draw the reliability diagrams into this PNG.")
+    ] = None,
+    mask: MaskRule = "fixed",
+    force: Force = False,
+) -> None:
+    """Say how far a model's road probability can be read as a chance, on frames a calibration never saw.
+
+    Over the pixels the scan did not see and GT knows: among pixels given p, how many are road,
+    per band of distance to the scan (expected calibration error, ECE); and per car box: among
+    poses given a risk r, how many boxes leave GT's road by more than 0.3 m. Each raw and, with
+    --calibration, calibrated (docs/planning.md). `occplan calibrate` prints the same in-sample.
+    """
+    from stages.metrics.calibration import DISTANCE_BANDS_M as DISTANCE_BANDS
+    from stages.planning.pipeline import reliability_file
+
+    refuse_existing(out, force)
+    with progress_bar("reliability", unit="frames") as update:
+        s = reliability_file(maps, out, calibration_file=calibration, split=split, rule=mask, max_frames=max_frames,
+                             figure=figure, force=force, progress=update)  # fmt: skip
+    c = s.check
+    bands = [f"{lo:g}-{hi:g} m" if hi != float("inf") else f"{lo:g}+ m"
+             for lo, hi in zip(DISTANCE_BANDS, DISTANCE_BANDS[1:], strict=False)]  # fmt: skip
+    cols = (bands, c.band_pixels, c.band_ece_raw, c.band_ece_calibrated)
+    rows = [[b, f"{n:,}", f"{r:.3f}", f"{a:.3f}"] for b, n, r, a in zip(*cols, strict=True)]
+    rows.append(["all unseen", f"{c.pixel_raw.total:,}", f"{c.pixel_raw.ece:.3f}", f"{c.pixel_calibrated.ece:.3f}"])
+    after = "ECE calibrated" if s.calibrated_on else "ECE (no --calibration)"
+    console.print(_table(f"reliability of {s.model} on {s.frames} {split} frames", ["distance to the scan", "pixels",
+                         "ECE raw", after], rows))  # fmt: skip
+    console.print(
+        f"boxes: {c.boxes:,}, {c.box_off_road_pct:.1f} % off road; box ECE {c.box_raw.ece:.3f} raw, "
+        f"{c.box_calibrated.ece:.3f} calibrated\nwrote {out}" + (f" and {figure}" if figure else "")
+    )
+
+
+@app.command()
+@clear_errors
 def score(
     plans: Annotated[
         list[Path],

@@ -15,6 +15,8 @@ from stages.errors import InputError
 from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.plans import read_plans
+from stages.metrics.calibration import Reliability
+from stages.planning.calibrate import CalibrationCheck
 from stages.planning.frame import skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES
 from stages.planning.pipeline import open_layers
@@ -138,3 +140,24 @@ def frame_picture(
         if not plan_files:
             return frame_pair_figure(f["lidar"][i], f["gt"][i], A.geometry_of(f), f["goal_px"][i], title, scale)
     return plan_picture(plan_files, int(ids[i]), title, scale, figure)
+
+
+def reliability_figure(checks: dict[str, CalibrationCheck]) -> np.ndarray:
+    """Reliability diagrams (RGB uint8), one row per model of ``checks``: per unseen pixel
+    (observed % road against predicted %) and per car box (observed % off road against
+    predicted %), each raw and calibrated, with the diagonal of a perfect calibration."""
+    from stages.viz import grid, line_plot
+
+    def curve(rel: Reliability) -> tuple[np.ndarray, np.ndarray]:
+        full = rel.count > 0
+        return 100 * rel.mean_prob[full], 100 * rel.frequency[full]
+
+    ideal = (np.array([0.0, 100.0]), np.array([0.0, 100.0]))
+    panels = []
+    for name, c in checks.items():
+        for what, raw, cal in (("pixel: % road", c.pixel_raw, c.pixel_calibrated),
+                               ("car box: % off road", c.box_raw, c.box_calibrated)):  # fmt: skip
+            series = {"ideal": ideal, f"raw (ECE {raw.ece:.3f})": curve(raw),
+                      f"calibrated ({cal.ece:.3f})": curve(cal)}  # fmt: skip
+            panels.append(line_plot(series, f"{name}, per {what}", "predicted %", "observed %", size=(520, 340)))
+    return grid(panels, 2)

@@ -58,3 +58,22 @@ def test_the_optimistic_map_goes_nowhere_and_that_is_a_failure(scored):
     goal, res = plan_frame(fs.drivable, fs.graph, np.array([64.0, 0.0]), GEOM, PlannerConfig())
     assert goal is None and res.status == "goal_at_start" and not res.success
     assert BY_KEY[HEADLINE_SAFETY].safety and BY_KEY[HEADLINE_SAFETY].headline
+
+
+def test_every_reckless_row_loses_safe_commitment_and_safety_to_ol_in_a_log_replay(tmp_path):
+    # The drive's figures are held to the tables' test: a planner that ignores the world, or
+    # one that always turns left, must commit to the side street later (or never) than OL.
+    from stages.drive.online import DriveConfig
+    from stages.drive.pipeline import drive_file
+    from stages.metrics.reference_rows import ReferenceStepPlanner
+    from tests.handmade_frames import GEOM
+
+    frames = side_street_frames(tmp_path / "frames.h5", left_kerb_hidden_until=22)
+    ol = drive_file(frames, tmp_path / "ol.h5", DriveConfig(layer="lidar"), row="OL", split="test").summary
+    assert ol.commitment_m is not None and ol.commitment_m.value > 5 and ol.shares["compliant_pct"].value > 50
+    for name in REFERENCE_ROWS:
+        s = drive_file(frames, tmp_path / f"{name}.h5", DriveConfig(layer="pred"), row=name, split="test",
+                       planner=ReferenceStepPlanner(name, GEOM)).summary  # fmt: skip
+        assert s.frames == ol.frames, name
+        assert s.commitment_m is not None and s.commitment_m.value < ol.commitment_m.value, (name, s.commitment_m)
+        assert s.shares["compliant_pct"].value < ol.shares["compliant_pct"].value, (name, s.shares["compliant_pct"])

@@ -42,8 +42,12 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
     assert "(hard / easy)" in t2 and t2.count("\n|") >= 8
     for name in ("figure1.png", "figure3.png", "table1.tex", "table1.csv", "score.h5", "differences.md",
                  "heldout.md", "heldout.table1.json", "drive.md", "drive.json", "town_stats.md", "mask_legacy.md",
-                 "mask_legacy.table1.json"):  # fmt: skip
+                 "mask_legacy.table1.json", "reliability.md", "reliability.png"):  # fmt: skip
         assert (out / name).stat().st_size > 100, name
+    rel_md = (out / "reliability.md").read_text()
+    for model in ("DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours"):  # every model is calibrated and checked on test
+        assert f"| {model} |" in rel_md, model
+    assert "Calibration of every model" in (out / "README.md").read_text()
     assert list(json.loads((out / "mask_legacy.table1.json").read_text())["rows"]) == [
         "OL", "DeepFillv2", "Pix2Pix", "Pix2PixHD", "Ours", "Nearest fill", "GT"]  # fmt: skip
     assert "Ours, risk-aware" in json.loads((out / "heldout.table1.json").read_text())["rows"]

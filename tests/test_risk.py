@@ -107,8 +107,7 @@ def test_the_risk_aware_plan_keeps_out_of_a_wall_the_argmax_plan_drives_into() -
     fs = skeletonize_frame(pred, "pred", GEOM, scan=scan)
     _, argmax = plan_frame(fs.drivable, fs.graph, goal, GEOM, CFG)
     assert argmax.success
-    q = pixel_risk(fs.drivable, road_prob=prob, scan=scan, m_per_px=GEOM.m_per_px)
-    _, _, risk = plan_frame_risk(fs, q, goal, GEOM, CFG, RiskConfig())
+    _, _, risk = plan_frame_risk(fs, prob, goal, GEOM, CFG, RiskConfig(), scan=scan)
     assert risk.success, risk.status
     into_wall = path_compliance(argmax.path, gt, GEOM.m_per_px)
     kept_out = path_compliance(risk.path, gt, GEOM.m_per_px)
@@ -190,3 +189,61 @@ def test_calibrate_and_the_risk_mode_refuse_bad_input_in_one_line(fill_maps: tup
         assert res.exit_code == 2, (args, res.output)
         assert needle in res.output and "Traceback" not in res.output, (args, res.output)
     assert not (tmp_path / "c.h5").exists() and not (tmp_path / "p.h5").exists()
+
+
+def _half_road_frames(prob: float, n: int = 4) -> list:
+    """Frames whose unseen half is road on half its 8 px blocks, at random, and whose road
+    probability there is ``prob`` everywhere: ``prob`` 0.5 is calibrated, 0.95 overconfident."""
+    from stages.planning.calibrate import CalibrationFrame
+
+    rng = np.random.default_rng(3)
+    frames = []
+    for _ in range(n):
+        blocks = rng.random((16, 16)) < 0.5
+        gt = np.where(np.kron(blocks, np.ones((8, 8), bool)), L.ROAD, L.SIDEWALK).astype(np.uint8)
+        scan = np.zeros_like(gt)
+        scan[64:] = gt[64:]  # the scan saw the lower half (the ego's side)
+        road_prob = np.where(scan == L.ROAD, 1.0, np.where(scan == L.UNLABELED, prob, 0.0)).astype(np.float32)
+        frames.append(CalibrationFrame(road_prob, scan, gt, np.ones(gt.shape, bool)))
+    return frames
+
+
+def test_the_reliability_check_says_worse_for_an_overconfident_model_and_calibration_mends_it() -> None:
+    from stages.planning.calibrate import check_calibration, fit_calibration
+
+    honest = check_calibration(_half_road_frames(0.5), GEOM, CFG, RiskCalibration())
+    sure = check_calibration(_half_road_frames(0.95), GEOM, CFG, RiskCalibration())
+    assert honest.pixel_raw.ece < 0.05 and sure.pixel_raw.ece > 0.35  # the check can say worse
+    assert sure.pixel_calibrated.ece == sure.pixel_raw.ece  # the identity calibrates nothing
+    cal, _ = fit_calibration(_half_road_frames(0.95, n=6), GEOM, CFG, fitted_on="val")
+    mended = check_calibration(_half_road_frames(0.95), GEOM, CFG, cal)
+    assert mended.pixel_raw.ece == sure.pixel_raw.ece and mended.pixel_calibrated.ece < 0.05
+    assert mended.boxes == sure.boxes > 0  # the same poses under both readings
+    assert mended.box_calibrated.ece < mended.box_raw.ece
+
+
+def test_reliability_on_the_command_line(fill_maps: tuple[Path, Path], tmp_path: Path) -> None:
+    from stages.io.calibration import read_reliability
+
+    frames, maps = fill_maps
+    cal = tmp_path / "cal.h5"
+    assert (
+        _cli("calibrate", "--maps", str(maps), "--out", str(cal), "--split", "all", "--max-frames", "8").exit_code == 0
+    )
+    out, png = tmp_path / "rel.h5", tmp_path / "rel.png"
+    res = _cli("reliability", "--maps", str(maps), "--calibration", str(cal), "--split", "all", "--max-frames", "8",
+               "--out", str(out), "--figure", str(png))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "ECE raw" in res.output and "all unseen" in res.output and png.stat().st_size > 1000
+    check, summary = read_reliability(out)
+    assert summary["model"] == "Nearest fill" and summary["calibrated_on"] and len(check.band_pixels) == 5
+    assert check.pixel_raw.total == sum(check.band_pixels)
+    res = _cli("reliability", "--maps", str(maps), "--out", str(out), "--split", "all")
+    assert res.exit_code == 2 and "already exists" in res.output, res.output
+    for args, needle in (
+        (("--maps", str(frames)), "is not an occplan.maps file"),
+        (("--maps", str(maps), "--calibration", str(maps)), "expected 'occplan.calibration'"),
+    ):
+        res = _cli("reliability", *args, "--split", "all", "--out", str(tmp_path / "bad.h5"))
+        assert res.exit_code == 2 and needle in res.output and "Traceback" not in res.output, res.output
+    assert not (tmp_path / "bad.h5").exists()

@@ -30,7 +30,7 @@ def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     from stages.drive.online import DriveConfig
     from stages.drive.pipeline import drive_file
     from stages.fill import fill_file
-    from stages.planning.pipeline import calibrate_file, plan_file, skeletonize_file
+    from stages.planning.pipeline import calibrate_file, plan_file, reliability_file, skeletonize_file
 
     d = tmp_path_factory.mktemp("kinds")
     frames = d / "frames.h5"
@@ -40,9 +40,10 @@ def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     plan_file(frames, d / "frames.plan.h5")
     drive_file(frames, d / "drive.h5", DriveConfig(layer="lidar"), row="OL", last=int(_first_ids(frames) + 6))
     calibrate_file([d / "maps.h5"], d / "cal.h5", split="all", max_frames=20)
+    reliability_file([d / "maps.h5"], d / "rel.h5", calibration_file=d / "cal.h5", split="all", max_frames=10)
     return {"occplan.frames": frames, "occplan.maps": d / "maps.h5", "occplan.skeleton": d / "frames.skeleton.h5",
             "occplan.plans": d / "frames.plan.h5", "occplan.drive": d / "drive.h5",
-            "occplan.calibration": d / "cal.h5"}  # fmt: skip
+            "occplan.calibration": d / "cal.h5", "occplan.reliability": d / "rel.h5"}  # fmt: skip
 
 
 def _first_ids(frames: Path) -> int:
@@ -52,7 +53,7 @@ def _first_ids(frames: Path) -> int:
 
 def _readers() -> dict[str, Callable[[Path], object]]:
     from stages.drive.pipeline import read_drive_frames
-    from stages.io.calibration import read_calibration
+    from stages.io.calibration import read_calibration, read_reliability
     from stages.io.frames import open_frames
     from stages.io.maps import open_maps
     from stages.io.plans import open_plans, open_skeleton
@@ -66,7 +67,8 @@ def _readers() -> dict[str, Callable[[Path], object]]:
 
     return {"occplan.frames": opened(open_frames), "occplan.maps": opened(open_maps),
             "occplan.skeleton": opened(open_skeleton), "occplan.plans": opened(open_plans),
-            "occplan.drive": lambda p: read_drive_frames([p]), "occplan.calibration": read_calibration}  # fmt: skip
+            "occplan.drive": lambda p: read_drive_frames([p]), "occplan.calibration": read_calibration,
+            "occplan.reliability": read_reliability}  # fmt: skip
 
 
 def _other_dtype(dtype: np.dtype) -> np.dtype:

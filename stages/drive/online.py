@@ -20,14 +20,15 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from stages.catalog import LAYER_NAMES, MODE_NAMES
 from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
-from stages.planning.frame import plan_problem, risk_skeleton, skeletonize_frame, solve, start_pose
+from stages.planning.frame import plan_problem, risk_problem, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
-from stages.planning.risk import RiskCalibration, RiskConfig, assumed_road, pixel_risk
+from stages.planning.risk import RiskCalibration, RiskConfig
 from stages.planning.skeleton import MASK_RULES, SkeletonGraph
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
@@ -91,6 +92,16 @@ class StepResult:
     ms: dict[str, float]  # inpaint, skeleton, plan, total
 
 
+class StepPlanner(Protocol):
+    """What a log replay drives (:func:`~stages.drive.pipeline.drive_file`): :class:`OnlinePlanner`,
+    or any planner of one frame at a time (the reckless reference rows of
+    :mod:`stages.metrics.reference_rows`)."""
+
+    def reset(self) -> None: ...
+
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult: ...
+
+
 def reuse_previous(
     prev_path: np.ndarray, safe: np.ndarray, local_goal: np.ndarray | None, geom: BevGeometry, cfg: PlannerConfig,
     *, safe_near: np.ndarray | None = None, near_m: float = 0.0,
@@ -152,12 +163,9 @@ class OnlinePlanner:
         fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False)
         cost = safe_near = None
         if cfg.mode == "risk":
-            q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
-                           calibration=cfg.calibration)  # fmt: skip
-            fs, risk = risk_skeleton(fs, q, self.geom, cfg.planner, cfg.risk, cfg.calibration,
-                                     assumed=assumed_road(scan, self.geom.m_per_px), with_arms=False)  # fmt: skip
+            fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,
+                                          scan=scan, with_arms=False)  # fmt: skip
             cost, safe_near = risk.cost, risk.safe_near
-            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner, safe=risk.safe_far)
         else:
             prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner)
         t2 = time.perf_counter()

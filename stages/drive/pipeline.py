@@ -28,7 +28,7 @@ from stages.drive.metrics import (
     stability_m,
     summarise,
 )
-from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepResult
+from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner, StepResult
 from stages.errors import InputError
 from stages.geometry import BevGeometry, path_to_other_frame
 from stages.io import artifacts as A
@@ -123,8 +123,12 @@ def drive_file(
     frames_file: Path, out: Path, cfg: DriveConfig, *, predictor: Predictor | None = None, row: str = "",
     split: str | None = None, first: int | None = None, last: int | None = None, force: bool = False,
     progress: Callable[[int, int], None] | None = None, on_frame: Callable[[dict], None] | None = None,
+    planner: StepPlanner | None = None,
 ) -> DriveSummary:  # fmt: skip
     """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order.
+
+    The car plans with ``OnlinePlanner(cfg, geom, predictor)`` unless ``planner`` is given (any
+    :class:`~stages.drive.online.StepPlanner`; ``cfg`` then only names the drive's layer and mode).
 
     ``on_frame`` receives, per frame, what a video needs (the step result, the scan, GT, the
     car's future route in this frame's pixels, turn information).
@@ -144,7 +148,7 @@ def drive_file(
             raise InputError(frames_file, "has no frames in the range asked")
         meta = {k: f[k][...] for k in ("pose", "goal_px", "turn_id", "difficulty", "goal_turn_deg", "route_s_m")}
         turns = {int(i): float(e) for i, e in zip(f["turns/id"][...], f["turns/entry_s_m"][...], strict=True)}
-        planner = OnlinePlanner(cfg, geom, predictor)
+        planner = planner if planner is not None else OnlinePlanner(cfg, geom, predictor)
         rec = _Recorder(len(rows))
         prev = None
         for k, r in enumerate(rows):

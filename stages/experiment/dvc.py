@@ -56,7 +56,8 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
                     f"    cmd: occplan inpaint {source} --frames data/frames_seq{_seq(s)}.h5 --split {split} "
                     f"--out {maps}.h5 --force && occplan plan --map {maps}.h5 --out {maps}.plan.h5 --force --workers 2",
                     f"    deps: [{', '.join(deps)}]", f"    outs: [{maps}.plan.h5]"]  # fmt: skip
-    for key in spec.risk_models:  # calibrated on the training sequences' val splits, then test planned in risk mode
+    calibrated = [m for m in models if m in spec.risk_models or spec.reliability]
+    for key in calibrated:  # calibrated on the training sequences' val splits; risk models then plan test
         val_maps = [f"data/{key}_val_seq{_seq(s)}.h5" for s in seqs]
         cal = f"data/{key}.calibration.h5"
         inpaints = [f"occplan inpaint --model models/{key}.h5 --frames data/frames_seq{_seq(s)}.h5 --split val "
@@ -64,6 +65,15 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
         calibrate = f"occplan calibrate {' '.join('--maps ' + m for m in val_maps)} --out {cal} --force"
         out += [f"  calibrate_{key}:", "    cmd: " + " && ".join([*inpaints, calibrate]),
                 f"    deps: [models/{key}.h5, {frames.replace(' ', ', ')}]", f"    outs: [{cal}]"]  # fmt: skip
+        if spec.reliability:
+            test_maps = [f"data/{key}_seq{_seq(s)}.h5" for s in seqs]
+            rel = f"data/{key}.reliability.h5"
+            out += [f"  reliability_{key}:",
+                    f"    cmd: occplan reliability {' '.join('--maps ' + m for m in test_maps)} --calibration {cal} "
+                    f"--out {rel} --force", f"    deps: [{', '.join(m[:-3] + '.plan.h5' for m in test_maps)}, {cal}]",
+                    f"    outs: [{rel}]"]  # fmt: skip
+        if key not in spec.risk_models:
+            continue
         for s in every:
             maps = f"data/{key}_seq{_seq(s)}"
             risk_plan = f"data/{key}_risk_seq{_seq(s)}.plan.h5"

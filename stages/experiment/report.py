@@ -121,6 +121,38 @@ def town_statistics(results: Path, frames: dict[int, Path]) -> str:
     return md
 
 
+def reliability_results(results: Path, checks: dict[str, Path]) -> str:
+    """``reliability.md`` and ``reliability.png``: how calibrated each model's road probability
+    is on the test splits, raw and under its calibration fitted on val."""
+    from stages.figures import reliability_figure
+    from stages.io.calibration import read_reliability
+    from stages.metrics.calibration import DISTANCE_BANDS_M
+    from stages.models.registry import display_name
+    from stages.viz import write_png
+
+    read = {display_name(k): read_reliability(f) for k, f in checks.items()}
+    bands = [f"{lo:g}-{hi:g} m" if math.isfinite(hi) else f"{lo:g}+ m"
+             for lo, hi in zip(DISTANCE_BANDS_M, DISTANCE_BANDS_M[1:], strict=False)]  # fmt: skip
+    header = ["model", *[f"pixel ECE {b}" for b in bands], "pixel ECE, all unseen", "box ECE", "boxes off road (%)"]
+    rows = []
+    for name, (c, _) in read.items():
+        cells = [f"{r:.3f} → {a:.3f}" for r, a in zip(c.band_ece_raw, c.band_ece_calibrated, strict=True)]
+        cells += [f"{c.pixel_raw.ece:.3f} → {c.pixel_calibrated.ece:.3f}",
+                  f"{c.box_raw.ece:.3f} → {c.box_calibrated.ece:.3f}", f"{c.box_off_road_pct:.1f}"]  # fmt: skip
+        rows.append([name, *cells])
+    any_check = next(iter(read.values()))[0]
+    md = ("Expected calibration error (ECE) of each model's road probability on the test splits, raw → "
+          "calibrated (temperatures per band of distance to the scan and the box map, fitted by "
+          "`occplan calibrate` on the val splits; `occplan reliability`). Pixels: unseen by the "
+          f"scan, known to GT ({any_check.pixel_raw.total:,} for each model). Boxes: poses on the model's "
+          "drivable set, outcome = the car's box leaves GT's road by more than 0.3 m "
+          f"({any_check.boxes:,} for the first model). Diagrams: `reliability.png`.\n\n"
+          + _markdown_table(header, rows) + "\n")  # fmt: skip
+    (results / "reliability.md").write_text(md)
+    write_png(str(results / "reliability.png"), reliability_figure({n: c for n, (c, _) in read.items()}))
+    return md
+
+
 def _differences_text(summary: ScoreSummary, label: str) -> str:
     """Sentences naming the differences to the reference row whose intervals exclude 0."""
     from stages.metrics.registry import BY_KEY
@@ -141,7 +173,7 @@ def _differences_text(summary: ScoreSummary, label: str) -> str:
 def results_readme(
     results: Path, opts: RunOptions, spec: Experiment, source: str, root: Path, main: ScoreSummary,
     held: ScoreSummary | None, drive_md: str, town_md: str, timing: str, commit_text: str, models: list[str],
-    old_mask: ScoreSummary | None = None,
+    old_mask: ScoreSummary | None = None, reliability_md: str = "",
 ) -> None:  # fmt: skip
     """``results/README.md``: what produced the results, Table 1, what the intervals support, and
     (with ``old_mask``) Table 1 again under the planner's mask before issue 24."""
@@ -187,6 +219,7 @@ CSV, JSON and LaTeX; per-frame scores in `score.h5`; figures: `figure1.png`, `fi
 A video of the risk-aware drive through the first test turn of seq 0: `drive.mp4`
 (H.264; still: `drive_frame.png`).
 {_old_mask_text(old_mask)}
+{_reliability_text(reliability_md)}
 ## The synthetic town against real KITTI-360 (`town_stats.md`)
 
 {town_md}
@@ -195,6 +228,17 @@ A video of the risk-aware drive through the first test turn of seq 0: `drive.mp4
 {timing}
 """
     (results / "README.md").write_text(text)
+
+
+def _reliability_text(reliability_md: str) -> str:
+    if not reliability_md:
+        return ""
+    return f"""
+## Calibration of every model (`reliability.md`)
+
+{reliability_md}
+![Reliability of each model's road probability on test, per pixel and per car box](reliability.png)
+"""
 
 
 def _old_mask_text(old_mask: ScoreSummary | None) -> str:

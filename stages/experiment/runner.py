@@ -188,6 +188,17 @@ def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) ->
     return out
 
 
+def reliability_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str, calibration: Path) -> Path:
+    """How calibrated table model ``key`` is on the test splits, raw and under its val calibration."""
+    from stages.planning.pipeline import reliability_file
+
+    maps = [opts.data / f"{key}_seq{seq:02d}.h5" for seq in spec.sequences]
+    out = opts.data / f"{key}.reliability.h5"
+    p.steps.run(f"reliability {key}", out, reliability_file, [*maps, calibration], map_files=maps, out=out,
+                calibration_file=calibration, split="test", force=True)  # fmt: skip
+    return out
+
+
 def _risk_rows(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, calibrations: dict[str, Path]) -> list[Path]:
     """The risk-aware rows of one sequence: each risk model's maps planned with ``--mode risk``."""
     from stages.models.registry import display_name
@@ -279,7 +290,10 @@ def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult
     plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
     held_plans = _rows_plans(p, opts, spec, spec.heldout, "all") if spec.heldout is not None else []
     # A spec of other rows (a trial model's) keeps only the risk rows of models it trains.
-    calibrations = {key: calibration_of(p, opts, spec, key) for key in spec.risk_models if key in p.model_files}
+    calibrated = [k for k in (table_models(spec) if spec.reliability else spec.risk_models) if k in p.model_files]
+    every_calibration = {key: calibration_of(p, opts, spec, key) for key in calibrated}
+    checks = {key: reliability_of(p, opts, spec, key, cal) for key, cal in every_calibration.items()}
+    calibrations = {k: c for k, c in every_calibration.items() if k in spec.risk_models}
     for seq in spec.sequences:
         plans[seq] += _risk_rows(p, opts, spec, seq, calibrations)
     if spec.heldout is not None:
@@ -297,9 +311,10 @@ def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult
         report.figures(results, plans[spec.sequences[0]])
         drive_md = report.drive_results(results, drives, spec)
         town_md = report.town_statistics(results, p.frames)
+        reliability_md = report.reliability_results(results, checks) if checks else ""
         p.steps.add_time("score+figures", time.perf_counter() - t)
         report.results_readme(results, opts, spec, p.source, p.root, main, held, drive_md, town_md, p.steps.table(),
-                              p.commit, table_models(spec), old_mask)  # fmt: skip
+                              p.commit, table_models(spec), old_mask, reliability_md)  # fmt: skip
     return ExperimentResult(main.markdown1, [drive_md], p.steps.table())
 
 

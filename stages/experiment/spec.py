@@ -104,6 +104,9 @@ class Experiment:
     risk_models : tuple of str
         Table models that also get a risk-aware row (``plan --mode risk``), calibrated on the
         training sequences' val splits.
+    reliability : bool
+        Calibrate every table model on val and check its calibration on the test splits
+        (``occplan reliability``): ``reliability.md`` and ``reliability.png``.
     mask_ablation : bool
         Also plan and score every row of the test splits with the mask before issue 24
         (``mask_legacy.*``): what the mask fix bought, apart from the risk-aware planner.
@@ -126,6 +129,7 @@ class Experiment:
     drive_differences: tuple[tuple[str, str, str], ...] = ()
     video: bool = False
     risk_models: tuple[str, ...] = ()
+    reliability: bool = False
     mask_ablation: bool = False
     variants: tuple[Variant, ...] = ()
     seeded: tuple[str, ...] = ()
@@ -173,6 +177,7 @@ TABLE1 = Experiment(
     ),
     video=True,
     risk_models=("ours",),
+    reliability=True,
     mask_ablation=True,
 )
 

@@ -48,6 +48,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.model": 2,  # 2: sealed
     "occplan.drive": 2,  # 2: box compliance and the plan's end to the route (safe commitment)
     "occplan.calibration": 1,
+    "occplan.reliability": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

@@ -1,4 +1,5 @@
-"""``occplan.calibration`` artifacts (``occplan calibrate``): a model's risk calibration, fitted on val.
+"""``occplan.calibration`` artifacts (``occplan calibrate``): a model's risk calibration, fitted on val;
+``occplan.reliability`` artifacts (``occplan reliability``): how calibrated a model is on other frames.
 
 Attributes: ``calibration`` (the :class:`~stages.planning.risk.RiskCalibration` as JSON, what the
 planner reads), ``model`` (the maps' row), ``report`` (JSON: boxes, box ECE before and after,
@@ -17,7 +18,8 @@ import numpy as np
 
 from stages.errors import InputError
 from stages.io import artifacts as A
-from stages.planning.calibrate import CalibrationReport
+from stages.metrics.calibration import Reliability
+from stages.planning.calibrate import CalibrationCheck, CalibrationReport
 from stages.planning.risk import RiskCalibration
 
 
@@ -46,3 +48,50 @@ def read_calibration(path: str | Path) -> tuple[RiskCalibration, str]:
         except (KeyError, ValueError, TypeError):
             raise InputError(path, "is damaged: its calibration attribute is not a risk calibration") from None
         return cal, str(f.attrs.get("model", ""))
+
+
+#: The reliability diagrams of an ``occplan.reliability`` file, by dataset prefix.
+DIAGRAMS = ("pixel_raw", "pixel_calibrated", "box_raw", "box_calibrated")
+
+
+def write_reliability(out: Path, check: CalibrationCheck, *, model: str, calibrated_on: str, params: dict[str, Any],
+                      inputs: list[dict[str, str]], force: bool) -> None:  # fmt: skip
+    """Write ``check`` (docs/artifacts.md, ``occplan.reliability``)."""
+    summary = {"model": model, "calibrated_on": calibrated_on, "boxes": check.boxes,
+               "box_off_road_pct": check.box_off_road_pct, "band_pixels": list(check.band_pixels),
+               "band_ece_raw": list(check.band_ece_raw), "band_ece_calibrated": list(check.band_ece_calibrated),
+               **{f"{d}_ece": getattr(check, d).ece for d in DIAGRAMS}}  # fmt: skip
+    with A.create_artifact(out, "occplan.reliability", stage="reliability", params=params, inputs=inputs,
+                           force=force) as f:  # fmt: skip
+        f.attrs["model"] = model
+        f.attrs["summary"] = json.dumps(summary)
+        A.create_checked_dataset(f, "band_pixels", np.asarray(check.band_pixels, np.int64))
+        A.create_checked_dataset(f, "band_ece_raw", np.asarray(check.band_ece_raw, np.float64))
+        A.create_checked_dataset(f, "band_ece_calibrated", np.asarray(check.band_ece_calibrated, np.float64))
+        for d in DIAGRAMS:
+            rel: Reliability = getattr(check, d)
+            A.create_checked_dataset(f, f"{d}_mean_prob", np.asarray(rel.mean_prob, np.float64))
+            A.create_checked_dataset(f, f"{d}_frequency", np.asarray(rel.frequency, np.float64))
+            A.create_checked_dataset(f, f"{d}_count", np.asarray(rel.count, np.int64))
+
+
+def read_reliability(path: str | Path) -> tuple[CalibrationCheck, dict[str, Any]]:
+    """(the check, its summary) of an ``occplan.reliability`` file; one clear line when it is not one."""
+    path = Path(path)
+    with A.open_checked(path, "occplan.reliability") as f:
+        try:
+            summary = json.loads(str(f.attrs["summary"]))
+        except (KeyError, ValueError):
+            raise InputError(path, "is damaged: its summary attribute is not JSON") from None
+        rels = {}
+        for d in DIAGRAMS:
+            count = np.asarray(f[f"{d}_count"][()], np.int64)
+            edges = np.linspace(0.0, 1.0, len(count) + 1)
+            mean, freq = (np.asarray(f[f"{d}_{k}"][()], np.float64) for k in ("mean_prob", "frequency"))
+            rels[d] = Reliability(edges, mean, freq, count)
+        check = CalibrationCheck(tuple(int(v) for v in f["band_pixels"][()]),
+                                 tuple(float(v) for v in f["band_ece_raw"][()]),
+                                 tuple(float(v) for v in f["band_ece_calibrated"][()]), rels["pixel_raw"],
+                                 rels["pixel_calibrated"], rels["box_raw"], rels["box_calibrated"],
+                                 float(summary.get("box_off_road_pct", float("nan"))))  # fmt: skip
+    return check, summary

@@ -97,6 +97,12 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("band_ece_before", "float64", rows=False), Dataset("band_ece_after", "float64", rows=False),
         Dataset("box_x", "float64", rows=False), Dataset("box_y", "float64", rows=False),
     ),
+    "occplan.reliability": (
+        Dataset("band_pixels", "int64", rows=False), Dataset("band_ece_raw", "float64", rows=False),
+        Dataset("band_ece_calibrated", "float64", rows=False),
+        *(Dataset(f"{d}_{k}", t, rows=False) for d in ("pixel_raw", "pixel_calibrated", "box_raw", "box_calibrated")
+          for k, t in (("mean_prob", "float64"), ("frequency", "float64"), ("count", "int64"))),
+    ),
 }  # fmt: skip
 
 

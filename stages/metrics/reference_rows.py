@@ -14,7 +14,8 @@ pipeline, in memory):
   far to the left, whatever the route does (it used to get full credit on every left turn).
 
 Each must lose to OL on the headline safety figure (compliant plans of all frames) and on safe
-commitment (frames planned ahead), and none may be bold (``tests/test_reference_rows.py``,
+commitment (frames planned ahead in the tables; commitment distance in a log replay, driven by
+:class:`ReferenceStepPlanner`), and none may be bold (``tests/test_reference_rows.py``,
 ``bench/reference_rows_bench.py``).
 """
 
@@ -22,8 +23,10 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,6 +39,9 @@ from stages.metrics.pipeline import PlanFile
 from stages.planning.frame import plan_frame, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES, PlannerConfig, PlanResult, hybrid_astar
 from stages.render.split import split_rows
+
+if TYPE_CHECKING:
+    from stages.drive.online import StepResult
 
 #: How far ahead, and as far to the left, the always-left planner aims (m).
 LEFT_AHEAD_M = 15.0
@@ -84,6 +90,36 @@ def _always_left(scan: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: 
 
 REFERENCE_ROWS: dict[str, Planner] = {"Optimistic map": _optimistic, "Map-blind": _map_blind,
                                       "Always-left": _always_left}  # fmt: skip
+
+
+class ReferenceStepPlanner:
+    """Reference row ``name`` as a log-replay planner (``drive_file(..., planner=...)``), so the
+    drive's figures (safe commitment, compliance) are held to the same test as the tables'."""
+
+    def __init__(self, name: str, geom: BevGeometry, cfg: PlannerConfig | None = None) -> None:
+        self.name, self.geom, self.cfg = name, geom, cfg or PlannerConfig()
+        self.plan_one = REFERENCE_ROWS[name]
+
+    def reset(self) -> None:  # it keeps nothing from frame to frame
+        pass
+
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
+        from stages.drive.online import StepResult
+        from stages.planning.skeleton import SkeletonGraph
+
+        t0 = time.perf_counter()
+        path, status, _ = self.plan_one(scan, goal_px, self.geom, self.cfg)
+        ms = 1000 * (time.perf_counter() - t0)
+        path = np.asarray(path, np.float64).reshape(-1, 3)
+        length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T))) * self.geom.m_per_px
+        ok = status == "ok"
+        plan = PlanResult(path, ok, status, length if ok else math.inf, 0, ms)
+        n = self.geom.size_px
+        class_map = optimistic_map(scan) if self.name == "Optimistic map" else np.full((n, n), L.ROAD, np.uint8)
+        graph = SkeletonGraph(np.zeros((n, n), bool), np.zeros((0, 2), np.float32), np.zeros(0, np.uint8),
+                              np.zeros((0, 3), np.float32), 0)  # fmt: skip
+        return StepResult(class_map, None, class_map == L.ROAD, graph, None, plan, False,
+                          {"inpaint": 0.0, "skeleton": 0.0, "plan": ms, "total": ms})  # fmt: skip
 
 
 def reference_plan_files(frames_file: Path, split: str | None, cfg: PlannerConfig | None = None) -> list[PlanFile]:

@@ -15,7 +15,9 @@ Two steps, both on frames the model was not trained on (the val split), never on
    are inverted through. Poses whose box is not wholly over GT-known pixels are skipped.
 
 The figures that say whether it worked (ECE before and after, per band and per box) are
-returned beside the calibration and written into its artifact.
+returned beside the calibration and written into its artifact; they are in-sample. On frames the
+fit never saw (test), :func:`check_calibration` measures the same before and after
+(``occplan reliability``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from stages.geometry import BevGeometry
 from stages.metrics.calibration import (
     DISTANCE_BANDS_M,
     PixelOutcomes,
+    Reliability,
     fit_temperature,
     pixel_outcomes,
     reliability,
@@ -168,3 +171,51 @@ def fit_calibration(frames: Iterable[CalibrationFrame], geom: BevGeometry, cfg: 
         float("nan"),
     )  # fmt: skip
     return cal, report
+
+
+@dataclass(frozen=True)
+class CalibrationCheck:
+    """How calibrated a model's road probability is on some frames (normally test), before and
+    after a calibration fitted elsewhere (val): per pixel by band of distance to the scan, over
+    all unseen pixels, and per car box. ``raw`` reads the model's probability as it is (the
+    pooled pixel risk read as a box risk); ``calibrated`` applies the calibration's temperatures
+    and its box map."""
+
+    band_pixels: tuple[int, ...]
+    band_ece_raw: tuple[float, ...]
+    band_ece_calibrated: tuple[float, ...]
+    pixel_raw: Reliability  # all unseen, GT-known pixels
+    pixel_calibrated: Reliability
+    box_raw: Reliability  # outcome: the box leaves GT's road by more than the tolerance
+    box_calibrated: Reliability
+    box_off_road_pct: float
+
+    @property
+    def boxes(self) -> int:
+        return self.box_raw.total
+
+
+def check_calibration(frames: Iterable[CalibrationFrame], geom: BevGeometry, cfg: PlannerConfig,
+                      cal: RiskCalibration, seed: int = 1) -> CalibrationCheck:  # fmt: skip
+    """The reliability of ``frames``' road probability, raw and under ``cal`` (an identity
+    ``cal`` makes both the same). Boxes are drawn as :func:`box_samples` draws them, the same
+    poses for both readings."""
+    frames = list(frames)
+    if not frames:
+        raise ValueError("no frames to check")
+    pixels = PixelOutcomes.concatenate([pixel_outcomes(f.road_prob, f.scan, f.gt, geom.m_per_px) for f in frames])
+    counts = tuple(len(pixels.band(lo, hi).prob) for lo, hi in zip(DISTANCE_BANDS_M[:-1], DISTANCE_BANDS_M[1:],
+                                                                     strict=True))  # fmt: skip
+    pixels_only = RiskCalibration(cal.band_temperatures, fitted_on=cal.fitted_on)
+    raw, scaled = [], []
+    for k, f in enumerate(frames):  # one seed per frame: both readings draw the same poses
+        raw.append(box_samples(f, geom, cfg, RiskCalibration(), np.random.default_rng([seed, k])))
+        scaled.append(box_samples(f, geom, cfg, pixels_only, np.random.default_rng([seed, k])))
+    off = np.concatenate([s[1] for s in raw])
+    box_raw = reliability(np.concatenate([s[0] for s in raw]), off)
+    box_cal = reliability(cal.box_risk(np.concatenate([s[0] for s in scaled])), off)
+    return CalibrationCheck(
+        counts, _band_eces(pixels, None), _band_eces(pixels, cal), reliability(pixels.prob, pixels.is_road),
+        reliability(cal.road_prob(pixels.prob, pixels.distance_m), pixels.is_road), box_raw, box_cal,
+        100 * float(off.mean()) if len(off) else float("nan"),
+    )  # fmt: skip

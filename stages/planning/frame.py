@@ -11,7 +11,7 @@ from scipy.ndimage import distance_transform_edt
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
-from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, assumed_road, risk_field
+from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, assumed_road, pixel_risk, risk_field
 from stages.planning.skeleton import (
     SkeletonConfig,
     SkeletonGraph,
@@ -188,14 +188,26 @@ def plan_frame(
     return prob.goal, solve(prob, geom, cfg, cost_map)
 
 
+def risk_problem(
+    fs: FrameSkeleton, road_prob: np.ndarray | None, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
+    risk: RiskConfig, calibration: RiskCalibration | None = None, *, scan: np.ndarray | None = None,
+    with_arms: bool = True,
+) -> tuple[FrameSkeleton, RiskField, PlanProblem]:  # fmt: skip
+    """The risk mode's view of one frame whose argmax skeleton is ``fs``: its skeleton, risk field
+    and planning problem (:mod:`stages.planning.risk`). ``road_prob`` is None on the lidar and GT
+    layers; ``scan`` gives what is sure (the scan's own road) and what the clearance term does
+    not count as room (:func:`~stages.planning.risk.assumed_road`)."""
+    q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=geom.m_per_px, calibration=calibration)
+    assumed = assumed_road(scan, geom.m_per_px) if scan is not None else None
+    rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration, assumed=assumed, with_arms=with_arms)
+    return rfs, field, plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
+
+
 def plan_frame_risk(
-    fs: FrameSkeleton, q: np.ndarray, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
+    fs: FrameSkeleton, road_prob: np.ndarray | None, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
     risk: RiskConfig, calibration: RiskCalibration | None = None, *, scan: np.ndarray | None = None,
 ) -> tuple[FrameSkeleton, np.ndarray | None, PlanResult]:  # fmt: skip
-    """The risk mode on one frame: its skeleton, local goal and plan (:mod:`stages.planning.risk`);
-    ``scan`` gives what the clearance term does not count as room (:func:`~stages.planning.risk.assumed_road`)."""
-    assumed = assumed_road(scan, geom.m_per_px) if scan is not None else None
-    rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration, assumed=assumed)
-    prob = plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
+    """The risk mode on one frame (:func:`risk_problem`), solved: its skeleton, local goal and plan."""
+    rfs, field, prob = risk_problem(fs, road_prob, goal_px, geom, cfg, risk, calibration, scan=scan)
     res = solve(prob, geom, risk.planner(cfg), field.cost, safe_near=field.safe_near, near_m=risk.executed_m)
     return rfs, prob.goal, res

@@ -33,10 +33,10 @@ from stages.io.plans import (
     write_plan_layer,
 )
 from stages.planning.arms import Arms
-from stages.planning.calibrate import CalibrationReport
+from stages.planning.calibrate import CalibrationCheck, CalibrationFrame, CalibrationReport
 from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
-from stages.planning.risk import RiskCalibration, RiskConfig, pixel_risk
+from stages.planning.risk import RiskCalibration, RiskConfig
 from stages.planning.skeleton import SkeletonGraph
 from stages.render.split import split_rows
 
@@ -256,9 +256,8 @@ class FramePlanner:
         if self.mode == "argmax":
             goal, res = plan_frame(fs.drivable, fs.graph, goal_px, self.geom, self.cfg)
             return goal, res, fs.graph.branch_count, fs.arms.as_rows()
-        q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=self.geom.m_per_px,
-                       calibration=self.calibration)  # fmt: skip
-        rfs, goal, res = plan_frame_risk(fs, q, goal_px, self.geom, self.cfg, self.risk, self.calibration, scan=scan)
+        rfs, goal, res = plan_frame_risk(fs, road_prob, goal_px, self.geom, self.cfg, self.risk, self.calibration,
+                                         scan=scan)  # fmt: skip
         return goal, res, rfs.graph.branch_count, rfs.arms.as_rows()
 
 
@@ -414,26 +413,19 @@ class CalibrationSummary:
     model: str
 
 
-def calibrate_file(
-    map_files: list[Path], out: Path, *, split: str = "val", rule: str = "fixed", max_frames: int = 300,
-    force: bool = False, progress: Callable[[int, int], None] | None = None,
-) -> CalibrationSummary:  # fmt: skip
-    """Fit a model's risk calibration (:mod:`stages.planning.calibrate`) on the ``split`` frames of
-    its maps files (at most ``max_frames`` evenly spread over all of them) and write it to ``out``.
+def _calibration_frames(
+    map_files: list[Path], split: str, rule: str, max_frames: int, progress: Callable[[int, int], None] | None,
+    role: str,
+) -> tuple[list[CalibrationFrame], BevGeometry, str]:  # fmt: skip
+    """The ``split`` frames (at most ``max_frames``, evenly spread over all files) of one model's
+    maps files, with their scans, GT and argmax masks: (frames, geometry, the model's row)."""
+    from stages.planning.calibrate import CalibrationFrame
 
-    The maps files must be of one model and hold ``road_prob``; scans and GT come from each
-    maps file's frames file.
-    """
-    from stages.io.calibration import write_calibration
-    from stages.planning.calibrate import CalibrationFrame, fit_calibration
-
-    if out.exists() and not force:
-        raise InputError(out, "already exists; pass --force to replace it")
     picks: list[tuple[Path, np.ndarray]] = []
     models, geoms = set(), set()
     for path in map_files:
         if A.artifact_schema(path) != "occplan.maps":
-            raise InputError(path, "is not an occplan.maps file (calibration needs a model's road probability)")
+            raise InputError(path, f"is not an occplan.maps file ({role} needs a model's road probability)")
         with open_layers(path) as src:
             if src.road_prob is None:
                 raise InputError(path, "has no road_prob; run `occplan inpaint` again")
@@ -444,7 +436,7 @@ def calibrate_file(
         raise InputError(map_files[0], f"and the other maps files are of different models or geometries ({models})")
     total = sum(len(r) for _, r in picks)
     if total == 0:
-        raise InputError(map_files[0], f"has no {split} frames to calibrate on")
+        raise InputError(map_files[0], f"has no {split} frames for {role}")
     keep = max(1, min(max_frames, total))
     chosen_global = set(np.unique(np.linspace(0, total - 1, keep).astype(int)).tolist())
     frames: list[CalibrationFrame] = []
@@ -457,16 +449,72 @@ def calibrate_file(
                     continue
                 r = int(r)
                 scan = src.scan(r)
-                pred = src.layers["pred"][r]
-                fs = skeletonize_frame(pred, "pred", geom, scan=scan, rule=rule)
+                fs = skeletonize_frame(src.layers["pred"][r], "pred", geom, scan=scan, rule=rule)
                 assert src.road_prob is not None  # checked above
                 frames.append(CalibrationFrame(src.road_prob[r].astype(np.float32), scan, src.gt(r), fs.drivable))
                 if progress is not None:
                     progress(len(frames), keep)
         offset += len(rows)
+    return frames, geom, next(iter(models))
+
+
+def calibrate_file(
+    map_files: list[Path], out: Path, *, split: str = "val", rule: str = "fixed", max_frames: int = 300,
+    force: bool = False, progress: Callable[[int, int], None] | None = None,
+) -> CalibrationSummary:  # fmt: skip
+    """Fit a model's risk calibration (:mod:`stages.planning.calibrate`) on the ``split`` frames of
+    its maps files (at most ``max_frames`` evenly spread over all of them) and write it to ``out``.
+
+    The maps files must be of one model and hold ``road_prob``; scans and GT come from each
+    maps file's frames file.
+    """
+    from stages.io.calibration import write_calibration
+    from stages.planning.calibrate import fit_calibration
+
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    frames, geom, model = _calibration_frames(map_files, split, rule, max_frames, progress, "calibration")
     cfg = profile_config("default", geom.m_per_px)
-    model = next(iter(models))
     cal, report = fit_calibration(frames, geom, cfg, fitted_on=f"{split} of {', '.join(p.name for p in map_files)}")
     write_calibration(out, cal, report, model=model, params={"split": split, "rule": rule, "max_frames": max_frames},
                       inputs=[A.input_record(p) for p in map_files], force=force)  # fmt: skip
     return CalibrationSummary(cal, report, len(frames), model)
+
+
+@dataclass
+class ReliabilitySummary:
+    """What ``occplan reliability`` measured."""
+
+    check: CalibrationCheck
+    frames: int
+    model: str
+    calibrated_on: str  # the calibration's fitted_on ("" without one)
+
+
+def reliability_file(
+    map_files: list[Path], out: Path, *, calibration_file: Path | None = None, split: str = "test",
+    rule: str = "fixed", max_frames: int = 300, figure: Path | None = None, force: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> ReliabilitySummary:  # fmt: skip
+    """Measure how calibrated a model's road probability is on the ``split`` frames of its maps
+    files (:func:`~stages.planning.calibrate.check_calibration`), raw and, with
+    ``calibration_file``, calibrated; write an ``occplan.reliability`` file to ``out`` and, with
+    ``figure``, the reliability diagrams as a PNG."""
+    from stages.io.calibration import read_calibration, write_reliability
+    from stages.planning.calibrate import check_calibration
+
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    cal = read_calibration(calibration_file)[0] if calibration_file is not None else RiskCalibration()
+    frames, geom, model = _calibration_frames(map_files, split, rule, max_frames, progress, "a reliability check")
+    check = check_calibration(frames, geom, profile_config("default", geom.m_per_px), cal)
+    inputs = [A.input_record(p) for p in [*map_files, *([calibration_file] if calibration_file else [])]]
+    params = {"split": split, "rule": rule, "max_frames": max_frames, "frames": len(frames)}
+    write_reliability(out, check, model=model, calibrated_on=cal.fitted_on, inputs=inputs, force=force, params=params)
+    if figure is not None:
+        from stages.figures import reliability_figure
+        from stages.viz import write_png
+
+        figure.parent.mkdir(parents=True, exist_ok=True)
+        write_png(str(figure), reliability_figure({model: check}))
+    return ReliabilitySummary(check, len(frames), model, cal.fitted_on)
