@@ -438,8 +438,10 @@ def plan(
     if mode == "risk" and cal is None:
         console.print("--mode risk without --calibration: a model's road probability is read as it gives it "
                       "(`occplan calibrate` fits it on val)")  # fmt: skip
+    if skeleton is not None and mode == "risk":
+        fail("--skeleton is read by --mode argmax only: the risk mode traces its skeleton on its own risk set")
     beside = default_out(map_file, "skeleton")
-    if skeleton is None and beside.exists() and skeleton_mask_rule(beside) == mask:
+    if skeleton is None and mode == "argmax" and beside.exists() and skeleton_mask_rule(beside) == mask:
         skeleton = beside  # one made with another --mask is not this plan's: computed instead
     with progress_bar("plan", unit="plans") as update:
         s = plan_file(map_file, target, layers=layer, skeleton_file=skeleton, profile=profile, split=split,

@@ -260,3 +260,31 @@ def test_seen_obstacles_stay_obstacles_through_closing_filling_and_the_ego_disc(
     assert drivable_area(scan, **kw)[30:33, 30:33].all()  # closing and the ego disc made it road
     kept = drivable_area(scan, **kw, obstacles=seen)
     assert not kept[30:33, 30:33].any() and kept[10:20, 26:38].all()
+
+
+def test_the_scan_s_notches_cut_the_drivable_mask_but_grow_no_twigs_in_the_skeleton():
+    """A predicted straight road whose kerbs the scan saw as a row of parked cars' points: the
+    car may not drive on them, but the skeleton (where the roads go) is traced without them, so
+    it stays one straight road instead of growing a twig into every notch."""
+    from stages.geometry import BevGeometry
+    from stages.planning.frame import plan_frame, skeletonize_frame
+
+    geom = BevGeometry(size_px=128, m_per_px=0.4)
+    pred = np.full((128, 128), L.SIDEWALK, np.uint8)
+    pred[:, 44:84] = L.ROAD  # a 16 m wide road through the ego
+    scan = np.zeros_like(pred)
+    for r in range(4, 124, 9):  # a car's few points every 3.6 m along both kerbs, 2 px deep into the road
+        scan[r : r + 2, 44:46] = L.CAR
+        scan[r : r + 2, 82:84] = L.CAR
+    notched = scan == L.CAR
+    fs = skeletonize_frame(pred, "pred", geom, scan=scan)
+    assert not (fs.drivable & notched).any()  # seen obstacles stay obstacles
+    assert fs.topology is not None and fs.topology[notched].all()
+    assert fs.graph.branch_count == 0, fs.graph.branch_count  # one road, no junction
+    twigs = skeleton_graph(fs.drivable, m_per_px=geom.m_per_px)
+    assert twigs.branch_count > 0  # what tracing the notched mask gave: a twig into the notches
+    _, res = plan_frame(fs.drivable, fs.graph, np.array([64.0, 0.0]), geom, PlannerConfig())
+    assert res.success
+    c = np.clip(np.floor(res.path[:, 0] + 0.5).astype(int), 0, 127)
+    r = np.clip(np.floor(res.path[:, 1] + 0.5).astype(int), 0, 127)
+    assert not notched[r, c].any()

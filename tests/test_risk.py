@@ -177,6 +177,8 @@ def test_calibrate_and_the_risk_mode_refuse_bad_input_in_one_line(fill_maps: tup
          "--calibration is read by --mode risk only"),
         (("plan", "--map", str(maps), "--mode", "risk", "--calibration", str(frames), "--out", str(tmp_path / "p.h5")),
          "has schema 'occplan.frames', expected 'occplan.calibration'"),
+        (("plan", "--map", str(maps), "--mode", "risk", "--skeleton", str(maps), "--out", str(tmp_path / "p.h5")),
+         "--skeleton is read by --mode argmax only"),
     ]  # fmt: skip
     bare = tmp_path / "bare.h5"
     with h5py.File(maps) as f:

@@ -69,9 +69,15 @@ def local_goal(
 
 @dataclass
 class FrameSkeleton:
+    """One frame's drivable mask (what the planner may drive), skeleton graph (where the roads
+    go: the local goal's waypoints) and road arms."""
+
     drivable: np.ndarray  # (H, W) bool
     graph: SkeletonGraph
     arms: Arms
+    #: (H, W) bool the mask the graph was traced on, when it is not ``drivable``: a prediction's
+    #: road before the scan's seen obstacles were cut out of it (None: ``drivable``).
+    topology: np.ndarray | None = None
 
 
 def skeletonize_frame(
@@ -91,10 +97,21 @@ def skeletonize_frame(
     elif layer == "gt":
         scan = None  # the reference row: GT's own known obstacles, whatever one scan saw
     opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=layer in KEEPS_OBSTACLES)
-    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)
-    graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=cfg or SkeletonConfig())
+    kind = layer_kind(layer)
+    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=kind, ego_px=geom.ego_px, **opts)
+    topology = None
+    if opts.get("obstacles") is not None:
+        # The scan's seen obstacles notch a mask's edges (a parked car's few points beside the
+        # kerb, 68 pieces a frame on val, median 2 px), and the skeleton grows a twig into every
+        # notch: 17.5 junction branches a frame instead of 3.7, local goals on the twigs, and
+        # Ours' Frechet to GT's plan 13.9 -> 20.4 px on val. Where the roads go is traced on the
+        # mask without them; what the car may drive keeps them (docs/planning.md).
+        topology = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=kind, ego_px=geom.ego_px,
+                                 **{**opts, "obstacles": None})  # fmt: skip
+    graph = skeleton_graph(drivable if topology is None else topology, m_per_px=geom.m_per_px,
+                           cfg=cfg or SkeletonConfig())  # fmt: skip
     arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
-    return FrameSkeleton(drivable, graph, arms)
+    return FrameSkeleton(drivable, graph, arms, topology)
 
 
 @dataclass
@@ -159,10 +176,15 @@ def risk_skeleton(
                        calibration=calibration, assumed=assumed)  # fmt: skip
     if np.array_equal(field.drivable, fs.drivable):
         return fs, field
-    drivable = component_at(field.drivable, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
-    graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=skeleton_cfg or SkeletonConfig())
+    ex, ey, search = geom.ego_px[0], geom.ego_px[1], 4.0 / geom.m_per_px
+    drivable = component_at(field.drivable, ex, ey, search_px=search)
+    topology = None
+    if fs.topology is not None:  # the seen obstacles cut out of the argmax mask, put back for the tracing
+        topology = component_at(field.drivable | (fs.topology & ~fs.drivable), ex, ey, search_px=search)
+    graph = skeleton_graph(drivable if topology is None else topology, m_per_px=geom.m_per_px,
+                           cfg=skeleton_cfg or SkeletonConfig())  # fmt: skip
     arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
-    return FrameSkeleton(drivable, graph, arms), field
+    return FrameSkeleton(drivable, graph, arms, topology), field
 
 
 def plan_frame(

@@ -297,6 +297,8 @@ def plan_file(
             row = f"{src.model}, risk-aware"  # not the argmax row's name: both are scored side by side
         cfg = planner if planner is not None else profile_config(profile, src.geom.m_per_px)
         fp = FramePlanner(src.geom, cfg, mode, rule, risk or RiskConfig(), calibration)
+        if skeleton_file is not None and mode == "risk":
+            raise InputError(Path(skeleton_file), "is an argmax skeleton; the risk mode traces its own on its risk set")
         cache = _SkeletonCache(Path(skeleton_file), src, rule) if skeleton_file is not None else None
         n = len(rows)
         risky = mode == "risk"

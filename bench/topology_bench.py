@@ -1,0 +1,112 @@
+"""Skeletons traced with or without the scan's seen obstacles, on val: Fréchet distance to GT's
+plan, junction branches, compliance.
+
+Usage: python bench/topology_bench.py --maps data/ours_val_seq00.h5 [--calibration CAL.h5] [--n 150]
+
+The fixed mask rule cuts what the scan saw as non-road out of every mask (a parked car's few
+points beside the kerb). Traced on that notched mask the skeleton grows a twig into every notch
+and the local goals land on the twigs. ``skeletonize_frame`` now traces the skeleton on the mask
+without the scan's obstacles (``FrameSkeleton.topology``) and plans on the notched one. This
+bench plans ``--n`` evenly spread val frames of a maps file (a model's, with road_prob) both
+ways: OL, the model's argmax map and, with ``--calibration``, its risk mode. It prints, per row
+and way, the mean and median discrete Fréchet distance (px) between the row's plan and GT's
+plan of the same frame, junction branches a frame, failed plans, non-compliant plans (box
+compliance, 0.3 m) and those non-compliant within their first 10 m, of the ``--n`` frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from stages.io.calibration import read_calibration
+from stages.metrics.compliance import path_compliance
+from stages.metrics.paths import discrete_frechet, resample_xy
+from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame
+from stages.planning.hybrid_astar import PlanResult, profile_config
+from stages.planning.pipeline import open_layers, select_rows
+from stages.planning.risk import RiskCalibration, RiskConfig
+from stages.planning.skeleton import skeleton_graph
+
+#: One row's planner of frame k, given the way the skeleton is traced: (skeleton, plan).
+Row = Callable[[int, bool], tuple[FrameSkeleton, PlanResult]]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--maps", type=Path, required=True, help="a model's occplan.maps file of val frames")
+    ap.add_argument("--calibration", type=Path, default=None)
+    ap.add_argument("--n", type=int, default=150)
+    args = ap.parse_args()
+    with open_layers(args.maps) as src:
+        rows = select_rows(src, "val")
+        rows = rows[np.unique(np.linspace(0, len(rows) - 1, min(args.n, len(rows))).astype(int))]
+        geom = src.geom
+        preds = [src.layers["pred"][int(r)] for r in rows]
+        scans = [src.scan(int(r)) for r in rows]
+        gts = [src.gt(int(r)) for r in rows]
+        goals = [src.goal_px[int(r)] for r in rows]
+        probs = [src.road_prob[int(r)].astype(np.float32) for r in rows] if src.road_prob is not None else None
+    cfg = profile_config("default", geom.m_per_px)
+    gt_paths = []
+    for k in range(len(rows)):
+        fs = skeletonize_frame(gts[k], "gt", geom)
+        res = plan_frame(fs.drivable, fs.graph, goals[k], geom, cfg)[1]
+        gt_paths.append(res.path if res.success else None)
+
+    def skeleton(class_map: np.ndarray, layer: str, k: int, notched: bool) -> FrameSkeleton:
+        fs = skeletonize_frame(class_map, layer, geom, scan=scans[k], with_arms=False)
+        if notched:  # as before: traced on the mask the car plans on
+            return FrameSkeleton(fs.drivable, skeleton_graph(fs.drivable, m_per_px=geom.m_per_px), fs.arms)
+        return fs
+
+    def argmax(maps: list[np.ndarray], layer: str) -> Row:
+        def run(k: int, notched: bool) -> tuple[FrameSkeleton, PlanResult]:
+            fs = skeleton(maps[k], layer, k, notched)
+            return fs, plan_frame(fs.drivable, fs.graph, goals[k], geom, cfg)[1]
+
+        return run
+
+    def risky(cal: RiskCalibration) -> Row:
+        def run(k: int, notched: bool) -> tuple[FrameSkeleton, PlanResult]:
+            assert probs is not None
+            fs = skeleton(preds[k], "pred", k, notched)
+            rfs, _, res = plan_frame_risk(fs, probs[k], goals[k], geom, cfg, RiskConfig(), cal, scan=scans[k])
+            return rfs, res
+
+        return run
+
+    table: dict[str, Row] = {"OL": argmax(scans, "lidar"), "model, argmax": argmax(preds, "pred")}
+    if args.calibration is not None and probs is not None:
+        table["model, risk"] = risky(read_calibration(args.calibration)[0])
+    print(f"{len(rows)} val frames of {args.maps.name}\n")
+    print("| row | skeleton traced on | Fréchet mean / median (px) | branches / frame | failed | non-compliant "
+          "| within 10 m | ms / frame |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
+    for name, run in table.items():
+        for notched in (True, False):
+            t = time.perf_counter()
+            fr, br, fail, bad, bad10 = [], [], 0, 0, 0
+            for k in range(len(rows)):
+                fs, res = run(k, notched)
+                br.append(fs.graph.branch_count)
+                if not res.success:
+                    fail += 1
+                    continue
+                c = path_compliance(res.path, gts[k], geom.m_per_px)
+                bad += not c.compliant
+                bad10 += not c.compliant_within(10.0)
+                gt_path = gt_paths[k]
+                if gt_path is not None:
+                    fr.append(discrete_frechet(resample_xy(res.path[:, :2]), resample_xy(gt_path[:, :2])))
+            ms = 1000 * (time.perf_counter() - t) / len(rows)
+            way = "the notched mask (before)" if notched else "the mask without the scan's obstacles"
+            print(f"| {name} | {way} | {np.mean(fr):.2f} / {np.median(fr):.2f} | {np.mean(br):.1f} | {fail} | {bad} "
+                  f"| {bad10} | {ms:.0f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
