@@ -16,7 +16,7 @@ from stages.planning.skeleton import (
     SkeletonConfig,
     SkeletonGraph,
     component_at,
-    drivable_mask,
+    drivable_area,
     mask_options,
     skeleton_graph,
 )
@@ -97,17 +97,19 @@ def skeletonize_frame(
     elif layer == "gt":
         scan = None  # the reference row: GT's own known obstacles, whatever one scan saw
     opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=layer in KEEPS_OBSTACLES)
-    kind = layer_kind(layer)
-    drivable = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=kind, ego_px=geom.ego_px, **opts)
+    obstacles = opts.pop("obstacles", None)
+    area = drivable_area(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)  # type: ignore[arg-type]
+    ex, ey, search = geom.ego_px[0], geom.ego_px[1], 4.0 / geom.m_per_px
     topology = None
-    if opts.get("obstacles") is not None:
+    if obstacles is not None:
         # The scan's seen obstacles notch a mask's edges (a parked car's few points beside the
         # kerb, 68 pieces a frame on val, median 2 px), and the skeleton grows a twig into every
         # notch: 17.5 junction branches a frame instead of 3.7, local goals on the twigs, and
         # Ours' Frechet to GT's plan 13.9 -> 20.4 px on val. Where the roads go is traced on the
         # mask without them; what the car may drive keeps them (docs/planning.md).
-        topology = drivable_mask(class_map, m_per_px=geom.m_per_px, kind=kind, ego_px=geom.ego_px,
-                                 **{**opts, "obstacles": None})  # fmt: skip
+        topology = component_at(area, ex, ey, search_px=search)
+        area = area & ~np.asarray(obstacles, bool)
+    drivable = component_at(area, ex, ey, search_px=search)
     graph = skeleton_graph(drivable if topology is None else topology, m_per_px=geom.m_per_px,
                            cfg=cfg or SkeletonConfig())  # fmt: skip
     arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
