@@ -76,7 +76,8 @@ class FrameSkeleton:
     graph: SkeletonGraph
     arms: Arms
     #: (H, W) bool the mask the graph was traced on, when it is not ``drivable``: a prediction's
-    #: road before the scan's seen obstacles were cut out of it (None: ``drivable``).
+    #: road before the scan's seen obstacles were cut out of it (None: ``drivable``; the lidar
+    #: and GT layers).
     topology: np.ndarray | None = None
 
 
@@ -102,12 +103,15 @@ def skeletonize_frame(
     ex, ey, search = geom.ego_px[0], geom.ego_px[1], 4.0 / geom.m_per_px
     topology = None
     if obstacles is not None:
-        # The scan's seen obstacles notch a mask's edges (a parked car's few points beside the
-        # kerb, 68 pieces a frame on val, median 2 px), and the skeleton grows a twig into every
-        # notch: 17.5 junction branches a frame instead of 3.7, local goals on the twigs, and
-        # Ours' Frechet to GT's plan 13.9 -> 20.4 px on val. Where the roads go is traced on the
-        # mask without them; what the car may drive keeps them (docs/planning.md).
-        topology = component_at(area, ex, ey, search_px=search)
+        if layer == "pred":
+            # The scan's seen obstacles notch a model's mask (a parked car's few points beside the
+            # kerb, 68 pieces a frame on val, median 2 px), and the skeleton grew a twig into
+            # every notch: 17.5 junction branches a frame instead of 3.7, local goals on the twigs,
+            # Ours' Frechet to GT's plan 13.9 -> 20.4 px on val. Where the roads go is traced on
+            # the model's mask without them; what the car may drive keeps them. The scan's own
+            # mask keeps its own obstacles for both: traced without them, OL's plans failed more
+            # often on val (no path in 81 of 800 frames against 43; docs/planning.md).
+            topology = component_at(area, ex, ey, search_px=search)
         area = area & ~np.asarray(obstacles, bool)
     drivable = component_at(area, ex, ey, search_px=search)
     graph = skeleton_graph(drivable if topology is None else topology, m_per_px=geom.m_per_px,
