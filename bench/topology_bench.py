@@ -5,13 +5,15 @@ Usage: python bench/topology_bench.py --maps data/ours_val_seq00.h5 [--calibrati
 
 The fixed mask rule cuts what the scan saw as non-road out of every mask (a parked car's few
 points beside the kerb). Traced on that notched mask the skeleton grows a twig into every notch
-and the local goals land on the twigs. ``skeletonize_frame`` now traces the skeleton on the mask
-without the scan's obstacles (``FrameSkeleton.topology``) and plans on the notched one. This
-bench plans ``--n`` evenly spread val frames of a maps file (a model's, with road_prob) both
-ways: OL, the model's argmax map and, with ``--calibration``, its risk mode. It prints, per row
-and way, the mean and median discrete Fréchet distance (px) between the row's plan and GT's
-plan of the same frame, junction branches a frame, failed plans, non-compliant plans (box
-compliance, 0.3 m) and those non-compliant within their first 10 m, of the ``--n`` frames.
+and the local goals land on the twigs. ``skeletonize_frame`` traces a model's skeleton on its
+mask without the scan's obstacles (``FrameSkeleton.topology``) and plans on the notched one; the
+scan's own mask (OL) is traced as it is. This bench plans ``--n`` evenly spread val frames of a
+maps file (a model's, with road_prob) both ways: OL, the model's argmax map and, with
+``--calibration``, its risk mode. It prints, per row and way, the mean and median discrete
+Fréchet distance (px) between the row's plan and GT's plan of the same frame, junction branches
+a frame, failed plans, non-compliant plans (box compliance, 0.3 m) and those non-compliant
+within their first 10 m, of the ``--n`` frames; "(ships)" marks the way ``skeletonize_frame``
+takes.
 """
 
 from __future__ import annotations
@@ -26,11 +28,11 @@ import numpy as np
 from stages.io.calibration import read_calibration
 from stages.metrics.compliance import path_compliance
 from stages.metrics.paths import discrete_frechet, resample_xy
-from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame
+from stages.planning.frame import FrameSkeleton, layer_kind, plan_frame, plan_frame_risk, skeletonize_frame
 from stages.planning.hybrid_astar import PlanResult, profile_config
 from stages.planning.pipeline import open_layers, select_rows
 from stages.planning.risk import RiskCalibration, RiskConfig
-from stages.planning.skeleton import skeleton_graph
+from stages.planning.skeleton import component_at, drivable_area, mask_options, skeleton_graph
 
 #: One row's planner of frame k, given the way the skeleton is traced: (skeleton, plan).
 Row = Callable[[int, bool], tuple[FrameSkeleton, PlanResult]]
@@ -60,9 +62,12 @@ def main() -> None:
 
     def skeleton(class_map: np.ndarray, layer: str, k: int, notched: bool) -> FrameSkeleton:
         fs = skeletonize_frame(class_map, layer, geom, scan=scans[k], with_arms=False)
-        if notched:  # as before: traced on the mask the car plans on
+        if notched:  # traced on the mask the car plans on
             return FrameSkeleton(fs.drivable, skeleton_graph(fs.drivable, m_per_px=geom.m_per_px), fs.arms)
-        return fs
+        opts = mask_options("fixed", layer_kind(layer), None)  # the same mask without the scan's obstacles
+        area = drivable_area(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)  # type: ignore[arg-type]
+        topology = component_at(area, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
+        return FrameSkeleton(fs.drivable, skeleton_graph(topology, m_per_px=geom.m_per_px), fs.arms, topology)
 
     def argmax(maps: list[np.ndarray], layer: str) -> Row:
         def run(k: int, notched: bool) -> tuple[FrameSkeleton, PlanResult]:
@@ -103,7 +108,10 @@ def main() -> None:
                 if gt_path is not None:
                     fr.append(discrete_frechet(resample_xy(res.path[:, :2]), resample_xy(gt_path[:, :2])))
             ms = 1000 * (time.perf_counter() - t) / len(rows)
-            way = "the notched mask (before)" if notched else "the mask without the scan's obstacles"
+            ships = notched == (name == "OL")  # a model's map is traced without the notches, the scan's with
+            way = ("the notched mask" if notched else "the mask without the scan's obstacles") + (
+                " (ships)" if ships else ""
+            )
             print(f"| {name} | {way} | {np.mean(fr):.2f} / {np.median(fr):.2f} | {np.mean(br):.1f} | {fail} | {bad} "
                   f"| {bad10} | {ms:.0f} |")  # fmt: skip
 
