@@ -157,7 +157,7 @@ def reliability_figure(checks: dict[str, CalibrationCheck]) -> np.ndarray:
     for name, c in checks.items():
         for what, raw, cal in (("pixel: % road", c.pixel_raw, c.pixel_calibrated),
                                ("car box: % off road", c.box_raw, c.box_calibrated)):  # fmt: skip
-            series = {"ideal": ideal, f"raw (ECE {raw.ece:.3f})": curve(raw),
-                      f"calibrated ({cal.ece:.3f})": curve(cal)}  # fmt: skip
-            panels.append(line_plot(series, f"{name}, per {what}", "predicted %", "observed %", size=(520, 340)))
+            series = {"ideal": ideal, "raw": curve(raw), "calibrated": curve(cal)}
+            title = f"{name}, per {what} (ECE {raw.ece:.3f} -> {cal.ece:.3f})"
+            panels.append(line_plot(series, title, "predicted %", "observed %", size=(520, 340)))
     return grid(panels, 2)
