@@ -1,4 +1,4 @@
-"""Closed-loop latency: ``occplan drive`` frame by frame with a quick model on this CPU.
+"""Log-replay latency: ``occplan drive`` frame by frame with a quick model on this CPU.
 
 Usage: python bench/drive_bench.py --frames data/frames_seq00.h5 [--model models/ours.h5]
        [--calibration data/ours.calibration.h5] [--n 300]

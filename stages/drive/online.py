@@ -160,7 +160,8 @@ class OnlinePlanner:
             class_map = scan if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
         cfg = self.cfg
-        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False)
+        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False,
+                               with_graph=cfg.mode != "risk")  # fmt: skip
         cost = safe_near = None
         if cfg.mode == "risk":
             fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,

@@ -116,8 +116,7 @@ class ReferenceStepPlanner:
         plan = PlanResult(path, ok, status, length if ok else math.inf, 0, ms)
         n = self.geom.size_px
         class_map = optimistic_map(scan) if self.name == "Optimistic map" else np.full((n, n), L.ROAD, np.uint8)
-        graph = SkeletonGraph(np.zeros((n, n), bool), np.zeros((0, 2), np.float32), np.zeros(0, np.uint8),
-                              np.zeros((0, 3), np.float32), 0)  # fmt: skip
+        graph = SkeletonGraph.empty((n, n))
         return StepResult(class_map, None, class_map == L.ROAD, graph, None, plan, False,
                           {"inpaint": 0.0, "skeleton": 0.0, "plan": ms, "total": ms})  # fmt: skip
 

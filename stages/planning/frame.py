@@ -79,11 +79,14 @@ class FrameSkeleton:
     #: road before the scan's seen obstacles were cut out of it (None: ``drivable``; the lidar
     #: and GT layers).
     topology: np.ndarray | None = None
+    #: False when the graph was not traced (``skeletonize_frame(..., with_graph=False)``): the
+    #: risk mode traces its own.
+    traced: bool = True
 
 
 def skeletonize_frame(
     class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None, *,
-    scan: np.ndarray | None = None, rule: str = "fixed", with_arms: bool = True,
+    scan: np.ndarray | None = None, rule: str = "fixed", with_arms: bool = True, with_graph: bool = True,
 ) -> FrameSkeleton:  # fmt: skip
     """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map.
 
@@ -91,7 +94,9 @@ def skeletonize_frame(
     what the scan saw as non-road stays non-drivable: on the lidar layer the class map is the
     scan; on a prediction (``pred``) pass the ``scan`` it was made from (without it only the
     prediction's own classes count). Without ``with_arms`` the road arms (a scoring figure,
-    about a third of the time) are left empty: the online loop does not need them.
+    about a third of the time) are left empty: the online loop does not need them. Without
+    ``with_graph`` the skeleton is not traced either (the risk mode traces its own, on its risk
+    set: :func:`risk_skeleton`).
     """
     if layer == "lidar":
         scan = class_map
@@ -114,6 +119,8 @@ def skeletonize_frame(
             topology = component_at(area, ex, ey, search_px=search)
         area = area & ~np.asarray(obstacles, bool)
     drivable = component_at(area, ex, ey, search_px=search)
+    if not with_graph:
+        return FrameSkeleton(drivable, SkeletonGraph.empty(drivable.shape), Arms.none(), topology, traced=False)
     graph = skeleton_graph(drivable if topology is None else topology, m_per_px=geom.m_per_px,
                            cfg=cfg or SkeletonConfig())  # fmt: skip
     arms = road_arms(drivable, geom.ego_px, geom.m_per_px) if with_arms else Arms.none()
@@ -177,10 +184,11 @@ def risk_skeleton(
 ) -> tuple[FrameSkeleton, RiskField]:  # fmt: skip
     """The risk mode's drivable set, skeleton and arms (:mod:`stages.planning.risk`) of a frame
     whose argmax skeleton is ``fs`` and pixel risk ``q``. Where ``q`` only says what the mask
-    says (0 on it, 1 off it: the lidar and GT layers) the argmax skeleton is the risk mode's too."""
+    says (0 on it, 1 off it: the lidar and GT layers) the argmax skeleton is the risk mode's too
+    (traced here when ``fs`` was not)."""
     field = risk_field(q, radius_px=cfg.clearance_m / geom.m_per_px, m_per_px=geom.m_per_px, cfg=risk,
                        calibration=calibration, assumed=assumed)  # fmt: skip
-    if np.array_equal(field.drivable, fs.drivable):
+    if fs.traced and np.array_equal(field.drivable, fs.drivable):
         return fs, field
     ex, ey, search = geom.ego_px[0], geom.ego_px[1], 4.0 / geom.m_per_px
     drivable = component_at(field.drivable, ex, ey, search_px=search)

@@ -354,7 +354,8 @@ PlanTask = tuple[np.ndarray, str, np.ndarray, np.ndarray, "np.ndarray | None", F
 def _plan_one(task: PlanTask) -> tuple:
     """Skeletonise and plan one frame (a worker's unit of work)."""
     class_map, layer, goal_px, scan, road_prob, fp = task
-    fs = skeletonize_frame(class_map, layer, fp.geom, scan=scan, rule=fp.rule)
+    argmax = fp.mode == "argmax"  # the risk mode traces its skeleton and arms on its own set
+    fs = skeletonize_frame(class_map, layer, fp.geom, scan=scan, rule=fp.rule, with_arms=argmax, with_graph=argmax)
     return fp.plan(fs, goal_px, scan, road_prob)
 
 

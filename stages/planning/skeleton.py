@@ -111,6 +111,12 @@ class SkeletonGraph:
     edges: np.ndarray
     branch_count: int
 
+    @classmethod
+    def empty(cls, shape: tuple[int, int]) -> SkeletonGraph:
+        """No skeleton, no waypoint: a mask not traced (or with no road)."""
+        return cls(np.zeros(shape, bool), np.zeros((0, 2), np.float32), np.zeros(0, np.uint8),
+                   np.zeros((0, 3), np.float32), 0)  # fmt: skip
+
 
 def road_mask(class_map: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
     """(H, W) bool: pixels whose KITTI-360 id is in ``free_ids``."""
