@@ -1,0 +1,153 @@
+"""The car that a closed loop moves: a kinematic bicycle, a pure-pursuit steering controller and a
+speed profile along a plan.
+
+Nothing here knows about maps or files. A plan is an (K, 2) array of positions in metres, in the
+frame the state is in. One step of :func:`bicycle_step` integrates the rear-axle kinematic
+bicycle over ``dt_s``::
+
+    x' = v cos(theta)      y' = v sin(theta)      theta' = v tan(delta) / L      v' = a
+
+with the steering angle ``delta`` moved towards its command at no more than
+``max_steer_rate_rad_s`` and held within ``max_steer_rad``, and the acceleration ``a`` held
+within ``[-max_decel_m_s2, max_accel_m_s2]``. The speed never goes below 0, because the car does
+not reverse.
+
+Pure pursuit (:func:`pure_pursuit_steer`) aims the rear axle at the point of the plan one
+lookahead distance ``l_d = max(min_lookahead_m, lookahead_s * v)`` ahead of the plan's point
+nearest the car, and steers onto the arc that reaches it: ``delta = atan(2 L sin(alpha) / l_d)``,
+where ``alpha`` is the target's bearing from the heading.
+
+The speed profile (:func:`speed_profile`) is ``min(cruise, sqrt(max_lateral_accel / |kappa|))``
+at each point of the plan. It is limited backwards by the braking deceleration, so the car
+stops at the plan's end; the acceleration limit of :func:`bicycle_step` keeps the start gentle.
+
+A plan is feasible for the car (:func:`path_feasible`) when its curvature stays within the
+steering limit, ``|kappa| <= tan(max_steer) / L``. The defaults allow a 3.9 m radius, and
+Hybrid A*'s plans turn no tighter than 5.5 m (``PlannerConfig.min_turn_radius_m``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The car's limits and the controller's gains (SI units)."""
+
+    wheelbase_m: float = 2.7  # a mid-size estate like KITTI-360's VW Passat
+    max_steer_rad: float = 0.6  # 34 deg: a 3.9 m turning radius at the rear axle
+    max_steer_rate_rad_s: float = 0.8
+    max_accel_m_s2: float = 2.0
+    max_decel_m_s2: float = 4.0  # also how the car brakes to a stop when a plan fails
+    cruise_m_s: float = 8.0  # 29 km/h, an urban street with parked cars
+    max_lateral_accel_m_s2: float = 2.0
+    min_lookahead_m: float = 3.0
+    lookahead_s: float = 0.8  # lookahead distance per m/s of speed
+    speed_gain_per_s: float = 1.5  # acceleration per m/s of speed error
+
+    @property
+    def max_curvature_per_m(self) -> float:
+        return math.tan(self.max_steer_rad) / self.wheelbase_m
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Rear-axle position (m), heading (rad, counter-clockwise from +x), speed (m/s), steering (rad)."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_m_s: float = 0.0
+    steer_rad: float = 0.0
+
+
+def bicycle_step(state: VehicleState, steer_cmd_rad: float, accel_cmd_m_s2: float, dt_s: float,
+                 cfg: VehicleConfig) -> VehicleState:  # fmt: skip
+    """The state ``dt_s`` later under the commands, within the car's limits (module docstring)."""
+    max_change = cfg.max_steer_rate_rad_s * dt_s
+    steer = state.steer_rad + float(np.clip(steer_cmd_rad - state.steer_rad, -max_change, max_change))
+    steer = float(np.clip(steer, -cfg.max_steer_rad, cfg.max_steer_rad))
+    accel = float(np.clip(accel_cmd_m_s2, -cfg.max_decel_m_s2, cfg.max_accel_m_s2))
+    v0 = state.speed_m_s
+    v1 = max(0.0, v0 + accel * dt_s)
+    v = 0.5 * (v0 + v1)  # the mean speed over the step (exact for constant acceleration)
+    heading = state.heading_rad + v * math.tan(steer) / cfg.wheelbase_m * dt_s
+    mid = 0.5 * (state.heading_rad + heading)
+    return VehicleState(state.x_m + v * math.cos(mid) * dt_s, state.y_m + v * math.sin(mid) * dt_s,
+                        heading, v1, steer)  # fmt: skip
+
+
+def nearest_index(state: VehicleState, path_m: np.ndarray) -> int:
+    """Index of the plan's point (K, 2) nearest the rear axle."""
+    d = np.hypot(path_m[:, 0] - state.x_m, path_m[:, 1] - state.y_m)
+    return int(np.argmin(d))
+
+
+def pure_pursuit_steer(state: VehicleState, path_m: np.ndarray, cfg: VehicleConfig) -> tuple[float, int]:
+    """(steering command in rad, index of the target point) on plan ``path_m`` (K, 2), K >= 1."""
+    path_m = np.asarray(path_m, np.float64)
+    start = nearest_index(state, path_m)
+    lookahead = max(cfg.min_lookahead_m, cfg.lookahead_s * state.speed_m_s)
+    d = np.hypot(path_m[start:, 0] - state.x_m, path_m[start:, 1] - state.y_m)
+    beyond = np.nonzero(d >= lookahead)[0]
+    target = start + int(beyond[0]) if len(beyond) else len(path_m) - 1
+    dx, dy = path_m[target, 0] - state.x_m, path_m[target, 1] - state.y_m
+    alpha = math.atan2(dy, dx) - state.heading_rad
+    alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+    dist = max(math.hypot(dx, dy), 1e-6)
+    return math.atan2(2.0 * cfg.wheelbase_m * math.sin(alpha), dist), target
+
+
+def path_curvature(path_m: np.ndarray) -> np.ndarray:
+    """(K,) signed curvature (1/m) of a plan from each point's neighbours (0 at the ends)."""
+    p = np.asarray(path_m, np.float64)
+    k = np.zeros(len(p))
+    if len(p) < 3:
+        return k
+    a, b, c = p[:-2], p[1:-1], p[2:]
+    ab, bc, ac = (np.hypot(*(v - u).T) for u, v in ((a, b), (b, c), (a, c)))
+    cross = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k[1:-1] = np.where(ab * bc * ac > 0, 2.0 * cross / (ab * bc * ac), 0.0)
+    return k
+
+
+def path_feasible(path_m: np.ndarray, cfg: VehicleConfig, tolerance: float = 1.05) -> bool:
+    """Whether the plan turns no tighter than the car can (its curvature within ``tolerance`` x
+    the steering limit; the tolerance absorbs the noise of curvature from sampled points)."""
+    return bool(np.all(np.abs(path_curvature(path_m)) <= tolerance * cfg.max_curvature_per_m))
+
+
+def speed_profile(path_m: np.ndarray, cfg: VehicleConfig) -> np.ndarray:
+    """(K,) target speed (m/s) at each point of the plan (module docstring): 0 at its end, and
+    never more than the car can brake from in time for what follows."""
+    p = np.asarray(path_m, np.float64)
+    v = np.full(len(p), cfg.cruise_m_s)
+    if len(p) == 0:
+        return v
+    with np.errstate(divide="ignore"):
+        v = np.minimum(v, np.sqrt(cfg.max_lateral_accel_m_s2 / np.abs(path_curvature(p))))
+    s = np.hypot(*np.diff(p, axis=0).T) if len(p) > 1 else np.zeros(0)
+    v[-1] = 0.0
+    for i in range(len(p) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * cfg.max_decel_m_s2 * s[i]))
+    return v
+
+
+def follow(state: VehicleState, path_m: np.ndarray, dt_s: float, cfg: VehicleConfig) -> VehicleState:
+    """One control step along plan ``path_m``: pure pursuit steers, the speed profile's target at
+    the car's nearest point sets the acceleration (proportional, within the limits)."""
+    steer, _ = pure_pursuit_steer(state, path_m, cfg)
+    profile = speed_profile(path_m, cfg)
+    target = profile[nearest_index(state, path_m)]
+    accel = cfg.speed_gain_per_s * (target - state.speed_m_s)
+    return bicycle_step(state, steer, accel, dt_s, cfg)
+
+
+def brake(state: VehicleState, dt_s: float, cfg: VehicleConfig) -> VehicleState:
+    """One step of braking at the car's full deceleration, steering held (a failed plan)."""
+    return bicycle_step(state, state.steer_rad, -cfg.max_decel_m_s2, dt_s, replace(cfg, max_steer_rate_rad_s=0.0))
