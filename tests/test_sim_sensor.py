@@ -47,3 +47,27 @@ def test_a_scan_from_another_pose_does_not_agree(tiny_root: Path, tiny_frames: P
     sim = sensor.scan_bev(moved, TINY_GEOM, sensor.frame_seed(fid))
     both = (sim > 0) & (logged > 0)
     assert both.sum() / ((sim > 0) | (logged > 0)).sum() < 0.8
+
+
+def test_the_scene_s_gt_agrees_with_the_frames_gt_where_the_log_knows_it(tiny_frames: Path) -> None:
+    from stages.sim.scene_gt import scene_gt_bev
+    from stages.sim.sensor import SimSensor
+
+    sensor = SimSensor.of(TINY_SPEC)
+    with open_frames(tiny_frames) as f:
+        poses, gt = f["pose"][...], f["gt"][...]
+    same = known = scene_knows = 0
+    for k in np.linspace(0, len(gt) - 1, 6).astype(int):
+        scene = scene_gt_bev(sensor.town.scene, poses[k], TINY_GEOM)
+        logged = gt[k] > 0
+        known += int(logged.sum())
+        scene_knows += int((scene[logged] > 0).sum())
+        same += int((scene[logged] == gt[k][logged]).sum())
+        assert (scene > 0).sum() > logged.sum()  # the scene knows more than the log
+    assert scene_knows / known > 0.95
+    assert same / known > 0.88, same / known  # edges of 0.8 m pixels differ; classes do not
+    moved = poses[10].copy()
+    moved[:2, 3] += 4.0 * moved[:2, 1]  # 4 m to the ego's left: the check can say "different"
+    scene = scene_gt_bev(sensor.town.scene, moved, TINY_GEOM)
+    logged = gt[10] > 0
+    assert (scene[logged] == gt[10][logged]).mean() < 0.8
