@@ -464,19 +464,24 @@ def _read_calibration(path: Path | None) -> RiskCalibration | None:
     return read_calibration(path)[0]
 
 
+#: The maps files ``calibrate`` and ``reliability`` read, and how many of their frames.
+ModelMaps = Annotated[
+    list[Path], typer.Option("--maps", help="occplan.maps files of one model (repeatable), with road_prob.")
+]
+MaxFrames = Annotated[
+    int, typer.Option("--max-frames", min=1, help="At most this many frames, evenly spread over the files.")
+]
+
+
 @app.command()
 @clear_errors
 def calibrate(
-    maps: Annotated[
-        list[Path], typer.Option("--maps", help="occplan.maps files of one model (repeatable), with road_prob.")
-    ],
+    maps: ModelMaps,
     out: Annotated[Path, typer.Option("--out", help="The occplan.calibration file to write.")],
     split: Annotated[
         SplitName, typer.Option("--split", help="Frames to fit on: val (never test: it is what is scored).")
     ] = "val",
-    max_frames: Annotated[
-        int, typer.Option("--max-frames", min=1, help="At most this many frames, evenly spread over the files.")
-    ] = 300,
+    max_frames: MaxFrames = 300,
     mask: MaskRule = "fixed",
     force: Force = False,
 ) -> None:
@@ -489,7 +494,7 @@ def calibrate(
     the expected calibration error before and after, per band and per box (in-sample: measured
     on the frames it was fitted on; docs/planning.md).
     """
-    from stages.metrics.calibration import DISTANCE_BANDS_M as DISTANCE_BANDS
+    from stages.metrics.calibration import band_labels
     from stages.planning.pipeline import calibrate_file
 
     if split == "test":
@@ -498,8 +503,7 @@ def calibrate(
     with progress_bar("calibrate", unit="frames") as update:
         s = calibrate_file(maps, out, split=split, rule=mask, max_frames=max_frames, force=force, progress=update)
     r = s.report
-    bands = [f"{lo:g}-{hi:g} m" if hi != float("inf") else f"{lo:g}+ m"
-             for lo, hi in zip(DISTANCE_BANDS, DISTANCE_BANDS[1:], strict=False)]  # fmt: skip
+    bands = band_labels()
     cols = (bands, r.band_pixels, s.calibration.band_temperatures, r.band_ece_before, r.band_ece_after)
     rows = [[name, f"{n:,}", f"{t:.2f}", f"{b:.3f}", f"{a:.3f}"] for name, n, t, b, a in zip(*cols, strict=True)]
     console.print(_table(f"calibration of {s.model} on {s.frames} {split} frames", ["distance to the scan", "pixels",
@@ -511,9 +515,7 @@ def calibrate(
 @app.command()
 @clear_errors
 def reliability(
-    maps: Annotated[
-        list[Path], typer.Option("--maps", help="occplan.maps files of one model (repeatable), with road_prob.")
-    ],
+    maps: ModelMaps,
     out: Annotated[Path, typer.Option("--out", help="The occplan.reliability file to write.")],
     calibration: Annotated[
         Path | None,
@@ -525,9 +527,7 @@ def reliability(
     split: Annotated[SplitName, typer.Option("--split", help="Frames to check on (test: what the fit never saw).")] = (
         "test"
     ),
-    max_frames: Annotated[
-        int, typer.Option("--max-frames", min=1, help="At most this many frames, evenly spread over the files.")
-    ] = 300,
+    max_frames: MaxFrames = 300,
     figure: Annotated[
         Path | None, typer.Option("--figure", help="Also draw the reliability diagrams into this PNG.")
     ] = None,
@@ -541,7 +541,7 @@ def reliability(
     poses given a risk r, how many boxes leave GT's road by more than 0.3 m. Each raw and, with
     --calibration, calibrated (docs/planning.md). `occplan calibrate` prints the same in-sample.
     """
-    from stages.metrics.calibration import DISTANCE_BANDS_M as DISTANCE_BANDS
+    from stages.metrics.calibration import band_labels
     from stages.planning.pipeline import reliability_file
 
     refuse_existing(out, force)
@@ -549,8 +549,7 @@ def reliability(
         s = reliability_file(maps, out, calibration_file=calibration, split=split, rule=mask, max_frames=max_frames,
                              figure=figure, force=force, progress=update)  # fmt: skip
     c = s.check
-    bands = [f"{lo:g}-{hi:g} m" if hi != float("inf") else f"{lo:g}+ m"
-             for lo, hi in zip(DISTANCE_BANDS, DISTANCE_BANDS[1:], strict=False)]  # fmt: skip
+    bands = band_labels()
     cols = (bands, c.band_pixels, c.band_ece_raw, c.band_ece_calibrated)
     rows = [[b, f"{n:,}", f"{r:.3f}", f"{a:.3f}"] for b, n, r, a in zip(*cols, strict=True)]
     rows.append(["all unseen", f"{c.pixel_raw.total:,}", f"{c.pixel_raw.ece:.3f}", f"{c.pixel_calibrated.ece:.3f}"])

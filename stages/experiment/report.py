@@ -126,13 +126,12 @@ def reliability_results(results: Path, checks: dict[str, Path]) -> str:
     is on the test splits, raw and under its calibration fitted on val."""
     from stages.figures import reliability_figure
     from stages.io.calibration import read_reliability
-    from stages.metrics.calibration import DISTANCE_BANDS_M
+    from stages.metrics.calibration import band_labels
     from stages.models.registry import display_name
     from stages.viz import write_png
 
     read = {display_name(k): read_reliability(f) for k, f in checks.items()}
-    bands = [f"{lo:g}-{hi:g} m" if math.isfinite(hi) else f"{lo:g}+ m"
-             for lo, hi in zip(DISTANCE_BANDS_M, DISTANCE_BANDS_M[1:], strict=False)]  # fmt: skip
+    bands = band_labels()
     header = ["model", *[f"pixel ECE {b}" for b in bands], "pixel ECE, all unseen", "box ECE", "boxes off road (%)"]
     rows = []
     for name, (c, _) in read.items():

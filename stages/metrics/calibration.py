@@ -40,6 +40,14 @@ from stages.metrics.compliance import TOLERANCE_M, DepthField, box_offsets_px, b
 
 #: Bands of distance (m) from the nearest pixel the scan saw: [0, 2), [2, 5), ... [20, inf).
 DISTANCE_BANDS_M: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 20.0, float("inf"))
+
+
+def band_labels() -> list[str]:
+    """A name for each band of :data:`DISTANCE_BANDS_M`: "0-2 m", ..., "20+ m"."""
+    edges = zip(DISTANCE_BANDS_M[:-1], DISTANCE_BANDS_M[1:], strict=True)
+    return [f"{lo:g}-{hi:g} m" if np.isfinite(hi) else f"{lo:g}+ m" for lo, hi in edges]
+
+
 #: Probability bins of the reliability diagrams.
 N_BINS = 10
 #: The box pooling rules, in order from the most optimistic to the most pessimistic.
