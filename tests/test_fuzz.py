@@ -23,9 +23,13 @@ from stages.planning.skeleton import END, JUNCTION, SkeletonConfig, fill_small_h
 
 FUZZ = settings(max_examples=60, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 
+#: One folder for every example's file, removed when the run ends (hypothesis calls a test
+#: hundreds of times, and a function-scoped tmp_path is not renewed between its examples).
+_FUZZ_DIR = tempfile.TemporaryDirectory(prefix="occplan-fuzz-")
+
 
 def _write(data: bytes | str, name: str) -> Path:
-    d = Path(tempfile.mkdtemp(prefix="occplan-fuzz-"))
+    d = Path(tempfile.mkdtemp(dir=_FUZZ_DIR.name))
     p = d / name
     if isinstance(data, str):
         p.write_text(data, encoding="latin-1")

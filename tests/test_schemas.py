@@ -41,9 +41,28 @@ def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     drive_file(frames, d / "drive.h5", DriveConfig(layer="lidar"), row="OL", last=int(_first_ids(frames) + 6))
     calibrate_file([d / "maps.h5"], d / "cal.h5", split="all", max_frames=20)
     reliability_file([d / "maps.h5"], d / "rel.h5", calibration_file=d / "cal.h5", split="all", max_frames=10)
+    _write_sim(d / "sim.h5")
     return {"occplan.frames": frames, "occplan.maps": d / "maps.h5", "occplan.skeleton": d / "frames.skeleton.h5",
             "occplan.plans": d / "frames.plan.h5", "occplan.drive": d / "drive.h5",
-            "occplan.calibration": d / "cal.h5", "occplan.reliability": d / "rel.h5"}  # fmt: skip
+            "occplan.calibration": d / "cal.h5", "occplan.reliability": d / "rel.h5",
+            "occplan.sim": d / "sim.h5"}  # fmt: skip
+
+
+def _write_sim(out: Path) -> None:
+    """Two hand-made closed-loop episodes (a full run needs a whole town; tests/test_sim_loop.py runs them)."""
+    from stages.io.sim import write_sim
+    from stages.sim.loop import EpisodeResult
+    from tests.conftest import TINY_GEOM
+
+    def episode(seed: int, steps: int) -> EpisodeResult:
+        trail = np.c_[np.arange(steps + 1) * 0.1, np.arange(steps + 1) * 0.5, np.zeros((steps + 1, 2)),
+                      np.full(steps + 1, 5.0)]  # fmt: skip
+        return EpisodeResult(seed, "reached", steps * 0.1, steps * 0.5, 0.0, 1.0, steps * 0.5, 0, trail,
+                             np.ones((steps, 7)), ["ok"] * steps, np.zeros(steps, bool), np.ones(steps, bool),
+                             [("left", 12.0, True)], [])  # fmt: skip
+
+    write_sim(out, [episode(0, 5), episode(1, 7)], params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}",
+              row="OL", force=False)  # fmt: skip
 
 
 def _first_ids(frames: Path) -> int:
@@ -57,6 +76,7 @@ def _readers() -> dict[str, Callable[[Path], object]]:
     from stages.io.frames import open_frames
     from stages.io.maps import open_maps
     from stages.io.plans import open_plans, open_skeleton
+    from stages.io.sim import read_sim
 
     def opened(fn: Callable[[Path], h5py.File]) -> Callable[[Path], object]:
         def read(p: Path) -> object:
@@ -68,7 +88,7 @@ def _readers() -> dict[str, Callable[[Path], object]]:
     return {"occplan.frames": opened(open_frames), "occplan.maps": opened(open_maps),
             "occplan.skeleton": opened(open_skeleton), "occplan.plans": opened(open_plans),
             "occplan.drive": lambda p: read_drive_frames([p]), "occplan.calibration": read_calibration,
-            "occplan.reliability": read_reliability}  # fmt: skip
+            "occplan.reliability": read_reliability, "occplan.sim": read_sim}  # fmt: skip
 
 
 def _other_dtype(dtype: np.dtype) -> np.dtype:

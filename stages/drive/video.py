@@ -11,7 +11,7 @@ when it is finished, so an interrupted drive leaves no half-written video.
 from __future__ import annotations
 
 import os
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from pathlib import Path
 
 import cv2
@@ -74,8 +74,9 @@ class DriveVideo:
     a README shows.
     """
 
-    def __init__(self, path: Path, fps: float = 10.0, scale: int = 2) -> None:
-        self.path, self.fps, self.scale = Path(path), fps, scale
+    def __init__(self, path: Path, fps: float = 10.0, scale: int = 2,
+                 draw: Callable[[dict, int], np.ndarray] = drive_frame_image) -> None:  # fmt: skip
+        self.path, self.fps, self.scale, self.draw = Path(path), fps, scale, draw
         self.gif = self.path.suffix.lower() == ".gif"
         self.partial = self.path.with_name(self.path.stem + ".partial" + self.path.suffix)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -98,10 +99,13 @@ class DriveVideo:
         return encoder
 
     def add(self, info: dict) -> None:
-        """Draw one frame of ``drive_file``'s ``on_frame`` and append it."""
-        img = drive_frame_image(info, self.scale)
-        if info["turn_id"] >= 0 and self._first_turn in (None, info["turn_id"]):
-            self._first_turn = info["turn_id"]
+        """Draw one frame (``draw``: by default of ``drive_file``'s ``on_frame``) and append it."""
+        self.add_image(self.draw(info, self.scale), int(info.get("turn_id", -1)))
+
+    def add_image(self, img: np.ndarray, turn_id: int = -1) -> None:
+        """Append a drawn frame (H, W, 3) uint8; ``turn_id`` >= 0 marks a turn's frames (the still)."""
+        if turn_id >= 0 and self._first_turn in (None, turn_id):
+            self._first_turn = turn_id
             self._turn_frames.append(img)
         if self.gif:
             self.gif_frames.append(cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA))

@@ -49,6 +49,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.drive": 2,  # 2: box compliance and the plan's end to the route (safe commitment)
     "occplan.calibration": 1,
     "occplan.reliability": 1,
+    "occplan.sim": 1,
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

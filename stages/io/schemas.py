@@ -86,6 +86,15 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("stability_m", "float32"), Dataset("heading_change_deg", "float32"),
         *(Dataset(f"ms_{s}", "float32") for s in ("inpaint", "skeleton", "plan", "total")),
     ),
+    # Rows are episodes (the "episode" dataset: each one's seed); ragged datasets hold one item per episode.
+    "occplan.sim": (
+        Dataset("episode", "int64"), Dataset("outcome", "uint8"), Dataset("route_completion", "float32"),
+        Dataset("route_length_m", "float32"), Dataset("time_s", "float32"), Dataset("distance_m", "float32"),
+        Dataset("noncompliant_m", "float32"), Dataset("collision_label", "uint8"), Dataset("driving_score", "float32"),
+        Dataset("trail", "float64", (5,), ragged=True), Dataset("step_ms", "float32", (7,), ragged=True),
+        Dataset("step_status", "uint8", ragged=True), Dataset("step_reused", "uint8", ragged=True),
+        Dataset("step_safe", "uint8", ragged=True), Dataset("turns", "float32", (3,), ragged=True),
+    ),
     "occplan.scores": (
         Dataset("frame", "int32"), Dataset("group", "int64"), Dataset("turn_id", "int32"), Dataset("subset", "uint8"),
         Dataset("cluster", "int64"),
@@ -104,6 +113,10 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
           for k, t in (("mean_prob", "float64"), ("frequency", "float64"), ("count", "int64"))),
     ),
 }  # fmt: skip
+
+
+#: The dataset whose length is a file's row count, where it is not ``frame``.
+ROW_DATASET = {"occplan.sim": "episode"}
 
 
 def layer_names(f: Any, path: Path) -> list[str]:
@@ -138,28 +151,30 @@ def check_datasets(f: Any, path: Path, schema: str) -> int:
     """
     specs = SCHEMA_DATASETS[schema]
     size = int(f.attrs.get("size_px", -1))
-    rows = int(f["frame"].shape[0]) if "frame" in f else 0
+    row_key = ROW_DATASET.get(schema, "frame")
+    rows = int(f[row_key].shape[0]) if row_key in f else 0
+    noun = f"{row_key}s"
     layers = layer_names(f, path) if any(d.per_layer for d in specs) else [""]
     for d in specs:
         for layer in layers if d.per_layer else [""]:
             name = f"{layer}/{d.name}" if layer else d.name
-            _check_one(f, path, name, d, size, rows)
+            _check_one(f, path, name, d, size, rows, noun)
     return rows
 
 
-def _check_one(f: Any, path: Path, name: str, d: Dataset, size: int, rows: int) -> None:
+def _check_one(f: Any, path: Path, name: str, d: Dataset, size: int, rows: int, noun: str = "frames") -> None:
     if d.ragged:
         for part, dtype, shape in (("values", d.dtype, d.shape), ("offsets", "int64", ())):
             _check_array(f, path, f"{name}/{part}", dtype, shape, size, None, d.optional)
         if f"{name}/offsets" in f and f[f"{name}/offsets"].shape[0] != rows + 1:
             raise InputError(path, f"dataset {name!r} holds {f[f'{name}/offsets'].shape[0] - 1} items, the file "
-                             f"has {rows} frames")  # fmt: skip
+                             f"has {rows} {noun}")  # fmt: skip
         return
-    _check_array(f, path, name, d.dtype, d.shape, size, rows if d.rows else None, d.optional)
+    _check_array(f, path, name, d.dtype, d.shape, size, rows if d.rows else None, d.optional, noun)
 
 
 def _check_array(f: Any, path: Path, name: str, dtype: str, shape: tuple[int | str, ...], size: int,
-                 rows: int | None, optional: bool) -> None:  # fmt: skip
+                 rows: int | None, optional: bool, noun: str = "frames") -> None:  # fmt: skip
     if name not in f:
         if optional:
             return
@@ -177,4 +192,4 @@ def _check_array(f: Any, path: Path, name: str, dtype: str, shape: tuple[int | s
         want = ("N", *("*" if t is None else t for t in tail))
         raise InputError(path, f"dataset {name!r} has shape {tuple(ds.shape)}, expected ({', '.join(map(str, want))})")
     if rows is not None and ds.shape[0] != rows:
-        raise InputError(path, f"dataset {name!r} has {ds.shape[0]} rows, the file has {rows} frames")
+        raise InputError(path, f"dataset {name!r} has {ds.shape[0]} rows, the file has {rows} {noun}")

@@ -20,6 +20,8 @@ where ``alpha`` is the target's bearing from the heading.
 The speed profile (:func:`speed_profile`) is ``min(cruise, sqrt(max_lateral_accel / |kappa|))``
 at each point of the plan. It is limited backwards by the braking deceleration, so the car
 stops at the plan's end; the acceleration limit of :func:`bicycle_step` keeps the start gentle.
+The speed command (:func:`speed_command`) is proportional to the error against the profile's
+least speed over the next ``speed_preview_s`` of driving.
 
 A plan is feasible for the car (:func:`path_feasible`) when its curvature stays within the
 steering limit, ``|kappa| <= tan(max_steer) / L``. The defaults allow a 3.9 m radius, and
@@ -48,6 +50,9 @@ class VehicleConfig:
     min_lookahead_m: float = 3.0
     lookahead_s: float = 0.8  # lookahead distance per m/s of speed
     speed_gain_per_s: float = 1.5  # acceleration per m/s of speed error
+    #: The speed target is the profile's least over this much time ahead (s): a proportional
+    #: controller that only looked at the nearest point started braking too late for a corner.
+    speed_preview_s: float = 1.0
 
     @property
     def max_curvature_per_m(self) -> float:
@@ -138,14 +143,23 @@ def speed_profile(path_m: np.ndarray, cfg: VehicleConfig) -> np.ndarray:
     return v
 
 
-def follow(state: VehicleState, path_m: np.ndarray, dt_s: float, cfg: VehicleConfig) -> VehicleState:
-    """One control step along plan ``path_m``: pure pursuit steers, the speed profile's target at
-    the car's nearest point sets the acceleration (proportional, within the limits)."""
+def speed_command(state: VehicleState, path_m: np.ndarray, profile: np.ndarray, cfg: VehicleConfig) -> float:
+    """Acceleration command (m/s²): proportional to the error against the profile's least speed
+    from the car's nearest point to ``speed_preview_s`` ahead of it at its speed."""
+    i = nearest_index(state, path_m)
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(path_m[i:], axis=0).T))] if len(path_m) - i > 1 else np.zeros(1)
+    j = i + int(np.searchsorted(s, state.speed_m_s * cfg.speed_preview_s, side="right"))
+    target = float(np.min(profile[i : max(j, i + 1)]))
+    return cfg.speed_gain_per_s * (target - state.speed_m_s)
+
+
+def follow(state: VehicleState, path_m: np.ndarray, dt_s: float, cfg: VehicleConfig,
+           profile: np.ndarray | None = None) -> VehicleState:  # fmt: skip
+    """One control step along plan ``path_m``: pure pursuit steers, the speed profile (``profile``,
+    computed when not given) sets the acceleration (:func:`speed_command`, within the limits)."""
     steer, _ = pure_pursuit_steer(state, path_m, cfg)
-    profile = speed_profile(path_m, cfg)
-    target = profile[nearest_index(state, path_m)]
-    accel = cfg.speed_gain_per_s * (target - state.speed_m_s)
-    return bicycle_step(state, steer, accel, dt_s, cfg)
+    profile = speed_profile(path_m, cfg) if profile is None else profile
+    return bicycle_step(state, steer, speed_command(state, path_m, profile, cfg), dt_s, cfg)
 
 
 def brake(state: VehicleState, dt_s: float, cfg: VehicleConfig) -> VehicleState:

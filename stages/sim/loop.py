@@ -1,0 +1,361 @@
+"""The closed loop: the car drives its own plans through the town, and sees what it drove into.
+
+Every ``1 / hz`` seconds (:class:`SimConfig`; 10 Hz), from the car's pose and nothing logged:
+
+1. **sense**: cast the lidar at the pose (:class:`~stages.sim.sensor.SimSensor`, ``synth``'s sensor
+   model) and rasterise its BEV; for the GT row, the scene's GT BEV at the pose
+   (:meth:`~stages.sim.world.SceneRaster.gt_bev`);
+2. **plan**: the navigator's target (:mod:`stages.sim.navigation`) in the BEV's pixels, then one
+   step of the planner (:class:`~stages.drive.online.StepPlanner`: inpaint, mask, skeleton,
+   local goal, Hybrid A*, plan reuse), exactly what ``occplan drive`` runs on a logged frame;
+3. **move**: the car follows a plan with pure pursuit and its speed profile
+   (:mod:`stages.sim.vehicle`), integrated in :attr:`SimConfig.substeps` substeps, and each
+   substep's box is checked against the scene (:meth:`~stages.sim.world.SceneRaster.check_boxes`).
+
+**Compute latency.** The car keeps moving while it plans: the plan made from the scan at time
+``t`` is driven from ``t + latency_steps / hz`` (one period by default), and until then the car
+follows the plan before it. One period is what a planner that meets the 100 ms step budget
+costs; it is fixed rather than the measured time so that a row's episodes do not depend on how
+busy the machine was (the measured latency is reported beside them).
+
+**A failed plan.** When the planner fails (no road, no path, start blocked), the car brakes at
+its full deceleration along its last plan and plans again next step. A local goal within a car's
+length (status ``goal_at_start``: the car is at the end of the road it sees, or at its
+destination) is not a failure: the car keeps its last plan, which stops at its end.
+
+**The car's reference point** is the centre of its box, above which the lidar sits (the ego of
+the BEV, as in the frames), and the kinematic bicycle of :mod:`stages.sim.vehicle` moves that
+point. That is the motion model Hybrid A* plans with (arcs about the pose point, the box centred
+on it), so the car can drive what it plans. A real car's rear axle is about a metre behind its box
+centre: tracking a plan with it, moved back by the same, made the car turn late at every replan
+(the rear point's path turns more gently than the centre's in its first metres) and run wide at
+every corner of the GT oracle's episodes.
+
+**Outcomes** (:data:`OUTCOMES`, first to happen ends the episode):
+
+* ``reached``: the box centre within :attr:`SimConfig.reach_m` of the route's true end;
+* ``collision``: the box overlaps an obstacle of the scene (:mod:`stages.sim.world`);
+* ``off_road``: the box past the road by more than the yardstick's tolerance
+  (:data:`~stages.metrics.compliance.TOLERANCE_M`) for :attr:`SimConfig.off_road_run_m` of
+  driving in a row (a corner over a kerb for a moment is non-compliant distance, not an end);
+* ``stuck``: less than :attr:`SimConfig.stuck_m` of movement in the last :attr:`SimConfig.stuck_s`;
+* ``timeout``: more than :func:`timeout_s` of driving.
+
+The world is static: parked cars, buildings, poles, no one else moves.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stages.drive.online import StepPlanner
+from stages.geometry import BevGeometry, ego_from_sensor, resample_path
+from stages.metrics.compliance import TOLERANCE_M
+from stages.metrics.registry import takes_the_turn
+from stages.sim.episode import Episode
+from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
+from stages.sim.sensor import SimSensor
+from stages.sim.vehicle import VehicleConfig, VehicleState, bicycle_step, follow, pure_pursuit_steer, speed_profile
+from stages.sim.world import SceneRaster, box_offsets_m
+from stages.synth.generate import world_from_pose
+
+#: How an episode ends, in the order they are checked within a substep.
+OUTCOMES = ("reached", "collision", "off_road", "stuck", "timeout")
+#: Per-step timings (ms): the lidar and its BEV, the scene's GT (GT row only), the planner's
+#: stages, the car's move and checks, the whole step.
+STEP_STAGES = ("sense", "gt", "inpaint", "skeleton", "plan", "move", "total")
+#: An instruction's turn (deg, left positive), for ``takes_the_turn``.
+TURN_DEG = {"straight": 0.0, "left": 90.0, "right": -90.0}
+#: Poses of a plan checked against the scene for "safe" (m apart), and the box grid for it (m).
+PLAN_CHECK_STEP_M = 0.4
+PLAN_CHECK_GRID_M = 0.2
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The loop's clock and its rules (SI units; module docstring)."""
+
+    hz: float = 10.0
+    substeps: int = 5
+    latency_steps: int = 1
+    reach_m: float = 5.0
+    tolerance_m: float = TOLERANCE_M
+    off_road_run_m: float = 2.0
+    stuck_s: float = 10.0
+    stuck_m: float = 1.0
+    timeout_base_s: float = 20.0
+    #: The timeout allows the route at this mean speed, plus the base (m/s).
+    timeout_speed_m_s: float = 3.0
+    #: Progress along the route counts while the car is this near it (m).
+    on_route_m: float = 4.0
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+
+    def __post_init__(self) -> None:
+        if self.hz <= 0 or self.substeps < 1 or self.latency_steps not in (0, 1):
+            raise ValueError("hz must be > 0, substeps >= 1 and latency_steps 0 or 1")
+
+
+def timeout_s(cfg: SimConfig, route_length_m: float) -> float:
+    """How long an episode may last (s): the route at :attr:`SimConfig.timeout_speed_m_s`, plus a base."""
+    return cfg.timeout_base_s + route_length_m / cfg.timeout_speed_m_s
+
+
+@dataclass
+class EpisodeResult:
+    """One episode: how it ended and what the car did.
+
+    Attributes
+    ----------
+    trail : (T, 5) float64
+        ``t_s, x_m, y_m, heading_rad, speed_m_s`` of the box centre at every step.
+    step_ms : (S, len(STEP_STAGES)) float64
+        The timings of each step.
+    step_status : list of str
+        The planner's status at each step (``ok``, ``no_path``, ...).
+    step_reused, step_safe : (S,) bool
+        Whether the step's plan was the previous one kept, and whether it was safe in the scene.
+    turns : list of (str, float, bool)
+        Per left or right instruction the car reached: the turn, the safe commitment distance (m),
+        and whether the car left the junction the way it was told.
+    plans : list of (K, 3) float64
+        Each step's plan in the world (m, m, rad); (0, 3) where it failed.
+    """
+
+    seed: int
+    outcome: str
+    time_s: float
+    distance_m: float
+    noncompliant_m: float
+    route_completion: float
+    route_length_m: float
+    collision_label: int
+    trail: np.ndarray
+    step_ms: np.ndarray
+    step_status: list[str]
+    step_reused: np.ndarray
+    step_safe: np.ndarray
+    turns: list[tuple[str, float, bool]]
+    plans: list[np.ndarray]
+
+
+def centre_pose(state: VehicleState) -> np.ndarray:
+    """(3,) ``x_m, y_m, heading_rad`` of the box centre (the bicycle's reference point)."""
+    return np.array([state.x_m, state.y_m, state.heading_rad])
+
+
+def plan_to_world(path_px: np.ndarray, world_from_ego: np.ndarray, geom: BevGeometry) -> np.ndarray:
+    """(K, 3) world poses ``x_m, y_m, heading_rad`` of a plan (K, 3) ``px, py, theta`` of the
+    BEV at the level ego pose (4, 4)."""
+    p = np.asarray(path_px, np.float64).reshape(-1, 3)
+    ego = geom.px_to_ego(p[:, :2])
+    t = np.asarray(world_from_ego, np.float64)
+    xy = ego @ t[:2, :2].T + t[:2, 3]
+    yaw = math.atan2(t[1, 0], t[0, 0])
+    return np.c_[xy, yaw + p[:, 2] - math.pi / 2]
+
+
+def plan_is_safe(raster: SceneRaster, plan_world: np.ndarray, tolerance_m: float) -> bool:
+    """Whether the car's box along a world plan (K, 3) stays within ``tolerance_m`` of the road
+    and touches no obstacle of the scene."""
+    if len(plan_world) == 0:
+        return False
+    dense = resample_path(plan_world, PLAN_CHECK_STEP_M) if len(plan_world) > 1 else plan_world
+    check = raster.check_boxes(dense, box_offsets_m(grid_m=PLAN_CHECK_GRID_M))
+    return bool(np.all(check.depth_m <= tolerance_m) and not np.any(check.obstacle))
+
+
+def _heading_change_deg(plan_world: np.ndarray, heading_rad: float) -> float:
+    a = float(np.unwrap(np.r_[heading_rad, plan_world[:, 2]])[-1] - heading_rad)
+    return math.degrees(a)
+
+
+class _RouteProgress:
+    """How far along the route (m) the car has got: the furthest route point within
+    ``on_route_m`` of it, sought a little behind and ahead of the last one (a route that passes
+    the same street twice is not skipped ahead)."""
+
+    def __init__(self, route_xy: np.ndarray, route_s: np.ndarray, on_route_m: float) -> None:
+        self.xy, self.s, self.on_route_m, self.index = route_xy, route_s, on_route_m, 0
+
+    def update(self, xy: np.ndarray) -> None:
+        s0 = self.s[self.index]
+        lo = int(np.searchsorted(self.s, s0 - 10.0))
+        hi = int(np.searchsorted(self.s, s0 + 20.0, side="right"))
+        d = np.hypot(self.xy[lo:hi, 0] - xy[0], self.xy[lo:hi, 1] - xy[1])
+        near = np.flatnonzero(d <= self.on_route_m)
+        if len(near):
+            self.index = max(self.index, lo + int(near[-1]))
+
+    @property
+    def s_m(self) -> float:
+        return float(self.s[self.index])
+
+
+def safe_commitment_m(junction_m: np.ndarray, committed: np.ndarray, decide_m: float = NEAR_M) -> float:
+    """Safe commitment distance (m) to one junction, from the steps before it (in order): the
+    distance to the junction at the first step of the unbroken run of safe plans that take the
+    turn and that holds at the decision step, the first within ``decide_m`` of the junction; 0
+    when the decision step's plan does not (or no step came that near)."""
+    near = np.flatnonzero(junction_m <= decide_m)
+    if len(near) == 0:
+        return 0.0
+    k = int(near[0])
+    if not committed[k]:
+        return 0.0
+    first = k
+    while first > 0 and committed[first - 1]:
+        first -= 1
+    return float(junction_m[first])
+
+
+def run_episode(
+    episode: Episode, sensor: SimSensor, raster: SceneRaster, planner: StepPlanner, geom: BevGeometry,
+    cfg: SimConfig | None = None, *, needs_gt: bool = False,
+    on_step: Callable[[dict], None] | None = None,
+) -> EpisodeResult:  # fmt: skip
+    """Drive one episode with ``planner`` (module docstring). ``needs_gt`` casts the scene's GT
+    BEV for the planner (the GT row); ``on_step`` receives, per step, what a video needs."""
+    cfg = cfg or SimConfig()
+    vc = cfg.vehicle
+    dt = 1.0 / cfg.hz
+    sub_dt = dt / cfg.substeps
+    state = VehicleState(*episode.start)
+    route = episode.route
+    progress = _RouteProgress(route.xy, route.s_m, cfg.on_route_m)
+    nav = Navigator(episode, see_m=geom.half_extent_m)
+    limit_s = timeout_s(cfg, float(route.s_m[-1]))
+    end_xy = route.xy[-1]
+    planner.reset()
+
+    active: np.ndarray | None = None  # (K, 2) the plan being followed
+    active_profile: np.ndarray | None = None
+    braking = False
+    pending: tuple[np.ndarray | None, bool] | None = None  # the plan made this step, for the next
+    trail, step_ms, statuses, reused, safe, plans = [], [], [], [], [], []
+    turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
+    history: list[tuple[float, float, float]] = []
+    distance = noncompliant = run = 0.0
+    collision_label = 0
+    outcome = "timeout"
+    t = 0.0
+    zeros = np.zeros((geom.size_px, geom.size_px), np.uint8)
+    while True:
+        pose = centre_pose(state)
+        trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
+        history.append((t, pose[0], pose[1]))
+        # --- sense
+        t0 = time.perf_counter()
+        world_from_pose_ = world_from_pose(pose[None, :2], pose[None, 2])[0]
+        scan = sensor.scan_bev(world_from_pose_, geom, seed=episode.seed * 100003 + len(trail))
+        world_from_ego = ego_from_sensor(world_from_pose_ @ sensor.pose_from_velo)
+        t1 = time.perf_counter()
+        gt = raster.gt_bev(world_from_ego, geom) if needs_gt else zeros
+        t2 = time.perf_counter()
+        # --- plan
+        target = nav.target(pose[:2], float(pose[2]))
+        idx, turn = nav.next_index, nav.next_turn
+        step = planner.step(scan, gt, goal_px_of(target, world_from_ego, geom), world_from_ego)
+        t3 = time.perf_counter()
+        # --- score the plan (not the car's work: untimed)
+        plan_w = plan_to_world(step.plan.path, world_from_ego, geom) if step.plan.success else np.zeros((0, 3))
+        is_safe = plan_is_safe(raster, plan_w, cfg.tolerance_m)
+        if turn is not None and turn != "straight" and nav.approach_rad is not None:
+            # The plan's turn is measured from the approach, not from the car's heading: the car
+            # that is half-way round the corner still takes the turn.
+            change = _heading_change_deg(plan_w, nav.approach_rad) if step.plan.success else 0.0
+            takes = step.plan.success and takes_the_turn(change, TURN_DEG[turn])
+            turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(takes and is_safe)))
+        statuses.append(step.plan.status)
+        reused.append(step.reused)
+        safe.append(is_safe)
+        plans.append(plan_w)
+        if on_step is not None:
+            on_step({"scan": scan, "step": step, "pose": pose, "world_from_ego": world_from_ego, "plan_world": plan_w,
+                     "trail": np.asarray(trail), "target": target, "t_s": t, "turn": turn})  # fmt: skip
+        made = (plan_w, step.plan.success) if step.plan.success or step.plan.status != "goal_at_start" else None
+        if cfg.latency_steps == 0:
+            pending, made = made, None
+        # --- move: the plan made a period ago (or now, without latency)
+        if pending is not None:
+            plan_now, ok = pending
+            if ok and plan_now is not None and len(plan_now) >= 2:
+                active, active_profile, braking = plan_now[:, :2], speed_profile(plan_now[:, :2], vc), False
+            else:
+                braking = True
+        pending = made
+        done = False
+        t4 = time.perf_counter()
+        for _ in range(cfg.substeps):
+            if active is None:
+                state = bicycle_step(state, state.steer_rad, -vc.max_decel_m_s2, sub_dt, vc)
+            elif braking:
+                steer, _ = pure_pursuit_steer(state, active, vc)
+                state = bicycle_step(state, steer, -vc.max_decel_m_s2, sub_dt, vc)
+            else:
+                state = follow(state, active, sub_dt, vc, active_profile)
+            t += sub_dt
+            new = centre_pose(state)
+            ds = float(np.hypot(*(new[:2] - pose[:2])))
+            distance += ds
+            pose = new
+            progress.update(pose[:2])
+            check = raster.check_boxes(pose[None])
+            if float(np.hypot(*(pose[:2] - end_xy))) <= cfg.reach_m:
+                outcome, done = "reached", True
+            elif check.obstacle[0]:
+                outcome, collision_label, done = "collision", int(check.obstacle[0]), True
+            else:
+                if check.depth_m[0] > cfg.tolerance_m:
+                    noncompliant += ds
+                    run += ds
+                else:
+                    run = 0.0
+                if run >= cfg.off_road_run_m:
+                    outcome, done = "off_road", True
+            if done:
+                break
+        t5 = time.perf_counter()
+        planned = (step.ms.get(k, 0.0) for k in ("inpaint", "skeleton", "plan"))
+        step_ms.append([1000 * (t1 - t0), 1000 * (t2 - t1), *planned, 1000 * (t5 - t4), 1000 * ((t3 - t0) + (t5 - t4))])
+        if done:
+            break
+        past = [h for h in history if h[0] <= t - cfg.stuck_s]
+        if past and float(np.hypot(pose[0] - past[-1][1], pose[1] - past[-1][2])) < cfg.stuck_m:
+            outcome = "stuck"
+            break
+        if t >= limit_s:
+            outcome = "timeout"
+            break
+    pose = centre_pose(state)
+    trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
+    completion = 1.0 if outcome == "reached" else progress.s_m / float(route.s_m[-1])
+    return EpisodeResult(
+        seed=episode.seed, outcome=outcome, time_s=t, distance_m=distance, noncompliant_m=noncompliant,
+        route_completion=completion, route_length_m=float(route.s_m[-1]), collision_label=collision_label,
+        trail=np.asarray(trail, np.float64), step_ms=np.asarray(step_ms, np.float64).reshape(-1, len(STEP_STAGES)),
+        step_status=statuses, step_reused=np.asarray(reused, bool), step_safe=np.asarray(safe, bool),
+        turns=_turn_outcomes(episode, turn_log, nav.took_exit), plans=plans,
+    )  # fmt: skip
+
+
+def _turn_outcomes(
+    episode: Episode, log: list[tuple[int, float, bool]], took_exit: list[bool]
+) -> list[tuple[str, float, bool]]:
+    """Per left or right instruction the car reached (within NEAR_M of its junction): the turn,
+    its safe commitment distance, and whether the car left the junction along the exit."""
+    out = []
+    for i, ins in enumerate(episode.instructions):
+        if ins.turn == "straight":
+            continue
+        rows = [(d, c) for k, d, c in log if k == i]
+        if not rows or min(d for d, _ in rows) > NEAR_M:
+            continue
+        d = np.array([r[0] for r in rows])
+        c = np.array([r[1] for r in rows])
+        out.append((ins.turn, safe_commitment_m(d, c), i < len(took_exit) and took_exit[i]))
+    return out

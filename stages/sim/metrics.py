@@ -1,0 +1,235 @@
+"""Closed-loop figures in the language of closed-loop benchmarks, with intervals over episodes.
+
+Per episode (:func:`episode_columns`):
+
+* **route completion**: how far along the route the car got (1 when it reached the destination);
+* **driving score**: route completion x the compliant share of the distance it drove x a
+  collision penalty: CARLA's 0.60 for a vehicle (a parked car or truck) and 0.65 for anything
+  static (a building, wall, pole, tree). CARLA discounts off-road driving from route completion;
+  here the non-compliant share does that, on the yardstick's box rule;
+* **collision** (0/1), **distance driven**, **non-compliant distance** (the box past the road by
+  more than the tolerance), **time**.
+
+A row's figures (:func:`summarise`) pool them: means over episodes, collisions per km and the
+non-compliant share of distance as ratios of sums, the time to destination over the episodes
+that reached it, the safe commitment distance over the turns the car reached. Intervals: 95 %
+percentile bootstrap over episodes (a turn's commitment is resampled with its episode).
+
+Two rows driven on the same episodes (the same seeds) are compared per episode
+(:func:`paired_difference`): the same bootstrap replicates for both, so the interval is of the
+difference. A non-inferiority bound is the one-sided 95 % upper bound of ``other - base`` on a
+figure where lower is better (collisions per km, non-compliant share).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from stages import labels as L
+from stages.drive.metrics import Estimate, Spread
+from stages.metrics.score import percentile_interval
+from stages.sim.loop import OUTCOMES, STEP_STAGES, EpisodeResult
+
+#: CARLA's penalties for a collision: with a vehicle, with anything static.
+PENALTY_VEHICLE = 0.60
+PENALTY_STATIC = 0.65
+VEHICLE_IDS = (L.CAR, L.TRUCK)
+N_BOOT = 2000
+BOOT_SEED = 0
+#: The row figures, in table order: key, what it is, whether higher is better.
+FIGURES: tuple[tuple[str, str, bool], ...] = (
+    ("route_completion_pct", "route completion (%)", True),
+    ("driving_score", "driving score (0-100)", True),
+    ("reached_pct", "reached the destination (%)", True),
+    ("collisions_per_km", "collisions per km", False),
+    ("noncompliant_pct", "non-compliant share of distance (%)", False),
+    ("safe_commitment_m", "safe commitment per turn (m)", True),
+    ("time_to_destination_s", "time to destination (s, median of reached)", False),
+)
+
+
+def driving_score(completion: float, distance_m: float, noncompliant_m: float, collision_label: int) -> float:
+    """The driving score of one episode, 0..1 (module docstring)."""
+    compliant = 1.0 - (noncompliant_m / distance_m if distance_m > 0 else 0.0)
+    penalty = 1.0
+    if collision_label:
+        penalty = PENALTY_VEHICLE if collision_label in VEHICLE_IDS else PENALTY_STATIC
+    return float(completion * max(compliant, 0.0) * penalty)
+
+
+@dataclass
+class EpisodeColumns:
+    """Per-episode figures of one row, aligned by episode (seed)."""
+
+    seed: np.ndarray  # (E,) int64
+    outcome: np.ndarray  # (E,) uint8 index into OUTCOMES
+    completion: np.ndarray  # (E,) float64, 0..1
+    distance_m: np.ndarray
+    noncompliant_m: np.ndarray
+    time_s: np.ndarray
+    collision_label: np.ndarray  # (E,) uint8, 0 = none
+    driving_score: np.ndarray  # (E,) 0..1
+    #: Per turn the car reached: its episode's row, the commitment (m), whether it took the exit.
+    turn_episode: np.ndarray
+    turn_commit_m: np.ndarray
+    turn_took: np.ndarray
+    step_ms: np.ndarray  # (S, len(STEP_STAGES)) every step of every episode
+
+    @property
+    def collided(self) -> np.ndarray:
+        return (self.collision_label > 0).astype(np.float64)
+
+    @property
+    def reached(self) -> np.ndarray:
+        return (self.outcome == OUTCOMES.index("reached")).astype(np.float64)
+
+
+def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
+    """The columns of a row's episode results."""
+    turns = [(k, c, t) for k, r in enumerate(results) for _, c, t in r.turns]
+    return EpisodeColumns(
+        seed=np.array([r.seed for r in results], np.int64),
+        outcome=np.array([OUTCOMES.index(r.outcome) for r in results], np.uint8),
+        completion=np.array([r.route_completion for r in results], np.float64),
+        distance_m=np.array([r.distance_m for r in results], np.float64),
+        noncompliant_m=np.array([r.noncompliant_m for r in results], np.float64),
+        time_s=np.array([r.time_s for r in results], np.float64),
+        collision_label=np.array([r.collision_label for r in results], np.uint8),
+        driving_score=np.array(
+            [driving_score(r.route_completion, r.distance_m, r.noncompliant_m, r.collision_label) for r in results],
+            np.float64,
+        ),  # fmt: skip
+        turn_episode=np.array([t[0] for t in turns], np.int64),
+        turn_commit_m=np.array([t[1] for t in turns], np.float64),
+        turn_took=np.array([t[2] for t in turns], bool),
+        step_ms=np.concatenate([r.step_ms for r in results]) if results else np.zeros((0, len(STEP_STAGES))),
+    )
+
+
+def _weights(n: int, n_boot: int, seed: int) -> np.ndarray:
+    """(n_boot, n) how often each episode is drawn in each bootstrap replicate."""
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, n, (n_boot, n))
+    w = np.zeros((n_boot, n))
+    np.add.at(w, (np.repeat(np.arange(n_boot), n), draws.ravel()), 1.0)
+    return w
+
+
+def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarray]:
+    """A row figure and its replicates under episode weights ``w`` (n_boot, E)."""
+    ones = np.ones(len(c.seed))
+
+    def ratio(num: np.ndarray, den: np.ndarray, scale: float) -> tuple[float, np.ndarray]:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            value = scale * float(num.sum() / den.sum()) if den.sum() > 0 else float("nan")
+            return value, scale * (w @ num) / (w @ den)
+
+    if key == "route_completion_pct":
+        return ratio(c.completion, ones, 100.0)
+    if key == "driving_score":
+        return ratio(c.driving_score, ones, 100.0)
+    if key == "reached_pct":
+        return ratio(c.reached, ones, 100.0)
+    if key == "collisions_per_km":
+        return ratio(c.collided, c.distance_m, 1000.0)
+    if key == "noncompliant_pct":
+        return ratio(c.noncompliant_m, c.distance_m, 100.0)
+    if key == "safe_commitment_m":
+        per_ep = np.bincount(c.turn_episode, c.turn_commit_m, minlength=len(ones))
+        count = np.bincount(c.turn_episode, minlength=len(ones)).astype(np.float64)
+        return ratio(per_ep, count, 1.0)
+    if key == "time_to_destination_s":
+        ok = c.reached > 0
+        value = float(np.median(c.time_s[ok])) if ok.any() else float("nan")
+        reps = np.full(len(w), np.nan)
+        idx = np.flatnonzero(ok)
+        for b in range(len(w)):
+            times = np.repeat(c.time_s[idx], w[b, idx].astype(int))
+            reps[b] = np.median(times) if len(times) else np.nan
+        return value, reps
+    raise KeyError(key)
+
+
+@dataclass
+class SimFigures:
+    """A row's figures (:data:`FIGURES`), outcome counts and latency per stage."""
+
+    episodes: int
+    figures: dict[str, Estimate]
+    outcomes: dict[str, int]
+    turns: int
+    took_exit_pct: float
+    latency_ms: dict[str, Spread]
+    over_budget_pct: float
+
+    def as_json(self) -> dict:
+        return {"episodes": self.episodes, "figures": {k: v.as_json() for k, v in self.figures.items()},
+                "outcomes": self.outcomes, "turns": self.turns, "took_exit_pct": self.took_exit_pct,
+                "latency_ms": {k: vars(v) for k, v in self.latency_ms.items()},
+                "over_budget_pct": self.over_budget_pct}  # fmt: skip
+
+
+def summarise(c: EpisodeColumns, n_boot: int = N_BOOT, seed: int = BOOT_SEED, budget_ms: float = 100.0) -> SimFigures:
+    """A row's figures with 95 % intervals over episodes (module docstring)."""
+    w = _weights(len(c.seed), n_boot, seed) if len(c.seed) else np.zeros((n_boot, 0))
+    figures = {}
+    for key, _, _ in FIGURES:
+        value, reps = _figure(c, key, w)
+        lo, hi = percentile_interval(reps)
+        figures[key] = Estimate(value, lo, hi)
+    ms = c.step_ms
+    latency = {s: Spread(float(np.median(ms[:, i])), float(np.percentile(ms[:, i], 95)), float(ms[:, i].max()))
+               for i, s in enumerate(STEP_STAGES)} if len(ms) else {}  # fmt: skip
+    over = float(100.0 * np.mean(ms[:, STEP_STAGES.index("total")] > budget_ms)) if len(ms) else float("nan")
+    return SimFigures(
+        episodes=len(c.seed), figures=figures,
+        outcomes={o: int(np.sum(c.outcome == i)) for i, o in enumerate(OUTCOMES)}, turns=len(c.turn_commit_m),
+        took_exit_pct=float(100.0 * c.turn_took.mean()) if len(c.turn_took) else float("nan"),
+        latency_ms=latency, over_budget_pct=over,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PairedFigure:
+    """``other - base`` on the shared episodes: the difference, its two-sided 95 % interval and
+    its one-sided 95 % bounds (lower and upper)."""
+
+    diff: Estimate
+    lower_95: float
+    upper_95: float
+
+    def as_json(self) -> dict:
+        return {**self.diff.as_json(), "one_sided_lower_95": self.lower_95, "one_sided_upper_95": self.upper_95}
+
+
+def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
+    keep_turn = np.isin(c.turn_episode, rows)
+    remap = -np.ones(len(c.seed), np.int64)
+    remap[rows] = np.arange(len(rows))
+    return EpisodeColumns(c.seed[rows], c.outcome[rows], c.completion[rows], c.distance_m[rows], c.noncompliant_m[rows],
+                          c.time_s[rows], c.collision_label[rows], c.driving_score[rows],
+                          remap[c.turn_episode[keep_turn]], c.turn_commit_m[keep_turn], c.turn_took[keep_turn],
+                          c.step_ms)  # fmt: skip
+
+
+def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int = N_BOOT,
+                      seed: int = BOOT_SEED) -> dict[str, PairedFigure]:  # fmt: skip
+    """``other - base`` on every figure, over the episodes (seeds) both rows drove."""
+    shared = np.intersect1d(base.seed, other.seed)
+    b, o = (
+        _subset(c, np.array([int(np.flatnonzero(c.seed == s)[0]) for s in shared], np.int64)) for c in (base, other)
+    )
+    w = _weights(len(shared), n_boot, seed)
+    out = {}
+    for key, _, _ in FIGURES:
+        vb, rb = _figure(b, key, w)
+        vo, ro = _figure(o, key, w)
+        d = ro - rb
+        lo, hi = percentile_interval(d)
+        good = d[np.isfinite(d)]
+        l95, u95 = (float(np.percentile(good, 5)), float(np.percentile(good, 95))) if len(good) else (np.nan, np.nan)
+        out[key] = PairedFigure(Estimate(vo - vb, lo, hi, n=len(shared)), l95, u95)
+    return out

@@ -1,0 +1,198 @@
+"""``occplan sim``: one row (a map layer and a planner mode) driven through a town's episodes,
+written as ``occplan.sim`` with its summary (``OUT.md``, ``OUT.json``); and the closed-loop table
+of several rows driven on the same episodes (:func:`closed_loop_report`)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stages.drive.online import DriveConfig, OnlinePlanner, Predictor
+from stages.errors import InputError
+from stages.geometry import BevGeometry
+from stages.io import artifacts as A
+from stages.metrics.formatting import value_interval, value_pm
+from stages.sim.episode import make_episode
+from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode
+from stages.sim.metrics import FIGURES, SimFigures, episode_columns, paired_difference, summarise
+from stages.sim.sensor import SimSensor
+from stages.sim.world import SceneRaster
+from stages.synth.generate import sequence_spec
+
+#: How long an episode's route is (m); it must pass two junctions (stages.sim.episode).
+ROUTE_LENGTH_M = 150.0
+#: The step budget of a 10 Hz loop (ms).
+BUDGET_MS = 100.0
+#: Non-inferiority margins of the closed-loop targets (other - OL, one-sided 95 % upper bound):
+#: collisions per km, and the non-compliant share of distance (percentage points).
+MARGINS = {"collisions_per_km": 1.0, "noncompliant_pct": 1.0}
+
+
+@dataclass
+class SimRun:
+    """What one ``occplan sim`` wrote."""
+
+    out: Path
+    row: str
+    summary: SimFigures
+    results: list[EpisodeResult]
+    video: Path | None = None
+
+
+def row_predictor(model_file: Path | None, fill: str | None, geom: BevGeometry,
+                  device: str = "cpu") -> tuple[Predictor | None, str, BevGeometry]:  # fmt: skip
+    """The predictor, row name and BEV geometry of a model (its frames' geometry), a fill, or
+    neither (None; the geometry given)."""
+    if model_file is not None:
+        from stages.drive.pipeline import model_predictor
+
+        predictor, row = model_predictor(model_file, device)
+        return predictor, row, A.artifact_geometry(model_file)
+    if fill is not None:
+        from stages.catalog import FILL_DISPLAY
+        from stages.fill import FILLS
+
+        method = FILLS[fill]
+        return (lambda scan: method(scan, geom.m_per_px)), FILL_DISPLAY[fill], geom
+    return None, "", geom
+
+
+def episode_seeds(episodes: int, first_seed: int = 0) -> list[int]:
+    """The seeds of a run's episodes: the same for every row."""
+    return list(range(first_seed, first_seed + episodes))
+
+
+def sim_file(
+    out: Path, *, town: int, cfg: DriveConfig, episodes: int, first_seed: int = 0, model_file: Path | None = None,
+    fill: str | None = None, calibration_file: Path | None = None, geom: BevGeometry | None = None,
+    sim: SimConfig | None = None,
+    route_length_m: float = ROUTE_LENGTH_M, device: str = "cpu", video: Path | None = None, video_episode: int = 0,
+    force: bool = False, progress: Callable[[int, int], None] | None = None,
+) -> SimRun:  # fmt: skip
+    """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them."""
+    if out.exists() and not force:
+        raise InputError(out, "already exists; pass --force to replace it")
+    if episodes < 1:
+        raise ValueError("episodes must be >= 1")
+    predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
+    row = row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
+    if cfg.mode == "risk" and cfg.layer == "pred":
+        row += " (risk-aware)"
+    spec = sequence_spec(town)
+    sensor = SimSensor.of(spec)
+    raster = SceneRaster.of(sensor.town.scene)
+    planner = OnlinePlanner(cfg, geom, predictor)
+    seeds = episode_seeds(episodes, first_seed)
+    writer = None
+    if video is not None:
+        from stages.sim.video import SimVideo
+
+        writer = SimVideo(video, raster, geom, row)
+    results = []
+    for k, seed in enumerate(seeds):
+        episode = make_episode(sensor.town, seed, length_m=route_length_m)
+        on_step = writer.add if writer is not None and k == video_episode else None
+        if on_step is not None and writer is not None:
+            writer.start(episode)
+        r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
+        if on_step is not None and writer is not None:
+            writer.finish(episode, r)
+        results.append(r)
+        if progress is not None:
+            progress(k + 1, len(seeds))
+    summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
+    inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
+    params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
+              "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
+              "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
+    from stages.io.sim import write_sim
+
+    write_sim(out, results, params=params, inputs=inputs, geometry=geom, summary_json=json.dumps(summary.as_json()),
+              row=row, force=force)  # fmt: skip
+    out.with_suffix(".md").write_text(row_markdown(row, summary, town), encoding="utf-8")
+    out.with_suffix(".json").write_text(json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1) + "\n",
+                                        encoding="utf-8")  # fmt: skip
+    return SimRun(out, row, summary, results, writer.close() if writer is not None else None)
+
+
+def _sim_params(sim: SimConfig) -> dict:
+    d = {k: v for k, v in vars(sim).items() if k != "vehicle"}
+    return d | {f"vehicle_{k}": v for k, v in vars(sim.vehicle).items()}
+
+
+def _figure_text(key: str, e: object) -> str:
+    from stages.drive.metrics import Estimate
+
+    assert isinstance(e, Estimate)
+    return value_pm(e.value, e.low, e.high, 2 if key == "collisions_per_km" else 1)
+
+
+def row_markdown(row: str, s: SimFigures, town: int) -> str:
+    """One row's figures as Markdown."""
+    lines = [f"# Closed loop: {row} in the town of sequence {town}", "",
+             f"{s.episodes} episodes; 95 % intervals over episodes.", "", "| figure | value |",
+             "|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {_figure_text(key, s.figures[key])} |" for key, name, _ in FIGURES]
+    lines += [f"| outcomes | {', '.join(f'{k} {v}' for k, v in s.outcomes.items())} |",
+              f"| turns reached / left along the exit (%) | {s.turns} / {s.took_exit_pct:.0f} |"]  # fmt: skip
+    lines += [f"| latency {k} median / p95 (ms) | {v.median:.1f} / {v.p95:.1f} |" for k, v in s.latency_ms.items()]
+    lines.append(f"| steps over {BUDGET_MS:.0f} ms (%) | {s.over_budget_pct:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str, dict]:
+    """The closed-loop table of several ``occplan.sim`` files (one row each, the same episodes):
+    every row's figures, and each row minus ``baseline`` per episode (Markdown, JSON)."""
+    from stages.io.sim import read_sim
+
+    rows = {}
+    town = None
+    for p in files:
+        row, cols, attrs = read_sim(p)
+        if row in rows:
+            raise InputError(p, f"is a second run of the row {row!r}")
+        params = json.loads(attrs.get("params", "{}")) if isinstance(attrs.get("params"), str) else {}
+        town = params.get("town", town)
+        rows[row] = cols
+    if baseline not in rows:
+        raise InputError(Path(files[0]), f"the runs have no row {baseline!r} to compare with (rows: {list(rows)})")
+    summaries = {r: summarise(c, budget_ms=BUDGET_MS) for r, c in rows.items()}
+    paired = {r: paired_difference(rows[baseline], c) for r, c in rows.items() if r != baseline}
+    head = "| row | episodes | " + " | ".join(name for _, name, _ in FIGURES) + " | step median / p95 (ms) |"
+    lines = [head, "|" + "---|" * (len(FIGURES) + 3)]
+    for r, s in summaries.items():
+        total = s.latency_ms.get("total")
+        lat = f"{total.median:.0f} / {total.p95:.0f}" if total else "N/A"
+        cells = " | ".join(_figure_text(k, s.figures[k]) for k, _, _ in FIGURES)
+        lines.append(f"| {r} | {s.episodes} | {cells} | {lat} |")
+    lines += ["", f"Paired differences, row minus {baseline} on the same episodes (95 % interval; bold where it "
+              "excludes 0):", "", "| row | " + " | ".join(name for _, name, _ in FIGURES) + " |",
+              "|" + "---|" * (len(FIGURES) + 1)]  # fmt: skip
+    for r, d in paired.items():
+        cells = " | ".join(
+            value_interval(d[k].diff.value, d[k].diff.low, d[k].diff.high, 2 if k == "collisions_per_km" else 1,
+                           bold=True) for k, _, _ in FIGURES
+        )  # fmt: skip
+        lines.append(f"| {r} | {cells} |")
+    outcome_names = list(next(iter(summaries.values())).outcomes)
+    lines += ["", "Outcomes (episodes):", "", "| row | " + " | ".join(outcome_names) + " |",
+              "|" + "---|" * (len(outcome_names) + 1)]  # fmt: skip
+    lines += [f"| {r} | " + " | ".join(str(s.outcomes[o]) for o in outcome_names) + " |" for r, s in summaries.items()]
+    lines += ["", "Latency per stage, median / p95 (ms):", "", "| row | " + " | ".join(STEP_STAGES) + " |",
+              "|" + "---|" * (len(STEP_STAGES) + 1)]  # fmt: skip
+    for r, s in summaries.items():
+        lines.append(f"| {r} | " + " | ".join(f"{v.median:.1f} / {v.p95:.1f}" for v in s.latency_ms.values()) + " |")
+    data = {"town": town, "baseline": baseline, "margins": MARGINS,
+            "rows": {r: s.as_json() for r, s in summaries.items()},
+            "paired": {r: {k: v.as_json() for k, v in d.items()} for r, d in paired.items()}}  # fmt: skip
+    return "\n".join(lines) + "\n", data
+
+
+def non_inferior(paired: dict, key: str) -> bool:
+    """Whether a row is non-inferior to the baseline on ``key``: its one-sided 95 % upper bound
+    of ``row - baseline`` within the margin of :data:`MARGINS`."""
+    return bool(np.isfinite(paired[key].upper_95) and paired[key].upper_95 <= MARGINS[key])

@@ -1,0 +1,265 @@
+"""The closed loop (stages.sim) on the tiny town, each outcome on a hand-made scene with a known
+answer, the real GT planner through a junction, the fast scene GT against the exact one, the
+navigator's targets, and the figures that must be able to say "worse"."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stages import labels as L
+from stages.synth.town import Route
+from tests.conftest import TINY_GEOM, TINY_SPEC
+
+
+@pytest.fixture(scope="module")
+def world():
+    from stages.sim.sensor import SimSensor
+    from stages.sim.world import SceneRaster
+
+    sensor = SimSensor.of(TINY_SPEC)
+    return sensor, SceneRaster.of(sensor.town.scene)
+
+
+@pytest.fixture(scope="module")
+def episode(world):
+    from stages.sim.episode import make_episode
+
+    sensor, _ = world
+    return make_episode(sensor.town, 3, length_m=90.0, min_junctions=1)
+
+
+def _run(world, episode, planner, cfg=None, raster=None, **kw):
+    from stages.sim.loop import run_episode
+
+    sensor, r = world
+    return run_episode(episode, sensor, raster or r, planner, TINY_GEOM, cfg, **kw)
+
+
+def test_the_route_through_a_free_junction_reaches_its_destination(world, episode) -> None:
+    from stages.sim.scripted import RouteFollower
+
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM))
+    assert res.outcome == "reached", res.outcome
+    assert res.route_completion == 1.0
+    assert res.collision_label == 0 and res.noncompliant_m < 0.5
+    # It drove about the route's length, and the trail ends near the route's end.
+    assert 0.8 * res.route_length_m < res.distance_m < 1.1 * res.route_length_m
+    assert np.hypot(*(res.trail[-1, 1:3] - episode.route.xy[-1])) <= 5.0
+
+
+def test_a_plan_into_a_parked_car_is_a_collision(world, episode) -> None:
+    from stages.sim.scripted import RouteFollower
+    from stages.sim.world import SceneRaster
+
+    sensor, _ = world
+    scene = sensor.town.scene
+    k = int(np.searchsorted(episode.route.s_m, 30.0))
+    x, y = episode.route.xy[k]
+    h = episode.route.heading_rad[k]
+    car = np.array([[x, y, math.cos(h), math.sin(h), 2.2, 0.9, 0.0, 1.5, 0.0]])
+    blocked = SceneRaster.of(replace(scene, boxes=np.vstack([scene.boxes, car]),
+                                     box_labels=np.r_[scene.box_labels, np.uint8(L.CAR)]))  # fmt: skip
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM), raster=blocked)
+    assert res.outcome == "collision" and res.collision_label == L.CAR
+    # It hit the car's near end: about 30 m minus half the two cars' lengths along the route.
+    assert 20.0 < res.distance_m < 30.0
+
+
+def test_a_plan_over_the_kerb_leaves_the_drivable_area(world, episode) -> None:
+    from stages.sim.loop import SimConfig
+    from stages.sim.scripted import RouteFollower
+
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM, offset_m=7.0))
+    assert res.outcome == "off_road", res.outcome
+    assert res.noncompliant_m >= SimConfig().off_road_run_m
+    assert res.route_completion < 0.5
+
+
+def test_a_car_that_never_plans_is_stuck(world, episode) -> None:
+    from stages.sim.loop import SimConfig
+    from stages.sim.scripted import RouteFollower
+
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM, fail=True))
+    assert res.outcome == "stuck"
+    assert res.distance_m == 0.0
+    assert SimConfig().stuck_s <= res.time_s <= SimConfig().stuck_s + 0.2
+    assert all(s == "no_path" for s in res.step_status)
+
+
+def test_a_destination_out_of_reach_times_out(world, episode) -> None:
+    from stages.sim.loop import SimConfig, timeout_s
+    from stages.sim.scripted import RouteFollower
+
+    # The car is scored against a route whose end lies 1 km beyond where its plans end.
+    r = episode.route
+    far = Route(np.vstack([r.xy, r.xy[-1] + [1000.0, 0.0]]), np.r_[r.heading_rad, r.heading_rad[-1]],
+                np.r_[r.s_m, r.s_m[-1] + 1000.0])  # fmt: skip
+    cfg = SimConfig(stuck_s=1e9, timeout_base_s=12.0, timeout_speed_m_s=1e9)
+    res = _run(world, replace(episode, route=far), RouteFollower(r, TINY_GEOM), cfg)
+    assert res.outcome == "timeout"
+    assert abs(res.time_s - timeout_s(cfg, float(far.s_m[-1]))) <= 0.2
+    assert res.route_completion < 0.2
+
+
+def test_the_gt_planner_closes_the_loop_through_a_junction(world, episode) -> None:
+    from stages.drive.online import DriveConfig, OnlinePlanner
+    from stages.geometry import BevGeometry
+    from stages.sim.loop import run_episode
+
+    # The frames' 0.4 m pixels (on the tiny town's 0.8 m ones GT's own plan cuts the last corner's
+    # kerb by more than the tolerance: a planner on a coarse map, not the simulator).
+    geom = BevGeometry(size_px=160, m_per_px=0.4)
+    sensor, raster = world
+    seen = []
+    res = run_episode(episode, sensor, raster, OnlinePlanner(DriveConfig(layer="gt"), geom), geom, needs_gt=True,
+                      on_step=lambda d: seen.append(d["step"].plan.status))  # fmt: skip
+    assert res.outcome == "reached", (res.outcome, res.route_completion)
+    assert res.collision_label == 0
+    assert np.mean(np.array(seen) == "ok") > 0.8
+    # Every step is timed, and the car moved only on its own plans (no log after the start).
+    assert res.step_ms.shape == (len(res.step_status), 7) and np.all(res.step_ms[:, -1] > 0)
+
+
+def test_a_plan_made_a_period_ago_is_what_the_car_drives(world, episode) -> None:
+    # With the default one-period latency the car does not move in the first period (it has no
+    # plan yet); without latency it does.
+    from stages.sim.loop import SimConfig
+    from stages.sim.scripted import RouteFollower
+
+    late = _run(world, episode, RouteFollower(episode.route, TINY_GEOM), SimConfig(timeout_base_s=0.15,
+                                                                                  timeout_speed_m_s=1e9))  # fmt: skip
+    now = _run(world, episode, RouteFollower(episode.route, TINY_GEOM), SimConfig(latency_steps=0, timeout_base_s=0.15,
+                                                                                 timeout_speed_m_s=1e9))  # fmt: skip
+    assert late.trail[1, 4] == 0.0 and now.trail[1, 4] > 0.0
+
+
+def test_the_fast_scene_gt_is_the_exact_one(world, episode) -> None:
+    from stages.geometry import ego_from_sensor
+    from stages.sim.scene_gt import scene_gt_bev
+    from stages.synth.generate import world_from_pose
+
+    sensor, raster = world
+    same = []
+    for k in np.linspace(0, len(episode.route.xy) - 1, 4).astype(int):
+        pose = world_from_pose(episode.route.xy[k : k + 1], episode.route.heading_rad[k : k + 1])[0]
+        wfe = ego_from_sensor(pose @ sensor.pose_from_velo)
+        same.append(np.mean(raster.gt_bev(wfe, TINY_GEOM) == scene_gt_bev(sensor.town.scene, wfe, TINY_GEOM)))
+    assert min(same) > 0.98, same
+
+
+def test_the_box_check_sees_the_road_and_what_is_on_it(world, episode) -> None:
+    _, raster = world
+    on_route = np.c_[episode.route.xy, episode.route.heading_rad]
+    check = raster.check_boxes(on_route)
+    assert np.all(check.depth_m <= 0.3) and not np.any(check.obstacle)
+    # Across the heading, 12 m to the side, the box is off the road or in something.
+    side = on_route.copy()
+    side[:, 0] += 12.0 * np.sin(side[:, 2])
+    side[:, 1] -= 12.0 * np.cos(side[:, 2])
+    moved = raster.check_boxes(side)
+    assert np.mean((moved.depth_m > 0.3) | (moved.obstacle > 0)) > 0.8
+
+
+def test_the_navigator_aims_beyond_the_junction_in_the_instruction_s_direction() -> None:
+    from stages.sim.episode import Episode, Instruction
+    from stages.sim.navigation import AHEAD_M, EXIT_M, Navigator
+
+    route = Route(np.zeros((2, 2)), np.zeros(2), np.array([0.0, 1.0]))
+    for turn, exit_dir in (("left", (0.0, 1.0)), ("right", (0.0, -1.0)), ("straight", (1.0, 0.0))):
+        ep = Episode((-20.0, 0.0, 0.0), (500.0, 500.0), (Instruction(turn, (0.0, 0.0), 20.0),), route, 0)
+        nav = Navigator(ep)
+        np.testing.assert_allclose(nav.target(np.array([-20.0, 0.0]), 0.0), EXIT_M * np.array(exit_dir), atol=1e-9)
+        # Far from the junction the car follows its road: straight ahead.
+        far = Navigator(ep).target(np.array([-100.0, 0.0]), 0.0)
+        np.testing.assert_allclose(far, [-100.0 + AHEAD_M, 0.0])
+        # Through the junction and out along the exit: done, and the destination is next.
+        nav.target(np.array([-5.0, 0.0]), 0.0)
+        out = 10.0 * np.array(exit_dir)
+        nav.target(out, math.atan2(exit_dir[1], exit_dir[0]))
+        assert nav.next_index == 1 and nav.took_exit == [True]
+    # The wrong way out is recorded as such.
+    ep = Episode((-20.0, 0.0, 0.0), (-10.0, -30.0), (Instruction("left", (0.0, 0.0), 20.0),), route, 0)
+    nav = Navigator(ep)
+    nav.target(np.array([-5.0, 0.0]), 0.0)
+    nav.target(np.array([0.0, -21.0]), -math.pi / 2)  # it turned right
+    assert nav.took_exit == [False]
+    # After the last junction: beyond the destination, on the line from the car to it.
+    to_dest = np.array([-10.0, -9.0]) / math.hypot(10.0, 9.0)
+    np.testing.assert_allclose(nav.target(np.array([0.0, -21.0]), -math.pi / 2), [-10.0, -30.0] + EXIT_M * to_dest)
+
+
+def test_safe_commitment_counts_the_run_that_holds_at_the_decision() -> None:
+    from stages.sim.loop import safe_commitment_m
+
+    d = np.array([40.0, 30.0, 20.0, 15.0, 11.0, 8.0, 5.0])
+    assert safe_commitment_m(d, np.array([0, 1, 1, 1, 1, 0, 0], bool)) == 30.0
+    assert safe_commitment_m(d, np.array([1, 1, 0, 1, 1, 1, 1], bool)) == 15.0
+    # A plan that wavers at the decision step earns nothing, whatever came before.
+    assert safe_commitment_m(d, np.array([1, 1, 1, 1, 0, 1, 1], bool)) == 0.0
+    assert safe_commitment_m(np.array([40.0, 30.0]), np.array([1, 1], bool)) == 0.0
+
+
+def _columns(outcomes, collisions, nc, completion, seeds=None):
+    from stages.sim.loop import OUTCOMES
+    from stages.sim.metrics import EpisodeColumns, driving_score
+
+    n = len(outcomes)
+    dist = np.full(n, 150.0)
+    ds = [driving_score(c, 150.0, x, k) for c, x, k in zip(completion, nc, collisions, strict=True)]
+    return EpisodeColumns(np.arange(n) if seeds is None else np.asarray(seeds), np.array([OUTCOMES.index(o) for o in outcomes], np.uint8),
+                          np.asarray(completion, float), dist, np.asarray(nc, float), np.full(n, 30.0),
+                          np.asarray(collisions, np.uint8), np.asarray(ds), np.zeros(0, np.int64), np.zeros(0),
+                          np.zeros(0, bool), np.ones((n, 7)))  # fmt: skip
+
+
+def test_a_reckless_row_loses_every_safety_figure_and_the_driving_score() -> None:
+    from stages.sim.metrics import paired_difference, summarise
+
+    n = 40
+    safe = _columns(["reached"] * n, [0] * n, [0.0] * n, [1.0] * n)
+    # A reckless row: it gets there just as often, but every other episode touches a parked car.
+    crash = [L.CAR if i % 2 else 0 for i in range(n)]
+    reckless = _columns(["collision" if c else "reached" for c in crash], crash, [5.0] * n,
+                        [0.5 if c else 1.0 for c in crash])  # fmt: skip
+    s, r = summarise(safe), summarise(reckless)
+    assert r.figures["collisions_per_km"].value > s.figures["collisions_per_km"].value
+    d = paired_difference(safe, reckless)
+    for key in ("collisions_per_km", "noncompliant_pct"):
+        assert d[key].diff.low > 0, key  # worse, and the interval says so
+    for key in ("driving_score", "route_completion_pct"):
+        assert d[key].diff.high < 0, key
+    # A row compared with itself: no difference.
+    same = paired_difference(safe, safe)
+    assert same["driving_score"].diff.value == 0.0
+
+
+def test_the_driving_score_penalises_collisions_as_carla_does() -> None:
+    from stages.sim.metrics import driving_score
+
+    assert driving_score(1.0, 100.0, 0.0, 0) == 1.0
+    assert driving_score(0.5, 100.0, 0.0, L.CAR) == pytest.approx(0.30)
+    assert driving_score(0.5, 100.0, 0.0, L.BUILDING) == pytest.approx(0.325)
+    assert driving_score(1.0, 100.0, 25.0, 0) == pytest.approx(0.75)
+
+
+def test_a_sim_file_round_trips(world, episode, tmp_path: Path) -> None:
+    from stages.errors import InputError
+    from stages.io.sim import read_sim, write_sim
+    from stages.sim.metrics import episode_columns
+    from stages.sim.scripted import RouteFollower
+
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM))
+    out = tmp_path / "sim.h5"
+    write_sim(out, [res, res], params={"town": 0}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="route",
+              force=False)  # fmt: skip
+    row, cols, _ = read_sim(out)
+    want = episode_columns([res, res])
+    assert row == "route" and np.array_equal(cols.outcome, want.outcome)
+    np.testing.assert_allclose(cols.distance_m, want.distance_m, rtol=1e-6)
+    with pytest.raises(InputError):
+        write_sim(out, [res], params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="x", force=False)
