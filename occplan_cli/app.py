@@ -877,6 +877,132 @@ def drive(
 
 @app.command()
 @clear_errors
+def sim(
+    town: Annotated[
+        int,
+        typer.Option(
+            "--town",
+            min=0,
+            max=9999,
+            help="The synthetic town of this sequence (as `occplan synth --seq`); "
+            "the closed-loop rows drive the held-out one, never a training sequence.",
+        ),
+    ],  # fmt: skip
+    out: Annotated[
+        Path, typer.Option("--out", help="The occplan.sim file to write (and OUT.md / OUT.json summaries).")
+    ] = Path("sim.h5"),
+    model: Annotated[
+        Path | None, typer.Option("--model", help="A trained occplan.model: inpaint every scan (layer pred).")
+    ] = None,
+    fill: Annotated[
+        FillName | None, typer.Option("--fill", help="Instead of a model: the non-learned fill (layer pred).")
+    ] = None,
+    layer: Annotated[
+        LayerName | None,
+        typer.Option(
+            "--layer",
+            help="Plan on the scan (lidar), the scene's own map (gt, an oracle) or the model's prediction "
+            "(pred). Default: pred with --model or --fill, else lidar.",
+        ),
+    ] = None,  # fmt: skip
+    mode: Mode = "argmax",
+    calibration: Calibration = None,
+    episodes: Annotated[
+        int,
+        typer.Option("--episodes", min=1, max=100000, help="Episodes to drive (seeds FIRST_SEED, FIRST_SEED+1, ...)."),
+    ] = 40,
+    first_seed: Annotated[
+        int,
+        typer.Option("--first-seed", min=0, help="The first episode's seed: the same seeds give the same episodes."),
+    ] = 0,
+    route_m: Annotated[
+        float,
+        typer.Option(
+            "--route-m", min=60.0, max=2000.0, help="Each episode's route length (m), through >= 2 junctions."
+        ),
+    ] = 150.0,
+    video: Annotated[
+        Path | None, typer.Option("--video", help="Also write the first episode as a video (H.264 .mp4, or .gif).")
+    ] = None,
+    device: Device = "auto",
+    force: Force = False,
+) -> None:
+    """Close the loop: the car drives its own plans through the synthetic town.
+
+    Each episode starts on a lane with a destination two or more junctions away; the car is told
+    only "straight / left / right at the next junction" and a destination a few metres off. At
+    10 Hz it casts the lidar at its own pose, renders the BEV, inpaints (with --model), plans to a
+    local goal taken from its own map and the next instruction, and drives the plan with a
+    kinematic bicycle and pure pursuit. An episode ends reached, collision, off_road, stuck or
+    timeout. Reports route completion, driving score, collisions per km, the non-compliant share
+    of distance, safe commitment per turn and latency per stage, with 95 % intervals over episodes.
+    docs/sim.md states every rule.
+    """
+    from stages.drive.online import DriveConfig
+    from stages.metrics.formatting import value_pm
+    from stages.sim.episode import EpisodeError
+    from stages.sim.metrics import FIGURES
+    from stages.sim.pipeline import sim_file
+
+    if model is not None and fill is not None:
+        fail("give at most one of --model and --fill")
+    chosen = layer if layer is not None else ("pred" if (model or fill) else "lidar")
+    if chosen == "pred" and model is None and fill is None:
+        fail("--layer pred needs --model FILE or --fill METHOD")
+    if chosen != "pred" and (model or fill):
+        fail(f"--layer {chosen} plans on the scan or the scene's map; drop --model / --fill")
+    if calibration is not None and (mode != "risk" or chosen != "pred"):
+        fail("--calibration is read by --mode risk on a model's prediction only")
+    refuse_existing(out, force)
+    cfg = DriveConfig(layer=chosen, mode=mode, calibration=_read_calibration(calibration))
+    with progress_bar(f"sim ({chosen}, {mode})", total=episodes, unit="episodes") as update:
+        try:
+            run = sim_file(
+                out, town=town, cfg=cfg, episodes=episodes, first_seed=first_seed, model_file=model, fill=fill,
+                calibration_file=calibration, route_length_m=route_m, device=device, video=video, force=force,
+                progress=update,
+            )  # fmt: skip
+        except EpisodeError as err:
+            fail(f"town {town}: {err}; try a longer --route-m")
+    s = run.summary
+    rows = [[name, value_pm(s.figures[k].value, s.figures[k].low, s.figures[k].high, 2)] for k, name, _ in FIGURES]
+    rows.append(["outcomes", ", ".join(f"{k} {v}" for k, v in s.outcomes.items())])
+    rows += [[f"latency {k} median / p95 (ms)", f"{v.median:.1f} / {v.p95:.1f}"] for k, v in s.latency_ms.items()]
+    console.print(
+        _table(f"sim {run.row} ({mode}) over {s.episodes} episodes of town {town}", ["figure", "value"], rows)
+    )
+    console.print(f"wrote {out}, {out.with_suffix('.md')}, {out.with_suffix('.json')}")
+    if run.video is not None:
+        console.print(f"wrote the video {run.video}")
+
+
+@app.command("sim-report")
+@clear_errors
+def sim_report(
+    runs: Annotated[list[Path], typer.Argument(help="occplan.sim files, one row each, driven on the same episodes.")],
+    out: Annotated[Path, typer.Option("--out", help="The Markdown table to write (and OUT.json beside it).")] = Path(
+        "closed_loop.md"
+    ),
+    baseline: Annotated[
+        str, typer.Option("--baseline", help="The row the others are compared with, per episode.")
+    ] = "OL",
+) -> None:
+    """The closed-loop table of several `occplan sim` runs: each row's figures, and each row minus
+    the baseline on the same episodes (paired 95 % intervals and one-sided bounds)."""
+    import json
+
+    from stages.io.artifacts import write_text_atomic
+    from stages.sim.pipeline import closed_loop_report
+
+    md, data = closed_loop_report(runs, baseline)
+    write_text_atomic(out, md)
+    write_text_atomic(out.with_suffix(".json"), json.dumps(data, indent=1) + "\n")
+    console.print(md)
+    console.print(f"wrote {out}, {out.with_suffix('.json')}")
+
+
+@app.command()
+@clear_errors
 def reproduce(
     preset: Annotated[
         str, typer.Option("--preset", help="auto (paper with CUDA, else quick), quick or paper.")

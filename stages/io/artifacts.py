@@ -164,6 +164,16 @@ def open_sealed(path: str | Path) -> h5py.File:
     return h5py.File(path, "r")
 
 
+def write_text_atomic(target: str | Path, text: str) -> None:
+    """Write a text file (a report) to ``<target>.partial`` and move it onto ``target``: a crash
+    leaves the old file or none, never half of one."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = _partial_path(target)
+    partial.write_text(text, encoding="utf-8")
+    os.replace(partial, target)
+
+
 def input_record(path: str | Path) -> dict[str, str]:
     """The ``inputs`` entry of one input artifact: its path and content hash."""
     p = Path(path)

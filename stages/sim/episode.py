@@ -26,6 +26,10 @@ STRAIGHT_DEG = 30.0
 TURN_SPAN_M = 15.0
 
 
+class EpisodeError(ValueError):
+    """No episode of the asked shape in this town (a route too short for its junctions)."""
+
+
 @dataclass(frozen=True)
 class Instruction:
     """What to do at a junction: ``turn`` (straight, left, right) at ``junction_xy`` (m), which
@@ -89,7 +93,7 @@ def make_episode(town: Town, seed: int, *, length_m: float = 250.0, min_junction
         if len(passages) >= min_junctions:
             break
     else:
-        raise ValueError(f"no route of {length_m:g} m through {min_junctions} junctions in {tries} tries")
+        raise EpisodeError(f"no route of {length_m:g} m through {min_junctions} junctions in {tries} tries")
     nodes = town.graph.nodes
     instructions = tuple(
         Instruction(turn_at(route, s), (float(nodes[n][0]), float(nodes[n][1])), s) for n, s in passages

@@ -84,17 +84,17 @@ def sim_file(
         row += " (risk-aware)"
     spec = sequence_spec(town)
     sensor = SimSensor.of(spec)
+    # The episodes first (a fraction of a second): a route too short for its junctions fails here.
+    drawn = [make_episode(sensor.town, seed, length_m=route_length_m) for seed in episode_seeds(episodes, first_seed)]
     raster = SceneRaster.of(sensor.town.scene)
     planner = OnlinePlanner(cfg, geom, predictor)
-    seeds = episode_seeds(episodes, first_seed)
     writer = None
     if video is not None:
         from stages.sim.video import SimVideo
 
         writer = SimVideo(video, raster, geom, row)
     results = []
-    for k, seed in enumerate(seeds):
-        episode = make_episode(sensor.town, seed, length_m=route_length_m)
+    for k, episode in enumerate(drawn):
         on_step = writer.add if writer is not None and k == video_episode else None
         if on_step is not None and writer is not None:
             writer.start(episode)
@@ -103,7 +103,7 @@ def sim_file(
             writer.finish(episode, r)
         results.append(r)
         if progress is not None:
-            progress(k + 1, len(seeds))
+            progress(k + 1, len(drawn))
     summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
     inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
     params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
@@ -113,9 +113,9 @@ def sim_file(
 
     write_sim(out, results, params=params, inputs=inputs, geometry=geom, summary_json=json.dumps(summary.as_json()),
               row=row, force=force)  # fmt: skip
-    out.with_suffix(".md").write_text(row_markdown(row, summary, town), encoding="utf-8")
-    out.with_suffix(".json").write_text(json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1) + "\n",
-                                        encoding="utf-8")  # fmt: skip
+    A.write_text_atomic(out.with_suffix(".md"), row_markdown(row, summary, town))
+    A.write_text_atomic(out.with_suffix(".json"), json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1)
+                        + "\n")  # fmt: skip
     return SimRun(out, row, summary, results, writer.close() if writer is not None else None)
 
 

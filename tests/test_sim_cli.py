@@ -1,0 +1,68 @@
+"""``occplan sim`` and ``occplan sim-report`` through the real CLI: a GT-oracle and an OL episode
+in the held-out sequence's town, their table, and bad input (one line, exit code 2)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from occplan_cli.app import app
+
+runner = CliRunner()
+
+
+def _ok(args: list[str]) -> str:
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    return res.output
+
+
+def _refused(args: list[str], *needles: str) -> None:
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    text = res.output.strip()
+    assert "Traceback" not in text and all(n in text for n in needles), text
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("sim")
+    common = ["--town", "9", "--episodes", "1", "--route-m", "100"]
+    _ok(["sim", *common, "--layer", "gt", "--out", str(d / "gt.h5"), "--video", str(d / "gt.gif")])
+    _ok(["sim", *common, "--out", str(d / "ol.h5")])
+    return d
+
+
+def test_sim_drives_an_episode_and_writes_its_figures(runs: Path) -> None:
+    for row in ("gt", "ol"):
+        data = json.loads((runs / f"{row}.json").read_text())
+        assert data["episodes"] == 1 and sum(data["outcomes"].values()) == 1
+        assert 0.0 <= data["figures"]["route_completion_pct"]["value"] <= 100.0
+        assert "total" in data["latency_ms"]
+        assert (runs / f"{row}.md").read_text().startswith("# Closed loop")
+    assert (runs / "gt.gif").stat().st_size > 10_000
+
+
+def test_sim_report_compares_rows_on_the_same_episodes(runs: Path) -> None:
+    out = runs / "closed_loop.md"
+    text = _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)])
+    assert "Paired differences, row minus OL" in text
+    data = json.loads(out.with_suffix(".json").read_text())
+    assert set(data["rows"]) == {"OL", "GT"} and "GT" in data["paired"]
+    assert data["paired"]["GT"]["route_completion_pct"]["n"] == 1
+
+
+def test_sim_refuses_bad_input_in_one_line(runs: Path, tmp_path: Path) -> None:
+    _refused(["sim", "--town", "9", "--layer", "pred", "--out", str(tmp_path / "x.h5")], "--layer pred needs")
+    _refused(["sim", "--town", "9", "--out", str(runs / "ol.h5")], "ol.h5", "--force")
+    junk = tmp_path / "model.h5"
+    junk.write_bytes(b"not a model")
+    _refused(["sim", "--town", "9", "--model", str(junk), "--out", str(tmp_path / "x.h5")], "model.h5")
+    _refused(["sim", "--town", "9", "--route-m", "60", "--episodes", "30", "--out", str(tmp_path / "x.h5")],
+             "try a longer --route-m")  # fmt: skip
+    assert not (tmp_path / "x.h5").exists()
+    _refused(["sim-report", str(runs / "gt.h5"), "--out", str(tmp_path / "r.md")], "no row 'OL'")
+    _refused(["sim-report", str(junk), "--out", str(tmp_path / "r.md")], "model.h5")
