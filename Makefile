@@ -11,7 +11,7 @@ PRESET  ?= auto
 KITTI360 ?=
 FORCE   ?=
 
-.PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations
+.PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations reproduce-closed-loop
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,11 @@ reproduce-table1: $(STAMP)
 reproduce-ablations: $(STAMP)
 	$(BIN)/occplan reproduce --ablations --preset $(PRESET) --workers $(WORKERS) $(if $(SEEDS),--seeds $(SEEDS)) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
+
+## reproduce-closed-loop: every closed-loop row on the held-out town, EPISODES=N per row (results/closed_loop.md)
+reproduce-closed-loop: $(STAMP)
+	$(BIN)/occplan reproduce --closed-loop --workers $(WORKERS) $(if $(EPISODES),--episodes $(EPISODES)) \
+		$(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
 test: $(STAMP)

@@ -1045,6 +1045,18 @@ def reproduce(
     seeds: Annotated[
         int, typer.Option("--seeds", min=1, max=3, help="With --ablations: seeds of each seeded model (each ~5 min).")
     ] = 3,
+    closed_loop: Annotated[
+        bool,
+        typer.Option(
+            "--closed-loop",
+            help="Instead of the tables: `occplan sim` of every closed-loop row (OL, GT, Ours argmax and "
+            "risk-aware, Nearest fill) on the held-out town with the tables' models, and "
+            "results/closed_loop.md (what `make reproduce-closed-loop` runs).",
+        ),
+    ] = False,  # fmt: skip
+    episodes: Annotated[
+        int, typer.Option("--episodes", min=1, max=100000, help="With --closed-loop: episodes per row.")
+    ] = 40,
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
     """The paper's experiment end to end (what `make reproduce-table1` runs).
@@ -1071,6 +1083,13 @@ def reproduce(
         device=device, synth_frames=synth_frames, heldout_frames=heldout_frames, azimuth_res_deg=azimuth_res_deg,
         size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds,
     )  # fmt: skip
+    if closed_loop:
+        from stages.experiment.closed_loop import run_closed_loop
+
+        if ablations:
+            fail("give at most one of --ablations and --closed-loop")
+        console.print(run_closed_loop(opts, log_step, episodes))
+        return
     res = run_experiment(ABLATIONS if ablations else TABLE1, opts, log_step)
     console.print(res.table1_markdown)
     for text in res.extra_markdown:

@@ -66,3 +66,9 @@ def test_sim_refuses_bad_input_in_one_line(runs: Path, tmp_path: Path) -> None:
     assert not (tmp_path / "x.h5").exists()
     _refused(["sim-report", str(runs / "gt.h5"), "--out", str(tmp_path / "r.md")], "no row 'OL'")
     _refused(["sim-report", str(junk), "--out", str(tmp_path / "r.md")], "model.h5")
+
+
+def test_reproduce_closed_loop_needs_the_tables_models(tmp_path: Path) -> None:
+    _refused(["reproduce", "--closed-loop", "--data", str(tmp_path / "data"), "--models", str(tmp_path / "models"),
+              "--results", str(tmp_path / "results")], "ours.h5", "make reproduce-table1")  # fmt: skip
+    assert not (tmp_path / "results").exists()

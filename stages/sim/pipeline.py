@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -71,9 +73,13 @@ def sim_file(
     fill: str | None = None, calibration_file: Path | None = None, geom: BevGeometry | None = None,
     sim: SimConfig | None = None,
     route_length_m: float = ROUTE_LENGTH_M, device: str = "cpu", video: Path | None = None, video_episode: int = 0,
-    force: bool = False, progress: Callable[[int, int], None] | None = None,
+    force: bool = False, progress: Callable[[int, int], None] | None = None, workers: int = 1,
 ) -> SimRun:  # fmt: skip
-    """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them."""
+    """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them.
+
+    With ``workers`` > 1 the episodes (all but the video's) run in that many processes, each with
+    its own town, rasters and model; an episode's result does not depend on which ran it (the
+    loop's latency is fixed, not measured), only its step timings do."""
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
     if episodes < 1:
@@ -93,17 +99,28 @@ def sim_file(
         from stages.sim.video import SimVideo
 
         writer = SimVideo(video, raster, geom, row)
-    results = []
+    done: dict[int, EpisodeResult] = {}
+    shown = video_episode if writer is not None else -1
+    pool_seeds = [ep.seed for k, ep in enumerate(drawn) if k != shown] if workers > 1 else []
+    futures = _submit(pool_seeds, workers, town, cfg, model_file, fill, geom, sim, route_length_m, device)
     for k, episode in enumerate(drawn):
-        on_step = writer.add if writer is not None and k == video_episode else None
+        if episode.seed in pool_seeds:
+            continue
+        on_step = writer.add if writer is not None and k == shown else None
         if on_step is not None and writer is not None:
             writer.start(episode)
         r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
         if on_step is not None and writer is not None:
             writer.finish(episode, r)
-        results.append(r)
+        done[episode.seed] = _light(r)
         if progress is not None:
-            progress(k + 1, len(drawn))
+            progress(len(done), len(drawn))
+    for fut in futures:
+        for r in fut.result():
+            done[r.seed] = r
+            if progress is not None:
+                progress(len(done), len(drawn))
+    results = [done[ep.seed] for ep in drawn]
     summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
     inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
     params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
@@ -117,6 +134,45 @@ def sim_file(
     A.write_text_atomic(out.with_suffix(".json"), json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1)
                         + "\n")  # fmt: skip
     return SimRun(out, row, summary, results, writer.close() if writer is not None else None)
+
+
+def _light(r: EpisodeResult) -> EpisodeResult:
+    """The result without its per-step plans (what the artifact does not keep; cheap to send)."""
+    r.plans = []
+    return r
+
+
+def _run_chunk(
+    seeds: list[int], town: int, cfg: DriveConfig, model_file: Path | None, fill: str | None, geom: BevGeometry,
+    sim: SimConfig | None, route_length_m: float, device: str,
+) -> list[EpisodeResult]:  # fmt: skip
+    """One worker's episodes (a process of its own: its town, rasters and model)."""
+    import torch
+
+    torch.set_num_threads(1)
+    predictor, _, geom = row_predictor(model_file, fill, geom, device)
+    sensor = SimSensor.of(sequence_spec(town))
+    raster = SceneRaster.of(sensor.town.scene)
+    planner = OnlinePlanner(cfg, geom, predictor)
+    out = []
+    for seed in seeds:
+        ep = make_episode(sensor.town, seed, length_m=route_length_m)
+        out.append(_light(run_episode(ep, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt")))
+    return out
+
+
+def _submit(seeds: list[int], workers: int, *args: Any) -> list[Future[list[EpisodeResult]]]:
+    """Futures of :func:`_run_chunk` over ``workers`` processes, the seeds dealt round-robin."""
+    if not seeds:
+        return []
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
+    pool = ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn"))
+    futures = [pool.submit(_run_chunk, c, *args) for c in chunks]
+    pool.shutdown(wait=False)
+    return futures
 
 
 def _sim_params(sim: SimConfig) -> dict:

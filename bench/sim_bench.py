@@ -1,0 +1,111 @@
+"""Closed-loop step latency: scan + render + inpaint + plan + move, per stage, on this CPU.
+
+Usage: python bench/sim_bench.py [--town 9] [--model models/ours.h5] [--calibration CAL]
+       [--episodes 3] [--route-m 150]
+
+Drives ``--episodes`` episodes of the town in each row (OL; the model's prediction argmax and
+risk-aware, with a trained model when given, else an untrained quick Ours, whose inference costs
+the same) and prints each stage's median / p95 per step and the share of steps over the 100 ms
+budget of a 10 Hz lidar (issue 26: median <= 100 ms on 2 cores), and the episode rate (what
+bounds a closed-loop run). Also the scene rasters' one-off cost and the fast scene GT against the
+exact one in the same process. Run it alone on the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from stages.drive.online import DriveConfig, OnlinePlanner
+from stages.geometry import BevGeometry, ego_from_sensor
+from stages.sim.episode import make_episode
+from stages.sim.loop import STEP_STAGES, run_episode
+from stages.sim.scene_gt import scene_gt_bev
+from stages.sim.sensor import SimSensor
+from stages.sim.world import SceneRaster
+from stages.synth.generate import sequence_spec, world_from_pose
+
+
+def _untrained_predictor():  # noqa: ANN202
+    from bench.drive_bench import _untrained_predictor as make
+
+    return make()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--town", type=int, default=9)
+    ap.add_argument("--model", type=Path)
+    ap.add_argument("--calibration", type=Path)
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--route-m", type=float, default=150.0)
+    args = ap.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    t0 = time.perf_counter()
+    sensor = SimSensor.of(sequence_spec(args.town))
+    t1 = time.perf_counter()
+    raster = SceneRaster.of(sensor.town.scene)
+    t2 = time.perf_counter()
+    print(f"town {args.town}: build {t1 - t0:.2f} s, rasters {t2 - t1:.2f} s (once per run)")
+    geom = BevGeometry()
+    if args.model is not None:
+        from stages.drive.pipeline import model_predictor
+        from stages.io.artifacts import artifact_geometry
+
+        predictor, _ = model_predictor(args.model)
+        geom = artifact_geometry(args.model)
+    else:
+        predictor = _untrained_predictor()
+    cal = None
+    if args.calibration is not None:
+        from stages.io.calibration import read_calibration
+
+        cal = read_calibration(args.calibration)[0]
+    episodes = [make_episode(sensor.town, s, length_m=args.route_m) for s in range(args.episodes)]
+
+    # The scene's GT: the lookup against the exact rasterisation, same poses, same process.
+    fast, exact, same = [], [], []
+    for ep in episodes[:1]:
+        for k in np.linspace(0, len(ep.route.xy) - 1, 5).astype(int):
+            pose = world_from_pose(ep.route.xy[k : k + 1], ep.route.heading_rad[k : k + 1])[0]
+            wfe = ego_from_sensor(pose @ sensor.pose_from_velo)
+            a = time.perf_counter()
+            g1 = raster.gt_bev(wfe, geom)
+            b = time.perf_counter()
+            g2 = scene_gt_bev(sensor.town.scene, wfe, geom)
+            c = time.perf_counter()
+            fast.append(b - a)
+            exact.append(c - b)
+            same.append(float(np.mean(g1 == g2)))
+    ratio = np.median(exact) / np.median(fast)
+    print(f"scene GT at {geom.size_px} px: lookup {1000 * np.median(fast):.1f} ms, exact "
+          f"{1000 * np.median(exact):.0f} ms ({ratio:.0f}x), same class {100 * min(same):.2f} % of pixels "
+          "(worst)")  # fmt: skip
+
+    rows = {"OL": (DriveConfig(layer="lidar"), None),
+            "pred argmax": (DriveConfig(layer="pred"), predictor),
+            "pred risk": (DriveConfig(layer="pred", mode="risk", calibration=cal), predictor)}  # fmt: skip
+    print(f"\n{'row':12s} " + " ".join(f"{s:>13s}" for s in STEP_STAGES) + "   >100 ms   s/episode  sim s/episode")
+    for name, (cfg, pred) in rows.items():
+        planner = OnlinePlanner(cfg, geom, pred)
+        ms, wall, simmed = [], 0.0, 0.0
+        for ep in episodes:
+            a = time.perf_counter()
+            r = run_episode(ep, sensor, raster, planner, geom)
+            wall += time.perf_counter() - a
+            simmed += r.time_s
+            ms.append(r.step_ms)
+        m = np.concatenate(ms)
+        cells = " ".join(
+            f"{np.median(m[:, i]):6.1f}/{np.percentile(m[:, i], 95):6.1f}" for i in range(len(STEP_STAGES))
+        )
+        over = 100 * np.mean(m[:, -1] > 100.0)
+        print(f"{name:12s} {cells}   {over:6.1f} %   {wall / len(episodes):8.1f}  {simmed / len(episodes):8.1f}")
+
+
+if __name__ == "__main__":
+    main()
