@@ -134,13 +134,14 @@ def _page(table: str, data: dict, commit: str, town: int, episodes: int, times: 
                            f"[{lo:+.1f}, {hi:+.1f}] | {_check(lo is not None and lo > 0)} |")  # fmt: skip
     if risk_row:
         med = risk_row["latency_ms"]["total"]["median"]
-        targets.append(f"| one step (Ours risk-aware) <= 100 ms median | {med:.0f} ms (this run; "
-                       f"`bench/sim_bench.py` alone) | {_check(med <= 100.0)} |")  # fmt: skip
+        targets.append(f"| one step (Ours risk-aware) <= 100 ms median | {med:.0f} ms in this run (its own "
+                       "workers share the cores; `bench/sim_bench.py` times it alone) | "
+                       f"{_check(med <= 100.0)} |")  # fmt: skip
     head = [
         "# Closed loop in the synthetic town (`make reproduce-closed-loop`)", "",
         f"Code: {commit}. Town of sequence {town} (held out: never trained on), {episodes} episodes per row, the "
         "same seeds for every row. The car drives its own plans at 10 Hz (docs/sim.md). Intervals: 95 % "
         "percentile bootstrap over episodes; paired differences resample the same episodes for both rows.", "",
-        "## Targets (issue 26)", "", *targets, "", "## Rows", "", table, "## Time per step of the run", "", times, "",
+        "## Targets (issue 26)", "", *targets, "", "## Rows", "", table, "## Where the run's time went", "", times, "",
     ]  # fmt: skip
     return "\n".join(head)
