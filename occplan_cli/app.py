@@ -787,6 +787,22 @@ def clean(
     console.print(f"cleaned {n} maps -> {out} ({fps:.1f} FPS with the model's inference)")
 
 
+def _planning_layer(model: Path | None, fill: str | None, layer: str | None, mode: str, calibration: Path | None,
+                    own: str) -> str:  # fmt: skip
+    """The layer ``drive`` or ``sim`` plans on (pred with a model or fill, else lidar), or one
+    line and exit 2 for options that contradict it; ``own`` names what lidar and gt plan on."""
+    if model is not None and fill is not None:
+        fail("give at most one of --model and --fill")
+    chosen = layer if layer is not None else ("pred" if (model or fill) else "lidar")
+    if chosen == "pred" and model is None and fill is None:
+        fail("--layer pred needs --model FILE or --fill METHOD")
+    if chosen != "pred" and (model or fill):
+        fail(f"--layer {chosen} plans on {own}; drop --model / --fill")
+    if calibration is not None and (mode != "risk" or chosen != "pred"):
+        fail("--calibration is read by --mode risk on a model's prediction only")
+    return chosen
+
+
 @app.command()
 @clear_errors
 def drive(
@@ -840,15 +856,7 @@ def drive(
     from stages.drive.pipeline import drive_with_video
     from stages.metrics.formatting import value_pm
 
-    if model is not None and fill is not None:
-        fail("give at most one of --model and --fill")
-    chosen = layer if layer is not None else ("pred" if (model or fill) else "lidar")
-    if chosen == "pred" and model is None and fill is None:
-        fail("--layer pred needs --model FILE or --fill METHOD")
-    if chosen != "pred" and (model or fill):
-        fail(f"--layer {chosen} plans on the frames file's own layer; drop --model / --fill")
-    if calibration is not None and (mode != "risk" or chosen != "pred"):
-        fail("--calibration is read by --mode risk on a model's prediction only")
+    chosen = _planning_layer(model, fill, layer, mode, calibration, "the frames file's own layer")
     refuse_existing(out, force)
     if mode == "risk" and chosen == "pred" and calibration is None:
         console.print("--mode risk without --calibration: the road probability is read as the model gives it "
@@ -944,15 +952,7 @@ def sim(
     from stages.sim.metrics import FIGURES
     from stages.sim.pipeline import sim_file
 
-    if model is not None and fill is not None:
-        fail("give at most one of --model and --fill")
-    chosen = layer if layer is not None else ("pred" if (model or fill) else "lidar")
-    if chosen == "pred" and model is None and fill is None:
-        fail("--layer pred needs --model FILE or --fill METHOD")
-    if chosen != "pred" and (model or fill):
-        fail(f"--layer {chosen} plans on the scan or the scene's map; drop --model / --fill")
-    if calibration is not None and (mode != "risk" or chosen != "pred"):
-        fail("--calibration is read by --mode risk on a model's prediction only")
+    chosen = _planning_layer(model, fill, layer, mode, calibration, "the scan or the scene's map")
     refuse_existing(out, force)
     cfg = DriveConfig(layer=chosen, mode=mode, calibration=_read_calibration(calibration))
     with progress_bar(f"sim ({chosen}, {mode})", total=episodes, unit="episodes") as update:
