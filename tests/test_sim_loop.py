@@ -263,3 +263,34 @@ def test_a_sim_file_round_trips(world, episode, tmp_path: Path) -> None:
     np.testing.assert_allclose(cols.distance_m, want.distance_m, rtol=1e-6)
     with pytest.raises(InputError):
         write_sim(out, [res], params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="x", force=False)
+
+
+def test_no_collision_in_a_few_episodes_cannot_show_non_inferiority() -> None:
+    from stages.sim.metrics import episodes_to_decide, paired_difference, summarise
+
+    # No collision in either row: the bootstrap alone would say [0, 0] for any number of episodes.
+    few = _columns(["reached"] * 6, [0] * 6, [0.0] * 6, [1.0] * 6)  # 0.9 km
+    many = _columns(["reached"] * 40, [0] * 40, [0.0] * 40, [1.0] * 40)  # 6 km
+    assert summarise(few).figures["collisions_per_km"].high == pytest.approx(3.689 / 0.9, rel=1e-3)
+    d_few = paired_difference(few, few)["collisions_per_km"]
+    d_many = paired_difference(many, many)["collisions_per_km"]
+    assert d_few.upper_95 == pytest.approx(2.996 / 0.9, rel=1e-3)  # over a margin of 1 / km: not decided
+    assert d_many.upper_95 == pytest.approx(2.996 / 6.0, rel=1e-3)  # under it: non-inferior
+    # 3.0 km without a collision decides it: 20 episodes of 150 m.
+    assert episodes_to_decide(d_few, margin=1.0) == 20
+    assert episodes_to_decide(d_many, margin=1.0) == 20
+
+
+def test_episodes_to_decide_scales_the_interval_as_one_over_root_n() -> None:
+    from stages.drive.metrics import Estimate
+    from stages.sim.metrics import PairedFigure, episodes_to_decide
+
+    # +2 with a lower half-width of 4 at 10 episodes: the half-width must fall by 2, so 40.
+    assert episodes_to_decide(PairedFigure(Estimate(2.0, -2.0, 6.0, n=10), -1.0, 5.0)) == 40
+    assert episodes_to_decide(PairedFigure(Estimate(-1.0, -3.0, 0.5, n=10), -2.5, 0.2)) == 23
+    # Already decided: no more than it has; no difference: never.
+    assert episodes_to_decide(PairedFigure(Estimate(2.0, 1.0, 3.0, n=10), 1.2, 2.8)) <= 10
+    assert np.isinf(episodes_to_decide(PairedFigure(Estimate(0.0, -1.0, 1.0, n=10), -0.8, 0.8)))
+    # Non-inferiority: upper bound 0.5 above a difference of 0.2 against a margin of 1 at 10: 4.
+    assert episodes_to_decide(PairedFigure(Estimate(0.2, -0.5, 0.9, n=10), -0.3, 0.7), margin=1.0) == 4
+    assert np.isinf(episodes_to_decide(PairedFigure(Estimate(1.5, 1.0, 2.0, n=10), 1.1, 1.9), margin=1.0))

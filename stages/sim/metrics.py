@@ -19,6 +19,14 @@ Two rows driven on the same episodes (the same seeds) are compared per episode
 (:func:`paired_difference`): the same bootstrap replicates for both, so the interval is of the
 difference. A non-inferiority bound is the one-sided 95 % upper bound of ``other - base`` on a
 figure where lower is better (collisions per km, non-compliant share).
+
+Collisions are rare, and a bootstrap over episodes with no collision in them gives an interval
+of [0, 0] however few kilometres were driven: a count that can only tie its bound. So collisions
+per km also get the exact (Garwood) Poisson bound on the events per kilometre driven: a row's
+upper bound is at least the two-sided 97.5 % one, and a paired difference's one-sided upper bound
+at least the row's one-sided 95 % Poisson bound minus the baseline's observed rate. With no
+collision in 1 km the row's rate may still be up to 3.7 per km, and only about 3 km without one
+(20 episodes of 150 m) can show a margin of 1 per km.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from stages import labels as L
 from stages.drive.metrics import Estimate, Spread
@@ -153,6 +162,14 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
     raise KeyError(key)
 
 
+def poisson_upper_per_km(events: float, km: float, level: float = 0.95) -> float:
+    """The exact (Garwood) one-sided upper bound at ``level`` of an event rate (per km) from
+    ``events`` events in ``km`` kilometres: ``chi2.ppf(level, 2 k + 2) / 2 / km``; inf for 0 km."""
+    if km <= 0:
+        return float("inf")
+    return float(chi2.ppf(level, 2.0 * events + 2.0) / 2.0 / km)
+
+
 @dataclass
 class SimFigures:
     """A row's figures (:data:`FIGURES`), outcome counts and latency per stage."""
@@ -179,6 +196,8 @@ def summarise(c: EpisodeColumns, n_boot: int = N_BOOT, seed: int = BOOT_SEED, bu
     for key, _, _ in FIGURES:
         value, reps = _figure(c, key, w)
         lo, hi = percentile_interval(reps)
+        if key == "collisions_per_km":
+            hi = max(hi, poisson_upper_per_km(float(c.collided.sum()), float(c.distance_m.sum()) / 1000.0, 0.975))
         figures[key] = Estimate(value, lo, hi)
     ms = c.step_ms
     latency = {s: Spread(float(np.median(ms[:, i])), float(np.percentile(ms[:, i], 95)), float(ms[:, i].max()))
@@ -200,6 +219,10 @@ class PairedFigure:
     diff: Estimate
     lower_95: float
     upper_95: float
+    #: Collisions per km only: (the row's collisions, its km, the baseline's rate per km, the
+    #: bootstrap's own one-sided upper bound): the Poisson floor under ``upper_95`` (module
+    #: docstring).
+    poisson: tuple[float, float, float, float] | None = None
 
     def as_json(self) -> dict:
         return {**self.diff.as_json(), "one_sided_lower_95": self.lower_95, "one_sided_upper_95": self.upper_95}
@@ -213,6 +236,51 @@ def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
                           c.time_s[rows], c.collision_label[rows], c.driving_score[rows],
                           remap[c.turn_episode[keep_turn]], c.turn_commit_m[keep_turn], c.turn_took[keep_turn],
                           c.step_ms)  # fmt: skip
+
+
+def episodes_to_decide(p: PairedFigure, margin: float | None = None) -> float:
+    """How many paired episodes the comparison ``p`` would need to be decided, if the observed
+    difference were the true one and its spread fell as 1/sqrt(n) (a planning figure, not a test).
+
+    Without ``margin``: until the two-sided 95 % interval excludes 0, ``n (h / |d|)^2`` with ``h``
+    the interval's half-width on the side of 0. With ``margin`` (non-inferiority, lower is
+    better): until the one-sided 95 % upper bound falls under the margin, ``n ((u - d) / (m - d))^2``.
+    NaN when the bootstrap gave no spread; inf when the difference alone cannot decide it (a zero
+    difference, or one beyond the margin)."""
+    d, n = p.diff.value, p.diff.n or 0
+    if not (np.isfinite(d) and n):
+        return float("nan")
+    if margin is None:
+        half = (d - p.diff.low) if d > 0 else (p.diff.high - d)
+        if not np.isfinite(half):
+            return float("nan")
+        if half <= 0:
+            return float(n) if d != 0 else float("nan")
+        return float("inf") if d == 0 else float(np.ceil(n * (half / abs(d)) ** 2))
+    if d >= margin:
+        return float("inf")
+    spread = (p.poisson[3] if p.poisson is not None else p.upper_95) - d
+    if not np.isfinite(spread):
+        return float("nan")
+    need = float(max(np.ceil(n * (spread / (margin - d)) ** 2), 1.0)) if spread > 0 else 1.0
+    if p.poisson is not None:
+        # The Poisson floor: the row's events and km grow with the episodes.
+        events, km, base_rate, _ = p.poisson
+        if km <= 0:
+            return float("nan")
+
+        def decided(m: float) -> bool:
+            f = m / n
+            return poisson_upper_per_km(events * f, km * f) - base_rate <= margin
+
+        if not decided(1e7):
+            return float("inf")
+        lo, hi = 0, int(1e7)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if decided(mid) else (mid, hi)
+        need = max(need, float(hi))
+    return need
 
 
 def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int = N_BOOT,
@@ -231,5 +299,9 @@ def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int =
         lo, hi = percentile_interval(d)
         good = d[np.isfinite(d)]
         l95, u95 = (float(np.percentile(good, 5)), float(np.percentile(good, 95))) if len(good) else (np.nan, np.nan)
-        out[key] = PairedFigure(Estimate(vo - vb, lo, hi, n=len(shared)), l95, u95)
+        poisson = None
+        if key == "collisions_per_km":
+            poisson = (float(o.collided.sum()), float(o.distance_m.sum()) / 1000.0, vb if np.isfinite(vb) else 0.0, u95)
+            u95 = max(u95, poisson_upper_per_km(poisson[0], poisson[1]) - poisson[2])
+        out[key] = PairedFigure(Estimate(vo - vb, lo, hi, n=len(shared)), l95, u95, poisson)
     return out

@@ -20,7 +20,14 @@ from stages.io import artifacts as A
 from stages.metrics.formatting import value_interval, value_pm
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode
-from stages.sim.metrics import FIGURES, SimFigures, episode_columns, paired_difference, summarise
+from stages.sim.metrics import (
+    FIGURES,
+    SimFigures,
+    episode_columns,
+    episodes_to_decide,
+    paired_difference,
+    summarise,
+)
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
 from stages.synth.generate import sequence_spec
@@ -200,6 +207,16 @@ def row_markdown(row: str, s: SimFigures, town: int) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _episodes_text(n: float) -> str:
+    if np.isnan(n):
+        return "-"
+    return "never" if np.isinf(n) else f"{int(n):,}"
+
+
+def _episodes_json(n: float) -> int | str | None:
+    return None if np.isnan(n) else "never" if np.isinf(n) else int(n)
+
+
 def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str, dict]:
     """The closed-loop table of several ``occplan.sim`` files (one row each, the same episodes):
     every row's figures, and each row minus ``baseline`` per episode (Markdown, JSON)."""
@@ -234,6 +251,15 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
                            bold=True) for k, _, _ in FIGURES
         )  # fmt: skip
         lines.append(f"| {r} | {cells} |")
+    lines += ["", f"Episodes each paired comparison with {baseline} would need to be decided, were the observed "
+              "difference the true one (interval half-width falling as 1/sqrt(n); non-inferiority against the "
+              "margin for collisions and the non-compliant share; - where no episode differed, never where "
+              "the difference is 0 or past the margin):", "",
+              "| row | " + " | ".join(name for _, name, _ in FIGURES) + " |",
+              "|" + "---|" * (len(FIGURES) + 1)]  # fmt: skip
+    needed = {r: {k: episodes_to_decide(d[k], MARGINS.get(k)) for k, _, _ in FIGURES} for r, d in paired.items()}
+    for r, need in needed.items():
+        lines.append(f"| {r} | " + " | ".join(_episodes_text(need[k]) for k, _, _ in FIGURES) + " |")
     outcome_names = list(next(iter(summaries.values())).outcomes)
     lines += ["", "Outcomes (episodes):", "", "| row | " + " | ".join(outcome_names) + " |",
               "|" + "---|" * (len(outcome_names) + 1)]  # fmt: skip
@@ -244,7 +270,9 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
         lines.append(f"| {r} | " + " | ".join(f"{v.median:.1f} / {v.p95:.1f}" for v in s.latency_ms.values()) + " |")
     data = {"town": town, "baseline": baseline, "margins": MARGINS,
             "rows": {r: s.as_json() for r, s in summaries.items()},
-            "paired": {r: {k: v.as_json() for k, v in d.items()} for r, d in paired.items()}}  # fmt: skip
+            "paired": {r: {k: v.as_json() for k, v in d.items()} for r, d in paired.items()},
+            "episodes_to_decide": {r: {k: _episodes_json(v) for k, v in need.items()}
+                                   for r, need in needed.items()}}  # fmt: skip
     return "\n".join(lines) + "\n", data
 
 
