@@ -45,6 +45,9 @@ ROWS = (
     SimRow("ours_risk", "Ours (risk-aware)", "pred", model="ours", mode="risk"),
     SimRow("nearest", "Nearest fill", "pred", fill="nearest"),
 )
+#: The order the rows are driven in: the rows the targets name first (OL, then the risk-aware
+#: row they compare with it, then the oracle), so that a run stopped part-way has them.
+RUN_ORDER = ("ol", "ours_risk", "gt", "ours", "nearest")
 #: The row whose first episode is the video.
 VIDEO_ROW = "ours_risk"
 DEFAULT_EPISODES = 40
@@ -80,9 +83,8 @@ def run_closed_loop(opts: RunOptions, log: Log, episodes: int = DEFAULT_EPISODES
     steps = Steps(opts.data / "closed-loop-steps.json", opts.force, log)
     folder = opts.data / "closed_loop"
     folder.mkdir(parents=True, exist_ok=True)
-    files = []
     video = None
-    for row in ROWS:
+    for row in sorted(ROWS, key=lambda r: RUN_ORDER.index(r.key)):
         out = folder / f"{row.key}.h5"
         model_file = model if row.model else None
         cal = calibration if row.mode == "risk" and row.model else None
@@ -91,8 +93,8 @@ def run_closed_loop(opts: RunOptions, log: Log, episodes: int = DEFAULT_EPISODES
                   town=town, layer=row.layer, mode=row.mode, model_file=model_file, fill=row.fill,
                   calibration_file=cal, episodes=episodes, device=opts.device, workers=opts.workers,
                   video=row_video)  # fmt: skip
-        files.append(out)
         video = row_video or video
+    files = [folder / f"{row.key}.h5" for row in ROWS]
     t = time.perf_counter()
     table, data = closed_loop_report(files)
     md = _page(table, data, commit, town, episodes, steps.table(), MARGINS)
