@@ -72,3 +72,11 @@ def test_reproduce_closed_loop_needs_the_tables_models(tmp_path: Path) -> None:
     _refused(["reproduce", "--closed-loop", "--data", str(tmp_path / "data"), "--models", str(tmp_path / "models"),
               "--results", str(tmp_path / "results")], "ours.h5", "make reproduce-table1")  # fmt: skip
     assert not (tmp_path / "results").exists()
+
+
+def test_reproduce_closed_loop_drives_every_row_once_the_targets_first() -> None:
+    from stages.experiment.closed_loop import ROWS, RUN_ORDER
+
+    assert sorted(RUN_ORDER) == sorted(r.key for r in ROWS)
+    # OL is the baseline of every paired target, the risk-aware row the one they compare with it.
+    assert RUN_ORDER[:2] == ("ol", "ours_risk")
