@@ -933,6 +933,7 @@ def sim(
         Path | None, typer.Option("--video", help="Also write the first episode as a video (H.264 .mp4, or .gif).")
     ] = None,
     device: Device = "auto",
+    workers: Workers = 1,
     force: Force = False,
 ) -> None:
     """Close the loop: the car drives its own plans through the synthetic town.
@@ -960,7 +961,7 @@ def sim(
             run = sim_file(
                 out, town=town, cfg=cfg, episodes=episodes, first_seed=first_seed, model_file=model, fill=fill,
                 calibration_file=calibration, route_length_m=route_m, device=device, video=video, force=force,
-                progress=update,
+                progress=update, workers=workers,
             )  # fmt: skip
         except EpisodeError as err:
             fail(f"town {town}: {err}; try a longer --route-m")

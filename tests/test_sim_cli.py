@@ -46,6 +46,23 @@ def test_sim_drives_an_episode_and_writes_its_figures(runs: Path) -> None:
     assert (runs / "gt.gif").stat().st_size > 10_000
 
 
+def test_sim_workers_drive_the_same_episodes_as_one_process(runs: Path) -> None:
+    """Two processes (this one drives episode 0, a single-threaded worker episode 1) give the
+    episodes one process gives: the fixture's episode 0, and episode 1 driven alone."""
+    import h5py
+    import numpy as np
+
+    common = ["sim", "--town", "9", "--route-m", "100"]
+    _ok([*common, "--episodes", "2", "--workers", "2", "--out", str(runs / "w2.h5")])
+    _ok([*common, "--episodes", "1", "--first-seed", "1", "--out", str(runs / "seed1.h5")])
+    with h5py.File(runs / "w2.h5") as both, h5py.File(runs / "ol.h5") as first, h5py.File(runs / "seed1.h5") as second:
+        assert list(both["episode"][()]) == [0, 1]
+        for k, alone in enumerate((first, second)):
+            assert both["outcome"][k] == alone["outcome"][0]
+            lo, hi = both["trail/offsets"][k : k + 2]
+            np.testing.assert_array_equal(both["trail/values"][lo:hi], alone["trail/values"][()])
+
+
 def test_sim_report_compares_rows_on_the_same_episodes(runs: Path) -> None:
     out = runs / "closed_loop.md"
     text = _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)])

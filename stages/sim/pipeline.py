@@ -5,8 +5,8 @@ of several rows driven on the same episodes (:func:`closed_loop_report`)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
-from concurrent.futures import Future
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -84,9 +84,12 @@ def sim_file(
 ) -> SimRun:  # fmt: skip
     """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them.
 
-    With ``workers`` > 1 the episodes (all but the video's) run in that many processes, each with
-    its own town, rasters and model; an episode's result does not depend on which ran it (the
-    loop's latency is fixed, not measured), only its step timings do."""
+    With ``workers`` > 1 the episodes are dealt round-robin to that many processes, this one (which
+    drives the video's episode first) and ``workers - 1`` others with their own town, rasters and
+    model, each on one thread (torch and numba): the processes are the parallelism, and a second
+    thread per process on a machine with ``workers`` cores only makes them wait on each other. An
+    episode's result does not depend on which process ran it (the loop's latency is fixed, not
+    measured), only its step timings do."""
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
     if episodes < 1:
@@ -108,25 +111,29 @@ def sim_file(
         writer = SimVideo(video, raster, geom, row)
     done: dict[int, EpisodeResult] = {}
     shown = video_episode if writer is not None else -1
-    pool_seeds = [ep.seed for k, ep in enumerate(drawn) if k != shown] if workers > 1 else []
-    futures = _submit(pool_seeds, workers, town, cfg, model_file, fill, geom, sim, route_length_m, device)
-    for k, episode in enumerate(drawn):
-        if episode.seed in pool_seeds:
-            continue
-        on_step = writer.add if writer is not None and k == shown else None
-        if on_step is not None and writer is not None:
-            writer.start(episode)
-        r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
-        if on_step is not None and writer is not None:
-            writer.finish(episode, r)
-        done[episode.seed] = _light(r)
-        if progress is not None:
-            progress(len(done), len(drawn))
-    for fut in futures:
-        for r in fut.result():
+    order = sorted(range(len(drawn)), key=lambda k: k != shown)  # the video's episode first
+    chunks = [order[i::workers] for i in range(max(workers, 1))]
+    pool, pending = _submit([[drawn[k].seed for k in c] for c in chunks[1:]], town, cfg, model_file, fill, geom,
+                            sim, route_length_m, device)  # fmt: skip
+    with _threads(1) if workers > 1 else nullcontext():
+        for k in chunks[0]:
+            episode = drawn[k]
+            on_step = writer.add if writer is not None and k == shown else None
+            if on_step is not None and writer is not None:
+                writer.start(episode)
+            r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
+            if on_step is not None and writer is not None:
+                writer.finish(episode, r)
+            done[episode.seed] = _light(r)
+            if progress is not None:
+                progress(len(done), len(drawn))
+    for result in pending:
+        for r in result.get():
             done[r.seed] = r
             if progress is not None:
                 progress(len(done), len(drawn))
+    if pool is not None:
+        pool.join()
     results = [done[ep.seed] for ep in drawn]
     summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
     inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
@@ -154,9 +161,6 @@ def _run_chunk(
     sim: SimConfig | None, route_length_m: float, device: str,
 ) -> list[EpisodeResult]:  # fmt: skip
     """One worker's episodes (a process of its own: its town, rasters and model)."""
-    import torch
-
-    torch.set_num_threads(1)
     predictor, _, geom = row_predictor(model_file, fill, geom, device)
     sensor = SimSensor.of(sequence_spec(town))
     raster = SceneRaster.of(sensor.town.scene)
@@ -168,18 +172,34 @@ def _run_chunk(
     return out
 
 
-def _submit(seeds: list[int], workers: int, *args: Any) -> list[Future[list[EpisodeResult]]]:
-    """Futures of :func:`_run_chunk` over ``workers`` processes, the seeds dealt round-robin."""
-    if not seeds:
-        return []
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+def _submit(chunks: list[list[int]], *args: Any) -> tuple[Any, list[Any]]:
+    """The pool and the pending results of :func:`_run_chunk` on each non-empty chunk, one
+    single-threaded process each (none when there is nothing to hand out)."""
+    chunks = [c for c in chunks if c]
+    if not chunks:
+        return None, []
+    from stages.render.pipeline import single_threaded_pool
 
-    chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
-    pool = ProcessPoolExecutor(len(chunks), mp_context=mp.get_context("spawn"))
-    futures = [pool.submit(_run_chunk, c, *args) for c in chunks]
-    pool.shutdown(wait=False)
-    return futures
+    pool = single_threaded_pool(len(chunks))
+    pending = [pool.apply_async(_run_chunk, (c, *args)) for c in chunks]
+    pool.close()
+    return pool, pending
+
+
+@contextmanager
+def _threads(n: int) -> Iterator[None]:
+    """torch and numba on ``n`` threads in this process for the block, as they were after it."""
+    import numba
+    import torch
+
+    saved = torch.get_num_threads(), numba.get_num_threads()
+    torch.set_num_threads(n)
+    numba.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(saved[0])
+        numba.set_num_threads(saved[1])
 
 
 def _sim_params(sim: SimConfig) -> dict:
