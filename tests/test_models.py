@@ -107,6 +107,10 @@ def test_encoding_and_straight_through():
     onehot, known = encode_target(y)
     assert onehot.shape == (1, N_KNOWN, 2, 2) and known[0, 0].tolist() == [[0, 1], [1, 1]]
     assert decode(onehot[:, :, 1:, :])[0].tolist() == [[3, 11]]
+    tied = torch.zeros(1, N_KNOWN, 1, 2)
+    tied[0, [4, 7], 0, 0] = 1.0  # a tie: the first of the tied classes, as argmax gives
+    scores = torch.randn(2, N_KNOWN, 8, 8)
+    assert decode(tied)[0].tolist() == [[5, 1]] and torch.equal(decode(scores), scores.argmax(dim=1) + 1)
     p = torch.softmax(torch.randn(1, 4, 3, 3, requires_grad=True), dim=1)
     hard = straight_through(p)
     assert torch.allclose(hard.detach().sum(dim=1), torch.ones(1, 3, 3))

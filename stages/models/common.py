@@ -42,8 +42,12 @@ def encode_target(compact: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def decode(scores: torch.Tensor) -> torch.Tensor:
-    """(B, N_KNOWN, H, W) scores -> (B, H, W) long compact classes (1..N_KNOWN)."""
-    return scores.argmax(dim=1) + 1
+    """(B, N_KNOWN, H, W) scores -> (B, H, W) long compact classes (1..N_KNOWN); a tie goes to the
+    first of the tied classes."""
+    # max's indices are argmax's (both documented to return the first maximal value), and on the
+    # CPU 2.5x faster over the channel axis of NCHW: 14.5 -> 5.8 ms a 256 px frame, a tenth of a
+    # closed-loop step.
+    return scores.max(dim=1).indices + 1
 
 
 def straight_through(probs: torch.Tensor) -> torch.Tensor:
