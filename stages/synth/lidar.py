@@ -291,12 +291,13 @@ def _cast(origin, rot, elev_rad, n_az, ranges, noise, dropout, seed, scene_array
     out_lab = np.zeros((n_az, n_el), np.uint8)
     out_ok = np.zeros((n_az, n_el), np.bool_)
     ox, oy, oz = origin[0], origin[1], origin[2]
+    cos_el, sin_el = np.cos(elev_rad), np.sin(elev_rad)  # once a scan, not once a ray
     for a in numba.prange(n_az):
         np.random.seed(seed * 7919 + a)
         az = 2.0 * math.pi * a / n_az
+        cos_az, sin_az = math.cos(az), math.sin(az)
         for e in range(n_el):
-            ce = math.cos(elev_rad[e])
-            vx, vy, vz = ce * math.cos(az), ce * math.sin(az), math.sin(elev_rad[e])
+            vx, vy, vz = cos_el[e] * cos_az, cos_el[e] * sin_az, sin_el[e]
             dx = rot[0, 0] * vx + rot[0, 1] * vy + rot[0, 2] * vz
             dy = rot[1, 0] * vx + rot[1, 1] * vy + rot[1, 2] * vz
             dz = rot[2, 0] * vx + rot[2, 1] * vy + rot[2, 2] * vz
