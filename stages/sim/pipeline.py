@@ -8,6 +8,7 @@ import json
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
+from multiprocessing.pool import AsyncResult, Pool
 from pathlib import Path
 from typing import Any
 
@@ -112,10 +113,11 @@ def sim_file(
     done: dict[int, EpisodeResult] = {}
     shown = video_episode if writer is not None else -1
     order = sorted(range(len(drawn)), key=lambda k: k != shown)  # the video's episode first
-    chunks = [order[i::workers] for i in range(max(workers, 1))]
+    n_proc = max(workers, 1)
+    chunks = [order[i::n_proc] for i in range(n_proc)]
     pool, pending = _submit([[drawn[k].seed for k in c] for c in chunks[1:]], town, cfg, model_file, fill, geom,
                             sim, route_length_m, device)  # fmt: skip
-    with _threads(1) if workers > 1 else nullcontext():
+    with _threads(1) if n_proc > 1 else nullcontext():
         for k in chunks[0]:
             episode = drawn[k]
             on_step = writer.add if writer is not None and k == shown else None
@@ -172,7 +174,7 @@ def _run_chunk(
     return out
 
 
-def _submit(chunks: list[list[int]], *args: Any) -> tuple[Any, list[Any]]:
+def _submit(chunks: list[list[int]], *args: Any) -> tuple[Pool | None, list[AsyncResult[list[EpisodeResult]]]]:
     """The pool and the pending results of :func:`_run_chunk` on each non-empty chunk, one
     single-threaded process each (none when there is nothing to hand out)."""
     chunks = [c for c in chunks if c]
