@@ -23,7 +23,7 @@ import torch
 from stages.drive.online import DriveConfig, OnlinePlanner
 from stages.geometry import BevGeometry, ego_from_sensor
 from stages.sim.episode import make_episode
-from stages.sim.loop import STEP_STAGES, run_episode
+from stages.sim.loop import STEP_STAGES, run_episode, world_planner
 from stages.sim.scene_gt import scene_gt_bev
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
@@ -91,7 +91,7 @@ def main() -> None:
             "pred risk": (DriveConfig(layer="pred", mode="risk", calibration=cal), predictor)}  # fmt: skip
     print(f"\n{'row':12s} " + " ".join(f"{s:>13s}" for s in STEP_STAGES) + "   >100 ms   s/episode  sim s/episode")
     for name, (cfg, pred) in rows.items():
-        planner = OnlinePlanner(cfg, geom, pred)
+        planner = OnlinePlanner(world_planner(cfg, geom), geom, pred)
         ms, wall, simmed = [], 0.0, 0.0
         for ep in episodes:
             a = time.perf_counter()

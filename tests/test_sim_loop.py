@@ -109,14 +109,14 @@ def test_a_destination_out_of_reach_times_out(world, episode) -> None:
 def test_the_gt_planner_closes_the_loop_through_a_junction(world, episode) -> None:
     from stages.drive.online import DriveConfig, OnlinePlanner
     from stages.geometry import BevGeometry
-    from stages.sim.loop import run_episode
+    from stages.sim.loop import run_episode, world_planner
 
     # The frames' 0.4 m pixels (on the tiny town's 0.8 m ones GT's own plan cuts the last corner's
     # kerb by more than the tolerance: a planner on a coarse map, not the simulator).
     geom = BevGeometry(size_px=160, m_per_px=0.4)
     sensor, raster = world
     seen = []
-    res = run_episode(episode, sensor, raster, OnlinePlanner(DriveConfig(layer="gt"), geom), geom, needs_gt=True,
+    res = run_episode(episode, sensor, raster, OnlinePlanner(world_planner(DriveConfig(layer="gt"), geom), geom), geom, needs_gt=True,
                       on_step=lambda d: seen.append(d["step"].plan.status))  # fmt: skip
     assert res.outcome == "reached", (res.outcome, res.route_completion)
     assert res.collision_label == 0

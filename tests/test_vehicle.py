@@ -17,6 +17,7 @@ from stages.sim.vehicle import (
     nearest_index,
     path_curvature,
     path_feasible,
+    smoothed_curvature,
     speed_profile,
 )
 
@@ -87,6 +88,21 @@ def test_the_speed_profile_slows_for_curves_and_stops_at_the_end():
     assert np.all(v <= np.sqrt(2 * CFG.max_decel_m_s2 * s_to_end) + 1e-9)
     curve = speed_profile(_circle(8.0), CFG)
     assert curve[len(curve) // 2] == pytest.approx(math.sqrt(CFG.max_lateral_accel_m_s2 * 8.0), rel=0.02)
+
+
+def test_a_kink_shorter_than_the_lookahead_does_not_slow_the_car_but_an_arc_does():
+    # A straight plan at Hybrid A*'s 0.8 m spacing with one 4-degree kink (0.09 /m point-wise).
+    x = np.arange(75) * 0.8
+    kinked = np.c_[x, np.where(x > x[38], (x - x[38]) * math.tan(math.radians(4.0)), 0.0)]
+    assert np.abs(path_curvature(kinked)).max() > 0.08
+    v = speed_profile(kinked, CFG)
+    assert np.all(v[: len(v) // 2 + 5] == CFG.cruise_m_s)  # 8 m/s through the kink
+    # A 10 m arc of 8 m radius keeps its curvature, and its speed, in the middle.
+    arc = _circle(8.0)
+    assert smoothed_curvature(arc, CFG.curvature_window_m)[len(arc) // 2] == pytest.approx(1 / 8.0, rel=0.02)
+    # The window averages the plan's signed curvature: an S of opposite kinks cancels.
+    s_bend = np.c_[x, np.where(np.arange(75) == 38, 0.06, 0.0)]
+    assert np.abs(smoothed_curvature(s_bend, CFG.curvature_window_m)).max() < 0.5 * np.abs(path_curvature(s_bend)).max()
 
 
 def test_a_plan_tighter_than_the_steering_allows_is_not_feasible():

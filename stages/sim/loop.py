@@ -49,11 +49,11 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from stages.drive.online import StepPlanner
+from stages.drive.online import DriveConfig, StepPlanner
 from stages.geometry import BevGeometry, ego_from_sensor, resample_path
 from stages.metrics.compliance import TOLERANCE_M
 from stages.metrics.registry import takes_the_turn
@@ -98,6 +98,17 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.hz <= 0 or self.substeps < 1 or self.latency_steps not in (0, 1):
             raise ValueError("hz must be > 0, substeps >= 1 and latency_steps 0 or 1")
+
+
+def world_planner(cfg: DriveConfig, geom: BevGeometry) -> DriveConfig:
+    """``cfg`` for a car in the world: its planner keeps half a pixel more clearance
+    (:attr:`~stages.planning.hybrid_astar.PlannerConfig.clearance_margin_m`).
+
+    The tables score a plan on the GT raster whose pixel centres the planner checks, so there the
+    footprint's own clearance is exact. The sim scores the car's box against the scene's true
+    outlines, which lie up to half a pixel beyond the raster's: the GT oracle's two collisions of
+    the 40-episode run at d95d817 were box edges 0.2 m inside parked cars whose pixel was road."""
+    return replace(cfg, planner=replace(cfg.planner, clearance_margin_m=geom.m_per_px / 2))
 
 
 def timeout_s(cfg: SimConfig, route_length_m: float) -> float:

@@ -9,14 +9,21 @@ exactly as a frame's goal is used in ``occplan plan``.
 
 The rule, each step:
 
-* **Next junction within** ``see_m`` (:data:`SEE_M`; the loop gives the BEV's half side): the
-  target lies :data:`EXIT_M` beyond the junction, in the instruction's direction: the approach
-  direction (from the car to the junction, frozen once the car is within :data:`NEAR_M`) turned
-  by 0, +90 or -90 degrees.
-* **Farther**: the target is :data:`AHEAD_M` straight ahead of the car. Every junction the route
-  passes is an instruction (:func:`~stages.sim.episode.junction_passages`), so between two of
-  them "follow the road" is right, and the waypoint nearest a point far ahead is the road's
-  forward end, not a side street's.
+* **Next junction within** ``see_m - EXIT_IN_VIEW_M`` (``see_m``: the BEV's half side,
+  :data:`SEE_M`; :data:`EXIT_IN_VIEW_M`: so much of the exit road is in view): the target lies
+  :data:`EXIT_M` beyond the junction, in the instruction's direction: the approach direction
+  (from the car to the junction, frozen once the car is within :data:`NEAR_M`) turned by 0, +90
+  or -90 degrees. Aimed at while the junction sat at the view's edge, its exit not yet in view,
+  the target's nearest waypoint was another road's end: a car starting at a T-junction heading
+  into the side street, told to turn right 48 m on, was sent along the cross street behind it,
+  a turn it could not make forwards, and stuck.
+* **Farther**: the target is :data:`AHEAD_M` straight ahead: along the exit of the junction just
+  done while the car is within :data:`NEAR_M` + :data:`LEFT_BEHIND_M` of it, else along the car's
+  heading. Every junction the route passes is an instruction
+  (:func:`~stages.sim.episode.junction_passages`), so between two of them "follow the road" is
+  right, and the waypoint nearest a point far ahead is the road's forward end, not a side
+  street's. Along the car's heading half-way round a corner (23 degrees off the new street),
+  the point ahead was 23 m off the street and its nearest waypoint one the car could not reach.
 * **A junction is done** once the car has been within :data:`NEAR_M` of it and is then
   :data:`PASSED_M` along the exit direction beyond it, or :data:`NEAR_M` + :data:`LEFT_BEHIND_M`
   away (it went another way: a navigation system would reroute; this one moves on, and route
@@ -43,11 +50,14 @@ import numpy as np
 from stages.geometry import BevGeometry, invert_rigid
 from stages.sim.episode import Episode
 
-#: A junction or destination this near (m) is aimed at; farther, the car follows its road. The
-#: loop passes the BEV's half side (:attr:`~stages.geometry.BevGeometry.half_extent_m`): a
-#: junction outside the car's view cannot be planned into, and aimed at from farther the exit's
-#: target picked the arm of a junction just behind the car (a local goal it cannot drive to).
-SEE_M = 25.6
+#: How far the car sees (m): the loop passes the BEV's half side
+#: (:attr:`~stages.geometry.BevGeometry.half_extent_m`; 51.2 m for the default BEV). A junction
+#: outside the car's view cannot be planned into, and aimed at from farther the exit's target
+#: picked the arm of a junction just behind the car (a local goal it cannot drive to).
+SEE_M = 51.2
+#: A junction's exit is aimed at once this much of it (m) can be in view: within
+#: ``see_m - EXIT_IN_VIEW_M`` of the junction; the destination within ``see_m``.
+EXIT_IN_VIEW_M = 15.0
 #: The target's distance beyond a junction, along the exit (m): beyond the view, so that the
 #: waypoint nearest it is the end of the exit's road, not the junction itself.
 EXIT_M = 60.0
@@ -85,6 +95,8 @@ class Navigator:
     took_exit: list[bool] = field(default_factory=list)
     _approach: np.ndarray | None = field(default=None, repr=False)
     _was_near: bool = False
+    #: The junction last left along its exit, and that exit's direction: "ahead" near it.
+    _left_along: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     @property
     def next_turn(self) -> str | None:
@@ -109,7 +121,6 @@ class Navigator:
         """(2,) world target (m) for the car at ``xy`` (2,) heading ``heading_rad``; updates
         which junction is next."""
         xy = np.asarray(xy, np.float64)
-        ahead = xy + AHEAD_M * np.array([math.cos(heading_rad), math.sin(heading_rad)])
         ins = self.episode.instructions
         while self.next_index < len(ins):
             j = np.asarray(ins[self.next_index].junction_xy, np.float64)
@@ -123,15 +134,23 @@ class Navigator:
             along = float(np.dot(xy - j, exit_dir))
             done = self._was_near and (along > PASSED_M or d > NEAR_M + LEFT_BEHIND_M)
             if not done:
-                return j + EXIT_M * exit_dir if d <= self.see_m else ahead
+                return j + EXIT_M * exit_dir if d <= self.see_m - EXIT_IN_VIEW_M else self._ahead(xy, heading_rad)
             self.took_exit.append(along > PASSED_M)
+            self._left_along = (j, exit_dir) if along > PASSED_M else None
             self.next_index += 1
             self._approach, self._was_near = None, False
         dest = np.asarray(self.episode.destination_xy, np.float64)
         d = float(np.hypot(*(dest - xy)))
         if d > NEAR_M or self._approach is None:
             self._approach = _unit(dest - xy)
-        return dest + EXIT_M * self._approach if d <= self.see_m else ahead
+        return dest + EXIT_M * self._approach if d <= self.see_m else self._ahead(xy, heading_rad)
+
+    def _ahead(self, xy: np.ndarray, heading_rad: float) -> np.ndarray:
+        """The straight-ahead target: along the exit just taken while near it, else the heading."""
+        forward = np.array([math.cos(heading_rad), math.sin(heading_rad)])
+        if self._left_along is not None and np.hypot(*(xy - self._left_along[0])) <= NEAR_M + LEFT_BEHIND_M:
+            forward = self._left_along[1]
+        return xy + AHEAD_M * forward
 
 
 def goal_px_of(target_xy: np.ndarray, world_from_ego: np.ndarray, geom: BevGeometry) -> np.ndarray:

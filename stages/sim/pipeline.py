@@ -20,7 +20,7 @@ from stages.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.metrics.formatting import value_interval, value_pm
 from stages.sim.episode import make_episode
-from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode
+from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode, world_planner
 from stages.sim.metrics import (
     FIGURES,
     SimFigures,
@@ -96,6 +96,7 @@ def sim_file(
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
+    cfg = world_planner(cfg, geom)
     row = row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
     if cfg.mode == "risk" and cfg.layer == "pred":
         row += " (risk-aware)"
@@ -141,6 +142,7 @@ def sim_file(
     inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
     params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
               "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
+              "clearance_margin_m": cfg.planner.clearance_margin_m,
               "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
     from stages.io.sim import write_sim
 

@@ -18,8 +18,15 @@ nearest the car, and steers onto the arc that reaches it: ``delta = atan(2 L sin
 where ``alpha`` is the target's bearing from the heading.
 
 The speed profile (:func:`speed_profile`) is ``min(cruise, sqrt(max_lateral_accel / |kappa|))``
-at each point of the plan. It is limited backwards by the braking deceleration, so the car
-stops at the plan's end; the acceleration limit of :func:`bicycle_step` keeps the start gentle.
+at each point of the plan, where ``kappa`` is the plan's signed curvature averaged over
+``curvature_window_m`` of it (:func:`smoothed_curvature`): pure pursuit aims at least
+``min_lookahead_m`` ahead (``lookahead_s * cruise_m_s`` at cruise), so the car cuts a kink
+shorter than that and turns with the plan's mean curvature over it. Taken point by point, the
+4-degree kinks of Hybrid A*'s plans on straight streets (0.09 /m at 0.8 m spacing) and the short
+correction arcs that start many a fresh plan slowed the car to 3-5 m/s at each: a median speed
+of 3.6 m/s for an 8 m/s cruise in the GT oracle's 40 episodes at d95d817. The profile is limited
+backwards by the braking deceleration, so the car stops at the plan's end; the acceleration
+limit of :func:`bicycle_step` keeps the start gentle.
 The speed command (:func:`speed_command`) is proportional to the error against the profile's
 least speed over the next ``speed_preview_s`` of driving.
 
@@ -53,6 +60,11 @@ class VehicleConfig:
     #: The speed target is the profile's least over this much time ahead (s): a proportional
     #: controller that only looked at the nearest point started braking too late for a corner.
     speed_preview_s: float = 1.0
+    #: The speed profile's curvature is the plan's mean over this much of it (m): pure pursuit's
+    #: lookahead at cruise (``lookahead_s * cruise_m_s``), over which the car smooths the plan. A
+    #: 3 m window (the shortest lookahead) still slowed the car to 4-5 m/s for the 1.6 m correction
+    #: arc that starts many a fresh plan.
+    curvature_window_m: float = 6.4
 
     @property
     def max_curvature_per_m(self) -> float:
@@ -121,6 +133,20 @@ def path_curvature(path_m: np.ndarray) -> np.ndarray:
     return k
 
 
+def smoothed_curvature(path_m: np.ndarray, window_m: float) -> np.ndarray:
+    """(K,) signed curvature (1/m) of a plan (K, 2), each point's the mean of
+    :func:`path_curvature` over the points within ``window_m / 2`` of it along the plan."""
+    p = np.asarray(path_m, np.float64)
+    k = path_curvature(p)
+    if len(p) < 3 or window_m <= 0:
+        return k
+    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(p, axis=0).T))]
+    lo = np.searchsorted(s, s - window_m / 2, side="left")
+    hi = np.searchsorted(s, s + window_m / 2, side="right")
+    c = np.r_[0.0, np.cumsum(k)]
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
 def path_feasible(path_m: np.ndarray, cfg: VehicleConfig, tolerance: float = 1.05) -> bool:
     """Whether the plan turns no tighter than the car can (its curvature within ``tolerance`` x
     the steering limit; the tolerance absorbs the noise of curvature from sampled points)."""
@@ -135,7 +161,7 @@ def speed_profile(path_m: np.ndarray, cfg: VehicleConfig) -> np.ndarray:
     if len(p) == 0:
         return v
     with np.errstate(divide="ignore"):
-        v = np.minimum(v, np.sqrt(cfg.max_lateral_accel_m_s2 / np.abs(path_curvature(p))))
+        v = np.minimum(v, np.sqrt(cfg.max_lateral_accel_m_s2 / np.abs(smoothed_curvature(p, cfg.curvature_window_m))))
     s = np.hypot(*np.diff(p, axis=0).T) if len(p) > 1 else np.zeros(0)
     v[-1] = 0.0
     for i in range(len(p) - 2, -1, -1):
