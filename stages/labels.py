@@ -75,6 +75,7 @@ GROUND = 6
 ROAD = 7
 SIDEWALK = 8
 PARKING = 9
+RAIL_TRACK = 10
 BUILDING = 11
 WALL = 12
 FENCE = 13
@@ -92,6 +93,14 @@ DROPPED_AT_RENDER: tuple[int, ...] = (VEGETATION, SKY)
 
 #: Free space for the planner by default, as in the authors' code: road only.
 DEFAULT_FREE_IDS: tuple[int, ...] = (ROAD,)
+
+#: The surfaces a car drives or stands over (a kerb is off road, not contact).
+GROUND_LEVEL_IDS: tuple[int, ...] = (GROUND, ROAD, SIDEWALK, PARKING, RAIL_TRACK, TERRAIN)
+#: What a car touches: every world class that is not ground-level or dropped at render (not
+#: unlabeled, ego vehicle, rectification border or out of roi, ids 0-3).
+OBSTACLE_IDS: tuple[int, ...] = tuple(
+    lab.id for lab in LABELS if lab.id > 3 and lab.id not in GROUND_LEVEL_IDS + DROPPED_AT_RENDER
+)
 
 # Palette indexed by id; ids outside the table draw black.
 PALETTE = np.zeros((256, 3), dtype=np.uint8)

@@ -193,6 +193,55 @@ def test_the_navigator_aims_beyond_the_junction_in_the_instruction_s_direction()
     np.testing.assert_allclose(nav.target(np.array([0.0, -21.0]), -math.pi / 2), [-10.0, -30.0] + EXIT_M * to_dest)
 
 
+def test_the_navigator_aims_at_an_exit_only_once_it_can_be_in_view_and_keeps_its_direction_after() -> None:
+    from stages.sim.episode import Episode, Instruction
+    from stages.sim.navigation import AHEAD_M, EXIT_IN_VIEW_M, EXIT_M, Navigator
+
+    route = Route(np.zeros((2, 2)), np.zeros(2), np.array([0.0, 1.0]))
+    ep = Episode((-48.0, 0.0, 0.0), (500.0, 500.0), (Instruction("right", (0.0, 0.0), 48.0),), route, 0)
+    see = 51.2
+    # 48 m off, the junction is in view but its exit barely: straight on along the road.
+    np.testing.assert_allclose(Navigator(ep, see_m=see).target(np.array([-48.0, 0.0]), 0.0), [-48.0 + AHEAD_M, 0.0])
+    # Within see_m - EXIT_IN_VIEW_M: beyond the junction along the exit.
+    near = -(see - EXIT_IN_VIEW_M) + 0.5
+    nav = Navigator(ep, see_m=see)
+    np.testing.assert_allclose(nav.target(np.array([near, 0.0]), 0.0), [0.0, -EXIT_M], atol=1e-9)
+    # Out along the exit, still turning (heading 23 degrees short of the new street): the
+    # target ahead is along the exit, not the car's heading; 20 m on, the heading again.
+    nav.target(np.array([-5.0, 0.0]), 0.0)
+    mid_turn = -math.pi / 2 + math.radians(23.0)
+    np.testing.assert_allclose(nav.target(np.array([1.0, -7.0]), mid_turn), [1.0, -7.0 - AHEAD_M], atol=1e-9)
+    assert nav.took_exit == [True]
+    far = np.array([0.0, -30.0])
+    np.testing.assert_allclose(
+        nav.target(far, mid_turn), far + AHEAD_M * np.array([math.cos(mid_turn), math.sin(mid_turn)])
+    )
+
+
+def test_the_sim_keeps_half_a_pixel_more_clearance_from_obstacles_only() -> None:
+    from stages.drive.online import DriveConfig
+    from stages.geometry import BevGeometry
+    from stages.planning.frame import obstacle_clear
+    from stages.sim.loop import world_planner
+
+    geom = BevGeometry(size_px=64, m_per_px=0.4)
+    cfg = DriveConfig(layer="gt")
+    sim = world_planner(cfg, geom).planner
+    assert sim.obstacle_margin_m == pytest.approx(0.2) and cfg.planner.obstacle_margin_m == 0.0
+    assert obstacle_clear((np.zeros((64, 64), np.uint8),), geom, cfg.planner) is None  # the tables: no margin
+    # A road (columns 10-53) with a parked car on its left kerb (rows 20-31) and a sidewalk beyond.
+    m = np.full((64, 64), L.SIDEWALK, np.uint8)
+    m[:, 10:54] = L.ROAD
+    m[20:32, 10:15] = L.CAR
+    clear = obstacle_clear((m,), geom, sim)
+    r_px = (sim.clearance_m + 0.2) / geom.m_per_px  # 3.25 px
+    # Beside the car: a disc centre 3 px (1.2 m) from its pixels is out, 4 px (1.6 m) is in.
+    assert not clear[25, 14 + 3] and clear[25, 14 + 4]
+    assert 3 < r_px < 4
+    # Beside the sidewalk (a kerb, not contact) the margin does not apply: the whole row is clear.
+    assert clear[5, 10:54].all() and clear[5, 0:10].all()
+
+
 def test_safe_commitment_counts_the_run_that_holds_at_the_decision() -> None:
     from stages.sim.loop import safe_commitment_m
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from stages.catalog import LAYER_NAMES, MODE_NAMES
 from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
-from stages.planning.frame import plan_problem, risk_problem, skeletonize_frame, solve, start_pose
+from stages.planning.frame import obstacle_clear, plan_problem, risk_problem, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
 from stages.planning.risk import RiskCalibration, RiskConfig
 from stages.planning.skeleton import MASK_RULES, SkeletonGraph
@@ -163,12 +163,14 @@ class OnlinePlanner:
         fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False,
                                with_graph=cfg.mode != "risk")  # fmt: skip
         cost = safe_near = None
+        # The scan's obstacles too on a prediction: a model may miss a parked car the scan saw.
+        keep_off = obstacle_clear((class_map, scan), self.geom, cfg.planner)
         if cfg.mode == "risk":
             fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,
-                                          scan=scan, with_arms=False)  # fmt: skip
+                                          scan=scan, with_arms=False, keep_off=keep_off)  # fmt: skip
             cost, safe_near = risk.cost, risk.safe_near
         else:
-            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner)
+            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner, keep_off=keep_off)
         t2 = time.perf_counter()
         near_m = cfg.risk.executed_m if safe_near is not None else 0.0
         result, reused = None, False

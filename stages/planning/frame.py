@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from stages import labels as L
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
@@ -138,12 +139,24 @@ class PlanProblem:
     failure: str | None  # the status to record when goal is None
 
 
+def obstacle_clear(class_maps: tuple[np.ndarray, ...], geom: BevGeometry, cfg: PlannerConfig) -> np.ndarray | None:
+    """(H, W) bool: where a footprint disc centre keeps ``clearance_m + obstacle_margin_m`` from
+    every obstacle pixel (:data:`~stages.labels.OBSTACLE_IDS`) of any of ``class_maps`` (H, W)
+    KITTI-360 ids; None when the margin is 0 (the footprint's own clearance is all)."""
+    if cfg.obstacle_margin_m <= 0:
+        return None
+    obstacle = np.zeros(class_maps[0].shape, bool)
+    for m in class_maps:
+        obstacle |= np.isin(m, L.OBSTACLE_IDS)
+    return safe_mask(~obstacle, (cfg.clearance_m + cfg.obstacle_margin_m) / geom.m_per_px)
+
+
 def plan_problem(
     drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, *,
-    snap_m: float = 6.0, safe: np.ndarray | None = None,
+    snap_m: float = 6.0, safe: np.ndarray | None = None, keep_off: np.ndarray | None = None,
 ) -> PlanProblem:  # fmt: skip
     """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
-    of one frame.
+    of one frame. ``keep_off`` (:func:`obstacle_clear`), when given, narrows the safe set.
 
     A local goal within :data:`~stages.geometry.CAR_LENGTH_M` of the start is no goal (status
     ``goal_at_start``): a map whose skeleton collapses onto the ego (every pixel road) gives no
@@ -152,6 +165,8 @@ def plan_problem(
     start = start_pose(geom)
     if safe is None:
         safe = safe_mask(drivable, cfg.clearance_m / geom.m_per_px)
+    if keep_off is not None:
+        safe = safe & keep_off
     reachable = component_at(safe, start[0], start[1], search_px=0.0)
     # The goal is a place the car can stop on, its whole box on the road (not the tip of a road
     # that ends, where only its centre would fit).
@@ -227,15 +242,18 @@ def plan_frame(
 def risk_problem(
     fs: FrameSkeleton, road_prob: np.ndarray | None, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
     risk: RiskConfig, calibration: RiskCalibration | None = None, *, scan: np.ndarray | None = None,
-    with_arms: bool = True,
+    with_arms: bool = True, keep_off: np.ndarray | None = None,
 ) -> tuple[FrameSkeleton, RiskField, PlanProblem]:  # fmt: skip
     """The risk mode's view of one frame whose argmax skeleton is ``fs``: its skeleton, risk field
     and planning problem (:mod:`stages.planning.risk`). ``road_prob`` is None on the lidar and GT
     layers; ``scan`` gives what is sure (the scan's own road) and what the clearance term does
-    not count as room (:func:`~stages.planning.risk.assumed_road`)."""
+    not count as room (:func:`~stages.planning.risk.assumed_road`). ``keep_off``
+    (:func:`obstacle_clear`), when given, narrows both of the field's safe sets."""
     q = pixel_risk(fs.drivable, road_prob=road_prob, scan=scan, m_per_px=geom.m_per_px, calibration=calibration)
     assumed = assumed_road(scan, geom.m_per_px) if scan is not None else None
     rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration, assumed=assumed, with_arms=with_arms)
+    if keep_off is not None:
+        field = replace(field, safe_near=field.safe_near & keep_off, safe_far=field.safe_far & keep_off)
     return rfs, field, plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
 
 

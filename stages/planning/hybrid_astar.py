@@ -78,11 +78,13 @@ class PlannerConfig:
     car_length_m: float = CAR_LENGTH_M
     car_width_m: float = CAR_WIDTH_M
     half_width_m: float = 1.0
-    #: Clearance beyond the footprint's (m), for a planner facing the world rather than a raster:
-    #: a BEV's outline of an object lies up to half a pixel inside the object, and the discs keep
-    #: their clearance from pixel centres. 0 where plans are scored on the same raster (the
-    #: tables); ``occplan sim`` plans with half a pixel (``stages.sim.loop.world_planner``).
-    clearance_margin_m: float = 0.0
+    #: Clearance beyond the footprint's from pixels of obstacles (m; :data:`~stages.labels.OBSTACLE_IDS`),
+    #: for a planner facing the world rather than a raster: a BEV's outline of an object lies up
+    #: to half a pixel inside the object, and the discs keep their clearance from pixel centres.
+    #: Road edges and unknown pixels keep the footprint's clearance (the yardstick's tolerance
+    #: absorbs half a pixel there). 0 where plans are scored on the same raster (the tables);
+    #: ``occplan sim`` plans with half a pixel (``stages.sim.loop.world_planner``).
+    obstacle_margin_m: float = 0.0
     goal_tol_m: float = 2.0  # the box must fit at the goal too: 1.0 m failed 7 of 111 val scans (2.0: 2)
     goal_heading_tol_deg: float = 15.0
     reverse: bool = False
@@ -97,10 +99,10 @@ class PlannerConfig:
 
     @property
     def clearance_m(self) -> float:
-        """The clearance every disc centre needs (m): the covering discs' radius, plus the margin."""
+        """The clearance every disc centre needs (m): the covering discs' radius."""
         if self.box_discs <= 0:
-            return self.half_width_m + self.clearance_margin_m
-        return math.hypot(self.car_length_m / (2 * self.box_discs), self.car_width_m / 2) + self.clearance_margin_m
+            return self.half_width_m
+        return math.hypot(self.car_length_m / (2 * self.box_discs), self.car_width_m / 2)
 
     @property
     def disc_offsets_m(self) -> tuple[float, ...]:

@@ -101,14 +101,17 @@ class SimConfig:
 
 
 def world_planner(cfg: DriveConfig, geom: BevGeometry) -> DriveConfig:
-    """``cfg`` for a car in the world: its planner keeps half a pixel more clearance
-    (:attr:`~stages.planning.hybrid_astar.PlannerConfig.clearance_margin_m`).
+    """``cfg`` for a car in the world: its planner keeps half a pixel more clearance from the
+    map's obstacles (:attr:`~stages.planning.hybrid_astar.PlannerConfig.obstacle_margin_m`).
 
     The tables score a plan on the GT raster whose pixel centres the planner checks, so there the
     footprint's own clearance is exact. The sim scores the car's box against the scene's true
     outlines, which lie up to half a pixel beyond the raster's: the GT oracle's two collisions of
-    the 40-episode run at d95d817 were box edges 0.2 m inside parked cars whose pixel was road."""
-    return replace(cfg, planner=replace(cfg.planner, clearance_margin_m=geom.m_per_px / 2))
+    the 40-episode run at d95d817 were box edges 0.2 m inside parked cars whose pixel was road.
+    Road edges and unknown pixels keep the footprint's clearance: with the margin there too, the
+    box no longer fitted at the tip of a scan's short road, the local goal fell on the waypoint
+    behind the car, and OL stuck in 20 of 40 episodes (14 without any margin)."""
+    return replace(cfg, planner=replace(cfg.planner, obstacle_margin_m=geom.m_per_px / 2))
 
 
 def timeout_s(cfg: SimConfig, route_length_m: float) -> float:

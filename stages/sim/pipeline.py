@@ -142,7 +142,7 @@ def sim_file(
     inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
     params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
               "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
-              "clearance_margin_m": cfg.planner.clearance_margin_m,
+              "obstacle_margin_m": cfg.planner.obstacle_margin_m,
               "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
     from stages.io.sim import write_sim
 
