@@ -110,7 +110,7 @@ def world_planner(cfg: DriveConfig, geom: BevGeometry) -> DriveConfig:
     the 40-episode run at d95d817 were box edges 0.2 m inside parked cars whose pixel was road.
     Road edges and unknown pixels keep the footprint's clearance: with the margin there too, the
     box no longer fitted at the tip of a scan's short road, the local goal fell on the waypoint
-    behind the car, and OL stuck in 20 of 40 episodes (14 without any margin)."""
+    behind the car, and OL stuck in 20 of 40 episodes (8 with the margin on obstacles only)."""
     return replace(cfg, planner=replace(cfg.planner, obstacle_margin_m=geom.m_per_px / 2))
 
 
