@@ -101,6 +101,9 @@ GROUND_LEVEL_IDS: tuple[int, ...] = (GROUND, ROAD, SIDEWALK, PARKING, RAIL_TRACK
 OBSTACLE_IDS: tuple[int, ...] = tuple(
     lab.id for lab in LABELS if lab.id > 3 and lab.id not in GROUND_LEVEL_IDS + DROPPED_AT_RENDER
 )
+#: Lookup by uint8 id: ``IS_OBSTACLE[class_map]`` (a table read, where ``np.isin`` sorts and searches).
+IS_OBSTACLE = np.zeros(256, dtype=bool)
+IS_OBSTACLE[list(OBSTACLE_IDS)] = True
 
 # Palette indexed by id; ids outside the table draw black.
 PALETTE = np.zeros((256, 3), dtype=np.uint8)

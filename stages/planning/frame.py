@@ -146,8 +146,9 @@ def obstacle_clear(class_maps: tuple[np.ndarray, ...], geom: BevGeometry, cfg: P
     if cfg.obstacle_margin_m <= 0:
         return None
     obstacle = np.zeros(class_maps[0].shape, bool)
-    for m in class_maps:
-        obstacle |= np.isin(m, L.OBSTACLE_IDS)
+    for i, m in enumerate(class_maps):
+        if not any(m is seen for seen in class_maps[:i]):  # the lidar layer plans on the scan itself
+            obstacle |= L.IS_OBSTACLE[m]
     return safe_mask(~obstacle, (cfg.clearance_m + cfg.obstacle_margin_m) / geom.m_per_px)
 
 
