@@ -343,3 +343,30 @@ def test_episodes_to_decide_scales_the_interval_as_one_over_root_n() -> None:
     # Non-inferiority: upper bound 0.5 above a difference of 0.2 against a margin of 1 at 10: 4.
     assert episodes_to_decide(PairedFigure(Estimate(0.2, -0.5, 0.9, n=10), -0.3, 0.7), margin=1.0) == 4
     assert np.isinf(episodes_to_decide(PairedFigure(Estimate(1.5, 1.0, 2.0, n=10), 1.1, 1.9), margin=1.0))
+
+
+def test_the_margin_keeps_off_the_scan_s_obstacles_not_a_prediction_s() -> None:
+    """A fill's invented car pixel 1.2 m from the ego (inside clearance + margin, outside the
+    footprint's own clearance) must not block the start; the same pixel seen by the lidar must."""
+    from stages.drive.online import DriveConfig, OnlinePlanner
+    from stages.geometry import BevGeometry
+    from stages.sim.loop import world_planner
+
+    geom = BevGeometry(size_px=64, m_per_px=0.4)
+    cx, cy = (int(round(v)) for v in geom.ego_px)
+    road = np.full((64, 64), L.SIDEWALK, np.uint8)
+    road[:, cx - 10 : cx + 11] = L.ROAD
+    with_car = road.copy()
+    with_car[cy, cx + 3] = L.CAR  # 3 px = 1.2 m right of the ego
+    goal = np.array([cx, 4.0])
+    wfe = np.eye(4)
+
+    def fill(scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return with_car, (with_car == L.ROAD).astype(np.float32)
+
+    for mode in ("argmax", "risk"):
+        pred = OnlinePlanner(world_planner(DriveConfig(layer="pred", mode=mode), geom), geom, fill)
+        assert pred.step(road, road, goal, wfe).plan.status != "start_blocked", mode
+    seen = OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom)
+    assert seen.step(with_car, with_car, goal, wfe).plan.status == "start_blocked"
+    assert OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom).step(road, road, goal, wfe).plan.success

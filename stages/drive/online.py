@@ -163,8 +163,10 @@ class OnlinePlanner:
         fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False,
                                with_graph=cfg.mode != "risk")  # fmt: skip
         cost = safe_near = None
-        # The scan's obstacles too on a prediction: a model may miss a parked car the scan saw.
-        keep_off = obstacle_clear((class_map, scan), self.geom, cfg.planner)
+        # The margin is for a real outline half a pixel beyond its raster: the scan's obstacles and
+        # GT's, never an obstacle a model or a fill invents (a fill's "car" pixel in the blind spot
+        # under the ego would block every start). A model may still miss a car the scan saw.
+        keep_off = obstacle_clear((scan,) if cfg.layer == "pred" else (class_map, scan), self.geom, cfg.planner)
         if cfg.mode == "risk":
             fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,
                                           scan=scan, with_arms=False, keep_off=keep_off)  # fmt: skip
