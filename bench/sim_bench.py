@@ -1,7 +1,7 @@
 """Closed-loop step latency: scan + render + inpaint + plan + move, per stage, on this CPU.
 
 Usage: python bench/sim_bench.py [--town 9] [--model models/ours.h5] [--calibration CAL]
-       [--episodes 3] [--route-m 150]
+       [--episodes 3] [--route-m 150] [--spinning-openmp]
 
 Drives ``--episodes`` episodes of the town in each row (OL; the model's prediction argmax and
 risk-aware, with a trained model when given, else an untrained quick Ours, whose inference costs
@@ -9,6 +9,10 @@ the same) and prints each stage's median / p95 per step and the share of steps o
 budget of a 10 Hz lidar (issue 26: median <= 100 ms on 2 cores), and the episode rate (what
 bounds a closed-loop run). Also the scene rasters' one-off cost and the fast scene GT against the
 exact one in the same process. Run it alone on the machine.
+
+Like ``occplan sim``, it lets idle OpenMP threads sleep (:func:`~stages.sim.pipeline.passive_openmp`);
+``--spinning-openmp`` keeps the runtimes' default (a process-wide setting read when they load,
+so the baseline is a second run of this script: alternate the two).
 """
 
 from __future__ import annotations
@@ -18,12 +22,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from stages.drive.online import DriveConfig, OnlinePlanner
 from stages.geometry import BevGeometry, ego_from_sensor
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, run_episode, world_planner
+from stages.sim.pipeline import passive_openmp
 from stages.sim.scene_gt import scene_gt_bev
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
@@ -43,8 +47,16 @@ def main() -> None:
     ap.add_argument("--calibration", type=Path)
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--route-m", type=float, default=150.0)
+    ap.add_argument("--spinning-openmp", action="store_true", help="keep OpenMP's default wait policy")
     args = ap.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    if not args.spinning_openmp:
+        passive_openmp()
+    import os
+
+    import torch
+
+    policy = os.environ.get("OMP_WAIT_POLICY", "default (spin, then sleep)")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, OMP_WAIT_POLICY {policy}")
     t0 = time.perf_counter()
     sensor = SimSensor.of(sequence_spec(args.town))
     t1 = time.perf_counter()

@@ -53,6 +53,26 @@ class SimRun:
     video: Path | None = None
 
 
+def passive_openmp() -> bool:
+    """Let idle OpenMP threads sleep in this process (``OMP_WAIT_POLICY=PASSIVE``) unless the
+    variable is set already; False when torch was imported before (its runtime read the variable
+    when it loaded, so only numba's follows).
+
+    Why: torch and numba each bring their own OpenMP runtime (torch's bundled libgomp, the
+    system's for numba's parallel ray caster). By default a runtime's threads spin for a while after
+    each parallel region, and on two cores a step's lidar cast and inpainting then take turns
+    waiting on the other's spinning threads. Cast and inpaint one after the other on 30 poses of an
+    episode, trained quick Ours, one process on both cores: 113 ms median a pair by default, 89 ms
+    passive (medians of 4 alternating runs each; docs/benchmarks.md). With one thread per process
+    (``workers`` > 1) there is no team to spin and the policy changes nothing.
+    """
+    import os
+    import sys
+
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    return "torch" not in sys.modules
+
+
 def row_predictor(model_file: Path | None, fill: str | None, geom: BevGeometry,
                   device: str = "cpu") -> tuple[Predictor | None, str, BevGeometry]:  # fmt: skip
     """The predictor, row name and BEV geometry of a model (its frames' geometry), a fill, or
