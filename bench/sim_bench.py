@@ -6,9 +6,10 @@ Usage: python bench/sim_bench.py [--town 9] [--model models/ours.h5] [--calibrat
 Drives ``--episodes`` episodes of the town in each row (OL; the model's prediction argmax and
 risk-aware, with a trained model when given, else an untrained quick Ours, whose inference costs
 the same) and prints each stage's median / p95 per step and the share of steps over the 100 ms
-budget of a 10 Hz lidar (issue 26: median <= 100 ms on 2 cores), and the episode rate (what
-bounds a closed-loop run). Also the scene rasters' one-off cost and the fast scene GT against the
-exact one in the same process. Run it alone on the machine.
+budget of a 10 Hz lidar (issue 26: median <= 100 ms on 2 cores), the episode rate (what bounds a
+closed-loop run) and the share of CPU time the host stole meanwhile. Also the scene rasters'
+one-off cost and the fast scene GT against the exact one in the same process. Run it alone on the
+machine.
 
 Like ``occplan sim``, it lets idle OpenMP threads sleep (:func:`~stages.sim.pipeline.passive_openmp`);
 ``--spinning-openmp`` keeps the runtimes' default (a process-wide setting read when they load,
@@ -38,6 +39,28 @@ def _untrained_predictor():  # noqa: ANN202
     from bench.drive_bench import _untrained_predictor as make
 
     return make()
+
+
+def cpu_ticks() -> np.ndarray | None:
+    """(user+system+..., steal) jiffies of every CPU so far (Linux ``/proc/stat``), or None.
+
+    On a shared virtual machine the host may run someone else on "our" cores: that time is
+    *steal*, and a bench that ran with a third of its time stolen timed the neighbours too.
+    """
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return np.array([sum(fields), fields[7] if len(fields) > 7 else 0], np.int64)
+
+
+def steal_pct(before: np.ndarray | None, after: np.ndarray | None) -> float:
+    """The share of CPU time stolen by the host between two :func:`cpu_ticks` (%; nan off Linux)."""
+    if before is None or after is None or after[0] <= before[0]:
+        return float("nan")
+    d = after - before
+    return 100.0 * float(d[1]) / float(d[0])
 
 
 def main() -> None:
@@ -101,10 +124,12 @@ def main() -> None:
     rows = {"OL": (DriveConfig(layer="lidar"), None),
             "pred argmax": (DriveConfig(layer="pred"), predictor),
             "pred risk": (DriveConfig(layer="pred", mode="risk", calibration=cal), predictor)}  # fmt: skip
-    print(f"\n{'row':12s} " + " ".join(f"{s:>13s}" for s in STEP_STAGES) + "   >100 ms   s/episode  sim s/episode")
+    print(f"\n{'row':12s} " + " ".join(f"{s:>13s}" for s in STEP_STAGES)
+          + "   >100 ms   s/episode  sim s/episode  steal")  # fmt: skip
     for name, (cfg, pred) in rows.items():
         planner = OnlinePlanner(world_planner(cfg, geom), geom, pred)
         ms, wall, simmed = [], 0.0, 0.0
+        ticks = cpu_ticks()
         for ep in episodes:
             a = time.perf_counter()
             r = run_episode(ep, sensor, raster, planner, geom)
@@ -116,7 +141,13 @@ def main() -> None:
             f"{np.median(m[:, i]):6.1f}/{np.percentile(m[:, i], 95):6.1f}" for i in range(len(STEP_STAGES))
         )
         over = 100 * np.mean(m[:, -1] > 100.0)
-        print(f"{name:12s} {cells}   {over:6.1f} %   {wall / len(episodes):8.1f}  {simmed / len(episodes):8.1f}")
+        stolen = steal_pct(ticks, cpu_ticks())
+        print(f"{name:12s} {cells}   {over:6.1f} %   {wall / len(episodes):8.1f}  {simmed / len(episodes):8.1f}"
+              f"  {stolen:4.1f} %")  # fmt: skip
+    print(
+        "steal: CPU time the host gave to other machines during the row; above a few % the figures "
+        "time the neighbours too"
+    )
 
 
 if __name__ == "__main__":
