@@ -370,3 +370,17 @@ def test_the_margin_keeps_off_the_scan_s_obstacles_not_a_prediction_s() -> None:
     seen = OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom)
     assert seen.step(with_car, with_car, goal, wfe).plan.status == "start_blocked"
     assert OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom).step(road, road, goal, wfe).plan.success
+
+
+def test_the_sim_lets_idle_openmp_threads_sleep_unless_told_otherwise(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+    import sys
+
+    from stages.sim.pipeline import passive_openmp
+
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    assert passive_openmp() == ("torch" not in sys.modules)
+    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
+    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a user's choice stands
+    passive_openmp()
+    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
