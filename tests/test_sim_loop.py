@@ -345,9 +345,13 @@ def test_episodes_to_decide_scales_the_interval_as_one_over_root_n() -> None:
     assert np.isinf(episodes_to_decide(PairedFigure(Estimate(1.5, 1.0, 2.0, n=10), 1.1, 1.9), margin=1.0))
 
 
-def test_the_margin_keeps_off_the_scan_s_obstacles_not_a_prediction_s() -> None:
+def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does() -> None:
     """A fill's invented car pixel 1.2 m from the ego (inside clearance + margin, outside the
-    footprint's own clearance) must not block the start; the same pixel seen by the lidar must."""
+    footprint's own clearance; in the ego's blind disc, which the mask declares road) must not
+    block the start; the same pixel seen by the lidar must. Off the mask a predicted obstacle
+    keeps the margin, and the scan's obstacles keep it wherever they are."""
+    from stages.planning.frame import obstacle_clear
+
     from stages.drive.online import DriveConfig, OnlinePlanner
     from stages.geometry import BevGeometry
     from stages.sim.loop import world_planner
@@ -369,6 +373,13 @@ def test_the_margin_keeps_off_the_scan_s_obstacles_not_a_prediction_s() -> None:
         assert pred.step(road, road, goal, wfe).plan.status != "start_blocked", mode
     seen = OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom)
     assert seen.step(with_car, with_car, goal, wfe).plan.status == "start_blocked"
+    sim = world_planner(DriveConfig(layer="pred"), geom).planner
+    beside = (cy, cx + 4)  # 1.6 m from the car pixel: clear of the footprint's own 1.1 m, not of 1.3 m
+    mask = np.zeros((64, 64), bool)
+    assert not obstacle_clear((road, with_car), geom, sim, drivable=mask)[beside]
+    mask[cy - 2 : cy + 3, cx + 1 : cx + 6] = True
+    assert obstacle_clear((road, with_car), geom, sim, drivable=mask)[beside]
+    assert not obstacle_clear((with_car, road), geom, sim, drivable=mask)[beside]  # the scan's: always
     assert OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom).step(road, road, goal, wfe).plan.success
 
 

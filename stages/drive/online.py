@@ -163,10 +163,14 @@ class OnlinePlanner:
         fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False,
                                with_graph=cfg.mode != "risk")  # fmt: skip
         cost = safe_near = None
-        # The margin is for a real outline half a pixel beyond its raster: the scan's obstacles and
-        # GT's, never an obstacle a model or a fill invents (a fill's "car" pixel in the blind spot
-        # under the ego would block every start). A model may still miss a car the scan saw.
-        keep_off = obstacle_clear((scan,) if cfg.layer == "pred" else (class_map, scan), self.geom, cfg.planner)
+        # The scan's obstacles on a prediction too (a model may miss a car the scan saw). Of the
+        # prediction's own, only those its mask keeps as obstacles: the mask declares the ego's
+        # blind disc and small holes road, and a fill's "car" pixel invented under the ego would
+        # otherwise block every start.
+        if cfg.layer == "pred":
+            keep_off = obstacle_clear((scan, class_map), self.geom, cfg.planner, drivable=fs.drivable)
+        else:
+            keep_off = obstacle_clear((class_map, scan), self.geom, cfg.planner)
         if cfg.mode == "risk":
             fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,
                                           scan=scan, with_arms=False, keep_off=keep_off)  # fmt: skip

@@ -139,16 +139,26 @@ class PlanProblem:
     failure: str | None  # the status to record when goal is None
 
 
-def obstacle_clear(class_maps: tuple[np.ndarray, ...], geom: BevGeometry, cfg: PlannerConfig) -> np.ndarray | None:
+def obstacle_clear(
+    class_maps: tuple[np.ndarray, ...], geom: BevGeometry, cfg: PlannerConfig, *, drivable: np.ndarray | None = None
+) -> np.ndarray | None:
     """(H, W) bool: where a footprint disc centre keeps ``clearance_m + obstacle_margin_m`` from
     every obstacle pixel (:data:`~stages.labels.OBSTACLE_IDS`) of any of ``class_maps`` (H, W)
-    KITTI-360 ids; None when the margin is 0 (the footprint's own clearance is all)."""
+    KITTI-360 ids; None when the margin is 0 (the footprint's own clearance is all).
+
+    ``drivable`` (H, W) bool, when given, exempts the *last* map's obstacle pixels that lie in it
+    (a prediction's pixels that its own mask declared road: the ego's blind disc, small holes);
+    the earlier maps' obstacles (what the scan saw) always count.
+    """
     if cfg.obstacle_margin_m <= 0:
         return None
     obstacle = np.zeros(class_maps[0].shape, bool)
     for i, m in enumerate(class_maps):
         if not any(m is seen for seen in class_maps[:i]):  # the lidar layer plans on the scan itself
-            obstacle |= L.IS_OBSTACLE[m]
+            own = L.IS_OBSTACLE[m].astype(bool)
+            if drivable is not None and i == len(class_maps) - 1:
+                own &= ~drivable
+            obstacle |= own
     return safe_mask(~obstacle, (cfg.clearance_m + cfg.obstacle_margin_m) / geom.m_per_px)
 
 
