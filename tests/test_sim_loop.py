@@ -350,10 +350,9 @@ def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does(
     footprint's own clearance; in the ego's blind disc, which the mask declares road) must not
     block the start; the same pixel seen by the lidar must. Off the mask a predicted obstacle
     keeps the margin, and the scan's obstacles keep it wherever they are."""
-    from stages.planning.frame import obstacle_clear
-
     from stages.drive.online import DriveConfig, OnlinePlanner
     from stages.geometry import BevGeometry
+    from stages.planning.frame import obstacle_clear
     from stages.sim.loop import world_planner
 
     geom = BevGeometry(size_px=64, m_per_px=0.4)
