@@ -155,7 +155,7 @@ def obstacle_clear(
     obstacle = np.zeros(class_maps[0].shape, bool)
     for i, m in enumerate(class_maps):
         if not any(m is seen for seen in class_maps[:i]):  # the lidar layer plans on the scan itself
-            own = L.IS_OBSTACLE[m].astype(bool)
+            own = L.IS_OBSTACLE[m]  # fancy indexing: a fresh bool array
             if drivable is not None and i == len(class_maps) - 1:
                 own &= ~drivable
             obstacle |= own
