@@ -1,7 +1,7 @@
 """Closed-loop step latency: scan + render + inpaint + plan + move, per stage, on this CPU.
 
 Usage: python bench/sim_bench.py [--town 9] [--model models/ours.h5] [--calibration CAL]
-       [--episodes 3] [--route-m 150] [--spinning-openmp]
+       [--episodes 3] [--route-m 150] [--spinning-openmp] [--blas-threads 1]
 
 Drives ``--episodes`` episodes of the town in each row (OL; the model's prediction argmax and
 risk-aware, with a trained model when given, else an untrained quick Ours, whose inference costs
@@ -13,7 +13,8 @@ machine.
 
 Like ``occplan sim``, it lets idle OpenMP threads sleep (:func:`~stages.sim.pipeline.passive_openmp`);
 ``--spinning-openmp`` keeps the runtimes' default (a process-wide setting read when they load,
-so the baseline is a second run of this script: alternate the two).
+so the baseline is a second run of this script: alternate the two), and runs BLAS on one thread
+(``--blas-threads 2`` for the libraries' default: the step's BLAS calls are N x 3 by 3 x 3).
 """
 
 from __future__ import annotations
@@ -71,15 +72,26 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--route-m", type=float, default=150.0)
     ap.add_argument("--spinning-openmp", action="store_true", help="keep OpenMP's default wait policy")
+    ap.add_argument(
+        "--blas-threads",
+        type=int,
+        default=1,
+        help="numpy's and scipy's BLAS threads (default 1, as occplan sim; 2: the libraries' default here)",
+    )
     args = ap.parse_args()
     if not args.spinning_openmp:
         passive_openmp()
     import os
 
     import torch
+    from threadpoolctl import threadpool_limits
 
+    threadpool_limits(limits=args.blas_threads, user_api="blas")
     policy = os.environ.get("OMP_WAIT_POLICY", "default (spin, then sleep)")
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, OMP_WAIT_POLICY {policy}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, OMP_WAIT_POLICY {policy}, "
+        f"BLAS {args.blas_threads} thread(s)"
+    )
     t0 = time.perf_counter()
     sensor = SimSensor.of(sequence_spec(args.town))
     t1 = time.perf_counter()

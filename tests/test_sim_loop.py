@@ -394,3 +394,24 @@ def test_the_sim_lets_idle_openmp_threads_sleep_unless_told_otherwise(monkeypatc
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a user's choice stands
     passive_openmp()
     assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_a_worker_block_runs_blas_torch_and_numba_on_one_thread_and_restores_them() -> None:
+    """The closed loop's main process drives its share on one thread of each library, BLAS
+    included (numpy's OpenBLAS is loaded before the block, so only a runtime call changes it)."""
+    import numba
+    import numpy as np
+    import torch
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from stages.sim.pipeline import _threads
+
+    def blas() -> set[int]:
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    np.ones((4, 4)) @ np.ones((4, 4))  # BLAS loaded
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas(), torch.get_num_threads(), numba.get_num_threads()
+        with _threads(1):
+            assert blas() == {1} and torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+        assert (blas(), torch.get_num_threads(), numba.get_num_threads()) == before

@@ -105,12 +105,12 @@ def sim_file(
 ) -> SimRun:  # fmt: skip
     """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them.
 
-    With ``workers`` > 1 the episodes are dealt round-robin to that many processes, this one (which
-    drives the video's episode first) and ``workers - 1`` others with their own town, rasters and
-    model, each on one thread (torch and numba): the processes are the parallelism, and a second
-    thread per process on a machine with ``workers`` cores only makes them wait on each other. An
-    episode's result does not depend on which process ran it (the loop's latency is fixed, not
-    measured), only its step timings do."""
+    With ``workers`` > 1 the episodes go to that many processes, each taking the next when it is
+    free: this one (which drives the video's episode first) and ``workers - 1`` others with their
+    own town, rasters and model, each on one thread (torch, numba and BLAS): the processes are the
+    parallelism, and a second thread per process on a machine with ``workers`` cores only makes
+    them wait on each other. An episode's result does not depend on which process ran it (the
+    loop's latency is fixed, not measured), only its step timings do."""
     if out.exists() and not force:
         raise InputError(out, "already exists; pass --force to replace it")
     if episodes < 1:
@@ -135,13 +135,16 @@ def sim_file(
     shown = video_episode if writer is not None else -1
     order = sorted(range(len(drawn)), key=lambda k: k != shown)  # the video's episode first
     n_proc = max(workers, 1)
-    chunks = [order[i::n_proc] for i in range(n_proc)]
-    pool, pending = _submit([[drawn[k].seed for k in c] for c in chunks[1:]], town, cfg, model_file, fill, geom,
+    # Episodes go to whichever process is free next (a shared counter), not in fixed shares: their
+    # lengths differ (a stuck car ends in 10 s, a reached route drives a minute), and a fixed half
+    # each left one core idle while the other finished.
+    claim = _EpisodeCounter(len(drawn))
+    pool, pending = _submit(n_proc - 1, claim, [drawn[k].seed for k in order], town, cfg, model_file, fill, geom,
                             sim, route_length_m, device)  # fmt: skip
     with _threads(1) if n_proc > 1 else nullcontext():
-        for k in chunks[0]:
-            episode = drawn[k]
-            on_step = writer.add if writer is not None and k == shown else None
+        while (i := claim.next()) is not None:
+            episode = drawn[order[i]]
+            on_step = writer.add if writer is not None and order[i] == shown else None
             if on_step is not None and writer is not None:
                 writer.start(episode)
             r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
@@ -180,47 +183,87 @@ def _light(r: EpisodeResult) -> EpisodeResult:
     return r
 
 
-def _run_chunk(
+class _EpisodeCounter:
+    """The next episode of a run, shared by its processes (each claims one when it is free).
+
+    The first claim of the process that made the counter is index 0 (the video's episode, which
+    only that process can draw)."""
+
+    def __init__(self, n: int) -> None:
+        import multiprocessing as mp
+
+        self.n = n
+        self.value = mp.get_context("spawn").Value("i", 0)
+
+    def next(self) -> int | None:
+        with self.value.get_lock():
+            i = self.value.value
+            if i >= self.n:
+                return None
+            self.value.value = i + 1
+        return i
+
+
+_claim: _EpisodeCounter | None = None
+
+
+def _set_claim(claim: _EpisodeCounter) -> None:
+    global _claim
+    _claim = claim
+
+
+def _run_claimed(
     seeds: list[int], town: int, cfg: DriveConfig, model_file: Path | None, fill: str | None, geom: BevGeometry,
     sim: SimConfig | None, route_length_m: float, device: str,
 ) -> list[EpisodeResult]:  # fmt: skip
-    """One worker's episodes (a process of its own: its town, rasters and model)."""
+    """A worker's episodes: its own town, rasters and model, then ``seeds[i]`` for each index it
+    claims until none is left."""
+    assert _claim is not None
     predictor, _, geom = row_predictor(model_file, fill, geom, device)
     sensor = SimSensor.of(sequence_spec(town))
     raster = SceneRaster.of(sensor.town.scene)
     planner = OnlinePlanner(cfg, geom, predictor)
     out = []
-    for seed in seeds:
-        ep = make_episode(sensor.town, seed, length_m=route_length_m)
+    while (i := _claim.next()) is not None:
+        ep = make_episode(sensor.town, seeds[i], length_m=route_length_m)
         out.append(_light(run_episode(ep, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt")))
     return out
 
 
-def _submit(chunks: list[list[int]], *args: Any) -> tuple[Pool | None, list[AsyncResult[list[EpisodeResult]]]]:
-    """The pool and the pending results of :func:`_run_chunk` on each non-empty chunk, one
-    single-threaded process each (none when there is nothing to hand out)."""
-    chunks = [c for c in chunks if c]
-    if not chunks:
+def _submit(workers: int, claim: _EpisodeCounter, seeds: list[int],
+            *args: Any) -> tuple[Pool | None, list[AsyncResult[list[EpisodeResult]]]]:  # fmt: skip
+    """The pool and the pending results of :func:`_run_claimed` in ``workers`` single-threaded
+    processes that share ``claim`` (none when ``workers`` is 0 or there is one episode)."""
+    workers = min(workers, claim.n - 1)
+    if workers < 1:
         return None, []
     from stages.render.pipeline import single_threaded_pool
 
-    pool = single_threaded_pool(len(chunks))
-    pending = [pool.apply_async(_run_chunk, (c, *args)) for c in chunks]
+    pool = single_threaded_pool(workers, initializer=_set_claim, initargs=(claim,))
+    pending = [pool.apply_async(_run_claimed, (seeds, *args)) for _ in range(workers)]
     pool.close()
     return pool, pending
 
 
 @contextmanager
 def _threads(n: int) -> Iterator[None]:
-    """torch and numba on ``n`` threads in this process for the block, as they were after it."""
+    """torch, numba and BLAS on ``n`` threads in this process for the block, as they were after it.
+
+    BLAS too: the step's BLAS calls are tiny (a scan's points, N x 3, by a 3 x 3 rotation), and
+    with a second worker busy on the other core, numpy's OpenBLAS split them over two threads that
+    then waited for that core: 10-23 ms a call instead of 1.4 ms, three calls a step
+    (docs/benchmarks.md). The spawned workers get one BLAS thread from their environment
+    (:func:`~stages.render.pipeline.single_threaded_pool`); this process loaded its BLAS before."""
     import numba
     import torch
+    from threadpoolctl import threadpool_limits
 
     saved = torch.get_num_threads(), numba.get_num_threads()
     torch.set_num_threads(n)
     numba.set_num_threads(n)
     try:
-        yield
+        with threadpool_limits(limits=n, user_api="blas"):
+            yield
     finally:
         torch.set_num_threads(saved[0])
         numba.set_num_threads(saved[1])
