@@ -1,7 +1,7 @@
 """Closed-loop step latency: scan + render + inpaint + plan + move, per stage, on this CPU.
 
 Usage: python bench/sim_bench.py [--town 9] [--model models/ours.h5] [--calibration CAL]
-       [--episodes 3] [--route-m 150] [--spinning-openmp] [--blas-threads 1]
+       [--episodes 3] [--route-m 150] [--passive-openmp] [--blas-threads 1]
 
 Drives ``--episodes`` episodes of the town in each row (OL; the model's prediction argmax and
 risk-aware, with a trained model when given, else an untrained quick Ours, whose inference costs
@@ -11,10 +11,10 @@ closed-loop run) and the share of CPU time the host stole meanwhile. Also the sc
 one-off cost and the fast scene GT against the exact one in the same process. Run it alone on the
 machine.
 
-Like ``occplan sim``, it lets idle OpenMP threads sleep (:func:`~stages.sim.pipeline.passive_openmp`);
-``--spinning-openmp`` keeps the runtimes' default (a process-wide setting read when they load,
-so the baseline is a second run of this script: alternate the two), and runs BLAS on one thread
-(``--blas-threads 2`` for the libraries' default: the step's BLAS calls are N x 3 by 3 x 3).
+Like ``occplan sim``, it runs BLAS on one thread (``--blas-threads 2``: the libraries' default
+here; the step's BLAS calls are N x 3 by 3 x 3). ``--passive-openmp`` lets idle OpenMP threads
+sleep (``OMP_WAIT_POLICY=PASSIVE``, read when a runtime loads, so the baseline is a second run
+of this script: alternate the two); it made the model rows' step twice as slow here.
 """
 
 from __future__ import annotations
@@ -29,7 +29,6 @@ from stages.drive.online import DriveConfig, OnlinePlanner
 from stages.geometry import BevGeometry, ego_from_sensor
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, run_episode, world_planner
-from stages.sim.pipeline import passive_openmp
 from stages.sim.scene_gt import scene_gt_bev
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
@@ -71,7 +70,7 @@ def main() -> None:
     ap.add_argument("--calibration", type=Path)
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--route-m", type=float, default=150.0)
-    ap.add_argument("--spinning-openmp", action="store_true", help="keep OpenMP's default wait policy")
+    ap.add_argument("--passive-openmp", action="store_true", help="OMP_WAIT_POLICY=PASSIVE (idle threads sleep)")
     ap.add_argument(
         "--blas-threads",
         type=int,
@@ -79,9 +78,10 @@ def main() -> None:
         help="numpy's and scipy's BLAS threads (default 1, as occplan sim; 2: the libraries' default here)",
     )
     args = ap.parse_args()
-    if not args.spinning_openmp:
-        passive_openmp()
     import os
+
+    if args.passive_openmp:
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch and numba load their runtimes
 
     import torch
     from threadpoolctl import threadpool_limits

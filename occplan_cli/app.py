@@ -947,9 +947,6 @@ def sim(
     of distance, safe commitment per turn and latency per stage, with 95 % intervals over episodes.
     docs/sim.md states every rule.
     """
-    from stages.sim.pipeline import passive_openmp
-
-    passive_openmp()  # before torch loads (the model)
     from stages.drive.online import DriveConfig
     from stages.metrics.formatting import value_pm
     from stages.sim.episode import EpisodeError
@@ -1078,10 +1075,6 @@ def reproduce(
 
     if preset not in ("auto", *PRESET_NAMES):
         fail(f"--preset must be auto, {', '.join(PRESET_NAMES)}, not {preset!r}")
-    if closed_loop:
-        from stages.sim.pipeline import passive_openmp
-
-        passive_openmp()  # before torch loads
     if preset == "auto":
         import torch
 

@@ -382,23 +382,10 @@ def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does(
     assert OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom).step(road, road, goal, wfe).plan.success
 
 
-def test_the_sim_lets_idle_openmp_threads_sleep_unless_told_otherwise(monkeypatch: pytest.MonkeyPatch) -> None:
-    import os
-    import sys
-
-    from stages.sim.pipeline import passive_openmp
-
-    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
-    assert passive_openmp() == ("torch" not in sys.modules)
-    assert os.environ["OMP_WAIT_POLICY"] == "PASSIVE"
-    monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # a user's choice stands
-    passive_openmp()
-    assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
-
-
 def test_a_worker_block_runs_blas_torch_and_numba_on_one_thread_and_restores_them() -> None:
     """The closed loop's main process drives its share on one thread of each library, BLAS
-    included (numpy's OpenBLAS is loaded before the block, so only a runtime call changes it)."""
+    included (numpy's OpenBLAS is loaded before the block, so only a runtime call changes it);
+    alone, on one BLAS thread beside torch's and numba's."""
     import numba
     import numpy as np
     import torch
@@ -414,4 +401,7 @@ def test_a_worker_block_runs_blas_torch_and_numba_on_one_thread_and_restores_the
         before = blas(), torch.get_num_threads(), numba.get_num_threads()
         with _threads(1):
             assert blas() == {1} and torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+        assert (blas(), torch.get_num_threads(), numba.get_num_threads()) == before
+        with _threads(None):  # one process on every core: torch and numba keep theirs
+            assert (blas(), torch.get_num_threads(), numba.get_num_threads()) == ({1}, *before[1:])
         assert (blas(), torch.get_num_threads(), numba.get_num_threads()) == before

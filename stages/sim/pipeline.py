@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.pool import AsyncResult, Pool
 from pathlib import Path
@@ -51,26 +51,6 @@ class SimRun:
     summary: SimFigures
     results: list[EpisodeResult]
     video: Path | None = None
-
-
-def passive_openmp() -> bool:
-    """Let idle OpenMP threads sleep in this process (``OMP_WAIT_POLICY=PASSIVE``) unless the
-    variable is set already; False when torch was imported before (its runtime read the variable
-    when it loaded, so only numba's follows).
-
-    Why: torch and numba each bring their own OpenMP runtime (torch's bundled libgomp, the
-    system's for numba's parallel ray caster). By default a runtime's threads spin for a while after
-    each parallel region, and on two cores a step's lidar cast and inpainting then take turns
-    waiting on the other's spinning threads. Cast and inpaint one after the other on 30 poses of an
-    episode, trained quick Ours, one process on both cores: 113 ms median a pair by default, 89 ms
-    passive (medians of 4 alternating runs each; docs/benchmarks.md). With one thread per process
-    (``workers`` > 1) there is no team to spin and the policy changes nothing.
-    """
-    import os
-    import sys
-
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    return "torch" not in sys.modules
 
 
 def row_predictor(model_file: Path | None, fill: str | None, geom: BevGeometry,
@@ -141,7 +121,7 @@ def sim_file(
     claim = _EpisodeCounter(len(drawn))
     pool, pending = _submit(n_proc - 1, claim, [drawn[k].seed for k in order], town, cfg, model_file, fill, geom,
                             sim, route_length_m, device)  # fmt: skip
-    with _threads(1) if n_proc > 1 else nullcontext():
+    with _threads(1 if n_proc > 1 else None):
         while (i := claim.next()) is not None:
             episode = drawn[order[i]]
             on_step = writer.add if writer is not None and order[i] == shown else None
@@ -246,23 +226,27 @@ def _submit(workers: int, claim: _EpisodeCounter, seeds: list[int],
 
 
 @contextmanager
-def _threads(n: int) -> Iterator[None]:
-    """torch, numba and BLAS on ``n`` threads in this process for the block, as they were after it.
+def _threads(n: int | None) -> Iterator[None]:
+    """BLAS on one thread for the block, and torch and numba on ``n`` (None: as they are); as
+    they were after it.
 
-    BLAS too: the step's BLAS calls are tiny (a scan's points, N x 3, by a 3 x 3 rotation), and
-    with a second worker busy on the other core, numpy's OpenBLAS split them over two threads that
-    then waited for that core: 10-23 ms a call instead of 1.4 ms, three calls a step
-    (docs/benchmarks.md). The spawned workers get one BLAS thread from their environment
+    The step's BLAS calls are tiny (a scan's points, N x 3, by a 3 x 3 rotation), and numpy's
+    OpenBLAS split them over two threads that then waited for the other core: with a second
+    worker busy there, 10-23 ms a call instead of 1.4 ms, three calls a step; in one process on
+    both cores, the idle BLAS threads spun against torch's and numba's, and the risk-aware step
+    took 97 ms median against 61 ms with one BLAS thread (docs/benchmarks.md). The spawned
+    workers get one BLAS thread from their environment
     (:func:`~stages.render.pipeline.single_threaded_pool`); this process loaded its BLAS before."""
     import numba
     import torch
     from threadpoolctl import threadpool_limits
 
     saved = torch.get_num_threads(), numba.get_num_threads()
-    torch.set_num_threads(n)
-    numba.set_num_threads(n)
+    if n is not None:
+        torch.set_num_threads(n)
+        numba.set_num_threads(n)
     try:
-        with threadpool_limits(limits=n, user_api="blas"):
+        with threadpool_limits(limits=1, user_api="blas"):
             yield
     finally:
         torch.set_num_threads(saved[0])
