@@ -97,3 +97,16 @@ def test_reproduce_closed_loop_drives_every_row_once_the_targets_first() -> None
     assert sorted(RUN_ORDER) == sorted(r.key for r in ROWS)
     # OL is the baseline of every paired target, the risk-aware row the one they compare with it.
     assert RUN_ORDER[:2] == ("ol", "ours_risk")
+
+
+def test_the_closed_loop_page_judges_the_run_s_60_minutes_and_leaves_the_step_to_the_bench() -> None:
+    from stages.experiment.closed_loop import _page
+    from stages.sim.pipeline import MARGINS
+
+    risk = {"latency_ms": {"total": {"median": 158.0}}, "figures": {}}
+    data = {"rows": {"Ours (risk-aware)": risk}, "paired": {}}
+    fast = _page("", data, "abc", 9, 40, "", MARGINS, sim_s=2667.0)
+    assert "| 44.5 minutes of driving (the steps' times below) | yes |" in fast
+    assert "158 ms median | see the bench |" in fast  # two processes' step is not the bench's
+    assert "| **no** |" in _page("", data, "abc", 9, 40, "", MARGINS, sim_s=3700.0)
+    assert "60 minutes" not in _page("", data, "abc", 9, 8, "", MARGINS, sim_s=100.0)  # EPISODES=8: not the target

@@ -97,7 +97,8 @@ def run_closed_loop(opts: RunOptions, log: Log, episodes: int = DEFAULT_EPISODES
     files = [folder / f"{row.key}.h5" for row in ROWS]
     t = time.perf_counter()
     table, data = closed_loop_report(files)
-    md = _page(table, data, commit, town, episodes, steps.table(), MARGINS)
+    sim_s = sum(t.seconds for t in steps.timings if t.name.startswith("sim "))
+    md = _page(table, data, commit, town, episodes, steps.table(), MARGINS, sim_s)
     with staged_folder(opts.results) as results:  # beside the tables' files, which it keeps
         write_text_atomic(results / "closed_loop.md", md)
         write_text_atomic(results / "closed_loop.json",
@@ -112,7 +113,8 @@ def _check(ok: bool) -> str:
     return "yes" if ok else "**no**"
 
 
-def _page(table: str, data: dict, commit: str, town: int, episodes: int, times: str, margins: dict) -> str:
+def _page(table: str, data: dict, commit: str, town: int, episodes: int, times: str, margins: dict,
+          sim_s: float) -> str:  # fmt: skip
     """results/closed_loop.md: what was run, the targets with their measured figures, the table."""
     rows, paired = data["rows"], data["paired"]
     gt = rows.get("GT", {})
@@ -136,9 +138,12 @@ def _page(table: str, data: dict, commit: str, town: int, episodes: int, times: 
                            f"[{lo:+.1f}, {hi:+.1f}] | {_check(lo is not None and lo > 0)} |")  # fmt: skip
     if risk_row:
         med = risk_row["latency_ms"]["total"]["median"]
-        targets.append(f"| one step (Ours risk-aware) <= 100 ms median | {med:.0f} ms in this run (its own "
-                       "workers share the cores; `bench/sim_bench.py` times it alone) | "
-                       f"{_check(med <= 100.0)} |")  # fmt: skip
+        targets.append(f"| one step (scan + render + inpaint + plan + move) <= 100 ms median, in `bench/sim_bench.py` "
+                       "alone (docs/benchmarks.md) | not timed here: in this run, two processes sharing the cores, "
+                       f"Ours risk-aware's step took {med:.0f} ms median | see the bench |")  # fmt: skip
+    if episodes >= 40:
+        targets.append(f"| the run (every row, {episodes} episodes each) <= 60 minutes on 2 cores | {sim_s / 60:.1f} "
+                       f"minutes of driving (the steps' times below) | {_check(sim_s <= 3600.0)} |")  # fmt: skip
     head = [
         "# Closed loop in the synthetic town (`make reproduce-closed-loop`)", "",
         f"Code: {commit}. Town of sequence {town} (held out: never trained on), {episodes} episodes per row, the "
