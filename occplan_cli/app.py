@@ -703,7 +703,7 @@ def train(
         val, miou = s.last.get("val_road_iou_unknown", float("nan")), s.last.get("val_miou_unknown", float("nan"))
         console.print(
             f"trained {model} ({s.params:,} generator parameters) on {s.train_frames} frames for "
-            f"{s.epochs_run} epochs in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s) -> {s.out}\n"
+            f"{s.epochs_run} epochs in {s.seconds:.0f} s ({s.images_per_s:.1f} images/s, {s.precision}) -> {s.out}\n"
             f"  val (pixels unknown to the scan): road IoU {val:.3f}, mIoU {miou:.3f}"
         )
 
@@ -723,7 +723,9 @@ def inpaint(
     bf16: Annotated[
         bool,
         typer.Option(
-            "--bf16", help="bfloat16 autocast, kept only if its argmax agrees with fp32 on >= 99.5 % of pixels."
+            "--bf16",
+            help="bfloat16 autocast, kept only if its argmax agrees with fp32 on >= 99.5 % of pixels "
+            "(on a CPU, only one with native bf16: AVX-512 BF16 or AMX).",
         ),
     ] = False,  # fmt: skip
     row: Annotated[
@@ -759,6 +761,8 @@ def inpaint(
     note = ""
     if s.bf16_agreement is not None:
         note = f"; bf16 argmax agreement {100 * s.bf16_agreement:.2f} % -> {'bf16' if s.bf16 else 'fp32 kept'}"
+    elif s.bf16_emulated:
+        note = "; fp32 kept: this CPU has no native bf16 (AVX-512 BF16 or AMX) and would run it several times slower"
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
 
 

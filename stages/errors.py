@@ -16,6 +16,10 @@ class InputError(Exception):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
 
+    def __reduce__(self) -> tuple[type, tuple[Path | None, str]]:
+        # Raised in a worker process, it reaches the parent as the same error (pickled).
+        return (self.__class__, (self.path, self.problem))
+
 
 class OutputError(InputError):
     """A file could not be written (disk full, file-size limit, quota, permission).

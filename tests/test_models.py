@@ -182,6 +182,34 @@ def test_resume_is_bit_for_bit(tmp_path):
     assert res.log == json.loads(torch.load(tmp_path / "a" / "last.pt", weights_only=True)["log"])
 
 
+def test_cpu_training_runs_bf16_only_where_the_cpu_runs_it_natively(tmp_path, monkeypatch):
+    """Emulated bf16 is several times slower than fp32: a config that asks for bf16 trains in fp32
+    on such a CPU, exactly as a config that does not ask; where bf16 is native it is used."""
+    import stages.models.training as T
+
+    cpu = torch.device("cpu")
+    cfg = TrainConfig(epochs_constant=1, epochs_decay=0, batch_size=2, work_px=32, seed=3, cpu_bf16=True)
+    data = _tiny_data(n=4)
+
+    def trained(c, native, where):
+        monkeypatch.setattr(T, "cpu_bf16_native", lambda: native)
+        torch.manual_seed(c.seed)
+        m = build_model("ours", model_config("ours", "quick", **TINY["ours"]))
+        train(m, data, None, c, tmp_path / where, device=cpu)
+        return m.state_dict()
+
+    monkeypatch.setattr(T, "cpu_bf16_native", lambda: False)
+    assert T.training_precision(cfg, cpu) == "fp32"
+    monkeypatch.setattr(T, "cpu_bf16_native", lambda: True)
+    assert T.training_precision(cfg, cpu) == "bf16"
+    assert T.training_precision(TrainConfig(cpu_bf16=False), cpu) == "fp32"
+    asked_fp32 = trained(TrainConfig(epochs_constant=1, epochs_decay=0, batch_size=2, work_px=32, seed=3), True, "a")
+    emulated = trained(cfg, False, "b")
+    native = trained(cfg, True, "c")
+    assert all(torch.equal(a, b) for a, b in zip(asked_fp32.values(), emulated.values(), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(asked_fp32.values(), native.values(), strict=True))
+
+
 def test_overfit_eight_frames_reaches_road_iou_09(tiny_frames):
     from stages.models.data import load_pairs
 
@@ -221,13 +249,17 @@ def test_train_and_inpaint_cli(tiny_frames, tmp_path):
     assert "road IoU" in res.stderr
     with h5py.File(out) as f:
         assert f.attrs["schema"] == "occplan.model" and "weights" in f
+        assert json.loads(f.attrs["params"])["precision"] in ("fp32", "bf16")  # the preset's on this CPU
         dtypes = []
         f["weights"].visititems(lambda _, obj: dtypes.append(obj.dtype) if isinstance(obj, h5py.Dataset) else None)
         assert dtypes and all(d.kind in "fiub" for d in dtypes)
     maps = tmp_path / "im.h5"
     res = _run_cli("inpaint", "--model", out, "--frames", tiny_frames, "--split", "all", "--out", maps, "--bf16")
     assert res.returncode == 0, res.stderr
-    assert "FPS at batch 1" in res.stderr and "bf16 argmax agreement" in res.stderr
+    from stages.models.training import cpu_bf16_native
+
+    note = "bf16 argmax agreement" if cpu_bf16_native() else "this CPU has no native bf16"
+    assert "FPS at batch 1" in res.stderr and note in res.stderr
     with h5py.File(maps) as f, h5py.File(tiny_frames) as g:
         assert f["pred"].shape == g["gt"].shape and f.attrs["fps"] > 0 and f.attrs["model"] == "Pix2Pix"
         known = g["lidar"][...] > 0

@@ -146,3 +146,50 @@ def test_dvc_yaml_is_the_one_the_table1_spec_generates():
     assert committed == dvc_yaml(), "dvc.yaml is stale: python -m stages.experiment.dvc > dvc.yaml"
     for needle in ("--seq 9", "--fill nearest", "occplan drive", "--name heldout", "models/ours.h5"):
         assert needle in committed, needle
+
+
+def _write_pid_after(out, delay_s: float, fail: bool = False) -> None:
+    """A step for the concurrent runner (module level: a spawned worker imports it)."""
+    import os
+    import time
+
+    time.sleep(delay_s)
+    if fail:
+        from stages.errors import InputError
+
+        raise InputError(out, "is a step that fails on purpose")
+    out.write_text(str(os.getpid()))
+
+
+def test_concurrent_steps_run_side_by_side_are_remembered_and_report_their_errors(tmp_path):
+    import os
+    import time
+
+    import pytest
+
+    from stages.errors import InputError
+    from stages.experiment.steps import StepCall, Steps
+
+    memo = tmp_path / "memo.json"
+    outs = [tmp_path / f"{i}.txt" for i in range(2)]
+    calls = [StepCall(f"w {i}", o, _write_pid_after, [], {"out": o, "delay_s": 1.0}) for i, o in enumerate(outs)]
+    steps = Steps(memo, False)
+    t = time.perf_counter()
+    steps.run_concurrently(calls, 2)
+    wall = time.perf_counter() - t
+    pids = {o.read_text() for o in outs}
+    assert len(pids) == 2 and str(os.getpid()) not in pids  # two worker processes
+    # Each step's seconds are its share of the elapsed time: stage totals stay wall-clock.
+    assert sum(s.seconds for s in steps.timings) == pytest.approx(wall, rel=0.15)
+    assert all(r["process_seconds"] >= 1.0 for r in json.loads(memo.read_text()).values())
+    again = Steps(memo, False)
+    again.run_concurrently(calls, 2)
+    assert all(s.reused for s in again.timings) and {o.read_text() for o in outs} == pids
+
+    # A step that fails: its error reaches the caller as it was raised; the finished step is kept.
+    ok, bad = tmp_path / "ok.txt", tmp_path / "bad.txt"
+    failing = [StepCall("ok", ok, _write_pid_after, [], {"out": ok, "delay_s": 0.0}),
+               StepCall("bad", bad, _write_pid_after, [], {"out": bad, "delay_s": 1.0, "fail": True})]  # fmt: skip
+    with pytest.raises(InputError, match="bad.txt: is a step that fails on purpose"):
+        Steps(tmp_path / "memo2.json", False).run_concurrently(failing, 2)
+    assert str(ok) in json.loads((tmp_path / "memo2.json").read_text()) and not bad.exists()

@@ -199,3 +199,22 @@ def test_generation_is_deterministic(tiny_root, tmp_path):
     third = tmp_path / "other_seed"
     generate_sequence(third, 0, replace(TINY_SPEC, seed=TINY_SPEC.seed + 1))
     assert K.SequencePaths(third, 0).poses.read_bytes() != a.poses.read_bytes()
+
+
+def test_generation_does_not_depend_on_the_thread_count(tiny_root, tmp_path):
+    """``reproduce`` generates towns side by side on one numba thread each: the files must be
+    those of a generation on every core (the ray caster runs in parallel over columns)."""
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        generate_sequence(tmp_path / "one", 0, TINY_SPEC)
+    finally:
+        numba.set_num_threads(threads)
+    a, b = K.SequencePaths(tiny_root, 0), K.SequencePaths(tmp_path / "one", 0)
+    scans = sorted(a.velodyne_dir.iterdir())
+    assert scans and [p.name for p in scans] == [p.name for p in sorted(b.velodyne_dir.iterdir())]
+    assert all(p.read_bytes() == (b.velodyne_dir / p.name).read_bytes() for p in scans)
+    wa, wb = K.list_static_windows(a.static_dir), K.list_static_windows(b.static_dir)
+    assert [w.path.read_bytes() for w in wa] == [w.path.read_bytes() for w in wb]

@@ -9,7 +9,9 @@ it took: like make's timestamps, but by content.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -29,8 +31,37 @@ class StepTime:
     reused: bool
 
 
+@dataclass(frozen=True)
+class StepCall:
+    """One step for :meth:`Steps.run_concurrently`: ``fn(**kwargs)`` writes ``target`` from ``inputs``."""
+
+    name: str
+    target: Path
+    fn: Callable[..., object]
+    inputs: list[Path]
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+
 def _quiet(_: str) -> None:
     pass
+
+
+def _one_thread() -> None:
+    """Pool initializer: one numba, torch and BLAS thread per worker, so workers share the cores
+    instead of each waiting on its own threads (docs/benchmarks.md, "Contention")."""
+    import numba
+    from threadpoolctl import threadpool_limits
+
+    numba.set_num_threads(1)
+    threadpool_limits(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def _timed_call(call: StepCall) -> tuple[str, float]:
+    t = time.perf_counter()
+    call.fn(**call.kwargs)
+    return call.name, time.perf_counter() - t
 
 
 @dataclass
@@ -65,6 +96,15 @@ class Steps:
             return None
         return A.sha256_file(path)
 
+    def _key(self, fn: Callable[..., object], inputs: list[Path], kwargs: Mapping[str, Any]) -> str:
+        return run_key({"fn": f"{fn.__module__}.{fn.__qualname__}", "kwargs": kwargs,
+                        "inputs": [self._hash(Path(p)) for p in inputs]})  # fmt: skip
+
+    def _fresh(self, target: Path, key: str, ident: str | None) -> bool:
+        record = self.memo.get(str(target)) or {}
+        return (not self.force and (record.get("key"), record.get("sha256")) == (key, self._hash(target))
+                and record.get("identity", ident) == ident)  # fmt: skip
+
     def run(
         self, name: str, target: Path, fn: Callable[..., object], inputs: list[Path], *, identity: object = None,
         call_options: Mapping[str, Any] | None = None, **kwargs: Any,
@@ -78,12 +118,10 @@ class Steps:
         the current identity. ``call_options`` change how the step runs, not what it writes
         (e.g. continue an interrupted training): they are passed to ``fn`` but are not in the key.
         """
-        key = run_key({"fn": f"{fn.__module__}.{fn.__qualname__}", "kwargs": kwargs,
-                       "inputs": [self._hash(Path(p)) for p in inputs]})  # fmt: skip
+        key = self._key(fn, inputs, kwargs)
         ident = None if identity is None else run_key({"identity": identity})
         record = self.memo.get(str(target)) or {}
-        fresh = (not self.force and (record.get("key"), record.get("sha256")) == (key, self._hash(target))
-                 and record.get("identity", ident) == ident)  # fmt: skip
+        fresh = self._fresh(target, key, ident)
         t = time.perf_counter()
         if fresh:
             self.log(f"up to date {name}")
@@ -97,6 +135,47 @@ class Steps:
             self.log(f"  {name}: {time.perf_counter() - t:.1f} s")
         # A step found up to date reports what it took when it ran (recorded in the memo).
         self.timings.append(StepTime(name, float(record.get("seconds", time.perf_counter() - t)), fresh))
+
+    def run_concurrently(self, calls: list[StepCall], workers: int) -> None:
+        """Run the ``calls`` that are not up to date in ``workers`` processes at once, one thread
+        each, each process taking the next call when it is free (give the longest first).
+
+        For steps whose work is partly serial (the synthetic town: ray casting in parallel,
+        the voxel map and the files not): two at once on one thread each beat one after the
+        other on both cores (docs/benchmarks.md). Each step's ``seconds`` is its share of the
+        elapsed time (its own time scaled so that the shares add up to the elapsed time), so
+        stage totals stay wall-clock; ``process_seconds`` is its own. With ``workers`` <= 1 or
+        one step to run, the steps run here, one after the other. The first error of a step is
+        raised once the steps running beside it are stopped.
+        """
+        todo = []
+        for c in calls:
+            key = self._key(c.fn, c.inputs, c.kwargs)
+            if self._fresh(c.target, key, None):
+                self.run(c.name, c.target, c.fn, c.inputs, **c.kwargs)  # logs and times it as up to date
+            else:
+                todo.append((c, key))
+        if workers <= 1 or len(todo) <= 1:
+            for c, _ in todo:
+                self.run(c.name, c.target, c.fn, c.inputs, **c.kwargs)
+            return
+        keys = {c.name: (c, key) for c, key in todo}
+        own: dict[str, float] = {}
+        t0 = time.perf_counter()
+        for c, _ in todo:
+            self.log(f"run {c.name} (with {min(workers, len(todo)) - 1} beside it)")
+        with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_one_thread) as pool:
+            for name, seconds in pool.imap_unordered(_timed_call, [c for c, _ in todo]):
+                own[name] = seconds
+                c, key = keys[name]  # recorded at once: a later step's failure keeps this one done
+                self._save(c.target, {"key": key, "sha256": self._hash(c.target), "seconds": seconds,
+                                      "process_seconds": seconds})  # fmt: skip
+                self.log(f"  {name}: {seconds:.1f} s")
+        scale = (time.perf_counter() - t0) / max(sum(own.values()), 1e-9)
+        for name, seconds in own.items():
+            target = keys[name][0].target
+            self._save(target, {**self.memo[str(target)], "seconds": seconds * scale})
+            self.timings.append(StepTime(name, seconds * scale, False))
 
     def add_time(self, name: str, seconds: float) -> None:
         """Time a piece of work that is not a memoised step (scoring, reports)."""

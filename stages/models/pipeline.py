@@ -32,7 +32,7 @@ from stages.models.registry import (
     display_name,
     model_config,
 )
-from stages.models.training import init_distributed, train
+from stages.models.training import cpu_bf16_native, init_distributed, train, training_precision
 from stages.render.split import split_rows
 
 
@@ -113,6 +113,7 @@ class TrainSummary:
     last: dict
     out: Path
     main_process: bool
+    precision: str = "fp32"
 
 
 def train_model(
@@ -168,8 +169,11 @@ def train_model(
     run_dir = run_dir or out.with_name(out.stem + ".run")
     inputs = [A.input_record(p) for p in frames_files]
     world = int(os.environ.get("WORLD_SIZE", "1"))
+    precision = training_precision(tcfg, dev)
+    # The precision is part of the run: a checkpoint of a bf16 run does not continue in fp32 on
+    # a CPU without native bf16 (the result would be neither run's).
     key = run_key({"model": model_name, "config": asdict(mcfg), "train": asdict(tcfg), "world_size": world,
-                   "inputs": [i["sha256"] for i in inputs]})  # fmt: skip
+                   "precision": precision, "inputs": [i["sha256"] for i in inputs]})  # fmt: skip
     resume = _resume_decision(run_dir, model_name, key, resume=resume, force=force,
                               continue_same_run=continue_same_run)  # fmt: skip
     if resume and on_resumed is not None:
@@ -184,7 +188,8 @@ def train_model(
     dd = init_distributed(dev)
     if dd.main:
         params = {"model": model_name, "preset": preset, "epochs": tcfg.epochs, "batch_size": tcfg.batch_size,
-                  "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir)}  # fmt: skip
+                  "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir),
+                  "precision": precision}  # fmt: skip
         write_model(
             out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
             inputs, force=True,
@@ -193,7 +198,7 @@ def train_model(
     n_params = sum(p.numel() for p in model.generator_parameters())
     last = res.log[-1] if res.log else {}
     return TrainSummary(model_name, n_params, len(train_x), len(val_x), res.epochs_run, res.seconds, res.images_per_s,
-                        last, out, dd.main)  # fmt: skip
+                        last, out, dd.main, precision)  # fmt: skip
 
 
 def _kind(t: torch.Tensor) -> str:
@@ -248,6 +253,8 @@ class InpaintSummary:
     bf16_agreement: float | None
     out: Path
     resumed_frames: int = 0
+    #: ``--bf16`` was asked for on a CPU that only emulates bf16 (several times slower): fp32 kept.
+    bf16_emulated: bool = False
 
 
 #: Frames per resumable part of ``occplan inpaint``.
@@ -283,12 +290,15 @@ def inpaint_file(
         sample = f["lidar"][rows[: min(16, len(rows))]]
         n, size = len(rows), geom.size_px
         agreement = None
+        emulated = bf16 and dev.type == "cpu" and not cpu_bf16_native()
+        bf16 = bf16 and not emulated
         if bf16:  # offered only where it keeps the argmax of fp32
             p32, _ = predict_maps(model, sample, tcfg.work_px, dev)
             p16, _ = predict_maps(model, sample, tcfg.work_px, dev, bf16=True)
             agreement = float((p32 == p16).mean())
             bf16 = agreement >= 0.995
-        params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement}
+        params = {"model_file": str(model_file), "split": split, "bf16": bf16, "bf16_agreement": agreement,
+                  "bf16_emulated": emulated}  # fmt: skip
         dev_name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)"
         row = row or display_name(name)
         with create_maps(out, frames_file=frames_file, model=row, geometry=geom, params=params, force=force,
@@ -314,4 +324,4 @@ def inpaint_file(
             write_map_frames(m, ids)
             parts.copy_into(m, ranges)
     parts.remove()
-    return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed)
+    return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed, emulated)

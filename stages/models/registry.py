@@ -79,8 +79,10 @@ class TrainConfig:
         Images an epoch visits (a fresh random subset each epoch); 0 = every train frame.
         Lets the quick preset train for a fixed time however many frames the data has.
     cpu_bf16 : bool
-        bfloat16 autocast on the CPU (where the CPU has AMX / AVX-512 BF16 it runs the
-        quick models ~1.6x faster; docs/models.md has the agreement check).
+        bfloat16 autocast on a CPU that runs bf16 natively (AMX / AVX-512 BF16: the quick
+        models train ~1.6x faster; docs/models.md has the agreement check); on any other CPU
+        the training runs in fp32, where emulated bf16 is ~9x slower
+        (:func:`stages.models.training.training_precision`).
     val_frames : int
         Validation each epoch on at most this many val frames (evenly spread); 0 = all.
     """

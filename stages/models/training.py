@@ -185,16 +185,40 @@ def _save_checkpoint(ckpt: Path, state: dict) -> None:
     os.replace(tmp, ckpt)
 
 
-class _Stepper:
-    """One optimisation step of G then D, with autocast (CUDA: fp16/bf16 with a scaler; CPU:
-    bf16 when the config asks for it, no scaler needed)."""
+def cpu_bf16_native() -> bool:
+    """Whether this CPU runs bfloat16 matmuls and convolutions in hardware (AVX-512 BF16 or AMX).
 
-    def __init__(self, net: torch.nn.Module, run: _Run, device: torch.device, cpu_bf16: bool) -> None:
+    Elsewhere oneDNN emulates them: on an AVX2-only CPU a quick DeepFillv2 training step ran
+    8.6x slower under bf16 autocast than in fp32 (0.7 vs 6.0 images/s, docs/benchmarks.md).
+    """
+    caps = getattr(torch.cpu, "get_capabilities", None)
+    if caps is None:  # older torch: ask oneDNN
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    c = caps()
+    return bool(c.get("avx512_bf16") or c.get("amx_bf16"))
+
+
+def training_precision(cfg: TrainConfig, device: torch.device) -> str:
+    """``"bf16"``, ``"fp16"`` or ``"fp32"``: what a training step runs its matmuls in.
+
+    CUDA: bf16 where the GPU supports it, else fp16 (with a gradient scaler). CPU: bf16 when the
+    config asks for it (``cpu_bf16``) and the CPU runs it natively (:func:`cpu_bf16_native`),
+    else fp32. Weights and optimiser states are fp32 in every case.
+    """
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "bf16" if cfg.cpu_bf16 and cpu_bf16_native() else "fp32"
+
+
+class _Stepper:
+    """One optimisation step of G then D under :func:`training_precision`'s autocast (a
+    gradient scaler for fp16 only)."""
+
+    def __init__(self, net: torch.nn.Module, run: _Run, device: torch.device, precision: str) -> None:
         self.net, self.run, self.device = net, run, device
-        cuda = device.type == "cuda"
-        self.enabled = cuda or cpu_bf16
-        self.dtype = torch.bfloat16 if (not cuda or torch.cuda.is_bf16_supported()) else torch.float16
-        self.scaler = torch.amp.GradScaler("cuda", enabled=cuda and self.dtype == torch.float16)
+        self.enabled = precision != "fp32"
+        self.dtype = torch.float16 if precision == "fp16" else torch.bfloat16
+        self.scaler = torch.amp.GradScaler("cuda", enabled=device.type == "cuda" and precision == "fp16")
 
     def __call__(self, xb: torch.Tensor, yb: torch.Tensor) -> dict[str, float]:
         with torch.autocast(self.device.type, dtype=self.dtype, enabled=self.enabled):
@@ -249,7 +273,7 @@ def train(
     ckpt = run_dir / "last.pt"
     if resume and ckpt.exists():
         run.restore(ckpt, device)
-    step_fn = _Stepper(net, run, device, cfg.cpu_bf16)
+    step_fn = _Stepper(net, run, device, training_precision(cfg, device))
     dataset = PairDataset(*train_xy)
     csv_path = run_dir / "losses.csv"
     if dd.main:
