@@ -105,3 +105,31 @@ def test_tolerance_is_the_documented_one():
 def test_a_failed_plan_has_no_pose_to_check():
     c = path_compliance(np.zeros((0, 3)), _road(), M_PER_PX)
     assert c.compliant and c.depth_m == 0.0
+
+
+def _depth_px_numpy(field: DepthField, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The vectorised formula the compiled kernel replaced (reference for the test below)."""
+    h, w = field.drivable.shape
+    x, y = np.clip(x, -0.5, w - 0.5), np.clip(y, -0.5, h - 0.5)
+    c = np.clip(np.floor(x + 0.5).astype(int), 0, w - 1)
+    r = np.clip(np.floor(y + 0.5).astype(int), 0, h - 1)
+    best = np.full(np.shape(x), np.inf)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            rr, cc = np.clip(r + dr, 0, h - 1), np.clip(c + dc, 0, w - 1)
+            nr, nc = field.nearest_r[rr, cc], field.nearest_c[rr, cc]
+            best = np.minimum(best, np.hypot(np.maximum(np.abs(x - nc) - 0.5, 0.0),
+                                             np.maximum(np.abs(y - nr) - 0.5, 0.0)))  # fmt: skip
+    return np.where(field.drivable[r, c], 0.0, best)
+
+
+def test_the_compiled_depth_equals_the_vectorised_formula_bit_for_bit():
+    rng = np.random.default_rng(4)
+    drivable = rng.random((64, 64)) < 0.4
+    drivable[20:24, :] = False  # a wall four pixels thick
+    field = DepthField.of(drivable)
+    x, y = rng.uniform(-8, 72, (50, 240)), rng.uniform(-8, 72, (50, 240))  # inside and outside the image
+    got = field.depth_px(x, y)
+    assert got.shape == x.shape and (got > 0).any() and (got == 0).any()
+    assert np.array_equal(got, _depth_px_numpy(field, x, y))
+    assert np.isinf(DepthField.of(np.zeros((8, 8), bool)).depth_px(x, y)).all()

@@ -29,8 +29,10 @@ wall or fence, 0.4 m) has no point deeper than 0.2 m, so a box may cross it and 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
@@ -82,16 +84,31 @@ class DepthField:
         y = np.clip(np.asarray(y, dtype=np.float64), -0.5, h - 0.5)
         if self.nearest_r[0, 0] < 0:
             return np.full(np.shape(x), np.inf)
-        c = np.clip(np.floor(x + 0.5).astype(int), 0, w - 1)
-        r = np.clip(np.floor(y + 0.5).astype(int), 0, h - 1)
-        best = np.full(np.shape(x), np.inf)
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                rr, cc = np.clip(r + dr, 0, h - 1), np.clip(c + dc, 0, w - 1)
-                nr, nc = self.nearest_r[rr, cc], self.nearest_c[rr, cc]
-                d = np.hypot(np.maximum(np.abs(x - nc) - 0.5, 0.0), np.maximum(np.abs(y - nr) - 0.5, 0.0))
-                best = np.minimum(best, d)
-        return np.where(self.drivable[r, c], 0.0, best)
+        return _depths_px(x.ravel(), y.ravel(), self.nearest_r, self.nearest_c, self.drivable).reshape(x.shape)
+
+
+@numba.njit(cache=True)
+def _depths_px(x, y, nearest_r, nearest_c, drivable):  # noqa: ANN001, ANN202
+    """:meth:`DepthField.depth_px` of 1-D clipped points, compiled: most box points lie on a
+    drivable pixel and stop at the first lookup (a score's box checks were ~60 % of its time)."""
+    h, w = drivable.shape
+    out = np.empty(x.size)
+    for k in range(x.size):
+        c = min(max(int(np.floor(x[k] + 0.5)), 0), w - 1)
+        r = min(max(int(np.floor(y[k] + 0.5)), 0), h - 1)
+        if drivable[r, c]:
+            out[k] = 0.0
+            continue
+        best = np.inf
+        for dr in range(-1, 2):
+            rr = min(max(r + dr, 0), h - 1)
+            for dc in range(-1, 2):
+                cc = min(max(c + dc, 0), w - 1)
+                d = math.hypot(max(abs(x[k] - nearest_c[rr, cc]) - 0.5, 0.0),
+                               max(abs(y[k] - nearest_r[rr, cc]) - 0.5, 0.0))  # fmt: skip
+                best = min(best, d)
+        out[k] = best
+    return out
 
 
 def box_offsets_px(m_per_px: float, length_m: float = CAR_LENGTH_M, width_m: float = CAR_WIDTH_M,

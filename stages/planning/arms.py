@@ -107,7 +107,7 @@ class Arms:
 
     def on_ring(self, ring_m: float) -> Arms:
         """The arms of one ring."""
-        k = np.isclose(self.ring_m, ring_m)
+        k = np.abs(self.ring_m - ring_m) <= 1e-8 + 1e-5 * abs(ring_m)  # np.isclose's rule, without its overhead
         return Arms(self.exit_px[k], self.direction_rad[k], self.width_m[k], self.ring_m[k], self.unknown_to_gt[k])
 
     def as_rows(self) -> np.ndarray:
