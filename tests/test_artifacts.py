@@ -154,3 +154,25 @@ def test_second_writer_is_refused(tmp_path):
     assert p.exists()
     time.sleep(0.01)
     assert not os.path.exists(str(p) + ".lock")
+
+
+def test_row_selections_read_by_runs_equal_h5py_reads(tiny_frames):
+    """Increasing row selections are read as slices of consecutive rows (h5py reads them point by
+    point, 10-15x slower); every other selection is h5py's own, errors included."""
+    import h5py
+    import numpy as np
+    import pytest
+
+    from stages.io.artifacts import _contiguous_runs
+    from stages.io.frames import open_frames
+
+    with open_frames(tiny_frames) as f, h5py.File(tiny_frames) as raw:
+        n = len(raw["gt"])
+        picks = [np.array([0, 1, 2, 5, 6, n - 1]), [1, 3, 4], np.arange(2, n, 3), np.array([4, 7], np.uint16)]
+        for rows in picks:
+            assert np.array_equal(f["gt"][rows], raw["gt"][rows]), rows
+        assert _contiguous_runs(np.array([0, 1, 2, 5, 6, 9]), 10) == [(0, 3), (5, 7), (9, 10)]
+        for rows in (np.array([3, 2]), np.array([2, 2]), np.array([0, n]), np.array([1]), [1.0, 2.0]):
+            assert _contiguous_runs(rows, n) is None  # left to h5py
+        with pytest.raises(InputError):
+            f["gt"][np.array([3, 2])]  # h5py refuses decreasing indices (its TypeError, turned as before)

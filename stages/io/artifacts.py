@@ -422,6 +422,26 @@ class CheckedGroup(_CheckedReads, h5py.Group):
     pass
 
 
+def _contiguous_runs(args: Any, n_rows: int) -> list[tuple[int, int]] | None:
+    """``[(start, stop), ...]`` when ``args`` picks rows of the first axis (of ``n_rows``) by an
+    increasing 1-D integer array or list of several rows, all in range, else None.
+
+    h5py reads such a selection point by point: 256 scattered frames of a test split took 3.2 ms
+    a frame, against 0.16 ms a frame by slices (a split is runs of consecutive frames).
+    Duplicates, decreasing and out-of-range indices are left to h5py (which refuses them).
+    """
+    if isinstance(args, list) and len(args) > 1 and all(isinstance(v, (int, np.integer)) for v in args):
+        idx = np.asarray(args, dtype=np.int64)
+    elif isinstance(args, np.ndarray) and args.ndim == 1 and args.dtype.kind in "iu" and len(args) > 1:
+        idx = args.astype(np.int64)
+    else:
+        return None
+    step = np.diff(idx)
+    if (step <= 0).any() or idx[0] < 0 or idx[-1] >= n_rows:
+        return None
+    return [(int(run[0]), int(run[-1]) + 1) for run in np.split(idx, np.nonzero(step > 1)[0] + 1)]
+
+
 class CheckedDataset(h5py.Dataset):
     """A dataset whose reads turn HDF5 failures (a damaged or truncated file, a failed checksum)
     into :class:`InputError` naming the file and the dataset."""
@@ -439,6 +459,9 @@ class CheckedDataset(h5py.Dataset):
 
     def __getitem__(self, args: Any, new_dtype: Any = None) -> Any:
         try:
+            runs = _contiguous_runs(args, len(self)) if new_dtype is None and self.ndim else None
+            if runs is not None:
+                return np.concatenate([super(CheckedDataset, self).__getitem__(slice(a, b)) for a, b in runs])
             return super().__getitem__(args, new_dtype=new_dtype)
         except (OSError, RuntimeError, TypeError) as err:  # TypeError: a damaged datatype message
             raise self._damaged(err) from None
