@@ -187,6 +187,9 @@ def test_kill9_during_score_leaves_the_old_folder_or_a_complete_one(tmp_path, ti
         p.send_signal(signal.SIGKILL)
         p.communicate(timeout=60)
         assert _results_state(fresh) is None or _complete_results(fresh, ref)
+    # What a kill left beside the target (fresh.partial/) is dropped by the next run on it.
+    _run([*args, fresh])
+    assert _complete_results(fresh, ref)
     # A rerun over an older folder (with a file of the user's) killed: the old folder, or a new complete one.
     target = tmp_path / "results"
     shutil.copytree(ref, target)
