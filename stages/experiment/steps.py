@@ -9,9 +9,7 @@ it took: like make's timestamps, but by content.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import sys
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -44,18 +42,6 @@ class StepCall:
 
 def _quiet(_: str) -> None:
     pass
-
-
-def _one_thread() -> None:
-    """Pool initializer: one numba, torch and BLAS thread per worker, so workers share the cores
-    instead of each waiting on its own threads (docs/benchmarks.md, "Contention")."""
-    import numba
-    from threadpoolctl import threadpool_limits
-
-    numba.set_num_threads(1)
-    threadpool_limits(1)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
 
 
 def _timed_call(call: StepCall) -> tuple[str, float]:
@@ -120,25 +106,30 @@ class Steps:
         """
         key = self._key(fn, inputs, kwargs)
         ident = None if identity is None else run_key({"identity": identity})
-        record = self.memo.get(str(target)) or {}
-        fresh = self._fresh(target, key, ident)
+        if self._fresh(target, key, ident):
+            self._reuse(name, target, ident)
+            return
         t = time.perf_counter()
-        if fresh:
-            self.log(f"up to date {name}")
-            if record.get("identity") != ident:
-                self._save(target, {**record, "identity": ident})
-        else:
-            self.log(f"run {name}")
-            fn(**kwargs, **dict(call_options or {}))
-            record = {"key": key, "sha256": self._hash(target), "seconds": time.perf_counter() - t}
-            self._save(target, record if ident is None else {**record, "identity": ident})
-            self.log(f"  {name}: {time.perf_counter() - t:.1f} s")
-        # A step found up to date reports what it took when it ran (recorded in the memo).
-        self.timings.append(StepTime(name, float(record.get("seconds", time.perf_counter() - t)), fresh))
+        self.log(f"run {name}")
+        fn(**kwargs, **dict(call_options or {}))
+        seconds = time.perf_counter() - t
+        record = {"key": key, "sha256": self._hash(target), "seconds": seconds}
+        self._save(target, record if ident is None else {**record, "identity": ident})
+        self.log(f"  {name}: {seconds:.1f} s")
+        self.timings.append(StepTime(name, seconds, False))
+
+    def _reuse(self, name: str, target: Path, ident: str | None) -> None:
+        """Log an up-to-date step; it reports what it took when it ran (recorded in the memo)."""
+        record = self.memo.get(str(target)) or {}
+        self.log(f"up to date {name}")
+        if record.get("identity") != ident:
+            self._save(target, {**record, "identity": ident})
+        self.timings.append(StepTime(name, float(record.get("seconds", 0.0)), True))
 
     def run_concurrently(self, calls: list[StepCall], workers: int) -> None:
         """Run the ``calls`` that are not up to date in ``workers`` processes at once, one thread
-        each, each process taking the next call when it is free (give the longest first).
+        each (:func:`~stages.render.pipeline.single_threaded_pool`), each process taking the next
+        call when it is free (give the longest first).
 
         For steps whose work is partly serial (the synthetic town: ray casting in parallel,
         the voxel map and the files not): two at once on one thread each beat one after the
@@ -152,7 +143,7 @@ class Steps:
         for c in calls:
             key = self._key(c.fn, c.inputs, c.kwargs)
             if self._fresh(c.target, key, None):
-                self.run(c.name, c.target, c.fn, c.inputs, **c.kwargs)  # logs and times it as up to date
+                self._reuse(c.name, c.target, None)
             else:
                 todo.append((c, key))
         if workers <= 1 or len(todo) <= 1:
@@ -164,7 +155,9 @@ class Steps:
         t0 = time.perf_counter()
         for c, _ in todo:
             self.log(f"run {c.name} (with {min(workers, len(todo)) - 1} beside it)")
-        with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_one_thread) as pool:
+        from stages.render.pipeline import single_threaded_pool
+
+        with single_threaded_pool(min(workers, len(todo))) as pool:
             for name, seconds in pool.imap_unordered(_timed_call, [c for c, _ in todo]):
                 own[name] = seconds
                 c, key = keys[name]  # recorded at once: a later step's failure keeps this one done
