@@ -31,10 +31,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 from scipy.optimize import minimize_scalar
 
 from stages import labels as L
+from stages.distance import euclidean_distance_px
 from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M
 from stages.metrics.compliance import TOLERANCE_M, DepthField, box_offsets_px, box_points_px, gt_drivable
 
@@ -117,7 +117,7 @@ def distance_to_scan_m(scan: np.ndarray, m_per_px: float) -> np.ndarray:
     seen = np.asarray(scan) != L.UNLABELED
     if not seen.any():
         return np.full(seen.shape, np.inf)
-    return distance_transform_edt(~seen) * m_per_px
+    return euclidean_distance_px(~seen) * m_per_px
 
 
 @dataclass(frozen=True)

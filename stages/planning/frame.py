@@ -6,9 +6,9 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from stages import labels as L
+from stages.distance import nearest_within
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
@@ -57,13 +57,13 @@ def local_goal(
     if reachable is not None:
         if not reachable.any():
             return None
-        dist, (near_r, near_c) = distance_transform_edt(~reachable, return_indices=True)
         r = np.clip(np.round(wp[:, 1]).astype(int), 0, reachable.shape[0] - 1)
         c = np.clip(np.round(wp[:, 0]).astype(int), 0, reachable.shape[1] - 1)
-        ok = dist[r, c] <= snap_px
+        dist, near_r, near_c = nearest_within(reachable, r, c, snap_px)
+        ok = dist <= snap_px
         if not ok.any():
             return None
-        wp = np.stack([near_c[r, c], near_r[r, c]], axis=1).astype(np.float64)[ok]
+        wp = np.stack([near_c, near_r], axis=1).astype(np.float64)[ok]
     d = np.hypot(*(wp - np.asarray(goal_px, dtype=np.float64)).T)
     return wp[int(np.argmin(d))]
 

@@ -45,9 +45,9 @@ from dataclasses import dataclass
 import cv2
 import numba
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from stages.catalog import PROFILE_NAMES
+from stages.distance import euclidean_distance_px
 from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, resample_path
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 
@@ -516,7 +516,7 @@ def safe_mask(free: np.ndarray, margin_px: float) -> np.ndarray:
     """Pixels whose clearance (EDT, edge-padded) is at least ``max(margin_px, 1)``."""
     pad = int(math.ceil(margin_px)) + 2
     padded = np.pad(free.astype(bool), pad, mode="edge")
-    clearance = distance_transform_edt(padded)[pad:-pad, pad:-pad]
+    clearance = euclidean_distance_px(padded)[pad:-pad, pad:-pad]
     return clearance >= max(margin_px, 1.0)
 
 

@@ -49,8 +49,8 @@ from dataclasses import asdict, dataclass, field, replace
 
 import cv2
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
+from stages.distance import euclidean_distance_px
 from stages.geometry import CAR_LENGTH_M, BevGeometry
 from stages.metrics.calibration import DISTANCE_BANDS_M, EPS, distance_to_scan_m
 from stages.planning.hybrid_astar import PlannerConfig
@@ -261,7 +261,7 @@ def risk_field(q: np.ndarray, *, radius_px: float, m_per_px: float, cfg: RiskCon
     # pooled <= t is safe_mask(q <= t): the same disc of pixels (strictly within the radius).
     safe_near, safe_far = pooled <= t_near, pooled <= t_far
     room = safe_far if assumed is None else safe_far & ~assumed
-    margin_m = distance_transform_edt(np.pad(room, 1, mode="edge"))[1:-1, 1:-1] * m_per_px
+    margin_m = euclidean_distance_px(np.pad(room, 1, mode="edge"))[1:-1, 1:-1] * m_per_px
     cost = (1.0 + cfg.risk_cost * cal.box_risk(np.minimum(pooled, 1.0))
             + cfg.clearance_cost * np.clip(1.0 - margin_m / cfg.clearance_m, 0.0, 1.0))  # fmt: skip
     return RiskField(q, pooled, drivable, safe_near, safe_far, cost.astype(np.float32), (t_near, t_far))

@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from stages import labels as L
+from stages.distance import euclidean_distance_px
 from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, BevGeometry
 from stages.sim.scene_gt import pixel_samples_world
 from stages.synth.town import Scene
@@ -134,7 +134,7 @@ class SceneRaster:
                 ob = obstacle[rs, cs]
                 ob[(d <= r_body) & (ob == 0)] = lab
         off_road = scene.ground != L.ROAD
-        depth = distance_transform_edt(off_road) * res if (~off_road).any() else np.full(label.shape, np.inf)
+        depth = euclidean_distance_px(off_road) * res if (~off_road).any() else np.full(label.shape, np.inf)
         depth_cm = np.round(np.minimum(depth, DEPTH_CLIP_M) * 100).astype(np.uint8)
         return cls(label, top, depth_cm, obstacle, (ox, oy), res)
 
