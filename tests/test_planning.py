@@ -288,3 +288,57 @@ def test_the_scan_s_notches_cut_the_drivable_mask_but_grow_no_twigs_in_the_skele
     c = np.clip(np.floor(res.path[:, 0] + 0.5).astype(int), 0, 127)
     r = np.clip(np.floor(res.path[:, 1] + 0.5).astype(int), 0, 127)
     assert not notched[r, c].any()
+
+
+def _standable_by_warping(safe: np.ndarray, cfg: PlannerConfig, m_per_px: float, n_headings: int = 16) -> np.ndarray:
+    """The reference: the mask warped once per heading and disc (OpenCV, nearest, edge continued)."""
+    import cv2
+
+    h, w = safe.shape
+    out = np.zeros_like(safe)
+    for theta in np.arange(n_headings) * (math.pi / n_headings):
+        fits = safe.copy()
+        for off in [o / m_per_px for o in cfg.disc_offsets_m if o != 0.0]:
+            dx, dy = off * math.cos(theta), -off * math.sin(theta)
+            m = np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]])
+            moved = cv2.warpAffine(safe.astype(np.uint8), m, (w, h), flags=cv2.INTER_NEAREST,
+                                   borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+            fits &= moved.astype(bool)
+        out |= fits
+    return out
+
+
+@pytest.mark.parametrize("m_per_px", [0.2, 0.3, 0.4, 0.8])
+def test_standable_mask_is_the_warped_masks(m_per_px: float) -> None:
+    """Views into the padded mask at OpenCV's whole-pixel shifts give the warps' answer exactly."""
+    from scipy.ndimage import binary_dilation
+
+    from stages.planning.hybrid_astar import safe_mask, standable_mask
+
+    rng = np.random.default_rng(int(m_per_px * 10))
+    cfg = PlannerConfig()
+    for _ in range(6):
+        road = binary_dilation(rng.random((90, 110)) < 0.004, iterations=int(rng.integers(2, 10)))
+        road |= rng.random(road.shape) < 0.05  # speckle: single safe pixels test the rounding
+        safe = safe_mask(road, cfg.clearance_m / m_per_px)
+        assert np.array_equal(standable_mask(safe, cfg, m_per_px), _standable_by_warping(safe, cfg, m_per_px))
+
+
+def test_fill_small_holes_fills_exactly_the_small_enclosed_holes() -> None:
+    """Against a plain reference (scipy's 4-connected labels, each hole's area and whether it
+    reaches the border), on masks with holes of every size, some at the border."""
+    from scipy.ndimage import label
+
+    from stages.planning.skeleton import fill_small_holes
+
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        mask = rng.random((70, 90)) > rng.uniform(0.02, 0.4)
+        lab, n = label(~mask, structure=[[0, 1, 0], [1, 1, 1], [0, 1, 0]])
+        want = mask.copy()
+        for k in range(1, n + 1):
+            hole = lab == k
+            border = hole[0].any() or hole[-1].any() or hole[:, 0].any() or hole[:, -1].any()
+            if not border and hole.sum() <= 4.0 / (0.5 * 0.5):
+                want |= hole
+        assert np.array_equal(fill_small_holes(mask, m_per_px=0.5, max_hole_m2=4.0), want)

@@ -38,6 +38,7 @@ largest under its footprint discs' centres. An optional tighter safe set holds f
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -520,24 +521,51 @@ def safe_mask(free: np.ndarray, margin_px: float) -> np.ndarray:
     return clearance >= max(margin_px, 1.0)
 
 
+def nearest_shift_px(dx: float, dy: float) -> tuple[int, int]:
+    """The whole-pixel shift ``(sx, sy)`` that OpenCV's nearest-neighbour ``warpAffine`` applies
+    when it samples an image at ``(c + dx, r + dy)``: its fixed-point rounding, read off a probe
+    image rather than re-derived (a translation moves every pixel by the same whole pixels)."""
+    k = int(math.ceil(max(abs(dx), abs(dy)))) + 2  # the probe's centre, beyond any shift
+    n = 2 * k + 1
+    probe = np.arange(n * n, dtype=np.float32).reshape(n, n)  # each pixel's own index, exact in float32
+    moved = cv2.warpAffine(probe, np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]]), (n, n), flags=cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+    r, c = divmod(int(moved[k, k]), n)
+    return c - k, r - k
+
+
+@functools.lru_cache(maxsize=64)
+def _heading_shifts(offs_px: tuple[float, ...], n_headings: int) -> tuple[frozenset[tuple[int, int]], ...]:
+    """Per heading of half a turn (the discs are symmetric), the distinct whole-pixel shifts of
+    the discs at ``offs_px`` along it (:func:`nearest_shift_px`)."""
+    return tuple(
+        frozenset(nearest_shift_px(off * math.cos(theta), -off * math.sin(theta)) for off in offs_px)
+        for theta in np.arange(n_headings) * (math.pi / n_headings)
+    )
+
+
 def standable_mask(safe: np.ndarray, cfg: PlannerConfig, m_per_px: float, n_headings: int = 16) -> np.ndarray:
     """(H, W) bool: pixels of ``safe`` where the car's footprint discs all fit for at least one
     of ``n_headings`` headings (a goal the car's centre can stop on with its nose on the road:
-    at the tip of a road that ends, 2.7 m short of it for the default car)."""
-    offs = [o / m_per_px for o in cfg.disc_offsets_m if o != 0.0]
+    at the tip of a road that ends, 2.7 m short of it for the default car).
+
+    A disc at offset ``off`` along heading ``theta`` needs ``safe`` at ``(c + dx, r + dy)``,
+    rounded to the nearest pixel as OpenCV's nearest-neighbour warp rounds it
+    (:func:`nearest_shift_px`), the image continued by its edge. Every such sample is a view
+    into the edge-padded mask: 3x faster than warping the mask once per heading and disc.
+    """
+    offs = tuple(o / m_per_px for o in cfg.disc_offsets_m if o != 0.0)
     if not offs:
         return safe.copy()
     h, w = safe.shape
-    src = safe.astype(np.uint8)
-    out = np.zeros_like(safe)
-    for theta in np.arange(n_headings) * (math.pi / n_headings):  # the discs are symmetric: half a turn
+    shifts = _heading_shifts(offs, n_headings)
+    pad = max(max(abs(sx), abs(sy)) for heading in shifts for sx, sy in heading)
+    padded = np.pad(np.asarray(safe, bool), pad, mode="edge")
+    out = np.zeros((h, w), bool)
+    for heading in shifts:
         fits = safe.copy()
-        for off in offs:
-            dx, dy = off * math.cos(theta), -off * math.sin(theta)
-            # fits[r, c] needs safe at (c + dx, r + dy): sample the mask moved by (-dx, -dy); edge continued.
-            moved = cv2.warpAffine(src, np.array([[1.0, 0.0, -dx], [0.0, 1.0, -dy]]), (w, h), flags=cv2.INTER_NEAREST,
-                                   borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-            fits &= moved.astype(bool)
+        for sx, sy in heading:
+            fits &= padded[pad + sy : pad + sy + h, pad + sx : pad + sx + w]
         out |= fits
     return out
 

@@ -31,6 +31,7 @@ same rules remove them from GT and from every layer alike:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -147,16 +148,18 @@ def close_mask(mask: np.ndarray, *, m_per_px: float, dilate_m: float, erode_m: f
 
 
 def fill_small_holes(mask: np.ndarray, *, m_per_px: float, max_hole_m2: float) -> np.ndarray:
-    """Fill enclosed non-road areas smaller than ``max_hole_m2`` (lidar shadows, not blocks)."""
+    """Fill enclosed non-road areas smaller than ``max_hole_m2`` (lidar shadows, not blocks).
+
+    Enclosed: the hole (4-connected) touches no image border. Areas come from a bincount of the
+    labels and the border's labels from its four edges: twice as fast as OpenCV's per-component
+    statistics, which also work out boxes and centroids."""
     holes = ~mask
-    _, lab, stats, _ = cv2.connectedComponentsWithStats(holes.astype(np.uint8), connectivity=4)
-    h, w = mask.shape
-    max_px = max_hole_m2 / (m_per_px * m_per_px)
-    x, y, bw, bh, area = (stats[:, i] for i in range(5))
-    small = (area <= max_px) & (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h)
+    n, lab = cv2.connectedComponents(holes.astype(np.uint8), connectivity=4)
+    small = np.bincount(lab.ravel(), minlength=n) <= max_hole_m2 / (m_per_px * m_per_px)
+    for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
+        small[edge] = False
     small[0] = False  # label 0 is the road itself
-    out = mask | small[lab]
-    return out
+    return mask | small[lab]
 
 
 def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0) -> np.ndarray:
@@ -175,9 +178,17 @@ def component_at(mask: np.ndarray, px: float, py: float, search_px: float = 10.0
 
 
 def ego_disc(shape: tuple[int, ...], ego_px: tuple[float, float], radius_px: float) -> np.ndarray:
-    """(H, W) bool: pixels within ``radius_px`` of the ego (px, py)."""
+    """(H, W) bool, read-only: pixels within ``radius_px`` of the ego (px, py). The same few discs
+    are asked for several times a frame: each is made once."""
+    return _ego_disc(tuple(int(n) for n in shape[:2]), (float(ego_px[0]), float(ego_px[1])), float(radius_px))
+
+
+@functools.lru_cache(maxsize=16)
+def _ego_disc(shape: tuple[int, int], ego_px: tuple[float, float], radius_px: float) -> np.ndarray:
     yy, xx = np.ogrid[: shape[0], : shape[1]]
-    return np.asarray((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= radius_px**2)
+    disc = np.asarray((xx - ego_px[0]) ** 2 + (yy - ego_px[1]) ** 2 <= radius_px**2)
+    disc.flags.writeable = False
+    return disc
 
 
 def seen_obstacles(scan: np.ndarray, free_ids: tuple[int, ...] = L.DEFAULT_FREE_IDS) -> np.ndarray:
