@@ -154,7 +154,8 @@ def fill_small_holes(mask: np.ndarray, *, m_per_px: float, max_hole_m2: float) -
     labels and the border's labels from its four edges: twice as fast as OpenCV's per-component
     statistics, which also work out boxes and centroids."""
     holes = ~mask
-    n, lab = cv2.connectedComponents(holes.astype(np.uint8), connectivity=4)
+    n, lab_mat = cv2.connectedComponents(holes.astype(np.uint8), connectivity=4)
+    lab = np.asarray(lab_mat, dtype=np.int32)  # no copy: OpenCV labels are int32
     small = np.bincount(lab.ravel(), minlength=n) <= max_hole_m2 / (m_per_px * m_per_px)
     for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
         small[edge] = False
