@@ -107,7 +107,6 @@ def same_drives(a: Path, b: Path) -> list[str]:
 def ab_against(args: argparse.Namespace) -> None:
     """The A/B of ``--baseline`` (module docstring)."""
     here = Path(__file__).resolve().parents[1]
-    paths = [str(Path(p).resolve()) for p in (args.frames, args.model, args.calibration) if p is not None]
     with tempfile.TemporaryDirectory(prefix="drive-ab-") as tmp:
         base = Path(tmp) / "baseline"
         git = ["git", "-C", str(here), "worktree"]
@@ -119,10 +118,11 @@ def ab_against(args: argparse.Namespace) -> None:
                 for name, tree in trees.items():
                     out = Path(tmp) / f"{'base' if tree == base else 'here'}{r}"
                     out.mkdir()
-                    child = [sys.executable, "-P", str(Path(__file__).resolve()), "--child", str(out),
-                             "--frames", paths[0], "--n", str(args.n)]  # fmt: skip
-                    child += ["--model", str(Path(args.model).resolve())] if args.model else []
-                    child += ["--calibration", str(Path(args.calibration).resolve())] if args.calibration else []
+                    child = [sys.executable, "-P", str(Path(__file__).resolve()), "--child", str(out)]
+                    child += ["--n", str(args.n)]
+                    for flag in ("frames", "model", "calibration"):  # absolute: the child runs in its tree
+                        if (path := getattr(args, flag)) is not None:
+                            child += [f"--{flag}", str(Path(path).resolve())]
                     env = {**os.environ, "PYTHONPATH": str(tree)}
                     done = subprocess.run(child, env=env, cwd=tree, stderr=subprocess.PIPE, text=True, check=False)
                     if done.returncode:
