@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
+from stages.core.splits import split_rows
 from stages.io.artifacts import geometry_of
 from stages.io.frames import open_frames
-from stages.render.split import split_rows
 
 
 def ensure_frames(path: Path) -> Path:

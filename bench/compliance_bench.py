@@ -1,4 +1,4 @@
-"""Box compliance of planned paths against GT's raw drivable area (stages/metrics/compliance.py).
+"""Box compliance of planned paths against GT's raw drivable area (stages/compliance.py).
 
     python bench/compliance_bench.py --plans data/frames_seq00.plan.h5 [data/ours_seq00.plan.h5 ...]
 

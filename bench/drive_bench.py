@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.drive.online import Predictor
+from stages.planning.online import Predictor
 
 #: Columns of a drive file that are timings, the only ones an exact speed-up may change.
 TIMING_PREFIX = "ms_"
@@ -57,9 +57,9 @@ def drive_configs(args: argparse.Namespace, out_dir: Path, configs: list[tuple[s
     """Drive each (mode, reuse) of ``configs`` into ``out_dir``; per-stage latency figures of each."""
     import torch
 
-    from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_file, model_predictor
     from stages.io.frames import open_frames
+    from stages.pipelines.drive import drive_file, model_predictor
+    from stages.planning.online import DriveConfig
 
     cal = None
     if args.calibration is not None:

@@ -68,8 +68,8 @@ def main() -> None:
     torch.cuda.synchronize()
     print(f"AMP training, paper-size ours, batch 1: {20 / (time.perf_counter() - t):.1f} images/s")
     with tempfile.TemporaryDirectory() as tmp:
-        from stages.geometry import BevGeometry
-        from stages.render.pipeline import render_sequence
+        from stages.core.geometry import BevGeometry
+        from stages.pipelines.render import render_sequence
         from stages.synth.generate import SequenceSpec, generate_sequence
         from stages.synth.lidar import LidarConfig
         from stages.synth.town import TownConfig

@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from stages.core.labels import to_compact
+from stages.core.map_quality import unseen_iou
 from stages.io.frames import open_frames
-from stages.labels import to_compact
-from stages.metrics.map_quality import unseen_iou
 from stages.models.common import N_KNOWN
 from stages.models.inference import predict_maps
-from stages.models.pipeline import load_trained
+from stages.pipelines.models import load_trained
 
 
 def _iou_all(pred: np.ndarray, y: np.ndarray) -> float:

@@ -37,8 +37,8 @@ from stages.models.registry import PRESETS, build_model, model_config, model_nam
 
 def _inputs(frames: Path | None, px: int, n: int) -> torch.Tensor:
     if frames is not None and frames.exists():
+        from stages.core.labels import to_compact
         from stages.io.frames import open_frames
-        from stages.labels import to_compact
 
         with open_frames(frames) as f:
             lid = to_compact(f["lidar"][:n])
@@ -52,8 +52,8 @@ def _inputs(frames: Path | None, px: int, n: int) -> torch.Tensor:
 def _pairs(frames: Path | None, px: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """(scan, aggregated map) batches as training sees them (pooled to ``px``); random without frames."""
     if frames is not None and frames.exists():
+        from stages.core.labels import to_compact
         from stages.io.frames import open_frames
-        from stages.labels import to_compact
 
         with open_frames(frames) as f:
             lid, gt = to_compact(f["lidar"][:n]), to_compact(f["gt"][:n])

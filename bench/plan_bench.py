@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
 from stages.planning.frame import plan_problem, skeletonize_frame
 from stages.planning.hybrid_astar import hybrid_astar, profile_config
 

@@ -3,7 +3,7 @@
 Usage: python bench/reference_rows_bench.py [--frames F.h5] [--split val] [--workers 2]
 
 Plans OL and GT on the frames file's split (the normal planner, as ``occplan plan``), adds the
-reckless rows of :mod:`stages.metrics.reference_rows` (optimistic map, map-blind, always-left),
+reckless rows of :mod:`stages.planning.reference` (optimistic map, map-blind, always-left),
 scores all of them as ``occplan score`` does and prints, per row: compliant plans of all frames
 (the headline safety figure), non-compliant successful plans (whole plan, first 10 m, first
 5 m), failed plans, frames planned ahead safely (hard / easy, per event), branch F1, and the
@@ -21,9 +21,9 @@ from pathlib import Path
 
 from _frames import ensure_frames
 
-from stages.metrics.pipeline import aggregate, group_plan_files, load_plan_file, score_groups
-from stages.metrics.reference_rows import REFERENCE_ROWS, reference_plan_files
-from stages.planning.pipeline import plan_file
+from stages.pipelines.plan import plan_file
+from stages.pipelines.score import aggregate, group_plan_files, load_plan_file, reference_plan_files, score_groups
+from stages.planning.reference import REFERENCE_ROWS
 
 COLUMNS = (
     ("compliant_pct", "compliant, of all frames %"), ("noncompliant_pct", "non-compliant %"),

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.geometry import BevGeometry
-from stages.render.pipeline import render_sequence
+from stages.core.geometry import BevGeometry
+from stages.pipelines.render import render_sequence
 from stages.render.sequence import FrameRenderer, Kitti360Sequence
 from stages.synth.generate import default_spec, generate_sequence, is_complete
 

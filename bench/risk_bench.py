@@ -27,15 +27,15 @@ from pathlib import Path
 import numpy as np
 from _frames import split_sample
 
-from stages.geometry import BevGeometry
-from stages.metrics.calibration import DISTANCE_BANDS_M, PixelOutcomes, pixel_outcomes, reliability
+from stages.core.calibration import DISTANCE_BANDS_M, PixelOutcomes, RiskCalibration, pixel_outcomes, reliability
+from stages.core.geometry import BevGeometry
 from stages.metrics.registry import RowFrames, compliant_per_frame, noncompliant_10m_per_frame, noncompliant_per_frame
 from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.planning.arms import match_arms
 from stages.planning.calibrate import CalibrationFrame, box_samples, fit_calibration
 from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame
 from stages.planning.hybrid_astar import PlannerConfig, profile_config
-from stages.planning.risk import RiskCalibration, RiskConfig
+from stages.planning.risk import RiskConfig
 
 Planner = Callable[[int], tuple[FrameSkeleton, object]]
 
@@ -56,7 +56,7 @@ def main() -> None:
     ap.add_argument("--figure", type=Path, default=None)
     args = ap.parse_args()
     from stages.models.inference import inpaint_all
-    from stages.models.pipeline import load_trained, resolve_device
+    from stages.pipelines.models import load_trained, resolve_device
 
     sample = split_sample(args.frames, "val", args.n)
     geom, scans, gts, goals = sample.geom, sample.scans, sample.gts, sample.goals

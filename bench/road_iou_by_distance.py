@@ -25,13 +25,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stages.labels import to_compact
-from stages.metrics.calibration import DISTANCE_BANDS_M, distance_to_scan_m
+from stages.core.calibration import DISTANCE_BANDS_M, distance_to_scan_m
+from stages.core.labels import to_compact
 from stages.metrics.score import Clusters, percentile_interval, replicate_weights
 from stages.models.data import expand_classes, pool_classes
-from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 from stages.models.inference import predict_maps
-from stages.models.pipeline import load_trained
+from stages.pipelines.diagnosis import VAL_FRAMES_PER_FILE, val_frames
+from stages.pipelines.models import load_trained
 
 #: Distance bands (metres from the nearest observed pixel; the calibration's edges, and all
 #: of them), upper bounds inclusive.

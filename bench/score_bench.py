@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import FRAME_META, write_frames_header
 from stages.io.plans import Provenance, create_layered, write_plan_layer
-from stages.metrics.pipeline import score_plans
 from stages.metrics.safety import footprint_hits, gt_nondrivable
+from stages.pipelines.score import score_plans
 
 
 def _gt_paths(n: int, rng: np.random.Generator) -> list[np.ndarray]:

@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 from _frames import split_sample
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.metrics.registry import (
     RowFrames,
     compliant_per_frame,
@@ -113,7 +113,7 @@ def main() -> None:
     layers = [("OL", "scan", scans)]
     if args.model is not None:
         from stages.models.inference import inpaint_all
-        from stages.models.pipeline import load_trained, resolve_device
+        from stages.pipelines.models import load_trained, resolve_device
 
         dev = resolve_device("cpu")
         model, tcfg, _, _ = load_trained(args.model, dev)

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.drive.online import DriveConfig, OnlinePlanner
-from stages.geometry import BevGeometry, ego_from_sensor
+from stages.core.geometry import BevGeometry, ego_from_sensor
+from stages.planning.online import DriveConfig, OnlinePlanner
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, run_episode, world_planner
 from stages.sim.scene_gt import scene_gt_bev
@@ -100,8 +100,8 @@ def main() -> None:
     print(f"town {args.town}: build {t1 - t0:.2f} s, rasters {t2 - t1:.2f} s (once per run)")
     geom = BevGeometry()
     if args.model is not None:
-        from stages.drive.pipeline import model_predictor
         from stages.io.artifacts import artifact_geometry
+        from stages.pipelines.drive import model_predictor
 
         predictor, _ = model_predictor(args.model)
         geom = artifact_geometry(args.model)

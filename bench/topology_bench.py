@@ -25,13 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.compliance import path_compliance
+from stages.core.calibration import RiskCalibration
 from stages.io.calibration import read_calibration
-from stages.metrics.compliance import path_compliance
 from stages.metrics.paths import discrete_frechet, resample_xy
+from stages.pipelines.plan import open_layers, select_rows
 from stages.planning.frame import FrameSkeleton, layer_kind, plan_frame, plan_frame_risk, skeletonize_frame
 from stages.planning.hybrid_astar import PlanResult, profile_config
-from stages.planning.pipeline import open_layers, select_rows
-from stages.planning.risk import RiskCalibration, RiskConfig
+from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import component_at, drivable_area, mask_options, skeleton_graph
 
 #: One row's planner of frame k, given the way the skeleton is traced: (skeleton, plan).

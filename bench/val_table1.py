@@ -23,10 +23,10 @@ from pathlib import Path
 
 from stages.experiment.runner import plan_risk_file
 from stages.experiment.steps import Steps
-from stages.fill import fill_file
-from stages.metrics.pipeline import score_plans
 from stages.models.registry import display_name, model_names
-from stages.planning.pipeline import plan_file
+from stages.pipelines.fill import fill_file
+from stages.pipelines.plan import plan_file
+from stages.pipelines.score import score_plans
 
 
 def val_plans(data: Path, seqs: list[int], *, force: bool = False, workers: int = 2) -> list[Path]:

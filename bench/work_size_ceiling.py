@@ -26,16 +26,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from stages.compliance import path_compliance
+from stages.core.footprint import DepthField, gt_drivable
+from stages.core.labels import from_compact, to_compact
+from stages.core.splits import split_rows
 from stages.io.frames import open_frames
-from stages.labels import from_compact, to_compact
-from stages.metrics.compliance import DepthField, gt_drivable, path_compliance
 from stages.metrics.map_quality import map_quality
 from stages.models.common import N_KNOWN
 from stages.models.data import expand_classes, pool_classes
-from stages.models.diagnosis import VAL_FRAMES_PER_FILE, val_frames
+from stages.pipelines.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 from stages.planning.frame import plan_frame, skeletonize_frame
 from stages.planning.hybrid_astar import profile_config
-from stages.render.split import split_rows
 
 COLUMNS = ("road_iou", "miou", "road_islands_per_km2", "road_holes_per_km2", "branch_f1_pct", "branch_ratio_pct")
 #: The executed part of a plan (the yardstick's "within 10 m").

@@ -23,7 +23,7 @@ from occplan_cli.common import (
     resolve_root,
 )
 from stages import __version__
-from stages.catalog import (
+from stages.core.catalog import (
     DeviceName,
     FillName,
     LayerName,
@@ -38,7 +38,7 @@ from stages.catalog import (
 if TYPE_CHECKING:
     from rich.table import Table
 
-    from stages.planning.risk import RiskCalibration
+    from stages.core.calibration import RiskCalibration
 
 app = typer.Typer(
     name="occplan",
@@ -207,9 +207,9 @@ def render(
     An interrupted run resumes: finished ranges of 128 frames are kept in `<out>.parts/` until
     the file is complete, and the same command picks up there.
     """
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
     from stages.io.frames import frames_path
-    from stages.render.pipeline import render_sequence
+    from stages.pipelines.render import render_sequence
     from stages.render.sequence import RenderConfig
     from stages.synth.generate import is_complete
 
@@ -269,7 +269,7 @@ def show(
     With `--plan`, draw the paper's figure instead: a column per planned layer, rows = semantic
     map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
     """
-    from stages.figures import frame_picture
+    from stages.pipelines.figures import frame_picture
     from stages.viz import write_png
 
     if figure not in (1, 3):
@@ -373,7 +373,7 @@ def skeletonize(
     car wide) are the branches the scoring matches against GT's; the skeleton's branch count
     (the paper's) is kept beside them.
     """
-    from stages.planning.pipeline import default_out, skeletonize_file
+    from stages.pipelines.plan import default_out, skeletonize_file
 
     target = out or default_out(map_file, "skeleton")
     refuse_existing(target, force)
@@ -428,7 +428,7 @@ def plan(
     start_blocked, goal_blocked, no_road, node_limit, goal_at_start), never an error. A
     skeleton file is used only when it was made with the same --mask.
     """
-    from stages.planning.pipeline import default_out, plan_file, skeleton_mask_rule
+    from stages.pipelines.plan import default_out, plan_file, skeleton_mask_rule
 
     target = out or default_out(map_file, "plan")
     refuse_existing(target, force)
@@ -494,8 +494,8 @@ def calibrate(
     the expected calibration error before and after, per band and per box (in-sample: measured
     on the frames it was fitted on; docs/planning.md).
     """
-    from stages.metrics.calibration import band_labels
-    from stages.planning.pipeline import calibrate_file
+    from stages.core.calibration import band_labels
+    from stages.pipelines.plan import calibrate_file
 
     if split == "test":
         fail("--split test: calibrate on val; test is what the tables score")
@@ -541,8 +541,8 @@ def reliability(
     poses given a risk r, how many boxes leave GT's road by more than 0.3 m. Each raw and, with
     --calibration, calibrated (docs/planning.md). `occplan calibrate` prints the same in-sample.
     """
-    from stages.metrics.calibration import band_labels
-    from stages.planning.pipeline import reliability_file
+    from stages.core.calibration import band_labels
+    from stages.pipelines.plan import reliability_file
 
     refuse_existing(out, force)
     with progress_bar("reliability", unit="frames") as update:
@@ -595,9 +595,9 @@ def score(
     written whole: a kill leaves the old one. The terminal shows the headline columns; every
     column is in the written tables.
     """
-    from stages.metrics.pipeline import output_names, score_plans
     from stages.metrics.registry import headline
     from stages.metrics.tables import table_text
+    from stages.pipelines.score import output_names, score_plans
 
     target = output_names(out, name)["score"]
     refuse_existing(target, force)
@@ -690,7 +690,7 @@ def train(
     (bit for bit on CPU); `--resume` continues it even with other options (e.g. more epochs);
     `--force` starts over. Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
     """
-    from stages.models.pipeline import train_model
+    from stages.pipelines.models import train_model
 
     with progress_bar(f"train {model}", unit="images") as update:
         s = train_model(
@@ -744,13 +744,13 @@ def inpaint(
         fail("give exactly one of --model FILE or --fill METHOD")
     refuse_existing(out, force)
     if fill is not None:
-        from stages.fill import fill_file
+        from stages.pipelines.fill import fill_file
 
         with progress_bar(f"fill {fill}") as update:
             n, fps = fill_file(frames, out, method=fill, split=split, force=force, progress=update)
         console.print(f"filled {n} frames ({fill}) -> {out} ({fps:.0f} FPS)")
         return
-    from stages.models.pipeline import inpaint_file
+    from stages.pipelines.models import inpaint_file
 
     assert model is not None
     with progress_bar("inpaint") as update:
@@ -783,7 +783,8 @@ def clean(
     The cleaned maps are scored as their own row, "<model> + cleanup" (docs/models.md says
     what it changes and why it applies to every model alike).
     """
-    from stages.postprocess import SPECK_M2, clean_maps_file
+    from stages.pipelines.postprocess import clean_maps_file
+    from stages.postprocess import SPECK_M2
 
     area = SPECK_M2 if min_region_m2 is None else min_region_m2
     with progress_bar("clean") as update:
@@ -856,9 +857,9 @@ def drive(
     is not drivable) and latency per stage against the 100 ms budget of a 10 Hz lidar, with
     95 % intervals over turn events.
     """
-    from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_with_video
     from stages.metrics.formatting import value_pm
+    from stages.pipelines.drive import drive_with_video
+    from stages.planning.online import DriveConfig
 
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the frames file's own layer")
     refuse_existing(out, force)
@@ -951,11 +952,11 @@ def sim(
     of distance, safe commitment per turn and latency per stage, with 95 % intervals over episodes.
     docs/sim.md states every rule.
     """
-    from stages.drive.online import DriveConfig
     from stages.metrics.formatting import value_pm
+    from stages.pipelines.sim import sim_file
+    from stages.planning.online import DriveConfig
     from stages.sim.episode import EpisodeError
     from stages.sim.metrics import FIGURES
-    from stages.sim.pipeline import sim_file
 
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the scan or the scene's map")
     refuse_existing(out, force)
@@ -997,7 +998,7 @@ def sim_report(
     import json
 
     from stages.io.artifacts import write_text_atomic
-    from stages.sim.pipeline import closed_loop_report
+    from stages.pipelines.sim import closed_loop_report
 
     md, data = closed_loop_report(runs, baseline)
     write_text_atomic(out, md)
@@ -1073,7 +1074,7 @@ def reproduce(
     stage). Each step is skipped when what it wrote is still what the same call on the same
     inputs writes, so an interrupted run resumes.
     """
-    from stages.catalog import PRESET_NAMES
+    from stages.core.catalog import PRESET_NAMES
     from stages.experiment.runner import run_experiment
     from stages.experiment.spec import ABLATIONS, TABLE1, RunOptions
 

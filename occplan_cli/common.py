@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TextColumn, TimeRemainingColumn
 from rich.text import Text
 
-from stages.errors import InputError, OutputError, first_line, is_no_room
+from stages.core.errors import InputError, OutputError, first_line, is_no_room
 
 console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 
 EGO_RGB = (255, 255, 255)
 GOAL_RGB = (0, 255, 0)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
 from stages.synth.generate import SequenceSpec, generate_sequence
 from stages.synth.lidar import LidarConfig
 from stages.synth.town import TownConfig
@@ -31,7 +31,7 @@ def tiny_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_frames(tiny_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from stages.render.pipeline import render_sequence
+    from stages.pipelines.render import render_sequence
 
     out = tmp_path_factory.mktemp("frames") / "frames_seq00.h5"
     render_sequence(tiny_root, 0, out, geom=TINY_GEOM, workers=1, source="synthetic")

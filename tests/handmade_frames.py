@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import FRAME_META
 

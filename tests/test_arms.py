@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.metrics.invariance import Motion
 from stages.planning.arms import Arms, match_arms
 from stages.planning.frame import skeletonize_frame

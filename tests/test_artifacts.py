@@ -7,8 +7,8 @@ import h5py
 import numpy as np
 import pytest
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from tests.sealing import edited, reseal
 

@@ -4,8 +4,8 @@ intersections; real junctions, side roads and islands a car can drive around are
 import numpy as np
 import pytest
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.planning.frame import skeletonize_frame
 
 M = 0.4  # m/px

@@ -5,11 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages import labels as L
-from stages.metrics.calibration import (
-    POOLINGS,
+from stages.core import labels as L
+from stages.core.calibration import (
     apply_temperature,
-    box_outcomes,
     brier,
     distance_to_scan_m,
     fit_temperature,
@@ -91,19 +89,22 @@ def _strip_town(size: int = 96) -> tuple[np.ndarray, np.ndarray]:
     return gt, scan
 
 
-def test_box_risk_of_a_perfect_map_is_the_box_outcome():
+def test_box_samples_of_a_perfect_map_never_call_a_riskless_box_off_road():
+    from stages.core.calibration import RiskCalibration
+    from stages.core.geometry import BevGeometry
+    from stages.planning.calibrate import CalibrationFrame, box_samples
+    from stages.planning.hybrid_astar import PlannerConfig
+
     gt, scan = _strip_town()
-    perfect = (gt == L.ROAD).astype(np.float64)
-    box = box_outcomes(perfect, scan, gt, 0.4, 400, np.random.default_rng(0))
-    assert len(box.off_road) >= 300 and 0.1 < box.off_road.mean() < 0.9  # both outcomes occur
-    for rule in POOLINGS:
-        # A perfect map: risk 1 exactly where a pixel of the shrunk box is off road.
-        agree = np.mean((box.risk[rule] > 0.5) == box.off_road)
-        assert agree >= 0.97, (rule, agree)
-    # An uninformative map: every box gets the same middling risk, whatever its outcome.
-    unsure = box_outcomes(np.full(gt.shape, 0.5), scan, gt, 0.4, 200, np.random.default_rng(0))
-    np.testing.assert_allclose(unsure.risk["max"], 0.5)
-    assert (unsure.risk["boole"] == 1.0).all()
+    road = gt == L.ROAD
+    geom = BevGeometry(size_px=gt.shape[0], m_per_px=0.4)
+    frame = CalibrationFrame(road.astype(np.float64), scan, gt, road)
+    risk, off = box_samples(frame, geom, PlannerConfig(), RiskCalibration(), np.random.default_rng(0), n=400)
+    assert len(off) >= 300 and 0.05 < off.mean() < 0.95  # both outcomes occur
+    # The discs cover the box: a pose whose discs see only road cannot leave the road.
+    assert risk.min() == 0.0 and not off[risk == 0.0].any()
+    # Every off-road box has a disc over a non-road pixel.
+    assert (risk[off] == 1.0).all()
     # No candidate pose (the model calls nothing road): no box, not an error.
-    none = box_outcomes(np.zeros(gt.shape), scan, gt, 0.4, 50, np.random.default_rng(0))
-    assert len(none.off_road) == 0
+    none = CalibrationFrame(np.zeros(gt.shape), scan, gt, np.zeros(gt.shape, bool))
+    assert len(box_samples(none, geom, PlannerConfig(), RiskCalibration(), np.random.default_rng(0))[1]) == 0

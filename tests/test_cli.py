@@ -190,8 +190,8 @@ def test_kitti360_env_var_is_used(tmp_path, monkeypatch):
 def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
     import shutil
 
+    from stages.core.codes import STATUSES
     from stages.io.maps import write_maps
-    from stages.planning.hybrid_astar import STATUSES
     from tests.conftest import TINY_GEOM
 
     frames = tmp_path / "frames.h5"
@@ -234,8 +234,9 @@ def test_skeletonize_and_plan_on_frames_and_maps(tiny_frames, tmp_path):
         # A map equal to GT plans as GT's own plans wherever GT's kept obstacles do not matter
         # (a prediction's mask closes over what it labels; GT's keeps its obstacles), and as
         # the frame-level planner plans that map as a prediction of its scan everywhere.
+        from stages.core.codes import STATUSES
         from stages.planning.frame import plan_frame, skeletonize_frame
-        from stages.planning.hybrid_astar import STATUSES, PlannerConfig
+        from stages.planning.hybrid_astar import PlannerConfig
 
         want = []
         for m, scan, goal in zip(gt, scans, g["goal_px"][...], strict=True):

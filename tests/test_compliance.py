@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from stages import labels as L
-from stages.metrics.compliance import CAR_WIDTH_M, TOLERANCE_M, DepthField, gt_drivable, path_compliance
+from stages.compliance import CAR_WIDTH_M, path_compliance
+from stages.core import labels as L
+from stages.core.footprint import TOLERANCE_M, DepthField, gt_drivable
 
 M_PER_PX = 0.4
 

@@ -38,7 +38,7 @@ def test_synth_is_byte_identical_across_runs_and_thread_counts(tmp_path):
 
 
 def test_render_is_identical_across_workers(tiny_root, tiny_frames, tmp_path):
-    from stages.render.pipeline import render_sequence
+    from stages.pipelines.render import render_sequence
     from tests.conftest import TINY_GEOM
 
     out = tmp_path / "w2.h5"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation, distance_transform_edt
 
-from stages.distance import MAX_SIDE_PX, euclidean_distance_px, nearest_within
+from stages.core.distance import MAX_SIDE_PX, euclidean_distance_px, nearest_within
 
 
 def _masks() -> list[np.ndarray]:

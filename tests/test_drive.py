@@ -11,13 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from occplan_cli.app import app
-from stages import labels as L
+from stages.core import labels as L
 from stages.drive.metrics import DriveFrames, commitment_distance, paired_difference, summarise, takes_safely
-from stages.drive.online import DriveConfig
-from stages.drive.pipeline import drive_differences_table, drive_file, read_drive_frames, summarise_drive_files
 from stages.metrics.safety import FrameSafety
+from stages.pipelines.drive import drive_differences_table, drive_file, read_drive_frames, summarise_drive_files
 from stages.planning.arms import Arms
 from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar
+from stages.planning.online import DriveConfig
 from tests.handmade_frames import SIDE_Y, VISIBLE_FROM, N, side_street_frames
 
 
@@ -119,8 +119,8 @@ def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
 def test_the_future_route_reaches_the_goal_of_a_turn():
     """GT's path of a log replay runs until the route first leaves the view: in a turn the goal
     lies further along the route than the 60 m it was once cut at."""
-    from stages.drive.pipeline import _future_route
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
+    from stages.pipelines.drive import _future_route
 
     geom = BevGeometry()  # 256 px x 0.4 m: the view reaches 51.2 m each way
     # 30 m north, then a left turn and 70 m west; a pose every metre, heading with the road.

@@ -50,9 +50,24 @@ def test_an_episode_passes_its_junctions_and_says_what_to_do_at_each(town):
 
 def test_every_passage_is_a_junction_the_route_goes_through(town):
     ep = make_episode(town, seed=5, length_m=200.0)
-    for node, s in junction_passages(ep.route, town.graph):
+    passages = junction_passages(ep.route, town.graph)
+    assert len(passages) >= 2  # a 200 m route through the town crosses junctions; an empty list is a bug
+    positions = [s for _, s in passages]
+    assert positions == sorted(positions)
+    g = town.graph
+
+    def reach(n: int) -> float:  # half the node's widest street plus 2 m (the function's own rule)
+        return max(g.streets[e].width_m for e in g.adjacency[n]) / 2 + 2.0
+
+    for node, s in passages:
+        assert g.degree(node) >= 3
         k = int(np.argmin(np.abs(ep.route.s_m - s)))
-        assert np.hypot(*(ep.route.xy[k] - town.graph.nodes[node])) < 15.0
+        assert np.hypot(*(ep.route.xy[k] - g.nodes[node])) <= reach(node) + 1e-9
+    # A junction the route never comes near is not a passage; one it passes is.
+    closest = {n: float(np.min(np.hypot(*(ep.route.xy - g.nodes[n]).T))) for n in range(len(g.nodes)) if g.degree(n) >= 3}
+    passed = {n for n, _ in passages}
+    assert {n for n, d in closest.items() if d <= reach(n)} == passed
+    assert any(d > reach(n) for n, d in closest.items())
 
 
 def test_a_town_too_small_for_the_junctions_asked_is_refused(town):

@@ -2,9 +2,10 @@ import math
 
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
+from stages.core.splits import BUFFER, TEST, TRAIN, VAL
 from stages.render.events import EventConfig, find_turns, frame_events
-from stages.render.split import BUFFER, TEST, TRAIN, VAL, SplitConfig, assign_splits
+from stages.render.split import SplitConfig, assign_splits
 
 GEOM = BevGeometry(size_px=256, m_per_px=0.4)
 

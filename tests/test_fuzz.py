@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io import kitti360 as K
 from stages.metrics.paths import average_angle_difference, discrete_frechet, path_length, resample_xy
 from stages.planning.skeleton import END, JUNCTION, SkeletonConfig, fill_small_holes, skeleton_graph
@@ -218,7 +218,11 @@ def test_skeleton_graph_is_well_formed_on_any_mask(seed, density, m_per_px):
     if len(g.edges):
         ab = g.edges[:, :2].astype(int)
         assert ab.min() >= 0 and ab.max() < k and np.all(g.edges[:, 2] >= 0)
-    assert g.branch_count >= 0
+    # The branch count is its definition over the graph returned: sum of (degree - 1) over the
+    # junction waypoints with at least three edges (a straight road 0, a T 2, a crossing 3).
+    deg = np.bincount(g.edges[:, :2].astype(int).ravel(), minlength=k) if len(g.edges) else np.zeros(k, int)
+    junction = deg[g.kinds == JUNCTION]
+    assert g.branch_count == int(np.sum(junction[junction >= 3] - 1))
 
 
 paths = st.lists(st.tuples(*(st.floats(-v, v, allow_subnormal=False) for v in (300, 300, 10))), min_size=1, max_size=40)

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.metrics.invariance import MOTIONS, Motion, branch_f1_under, plan_shift_m
 from stages.planning.hybrid_astar import PlannerConfig
 from tests.test_arms import GEOM, cross, parked_cars, ragged, ragged_border, straight, t_junction, y_fork

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io import kitti360 as K
 from tests.handmade import POSE_FROM_CAM0, VELO_FROM_CAM0, world_from_pose, write_fixture
 

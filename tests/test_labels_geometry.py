@@ -3,12 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from stages import labels as L
-from stages.geometry import (
-    BevGeometry,
-    ego_from_sensor,
-    invert_rigid,
-)
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry, ego_from_sensor, invert_rigid
 
 
 def test_palette_matches_kitti360_for_key_classes():

@@ -10,9 +10,10 @@ import pytest
 from typer.testing import CliRunner
 
 from occplan_cli.app import app
-from stages import labels as L
-from stages.geometry import BevGeometry
-from stages.metrics.map_quality import MapBranches, branch_summary, map_branches, map_quality, speckle_counts
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
+from stages.core.map_quality import speckle_counts
+from stages.metrics.map_quality import MapBranches, branch_summary, map_branches, map_quality
 from stages.models.common import N_KNOWN
 from stages.planning.arms import Arms
 from stages.postprocess import clean_map, speck_mask

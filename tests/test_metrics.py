@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stages import labels as L
-from stages.geometry import BevGeometry, resample_path
-from stages.metrics.compliance import path_compliance
+from stages.compliance import path_compliance
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry, resample_path
 from stages.metrics.paths import average_angle_difference, discrete_frechet, heading_change_deg, path_length
 from stages.metrics.registry import BY_KEY, METRICS, RowFrames, in_table, reference_markdown
 from stages.metrics.safety import CAR_HALF_WIDTH_M, FrameSafety, footprint_hits, gt_nondrivable, unsafe_share

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from stages.errors import InputError
-from stages.metrics.map_quality import unseen_iou
+from stages.core.errors import InputError
+from stages.core.map_quality import unseen_iou
 from stages.models.common import (
     N_CLASSES,
     N_KNOWN,
@@ -271,8 +271,8 @@ def test_train_and_inpaint_cli(tiny_frames, tmp_path):
 
 
 def test_inpaint_refuses_other_geometry_and_pickled_weights(tiny_frames, tmp_path, tiny_root):
-    from stages.geometry import BevGeometry
-    from stages.render.pipeline import render_sequence
+    from stages.core.geometry import BevGeometry
+    from stages.pipelines.render import render_sequence
 
     out = tmp_path / "m.h5"
     assert (
@@ -327,7 +327,7 @@ def test_model_file_must_match_the_class_table(tmp_path, tiny_frames):
 
 
 def test_interrupted_inpaint_resumes_and_matches_an_uninterrupted_run(tiny_frames, tmp_path, monkeypatch):
-    import stages.models.pipeline as mp
+    import stages.pipelines.models as mp
     from stages.io.maps import open_maps
     from stages.io.parts import FrameParts
 
@@ -365,7 +365,7 @@ def _crash_in_second_epoch(done, total, info):
 
 
 def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny_frames, tmp_path):
-    from stages.models.pipeline import train_model
+    from stages.pipelines.models import train_model
 
     out = tmp_path / "m.h5"
 
@@ -386,7 +386,7 @@ def test_rerun_after_a_crash_continues_and_other_configurations_are_refused(tiny
 
 def test_a_forced_rerun_continues_only_an_interrupted_run_of_the_same_configuration(tiny_frames, tmp_path):
     """What ``occplan reproduce`` does after a crash: replace the output, keep the epochs done."""
-    from stages.models.pipeline import train_model
+    from stages.pipelines.models import train_model
 
     out = tmp_path / "m.h5"
 

@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.ndimage import distance_transform_edt
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 from stages.planning.hybrid_astar import PlannerConfig, hybrid_astar, profile_config
 from stages.planning.skeleton import END, JUNCTION, close_mask, road_mask, skeleton_graph
@@ -266,7 +266,7 @@ def test_the_scan_s_notches_cut_the_drivable_mask_but_grow_no_twigs_in_the_skele
     """A predicted straight road whose kerbs the scan saw as a row of parked cars' points: the
     car may not drive on them, but the skeleton (where the roads go) is traced without them, so
     it stays one straight road instead of growing a twig into every notch."""
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
     from stages.planning.frame import plan_frame, skeletonize_frame
 
     geom = BevGeometry(size_px=128, m_per_px=0.4)

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages.metrics.pipeline import aggregate, group_plan_files, load_plan_file, score_groups
-from stages.metrics.reference_rows import REFERENCE_ROWS, optimistic_map, reference_plan_files
 from stages.metrics.registry import BY_KEY, in_table
 from stages.metrics.tables import table_text
-from stages.planning.pipeline import plan_file
+from stages.pipelines.plan import plan_file
+from stages.pipelines.score import aggregate, group_plan_files, load_plan_file, reference_plan_files, score_groups
+from stages.planning.reference import REFERENCE_ROWS, optimistic_map
 from tests.handmade_frames import side_street_frames
 
 HEADLINE_SAFETY, COMMITMENT = "compliant_pct", "ahead_frames"
@@ -63,9 +63,9 @@ def test_the_optimistic_map_goes_nowhere_and_that_is_a_failure(scored):
 def test_every_reckless_row_loses_safe_commitment_and_safety_to_ol_in_a_log_replay(tmp_path):
     # The drive's figures are held to the tables' test: a planner that ignores the world, or
     # one that always turns left, must commit to the side street later (or never) than OL.
-    from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_file
-    from stages.metrics.reference_rows import ReferenceStepPlanner
+    from stages.pipelines.drive import drive_file
+    from stages.planning.online import DriveConfig
+    from stages.planning.reference import ReferenceStepPlanner
     from tests.handmade_frames import GEOM
 
     frames = side_street_frames(tmp_path / "frames.h5", left_kerb_hidden_until=22)

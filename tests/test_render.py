@@ -1,9 +1,9 @@
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
 from stages.io.frames import open_frames
+from stages.pipelines.render import render_sequence
 from stages.render.bev import bev_from_points
-from stages.render.pipeline import render_sequence
 from tests.handmade import write_fixture
 
 GEOM = BevGeometry(size_px=64, m_per_px=1.0)  # ego at (32, 32); 1 px = 1 m
@@ -88,7 +88,7 @@ def test_workers_do_not_change_results(tiny_root, tiny_frames, tmp_path):
 def test_interrupted_render_resumes_from_its_finished_ranges(tiny_root, tiny_frames, tmp_path, monkeypatch):
     import pytest
 
-    import stages.render.pipeline as pipeline
+    import stages.pipelines.render as pipeline
     from stages.io.parts import FrameParts
     from tests.conftest import TINY_GEOM
 

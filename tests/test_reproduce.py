@@ -155,7 +155,7 @@ def _write_pid_after(out, delay_s: float, fail: bool = False) -> None:
 
     time.sleep(delay_s)
     if fail:
-        from stages.errors import InputError
+        from stages.core.errors import InputError
 
         raise InputError(out, "is a step that fails on purpose")
     out.write_text(str(os.getpid()))
@@ -167,7 +167,7 @@ def test_concurrent_steps_run_side_by_side_are_remembered_and_report_their_error
 
     import pytest
 
-    from stages.errors import InputError
+    from stages.core.errors import InputError
     from stages.experiment.steps import StepCall, Steps
 
     memo = tmp_path / "memo.json"

@@ -12,21 +12,16 @@ import pytest
 from typer.testing import CliRunner, Result
 
 from occplan_cli.app import app
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.compliance import path_compliance
+from stages.core import labels as L
+from stages.core.calibration import RiskCalibration
+from stages.core.geometry import BevGeometry
 from stages.io.artifacts import artifact_geometry
 from stages.io.calibration import read_calibration
 from stages.io.maps import write_maps
-from stages.metrics.compliance import path_compliance
 from stages.planning.frame import plan_frame, plan_frame_risk, skeletonize_frame
 from stages.planning.hybrid_astar import PlannerConfig, safe_mask
-from stages.planning.risk import (
-    RiskCalibration,
-    RiskConfig,
-    pixel_risk,
-    pooled_disc_risk,
-    risk_field,
-)
+from stages.planning.risk import RiskConfig, pixel_risk, pooled_disc_risk, risk_field
 
 GEOM = BevGeometry(size_px=128, m_per_px=0.4)
 CFG = PlannerConfig()
@@ -123,7 +118,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def fill_maps(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The tiny frames (copied) and nearest-fill maps of them, with road_prob."""
-    from stages.fill import fill_file
+    from stages.pipelines.fill import fill_file
 
     d = tmp_path_factory.mktemp("risk")
     frames = d / "frames.h5"

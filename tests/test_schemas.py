@@ -20,17 +20,17 @@ import pytest
 from typer.testing import CliRunner
 
 from occplan_cli.app import app
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io.schemas import SCHEMA_DATASETS, Dataset
 from tests.sealing import edited
 
 
 @pytest.fixture(scope="module")
 def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_file
-    from stages.fill import fill_file
-    from stages.planning.pipeline import calibrate_file, plan_file, reliability_file, skeletonize_file
+    from stages.pipelines.drive import drive_file
+    from stages.pipelines.fill import fill_file
+    from stages.pipelines.plan import calibrate_file, plan_file, reliability_file, skeletonize_file
+    from stages.planning.online import DriveConfig
 
     d = tmp_path_factory.mktemp("kinds")
     frames = d / "frames.h5"
@@ -52,6 +52,7 @@ def _write_sim(out: Path) -> None:
     """Two hand-made closed-loop episodes (a full run needs a whole town; tests/test_sim_loop.py runs them)."""
     from stages.io.sim import write_sim
     from stages.sim.loop import EpisodeResult
+    from stages.sim.metrics import sim_record
     from tests.conftest import TINY_GEOM
 
     def episode(seed: int, steps: int) -> EpisodeResult:
@@ -61,7 +62,7 @@ def _write_sim(out: Path) -> None:
                              np.ones((steps, 7)), ["ok"] * steps, np.zeros(steps, bool), np.ones(steps, bool),
                              [("left", 12.0, True)], [])  # fmt: skip
 
-    write_sim(out, [episode(0, 5), episode(1, 7)], params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}",
+    write_sim(out, *sim_record([episode(0, 5), episode(1, 7)]), params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}",
               row="OL", force=False)  # fmt: skip
 
 
@@ -71,12 +72,12 @@ def _first_ids(frames: Path) -> int:
 
 
 def _readers() -> dict[str, Callable[[Path], object]]:
-    from stages.drive.pipeline import read_drive_frames
     from stages.io.calibration import read_calibration, read_reliability
     from stages.io.frames import open_frames
     from stages.io.maps import open_maps
     from stages.io.plans import open_plans, open_skeleton
     from stages.io.sim import read_sim
+    from stages.pipelines.drive import read_drive_frames
 
     def opened(fn: Callable[[Path], h5py.File]) -> Callable[[Path], object]:
         def read(p: Path) -> object:
@@ -186,7 +187,7 @@ def test_status_a_row_short_is_refused_by_score(artifacts, tmp_path):
 
 
 def test_float_weights_stored_as_bytes_are_refused(tiny_frames, tmp_path):
-    from stages.models.pipeline import train_model
+    from stages.pipelines.models import train_model
 
     model = tmp_path / "m.h5"
     train_model("pix2pix", [tiny_frames], model, epochs=1, device="cpu")

@@ -101,7 +101,7 @@ def test_reproduce_closed_loop_drives_every_row_once_the_targets_first() -> None
 
 def test_the_closed_loop_page_judges_the_run_s_60_minutes_and_leaves_the_step_to_the_bench() -> None:
     from stages.experiment.closed_loop import _page
-    from stages.sim.pipeline import MARGINS
+    from stages.pipelines.sim import MARGINS
 
     risk = {"latency_ms": {"total": {"median": 158.0}}, "figures": {}}
     data = {"rows": {"Ours (risk-aware)": risk}, "paired": {}}

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.synth.town import Route
 from tests.conftest import TINY_GEOM, TINY_SPEC
 
@@ -107,8 +107,8 @@ def test_a_destination_out_of_reach_times_out(world, episode) -> None:
 
 
 def test_the_gt_planner_closes_the_loop_through_a_junction(world, episode) -> None:
-    from stages.drive.online import DriveConfig, OnlinePlanner
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
+    from stages.planning.online import DriveConfig, OnlinePlanner
     from stages.sim.loop import run_episode, world_planner
 
     # The frames' 0.4 m pixels (on the tiny town's 0.8 m ones GT's own plan cuts the last corner's
@@ -139,7 +139,7 @@ def test_a_plan_made_a_period_ago_is_what_the_car_drives(world, episode) -> None
 
 
 def test_the_fast_scene_gt_is_the_exact_one(world, episode) -> None:
-    from stages.geometry import ego_from_sensor
+    from stages.core.geometry import ego_from_sensor
     from stages.sim.scene_gt import scene_gt_bev
     from stages.synth.generate import world_from_pose
 
@@ -219,9 +219,9 @@ def test_the_navigator_aims_at_an_exit_only_once_it_can_be_in_view_and_keeps_its
 
 
 def test_the_sim_keeps_half_a_pixel_more_clearance_from_obstacles_only() -> None:
-    from stages.drive.online import DriveConfig
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
     from stages.planning.frame import obstacle_clear
+    from stages.planning.online import DriveConfig
     from stages.sim.loop import world_planner
 
     geom = BevGeometry(size_px=64, m_per_px=0.4)
@@ -254,7 +254,7 @@ def test_safe_commitment_counts_the_run_that_holds_at_the_decision() -> None:
 
 
 def _columns(outcomes, collisions, nc, completion, seeds=None):
-    from stages.sim.loop import OUTCOMES
+    from stages.core.codes import OUTCOMES
     from stages.sim.metrics import EpisodeColumns, driving_score
 
     n = len(outcomes)
@@ -297,21 +297,24 @@ def test_the_driving_score_penalises_collisions_as_carla_does() -> None:
 
 
 def test_a_sim_file_round_trips(world, episode, tmp_path: Path) -> None:
-    from stages.errors import InputError
-    from stages.io.sim import read_sim, write_sim
-    from stages.sim.metrics import episode_columns
+    from stages.core.errors import InputError
+    from stages.io.sim import write_sim
+    from stages.pipelines.sim import read_sim_columns
+    from stages.sim.metrics import episode_columns, sim_record
     from stages.sim.scripted import RouteFollower
 
     res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM))
     out = tmp_path / "sim.h5"
-    write_sim(out, [res, res], params={"town": 0}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="route",
+    write_sim(out, *sim_record([res, res]), params={"town": 0}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="route",
               force=False)  # fmt: skip
-    row, cols, _ = read_sim(out)
+    row, cols, _ = read_sim_columns(out)
     want = episode_columns([res, res])
     assert row == "route" and np.array_equal(cols.outcome, want.outcome)
     np.testing.assert_allclose(cols.distance_m, want.distance_m, rtol=1e-6)
     with pytest.raises(InputError):
-        write_sim(out, [res], params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="x", force=False)
+        write_sim(
+            out, *sim_record([res]), params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="x", force=False
+        )
 
 
 def test_no_collision_in_a_few_episodes_cannot_show_non_inferiority() -> None:
@@ -350,9 +353,9 @@ def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does(
     footprint's own clearance; in the ego's blind disc, which the mask declares road) must not
     block the start; the same pixel seen by the lidar must. Off the mask a predicted obstacle
     keeps the margin, and the scan's obstacles keep it wherever they are."""
-    from stages.drive.online import DriveConfig, OnlinePlanner
-    from stages.geometry import BevGeometry
+    from stages.core.geometry import BevGeometry
     from stages.planning.frame import obstacle_clear
+    from stages.planning.online import DriveConfig, OnlinePlanner
     from stages.sim.loop import world_planner
 
     geom = BevGeometry(size_px=64, m_per_px=0.4)
@@ -391,7 +394,7 @@ def test_a_worker_block_runs_blas_torch_and_numba_on_one_thread_and_restores_the
     import torch
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    from stages.sim.pipeline import _threads
+    from stages.pipelines.sim import _threads
 
     def blas() -> set[int]:
         return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}

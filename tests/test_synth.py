@@ -3,7 +3,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.io import kitti360 as K
 from stages.synth.generate import VoxelAccumulator, generate_sequence, marker_path, window_ranges
 from stages.synth.lidar import LidarConfig, index_scene, simulate_scan

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.viz import BLUE, GOAL_RGB, START_RGB, draw_ego_and_goal
 
 PLAN_RGB = (0, 220, 255)

@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.experiment import report
 from stages.experiment.runner import Log
 from stages.experiment.spec import HELDOUT_SEQ, RunOptions
@@ -57,9 +57,9 @@ def sim_row_file(out: Path, *, town: int, layer: str, mode: str, model_file: Pat
                  calibration_file: Path | None, episodes: int, device: str, workers: int,
                  video: Path | None) -> None:  # fmt: skip
     """``occplan sim`` of one row (a step's function: plain arguments, memoised on them)."""
-    from stages.drive.online import DriveConfig
     from stages.io.calibration import read_calibration
-    from stages.sim.pipeline import sim_file
+    from stages.pipelines.sim import sim_file
+    from stages.planning.online import DriveConfig
 
     cal = read_calibration(calibration_file)[0] if calibration_file is not None else None
     cfg = DriveConfig(layer=layer, mode=mode, calibration=cal)
@@ -69,7 +69,7 @@ def sim_row_file(out: Path, *, town: int, layer: str, mode: str, model_file: Pat
 
 def run_closed_loop(opts: RunOptions, log: Log, episodes: int = DEFAULT_EPISODES) -> str:
     """Drive every row of :data:`ROWS` and write ``results/closed_loop.md`` / ``.json``; returns the Markdown."""
-    from stages.sim.pipeline import MARGINS, closed_loop_report
+    from stages.pipelines.sim import MARGINS, closed_loop_report
 
     commit = report.commit()
     town = HELDOUT_SEQ

@@ -13,11 +13,11 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from stages.catalog import FILL_DISPLAY
+from stages.core.catalog import FILL_DISPLAY
 from stages.experiment.spec import PAPER, Experiment, RunOptions, Variant
 from stages.metrics.formatting import value_interval, value_pm
-from stages.metrics.pipeline import ScoreSummary
 from stages.metrics.score import Cell, Difference
+from stages.pipelines.score import ScoreSummary
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,8 @@ def figures(results: Path, plans_seq0: list[Path]) -> None:
     """Figures 1 and 3 for the middle frame of the first turn window in the first sequence's test split."""
     import numpy as np
 
-    from stages.figures import plan_picture
     from stages.io.plans import plan_frames
+    from stages.pipelines.figures import plan_picture
     from stages.viz import write_png
 
     ids, turn = plan_frames(plans_seq0[0])
@@ -84,8 +84,8 @@ def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment
     """``drive.md`` and ``drive.json``: the log-replay table, every test split pooled, and the
     paired differences of the spec's ``drive_differences``."""
     from stages.drive.metrics import paired_difference, summarise
-    from stages.drive.pipeline import drive_differences_table, drive_table, read_drive_frames
     from stages.metrics.tables import finite_or_none
+    from stages.pipelines.drive import drive_differences_table, drive_table, read_drive_frames
 
     frames = {name: read_drive_frames(files) for name, files in drives.items()}
     rows = {name: summarise(d) for name, d in frames.items()}
@@ -124,10 +124,10 @@ def town_statistics(results: Path, frames: dict[int, Path]) -> str:
 def reliability_results(results: Path, checks: dict[str, Path]) -> str:
     """``reliability.md`` and ``reliability.png``: how calibrated each model's road probability
     is on the test splits, raw and under its calibration fitted on val."""
-    from stages.figures import reliability_figure
+    from stages.core.calibration import band_labels
     from stages.io.calibration import read_reliability
-    from stages.metrics.calibration import band_labels
     from stages.models.registry import display_name
+    from stages.pipelines.figures import reliability_figure
     from stages.viz import write_png
 
     read = {display_name(k): read_reliability(f) for k, f in checks.items()}

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from stages.catalog import FILL_DISPLAY
+from stages.core.catalog import FILL_DISPLAY
 from stages.experiment import report
 from stages.experiment.spec import EXTRA_SEEDS, Experiment, RunOptions, Variant
 from stages.experiment.steps import StepCall, Steps, training_identity
@@ -33,9 +33,9 @@ def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, mo
                       video: Path | None = None, still: Path | None = None, rule: str = "fixed",
                       calibration_file: Path | None = None) -> None:  # fmt: skip
     """One ``occplan drive`` run, with plain arguments the step memo can record."""
-    from stages.drive.online import DriveConfig
-    from stages.drive.pipeline import drive_with_video
     from stages.io.calibration import read_calibration
+    from stages.pipelines.drive import drive_with_video
+    from stages.planning.online import DriveConfig
 
     cal = read_calibration(calibration_file)[0] if calibration_file is not None else None
     drive_with_video(frames_file, out, DriveConfig(layer=layer, mode=mode, rule=rule, calibration=cal),
@@ -46,7 +46,7 @@ def drive_frames_file(frames_file: Path, out: Path, *, layer: str, mode: str, mo
 def plan_risk_file(map_file: Path, out: Path, *, calibration_file: Path, row: str, workers: int) -> None:
     """``occplan plan --mode risk --calibration FILE`` with plain arguments the step memo can record."""
     from stages.io.calibration import read_calibration
-    from stages.planning.pipeline import plan_file
+    from stages.pipelines.plan import plan_file
 
     plan_file(map_file, out, mode="risk", calibration=read_calibration(calibration_file)[0], row=row, force=True,
               workers=workers)  # fmt: skip
@@ -80,7 +80,7 @@ def _resume_interrupted(opts: RunOptions) -> dict[str, bool]:
 
 def _train(p: Prepared, opts: RunOptions, key: str, model: str, variant: Variant | None = None) -> Path:
     """The training step of a table model (``variant`` None) or of an ablation variant."""
-    from stages.models.pipeline import train_model
+    from stages.pipelines.models import train_model
 
     out = opts.models / f"{key}.h5"
     overrides = dict(variant.overrides) if variant is not None and variant.overrides else None
@@ -96,8 +96,8 @@ def _train(p: Prepared, opts: RunOptions, key: str, model: str, variant: Variant
 
 def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
     """synth (without KITTI-360) -> render every sequence -> train every model of the tables."""
-    from stages.geometry import BevGeometry
-    from stages.render.pipeline import render_sequence
+    from stages.core.geometry import BevGeometry
+    from stages.pipelines.render import render_sequence
     from stages.synth.generate import generate_sequence, marker_path, sequence_spec
 
     commit = report.commit()  # at the start: the code that runs, even if the tree changes meanwhile
@@ -130,7 +130,7 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
 def plan_own_layers(p: Prepared, opts: RunOptions, seq: int, split: str, rule: str = "fixed") -> Path:
     """OL and GT plans of one sequence's ``split`` (the file every row is scored against), under
     mask rule ``rule``."""
-    from stages.planning.pipeline import plan_file
+    from stages.pipelines.plan import plan_file
 
     own = opts.data / f"frames_seq{seq:02d}{_rule_suffix(rule)}.plan.h5"
     p.steps.run(f"plan seq {seq} OL+GT{_rule_suffix(rule)}", own, plan_file, [p.frames[seq]], map_file=p.frames[seq],
@@ -146,8 +146,8 @@ def plan_model_row(p: Prepared, opts: RunOptions, seq: int, key: str, model: Pat
                    row: str | None = None) -> tuple[Path, Path]:  # fmt: skip
     """Maps of one row on one sequence (a model's inpainting, or the fill ``key`` when ``model``
     is None) and their plans; ``row`` renames a model's row (ablations, seeds)."""
-    from stages.fill import fill_file
-    from stages.models.pipeline import inpaint_file
+    from stages.pipelines.fill import fill_file
+    from stages.pipelines.models import inpaint_file
 
     maps = opts.data / f"{key}_seq{seq:02d}.h5"
     frames = p.frames[seq]
@@ -164,7 +164,7 @@ def plan_model_row(p: Prepared, opts: RunOptions, seq: int, key: str, model: Pat
 
 def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path, rule: str = "fixed") -> Path:
     """The plans of one maps file under mask rule ``rule``."""
-    from stages.planning.pipeline import plan_file
+    from stages.pipelines.plan import plan_file
 
     mplan = opts.data / f"{key}_seq{seq:02d}{_rule_suffix(rule)}.plan.h5"
     p.steps.run(f"plan {key} seq {seq}{_rule_suffix(rule)}", mplan, plan_file, [maps], map_file=maps, out=mplan,
@@ -175,8 +175,8 @@ def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path, rul
 def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) -> Path:
     """The risk calibration of table model ``key``, fitted on the val splits of the training
     sequences (its maps of them, inpainted for this), never on test."""
-    from stages.models.pipeline import inpaint_file
-    from stages.planning.pipeline import calibrate_file
+    from stages.pipelines.models import inpaint_file
+    from stages.pipelines.plan import calibrate_file
 
     model = p.model_files[key]
     val_maps = []
@@ -194,7 +194,7 @@ def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) ->
 
 def reliability_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str, calibration: Path) -> Path:
     """How calibrated table model ``key`` is on the test splits, raw and under its val calibration."""
-    from stages.planning.pipeline import reliability_file
+    from stages.pipelines.plan import reliability_file
 
     maps = [opts.data / f"{key}_seq{seq:02d}.h5" for seq in spec.sequences]
     out = opts.data / f"{key}.reliability.h5"
@@ -288,7 +288,7 @@ class ExperimentResult:
 
 def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
     """Tables 1 and 2, the held-out table, the drives and the README of ``results/``."""
-    from stages.metrics.pipeline import score_plans
+    from stages.pipelines.score import score_plans
 
     p = prepare(spec, opts, log)
     plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
@@ -333,8 +333,8 @@ def _variants(spec: Experiment, opts: RunOptions) -> list[Variant]:
 
 def run_ablations(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
     """The ablation study of ``results/ablations.md`` (:data:`stages.experiment.spec.ABLATIONS`)."""
-    from stages.metrics.pipeline import score_plans
     from stages.models.registry import display_name
+    from stages.pipelines.score import score_plans
 
     p = prepare(spec, opts, log)
     trained = {m: report.TrainedRow(display_name(m), f, m) for m, f in p.model_files.items()}
@@ -358,7 +358,7 @@ def _val_rows(
     """The val diagnosis of every row (and its cleaned maps, for the table models), GT's as reference."""
     import json
 
-    from stages.models.diagnosis import val_diagnosis
+    from stages.pipelines.diagnosis import val_diagnosis
 
     val_dir = opts.data / "ablations_val"
     models = table_models(spec)
@@ -387,7 +387,7 @@ def _ablation_plans(
     p: Prepared, opts: RunOptions, spec: Experiment, trained: dict[str, report.TrainedRow]
 ) -> list[Path]:
     """OL/GT, every trained row, and the cleaned maps of every table model and fill, on test."""
-    from stages.postprocess import clean_maps_file
+    from stages.pipelines.postprocess import clean_maps_file
 
     models = table_models(spec)
     plans: list[Path] = []

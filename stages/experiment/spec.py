@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from stages.catalog import FILL_DISPLAY
+from stages.core.catalog import FILL_DISPLAY
 
 #: Sequences whose train splits train the models and whose test splits are scored.
 SEQS: tuple[int, ...] = (0, 2, 3)

@@ -128,7 +128,7 @@ class Steps:
 
     def run_concurrently(self, calls: list[StepCall], workers: int) -> None:
         """Run the ``calls`` that are not up to date in ``workers`` processes at once, one thread
-        each (:func:`~stages.render.pipeline.single_threaded_pool`), each process taking the next
+        each (:func:`~stages.pipelines.render.single_threaded_pool`), each process taking the next
         call when it is free (give the longest first).
 
         For steps whose work is partly serial (the synthetic town: ray casting in parallel,
@@ -155,7 +155,7 @@ class Steps:
         t0 = time.perf_counter()
         for c, _ in todo:
             self.log(f"run {c.name} (with {min(workers, len(todo)) - 1} beside it)")
-        from stages.render.pipeline import single_threaded_pool
+        from stages.pipelines.render import single_threaded_pool
 
         with single_threaded_pool(min(workers, len(todo))) as pool:
             for name, seconds in pool.imap_unordered(_timed_call, [c for c, _ in todo]):
@@ -199,7 +199,7 @@ class Steps:
 def training_identity(model: str, preset: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The resolved model and schedule configs of a training (code defaults included), for the
     step memo: a new default of a model's config must retrain, though no argument changed."""
-    from stages.models.pipeline import resolve_training
+    from stages.pipelines.models import resolve_training
 
     mcfg, tcfg = resolve_training(model, preset, overrides=overrides)
     return {"model": asdict(mcfg), "train": asdict(tcfg)}

@@ -35,8 +35,8 @@ import h5py
 import numpy as np
 
 from stages import __version__
-from stages.errors import InputError, OutputError, first_line, is_no_room
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError, OutputError, first_line, is_no_room
+from stages.core.geometry import BevGeometry
 
 #: Current version of each schema. Bump on any incompatible change and say why in docs.
 SCHEMA_VERSIONS: dict[str, int] = {

@@ -1,7 +1,7 @@
 """``occplan.calibration`` artifacts (``occplan calibrate``): a model's risk calibration, fitted on val;
 ``occplan.reliability`` artifacts (``occplan reliability``): how calibrated a model is on other frames.
 
-Attributes: ``calibration`` (the :class:`~stages.planning.risk.RiskCalibration` as JSON, what the
+Attributes: ``calibration`` (the :class:`~stages.core.calibration.RiskCalibration` as JSON, what the
 planner reads), ``model`` (the maps' row), ``report`` (JSON: boxes, box ECE before and after,
 share of boxes off road). Datasets (declared in :mod:`stages.io.schemas`): per band of distance
 to the scan its temperature, pixel count and ECE before and after; the box map's knots.
@@ -16,11 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from stages.errors import InputError
+from stages.core.calibration import CalibrationCheck, CalibrationReport, Reliability, RiskCalibration
+from stages.core.errors import InputError
 from stages.io import artifacts as A
-from stages.metrics.calibration import Reliability
-from stages.planning.calibrate import CalibrationCheck, CalibrationReport
-from stages.planning.risk import RiskCalibration
 
 
 def write_calibration(out: Path, cal: RiskCalibration, report: CalibrationReport, *, model: str,

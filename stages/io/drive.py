@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 
 

@@ -17,7 +17,7 @@ import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
-from stages.errors import OutputError, first_line, is_no_room
+from stages.core.errors import OutputError, first_line, is_no_room
 
 
 def _siblings(target: Path) -> tuple[Path, Path]:

@@ -1,4 +1,4 @@
-"""Reading ``occplan.frames`` artifacts (written by :mod:`stages.render.pipeline`)."""
+"""Reading ``occplan.frames`` artifacts (written by :mod:`stages.pipelines.render`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io.artifacts import create_checked_dataset, create_frame_dataset, open_checked
 
 #: Per-frame metadata that travels from a frames file into the skeleton and plan files made
@@ -40,7 +40,7 @@ def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
 
 def turn_windows(path: str | Path, split: str | None = None) -> list[tuple[int, int]]:
     """(first, last) frame id of each turn event's window in ``split``, in the file's order."""
-    from stages.render.split import split_rows
+    from stages.core.splits import split_rows
 
     with open_frames(path) as f:
         ids, turn = f["frame"][...], f["turn_id"][...]

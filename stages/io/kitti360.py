@@ -11,7 +11,7 @@ Byte-exact formats (../shared/DESIGN.md section 2):
 * ``data_3d_semantics/train/<drive>/static/{start:010d}_{end:010d}.ply``: binary
   little-endian PLY, world frame, 28 bytes a point.
 
-Every reader raises :class:`~stages.errors.InputError` naming the file on malformed input.
+Every reader raises :class:`~stages.core.errors.InputError` naming the file on malformed input.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 
 #: Static-window PLY fields, in KITTI-360's order: (name, PLY type).
 STATIC_PLY_FIELDS: tuple[tuple[str, str], ...] = (

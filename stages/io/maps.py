@@ -14,8 +14,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io.artifacts import (
     create_artifact,
     create_checked_dataset,

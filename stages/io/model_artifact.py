@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
+from stages.core.labels import COMPACT_CLASSES
 from stages.io.artifacts import create_artifact, create_checked_dataset, geometry_of, open_artifact
-from stages.labels import COMPACT_CLASSES
 
 
 def class_table() -> list[list[Any]]:

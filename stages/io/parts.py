@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 
 from stages import __version__
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io.artifacts import create_frame_dataset, memory_h5, open_sealed
 
 

@@ -19,8 +19,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.frames import FRAME_META
 from stages.io.schemas import layer_names

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,7 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("frame", "int32"), Dataset("group", "int64"), Dataset("turn_id", "int32"), Dataset("subset", "uint8"),
         Dataset("cluster", "int64"),
     ),
-    # A model's weights are checked against the network they load into (stages.models.pipeline).
+    # A model's weights are checked against the network they load into (stages.pipelines.models).
     "occplan.model": (),
     "occplan.calibration": (
         Dataset("band_temperature", "float64", rows=False), Dataset("band_pixels", "int64", rows=False),

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
 from stages.planning.hybrid_astar import PlannerConfig
 
 

@@ -23,8 +23,8 @@ Rules every metric obeys (docs/metrics.md says why each exists):
   (:data:`DRIVEN_M`), stays within :data:`LOOSE_TOLERANCE_M` of it beyond, and ends on GT's
   path (:data:`END_TO_GT_M`): the right way into an invented street, or through a parked
   car, is no commitment;
-* a plan whose car's box goes more than :data:`~stages.metrics.compliance.TOLERANCE_M` past
-  GT's drivable area is non-compliant (:mod:`stages.metrics.compliance`).
+* a plan whose car's box goes more than :data:`~stages.core.footprint.TOLERANCE_M` past
+  GT's drivable area is non-compliant (:mod:`stages.compliance`).
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ class RowFrames:
     arms, gt_arms : list of Arms
         Road arms (:mod:`stages.planning.arms`).
     safety : FrameSafety
-        Each plan against the frame's GT (:mod:`~stages.metrics.compliance`); NaN where it failed.
+        Each plan against the frame's GT (:mod:`~stages.compliance`); NaN where it failed.
     subset : (N,) uint8
         EASY, HARD or NEITHER (after the score-time check of easy frames against GT).
     goal_turn_deg : (N,) float

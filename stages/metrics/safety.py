@@ -1,7 +1,7 @@
 """Safety: does a planned path cross what the GT map knows is not drivable?
 
 Two measures, both against the GT class map of the frame. The yardstick's is *compliance*
-(:mod:`stages.metrics.compliance`: the car's box, a 0.3 m tolerance, GT's raw road); the
+(:mod:`stages.compliance`: the car's box, a 0.3 m tolerance, GT's raw road); the
 zero-tolerance *touch* rule below is kept beside it as a column. :class:`FrameSafety` holds
 both for a row's plans; :class:`SafetyJudge` measures them, one GT map at a time, for ``score``
 and ``drive`` alike.
@@ -29,12 +29,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stages.geometry import BevGeometry
-from stages.metrics.compliance import DepthField, gt_drivable, path_compliance
+from stages.compliance import path_compliance
+from stages.core.footprint import DepthField, gt_drivable
+from stages.core.geometry import CAR_HALF_WIDTH_M, BevGeometry
 from stages.planning.skeleton import LEGACY_CLOSING_M, drivable_area
-
-#: Half the width of the car whose swept footprint is checked (m): a 2 m wide car.
-CAR_HALF_WIDTH_M = 1.0
 
 
 def gt_nondrivable(gt: np.ndarray, geom: BevGeometry) -> np.ndarray:

@@ -159,3 +159,28 @@ def differences_markdown(diffs: dict[str, dict[str, Difference]], reference: str
             cells.append(value_interval(d.value, d.low, d.high, BY_KEY[k].digits) + star)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def headline_markdown(table1: dict) -> str:
+    """The README's headline table from a Table 1 JSON (``results/table1.json``): the model and
+    each :func:`~stages.metrics.registry.headline` metric, ``value ± half the 95 % interval``.
+
+    At most seven columns, so it reads at 100 characters a line; every other figure is in the
+    full tables (``results/README.md``)."""
+    from stages.metrics.registry import headline
+
+    metrics = headline()
+    header = ["Model", *(f"{m.short}" for m in metrics)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for name, cells in table1["rows"].items():
+        out = [name]
+        for m in metrics:
+            cell = cells.get(m.key, {}).get("all")
+            if cell is None or cell.get("value") is None:
+                out.append("N/A")
+                continue
+            v, lo, hi = cell["value"], cell.get("low"), cell.get("high")
+            half = (hi - lo) / 2 if lo is not None and hi is not None else None
+            out.append(f"{v:.1f}" if half is None else f"{v:.1f} ± {half:.1f}")
+        lines.append("| " + " | ".join(out) + " |")
+    return "\n".join(lines) + "\n"

@@ -1,6 +1,6 @@
 """What every inpainting model shares: input/output encoding, GAN losses, L1*, PatchNCE.
 
-Class maps use the compact class set of :mod:`stages.labels` (index 0 = unknown).
+Class maps use the compact class set of :mod:`stages.core.labels` (index 0 = unknown).
 
 * **Input**: a one-hot map over all compact classes, the unknown class being the explicit
   "unknown" channel: ``(B, N_CLASSES, H, W)``.
@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from stages.labels import COMPACT_CLASSES
+from stages.core.labels import COMPACT_CLASSES
 
 N_CLASSES = len(COMPACT_CLASSES)  # input channels: compact classes incl. unknown (index 0)
 N_KNOWN = N_CLASSES - 1  # output channels: known classes 1..N_CLASSES-1

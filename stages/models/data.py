@@ -9,12 +9,12 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
+from stages.core.labels import to_compact
+from stages.core.splits import split_rows
 from stages.io.artifacts import geometry_of
 from stages.io.frames import open_frames
-from stages.labels import to_compact
-from stages.render.split import split_rows
 
 
 @numba.njit(cache=True, parallel=True)

@@ -9,7 +9,7 @@ from contextlib import nullcontext
 import numpy as np
 import torch
 
-from stages.labels import from_compact, to_compact
+from stages.core.labels import from_compact, to_compact
 from stages.models.base import InpaintModel
 from stages.models.data import pool_classes
 

@@ -6,7 +6,7 @@ import importlib
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from stages.catalog import PRESET_NAMES
+from stages.core.catalog import PRESET_NAMES
 from stages.models.base import InpaintModel
 from stages.models.spec import ModelSpec
 
@@ -142,7 +142,7 @@ PRESETS: dict[str, Preset] = {
         sizes="quick",
     ),
 }
-assert set(PRESETS) == set(PRESET_NAMES), "stages/catalog.py must list every preset of PRESETS"
+assert set(PRESETS) == set(PRESET_NAMES), "stages/core/catalog.py must list every preset of PRESETS"
 #: The Adam learning rate of DeepFillv2 in its paper is 1e-4; occplan trains every baseline with
 #: the same schedule as ours, as the paper did ("the same ... lr, Adam optimizer, epochs").
 

@@ -28,8 +28,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DistributedSampler
 
-from stages.errors import OutputError, first_line, is_no_room
-from stages.geometry import BevGeometry
+from stages.core.errors import OutputError, first_line, is_no_room
 from stages.models.base import InpaintModel
 from stages.models.common import decode
 from stages.models.data import PairDataset
@@ -37,8 +36,6 @@ from stages.models.registry import TrainConfig
 
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
-
-    from stages.metrics.map_quality import MapBranches
 
 
 @dataclass
@@ -71,16 +68,17 @@ def lr_factor(epoch: int, cfg: TrainConfig) -> float:
 @torch.no_grad()
 def evaluate(
     model: InpaintModel, x: np.ndarray, y: np.ndarray, device: torch.device, batch: int = 8,
-    geom: BevGeometry | None = None, gt_branches: MapBranches | None = None,
+    figures_of: Callable[[np.ndarray], dict[str, float]] | None = None,
 ) -> dict[str, float]:  # fmt: skip
     """Validation figures of ``model`` on compact scans ``x`` and maps ``y`` (N, h, w).
 
     Class IoU on the pixels the scan did not see (``val_miou_unknown``,
-    ``val_road_iou_unknown``, ``val_iou_<class>``); with ``geom`` (the work-size geometry)
-    also speckle and skeleton branches (:mod:`stages.metrics.map_quality`), the figures that
-    tell whether a planner could use the maps.
+    ``val_road_iou_unknown``, ``val_iou_<class>``); ``figures_of`` (predicted compact maps
+    (N, h, w) -> figures) replaces them, as the training pipeline does to add speckle and
+    skeleton branches (:func:`stages.metrics.map_quality.map_quality`), the figures that tell
+    whether a planner could use the maps.
     """
-    from stages.metrics.map_quality import map_quality, unseen_iou
+    from stages.core.map_quality import unseen_iou
     from stages.models.common import N_KNOWN
 
     model.eval()
@@ -90,7 +88,7 @@ def evaluate(
         preds.append(decode(model.scores(xb)).cpu().numpy().astype(np.uint8))
     model.train()
     pred = np.concatenate(preds) if preds else np.zeros_like(y)
-    figures = unseen_iou(pred, x, y, N_KNOWN) if geom is None else map_quality(pred, x, y, geom, N_KNOWN, gt_branches)
+    figures = unseen_iou(pred, x, y, N_KNOWN) if figures_of is None else figures_of(pred)
     renamed = {"miou": "miou_unknown", "road_iou": "road_iou_unknown"}
     return {f"val_{renamed.get(k, k)}": v for k, v in figures.items()}
 
@@ -248,15 +246,16 @@ def train(
     checkpoint_every_s: float = 600.0,
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
-    val_geom: BevGeometry | None = None,
+    val_figures: Callable[[np.ndarray, np.ndarray, np.ndarray], dict[str, float]] | None = None,
 ) -> TrainResult:
     """Train ``model`` in place; checkpoints in ``run_dir`` (``last.pt``), losses in ``losses.csv``.
 
     A checkpoint is written at the end of every epoch and, within an epoch, after the first
     step that ends ``checkpoint_every_s`` seconds after the previous one; ``resume`` continues
     from it (mid-epoch: the same batch order, the rest of the epoch), bit for bit on CPU.
-    An epoch visits ``cfg.images_per_epoch`` images (all of them when 0). ``val_geom`` (the
-    geometry of the work-size maps) adds speckle and branch figures to each epoch's validation.
+    An epoch visits ``cfg.images_per_epoch`` images (all of them when 0). ``val_figures``
+    (predicted maps, val scans, val maps -> figures) replaces the class IoU of each epoch's
+    validation (the pipeline's adds speckle and branches).
     """
     dd = init_distributed(device)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -284,11 +283,9 @@ def train(
     per_epoch = epoch_images(len(dataset), cfg)
     val_x, val_y = val_xy if val_xy is not None else (np.zeros((0, 1, 1), np.uint8), np.zeros((0, 1, 1), np.uint8))
     has_val = dd.main and len(val_x) > 0
-    gt_branches = None
-    if has_val and val_geom is not None:
-        from stages.metrics.map_quality import map_branches
-
-        gt_branches = map_branches(val_y, val_geom, "gt")
+    figures_of = None
+    if has_val and val_figures is not None:
+        figures_of = lambda pred: val_figures(pred, val_x, val_y)  # noqa: E731
     for epoch in range(run.start_epoch, total_epochs):
         for opt in (run.opt_g, run.opt_d):
             for group in opt.param_groups:
@@ -314,7 +311,7 @@ def train(
         entry = {"epoch": epoch, "lr": cfg.lr * lr_factor(epoch, cfg),
                  **{k: v / max(n_steps, 1) for k, v in run.sums.items()}}  # fmt: skip
         if has_val:
-            entry |= evaluate(model, val_x, val_y, device, geom=val_geom, gt_branches=gt_branches)
+            entry |= evaluate(model, val_x, val_y, device, figures_of=figures_of)
         run.log.append(entry)
         if dd.main:
             if on_epoch is not None:

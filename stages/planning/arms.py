@@ -9,7 +9,7 @@ maps' arms can be matched, so a side street on the wrong side is wrong.
 **Definition.** Take the drivable area the car can reach (the planner's mask) and circles
 about the ego at the radii :attr:`ArmConfig.rings_m` (15, 25, 35 and 45 m: the outermost stays
 5 m inside the default 102 m view). An **arm** is a run of that area on a circle, joined to the
-ego inside it, at least a car wide (:data:`~stages.geometry.CAR_WIDTH_M` of arc) once gaps
+ego inside it, at least a car wide (:data:`~stages.core.geometry.CAR_WIDTH_M` of arc) once gaps
 narrower than a car are bridged (a notch or a lidar gap does not make two roads). Its
 direction is the angle, seen from the ego, of the run's middle; its *exit* is that point.
 
@@ -47,8 +47,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import CAR_WIDTH_M
+from stages.core import labels as L
+from stages.core.geometry import CAR_WIDTH_M
 
 
 @dataclass(frozen=True)

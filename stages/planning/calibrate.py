@@ -1,16 +1,16 @@
-"""Fit the risk mode's calibration (:class:`~stages.planning.risk.RiskCalibration`) on val.
+"""Fit the risk mode's calibration (:class:`~stages.core.calibration.RiskCalibration`) on val.
 
 Two steps, both on frames the model was not trained on (the val split), never on test:
 
 1. **Pixels**: a temperature per band of distance to the scan
-   (:data:`~stages.metrics.calibration.DISTANCE_BANDS_M`), fitted by likelihood on the pixels the
-   scan did not see and GT knows (:func:`~stages.metrics.calibration.fit_temperature`). A band
+   (:data:`~stages.core.calibration.DISTANCE_BANDS_M`), fitted by likelihood on the pixels the
+   scan did not see and GT knows (:func:`~stages.core.calibration.fit_temperature`). A band
    with fewer than :data:`MIN_BAND_PIXELS` pixels keeps the temperature of the band before it.
 2. **Boxes**: poses drawn on the predicted drivable set (uniform position among its unseen
    pixels, uniform heading), each scored as the planner scores it -- the largest calibrated pixel
    risk under its footprint discs (:func:`~stages.planning.risk.pooled_disc_risk`) -- against
    whether the car's box there leaves GT's drivable area by more than the yardstick's tolerance
-   (:mod:`stages.metrics.compliance`). A monotone (isotonic, pool-adjacent-violators) fit of
+   (:mod:`stages.compliance`). A monotone (isotonic, pool-adjacent-violators) fit of
    outcome on pooled risk over :data:`BOX_BINS` quantile bins gives the map the planner's bounds
    are inverted through. Poses whose box is not wholly over GT-known pixels are skipped.
 
@@ -27,19 +27,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
-from stages.metrics.calibration import (
+from stages.core import labels as L
+from stages.core.calibration import (
     DISTANCE_BANDS_M,
+    CalibrationCheck,
+    CalibrationReport,
     PixelOutcomes,
-    Reliability,
+    RiskCalibration,
     fit_temperature,
     pixel_outcomes,
     reliability,
 )
-from stages.metrics.compliance import TOLERANCE_M, DepthField, box_offsets_px, box_points_px, gt_drivable
+from stages.core.footprint import TOLERANCE_M, DepthField, box_offsets_px, box_points_px, gt_drivable
+from stages.core.geometry import BevGeometry
 from stages.planning.hybrid_astar import PlannerConfig
-from stages.planning.risk import RiskCalibration, pixel_risk, pooled_disc_risk
+from stages.planning.risk import pixel_risk, pooled_disc_risk
 
 #: A band of distance needs this many pixels for its own temperature.
 MIN_BAND_PIXELS = 2000
@@ -57,19 +59,6 @@ class CalibrationFrame:
     scan: np.ndarray  # uint8 KITTI-360 ids
     gt: np.ndarray  # uint8 KITTI-360 ids
     drivable: np.ndarray  # bool, the layer's argmax mask (its mask rule applied)
-
-
-@dataclass(frozen=True)
-class CalibrationReport:
-    """What the fit did, on the same val pixels and boxes it was fitted on."""
-
-    band_pixels: tuple[int, ...]
-    band_ece_before: tuple[float, ...]
-    band_ece_after: tuple[float, ...]
-    boxes: int
-    box_ece_before: float  # pooled risk read as a box risk
-    box_ece_after: float
-    box_off_road_pct: float
 
 
 def isotonic_knots(x: np.ndarray, y: np.ndarray, n_bins: int = BOX_BINS) -> tuple[np.ndarray, np.ndarray]:
@@ -171,28 +160,6 @@ def fit_calibration(frames: Iterable[CalibrationFrame], geom: BevGeometry, cfg: 
         float("nan"),
     )  # fmt: skip
     return cal, report
-
-
-@dataclass(frozen=True)
-class CalibrationCheck:
-    """How calibrated a model's road probability is on some frames (normally test), before and
-    after a calibration fitted elsewhere (val): per pixel by band of distance to the scan, over
-    all unseen pixels, and per car box. ``raw`` reads the model's probability as it is (the
-    pooled pixel risk read as a box risk); ``calibrated`` applies the calibration's temperatures
-    and its box map."""
-
-    band_pixels: tuple[int, ...]
-    band_ece_raw: tuple[float, ...]
-    band_ece_calibrated: tuple[float, ...]
-    pixel_raw: Reliability  # all unseen, GT-known pixels
-    pixel_calibrated: Reliability
-    box_raw: Reliability  # outcome: the box leaves GT's road by more than the tolerance
-    box_calibrated: Reliability
-    box_off_road_pct: float
-
-    @property
-    def boxes(self) -> int:
-        return self.box_raw.total
 
 
 def check_calibration(frames: Iterable[CalibrationFrame], geom: BevGeometry, cfg: PlannerConfig,

@@ -7,12 +7,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from stages import labels as L
-from stages.distance import nearest_within
-from stages.geometry import CAR_LENGTH_M, BevGeometry
+from stages.core import labels as L
+from stages.core.calibration import RiskCalibration
+from stages.core.distance import nearest_within
+from stages.core.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
-from stages.planning.risk import RiskCalibration, RiskConfig, RiskField, assumed_road, pixel_risk, risk_field
+from stages.planning.risk import RiskConfig, RiskField, assumed_road, pixel_risk, risk_field
 from stages.planning.skeleton import (
     SkeletonConfig,
     SkeletonGraph,
@@ -143,7 +144,7 @@ def obstacle_clear(
     class_maps: tuple[np.ndarray, ...], geom: BevGeometry, cfg: PlannerConfig, *, drivable: np.ndarray | None = None
 ) -> np.ndarray | None:
     """(H, W) bool: where a footprint disc centre keeps ``clearance_m + obstacle_margin_m`` from
-    every obstacle pixel (:data:`~stages.labels.OBSTACLE_IDS`) of any of ``class_maps`` (H, W)
+    every obstacle pixel (:data:`~stages.core.labels.OBSTACLE_IDS`) of any of ``class_maps`` (H, W)
     KITTI-360 ids; None when the margin is 0 (the footprint's own clearance is all).
 
     ``drivable`` (H, W) bool, when given, exempts the *last* map's obstacle pixels that lie in it
@@ -169,7 +170,7 @@ def plan_problem(
     """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
     of one frame. ``keep_off`` (:func:`obstacle_clear`), when given, narrows the safe set.
 
-    A local goal within :data:`~stages.geometry.CAR_LENGTH_M` of the start is no goal (status
+    A local goal within :data:`~stages.core.geometry.CAR_LENGTH_M` of the start is no goal (status
     ``goal_at_start``): a map whose skeleton collapses onto the ego (every pixel road) gives no
     way to go, and a plan that never moves must not score as a success.
     """

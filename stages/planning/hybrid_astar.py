@@ -2,7 +2,7 @@
 
 The search runs in a right-handed frame ``X = px, Y = -py`` so that theta is the usual CCW
 angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
-:mod:`stages.geometry` (0 = image right, CCW on screen), which is the same number.
+:mod:`stages.core.geometry` (0 = image right, CCW on screen), which is the same number.
 
 * **States** are continuous ``(x, y, theta)``; each lives in a discrete closed-set cell of
   ``cell_px`` x ``cell_px`` x ``2 pi / heading_bins``; a cell is expanded once.
@@ -15,7 +15,7 @@ angle; at the API the path is returned as ``(px, py, theta)`` with theta as in
   (Euclidean distance transform of the free mask, the mask padded with its own edge so roads
   leaving the image are not walled in) is at least that radius (at least 1 px: the pixel
   itself must be free). The discs cover the box the yardstick checks
-  (:mod:`stages.metrics.compliance`), ends and corners included.
+  (:mod:`stages.compliance`), ends and corners included.
 * **Heuristic**: max(obstacle-aware 8-connected Dijkstra distance from the goal over the
   safe pixels, divided by 1.0824 -- the largest factor by which an octile grid distance
   exceeds the Euclidean one -- minus 1 px for pixel rounding; obstacle-free Dubins distance).
@@ -47,14 +47,15 @@ import cv2
 import numba
 import numpy as np
 
-from stages.catalog import PROFILE_NAMES
-from stages.distance import euclidean_distance_px
-from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, resample_path
+from stages.core.catalog import PROFILE_NAMES
+from stages.core.codes import STATUSES
+from stages.core.distance import euclidean_distance_px
+from stages.core.geometry import CAR_LENGTH_M, CAR_WIDTH_M, resample_path
 from stages.planning.dubins import arc_end, dubins_point, dubins_pose
 
-#: ``goal_at_start``: the local goal lies within a car length of the start -- no plan (a path
-#: that goes nowhere would otherwise win every column it is not failed on).
-STATUSES = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit", "goal_at_start")
+#: Indices into :data:`~stages.core.codes.STATUSES`. ``goal_at_start``: the local goal lies
+#: within a car length of the start -- no plan (a path that goes nowhere would otherwise win
+#: every column it is not failed on).
 OK, NO_PATH, START_BLOCKED, GOAL_BLOCKED, NO_ROAD, NODE_LIMIT, GOAL_AT_START = range(7)
 #: The largest factor by which an 8-connected grid distance exceeds the Euclidean one.
 OCTILE_OVER_EUCLID = 1.0824
@@ -79,7 +80,7 @@ class PlannerConfig:
     car_length_m: float = CAR_LENGTH_M
     car_width_m: float = CAR_WIDTH_M
     half_width_m: float = 1.0
-    #: Clearance beyond the footprint's from pixels of obstacles (m; :data:`~stages.labels.OBSTACLE_IDS`),
+    #: Clearance beyond the footprint's from pixels of obstacles (m; :data:`~stages.core.labels.OBSTACLE_IDS`),
     #: for a planner facing the world rather than a raster: a BEV's outline of an object lies up
     #: to half a pixel inside the object, and the discs keep their clearance from pixel centres.
     #: Road edges and unknown pixels keep the footprint's clearance (the yardstick's tolerance

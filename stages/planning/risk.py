@@ -14,7 +14,7 @@ that chance instead of on the argmax:
   radius ``clearance_m`` covering the 4.5 x 1.9 m box). A disc centred on a pixel is off road
   when any pixel within its radius is; neighbouring pixels are strongly correlated, so the
   disc's risk is pooled by the *maximum* of ``q`` under it (:func:`pooled_disc_risk`, the
-  fully-correlated rule of :mod:`stages.metrics.calibration`), and a pose's pooled risk is the
+  fully-correlated rule of :mod:`stages.core.calibration`), and a pose's pooled risk is the
   maximum over its discs. That number is then calibrated as an event: on val, the share of
   boxes with that pooled risk that really leave GT's drivable area by more than the
   yardstick's tolerance (``RiskCalibration.box_risk``, a monotone fit). The pose is admissible
@@ -43,16 +43,15 @@ says how they were chosen (val only).
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
-from stages.distance import euclidean_distance_px
-from stages.geometry import CAR_LENGTH_M, BevGeometry
-from stages.metrics.calibration import DISTANCE_BANDS_M, EPS, distance_to_scan_m
+from stages.core.calibration import RiskCalibration, distance_to_scan_m
+from stages.core.distance import euclidean_distance_px
+from stages.core.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.hybrid_astar import PlannerConfig
 from stages.planning.skeleton import (
     CLOSING_M,
@@ -115,65 +114,6 @@ class RiskConfig:
     def executed_pose_risk(self, car_length_m: float = CAR_LENGTH_M) -> float:
         """The bound on each pose's box risk within the executed part."""
         return self.executed_risk / self.executed_boxes(car_length_m)
-
-
-@dataclass(frozen=True)
-class RiskCalibration:
-    """What turns a model's ``road_prob`` into a chance, fitted on val (:func:`fit_calibration`).
-
-    Attributes
-    ----------
-    band_temperatures : tuple of float
-        Temperature of ``sigmoid(logit(p) / T)`` per band of distance to the scan
-        (:data:`~stages.metrics.calibration.DISTANCE_BANDS_M`): the further from what the scan
-        saw, the more a model overstates its confidence.
-    box_x, box_y : tuple of float
-        A monotone map from a pose's pooled risk (the max of the calibrated pixel risks under
-        its discs) to the share of such poses whose box is off road on val (knots, linearly
-        interpolated, flat beyond).
-    fitted_on : str
-        What it was fitted on ("" for the identity).
-    """
-
-    band_temperatures: tuple[float, ...] = (1.0,) * (len(DISTANCE_BANDS_M) - 1)
-    box_x: tuple[float, ...] = (0.0, 1.0)
-    box_y: tuple[float, ...] = (0.0, 1.0)
-    fitted_on: str = ""
-
-    @property
-    def is_identity(self) -> bool:
-        return not self.fitted_on
-
-    def road_prob(self, road_prob: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
-        """(H, W) float32 calibrated road probability, each pixel by its band's temperature:
-        ``sigmoid(logit(p) / T)`` (:func:`~stages.metrics.calibration.apply_temperature`), in one pass."""
-        p = np.clip(np.asarray(road_prob, dtype=np.float32), EPS, 1.0 - EPS)
-        edges = np.asarray(DISTANCE_BANDS_M)
-        band = np.clip(np.searchsorted(edges, distance_m, side="right") - 1, 0, len(edges) - 2)
-        inv_t = (1.0 / np.asarray(self.band_temperatures, dtype=np.float32))[band]
-        z = (np.log(p) - np.log1p(-p)) * inv_t
-        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
-
-    def box_risk(self, pooled: np.ndarray) -> np.ndarray:
-        """Calibrated box risk of poses with pooled risk ``pooled`` (any shape)."""
-        return np.interp(np.asarray(pooled, dtype=np.float64), self.box_x, self.box_y)
-
-    def pooled_threshold(self, box_bound: float) -> float:
-        """The largest pooled risk whose calibrated box risk is within ``box_bound``
-        (-1 when even a pooled risk of 0 exceeds it: nothing predicted is admissible)."""
-        grid = np.linspace(0.0, 1.0, 2001)
-        ok = self.box_risk(grid) <= box_bound + 1e-12
-        if not ok[0]:
-            return -1.0
-        return float(grid[np.nonzero(ok)[0].max()]) if ok.all() else float(grid[int(np.argmin(ok)) - 1])
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self))
-
-    @classmethod
-    def from_json(cls, text: str) -> RiskCalibration:
-        d = json.loads(text)
-        return cls(tuple(d["band_temperatures"]), tuple(d["box_x"]), tuple(d["box_y"]), str(d.get("fitted_on", "")))
 
 
 def disc_footprint(radius_px: float) -> np.ndarray:

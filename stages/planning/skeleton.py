@@ -40,8 +40,8 @@ import numba
 import numpy as np
 from skimage.morphology import skeletonize
 
-from stages import labels as L
-from stages.catalog import MASK_RULE_NAMES
+from stages.core import labels as L
+from stages.core.catalog import MASK_RULE_NAMES
 
 JUNCTION, END = 1, 2
 

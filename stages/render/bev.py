@@ -1,6 +1,6 @@
 """Rasterise labelled points into a heading-up BEV image: a pixel takes its highest point's class.
 
-Unlabeled points and the classes of :data:`stages.labels.DROPPED_AT_RENDER` (vegetation,
+Unlabeled points and the classes of :data:`stages.core.labels.DROPPED_AT_RENDER` (vegetation,
 sky) are left out, so what lies beneath them shows. The ego frame is level (yaw only), so
 world -> ego is a 2D rotation plus a height offset; the compiled kernel applies it while it
 rasterises, without building transformed copies of large point clouds.
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 
 _KEEP = np.ones(256, dtype=np.bool_)
 _KEEP[L.UNLABELED] = False

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.geometry import BevGeometry, invert_rigid, transform_points
+from stages.core.geometry import BevGeometry, invert_rigid, transform_points
 
 
 @dataclass(frozen=True)

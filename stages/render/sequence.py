@@ -9,7 +9,7 @@ chains velodyne -> world (``T_world_velo = T_world_pose @ T_pose_cam0 @ inv(T_ve
 * GT (``gt``): the aggregated map (static windows around the frame) rasterised around the
   same pose.
 
-Both are ego-centred and heading-up (:mod:`stages.geometry`). A renderer keeps at most
+Both are ego-centred and heading-up (:mod:`stages.core.geometry`). A renderer keeps at most
 ``cache_windows`` static windows in memory, so memory does not grow with sequence length.
 """
 
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry, ego_from_sensor, invert_rigid, transform_points
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry, ego_from_sensor, invert_rigid, transform_points
 from stages.io import kitti360 as K
 from stages.render.bev import BevCanvas, bev_from_points, one_per_cell
 from stages.render.label_transfer import nearest_labels

@@ -23,31 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stages.catalog import SPLIT_CHOICES
-
-TRAIN, VAL, TEST = 0, 1, 2
-#: Frames kept out of every split (too close to a frame of another split).
-BUFFER = 255
-SPLIT_NAMES = {TRAIN: "train", VAL: "val", TEST: "test", BUFFER: "buffer"}
-SPLIT_IDS = {name: k for k, name in SPLIT_NAMES.items()}
-#: What a command may select: every frame, or one split (buffer frames are in "all" only).
-
-
-def split_rows(split_column: np.ndarray, split: str | None) -> np.ndarray:
-    """Row indices (K,) int64 of the frames of ``split`` ("all" or None: every row).
-
-    Parameters
-    ----------
-    split_column : (N,) uint8
-        The ``split`` dataset of a frames, skeleton or plans file.
-    split : str or None
-        One of :data:`SPLIT_CHOICES`.
-    """
-    if split in (None, "all"):
-        return np.arange(len(split_column))
-    if split not in SPLIT_IDS:
-        raise ValueError(f"unknown split {split!r}; choose from {', '.join(SPLIT_CHOICES)}")
-    return np.nonzero(np.asarray(split_column) == SPLIT_IDS[split])[0]
+from stages.core.splits import BUFFER, TEST, TRAIN, VAL
 
 
 @dataclass(frozen=True)

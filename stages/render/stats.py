@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages import labels as L
+from stages.core import labels as L
 
 #: Class groups reported: name -> KITTI-360 ids.
 GROUPS: dict[str, tuple[int, ...]] = {
@@ -78,9 +78,9 @@ def frames_statistics(
     frames : int
         Frames counted.
     """
-    from stages.errors import InputError
+    from stages.core.errors import InputError
+    from stages.core.splits import split_rows
     from stages.io.frames import open_frames
-    from stages.render.split import split_rows
 
     with open_frames(frames_file) as f:
         rows = split_rows(f["split"][...], split)[:: max(every, 1)]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.geometry import wrap_angle
+from stages.core.geometry import wrap_angle
 from stages.synth.town import RoadGraph, Route, Town, make_route
 
 #: Turns under this are "straight" (the town's own rule for going straight on).

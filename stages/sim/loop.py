@@ -6,7 +6,7 @@ Every ``1 / hz`` seconds (:class:`SimConfig`; 10 Hz), from the car's pose and no
    model) and rasterise its BEV; for the GT row, the scene's GT BEV at the pose
    (:meth:`~stages.sim.world.SceneRaster.gt_bev`);
 2. **plan**: the navigator's target (:mod:`stages.sim.navigation`) in the BEV's pixels, then one
-   step of the planner (:class:`~stages.drive.online.StepPlanner`: inpaint, mask, skeleton,
+   step of the planner (:class:`~stages.planning.online.StepPlanner`: inpaint, mask, skeleton,
    local goal, Hybrid A*, plan reuse), exactly what ``occplan drive`` runs on a logged frame;
 3. **move**: the car follows a plan with pure pursuit and its speed profile
    (:mod:`stages.sim.vehicle`), integrated in :attr:`SimConfig.substeps` substeps, and each
@@ -36,7 +36,7 @@ every corner of the GT oracle's episodes.
 * ``reached``: the box centre within :attr:`SimConfig.reach_m` of the route's true end;
 * ``collision``: the box overlaps an obstacle of the scene (:mod:`stages.sim.world`);
 * ``off_road``: the box past the road by more than the yardstick's tolerance
-  (:data:`~stages.metrics.compliance.TOLERANCE_M`) for :attr:`SimConfig.off_road_run_m` of
+  (:data:`~stages.core.footprint.TOLERANCE_M`) for :attr:`SimConfig.off_road_run_m` of
   driving in a row (a corner over a kerb for a moment is non-compliant distance, not an end);
 * ``stuck``: less than :attr:`SimConfig.stuck_m` of movement in the last :attr:`SimConfig.stuck_s`;
 * ``timeout``: more than :func:`timeout_s` of driving.
@@ -53,10 +53,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from stages.drive.online import DriveConfig, StepPlanner
-from stages.geometry import BevGeometry, ego_from_sensor, resample_path
-from stages.metrics.compliance import TOLERANCE_M
+from stages.core.footprint import TOLERANCE_M
+from stages.core.geometry import BevGeometry, ego_from_sensor, resample_path
 from stages.metrics.registry import takes_the_turn
+from stages.planning.online import DriveConfig, StepPlanner
 from stages.sim.episode import Episode
 from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
 from stages.sim.sensor import SimSensor
@@ -64,8 +64,6 @@ from stages.sim.vehicle import VehicleConfig, VehicleState, bicycle_step, follow
 from stages.sim.world import SceneRaster, box_offsets_m
 from stages.synth.generate import world_from_pose
 
-#: How an episode ends, in the order they are checked within a substep.
-OUTCOMES = ("reached", "collision", "off_road", "stuck", "timeout")
 #: Per-step timings (ms): the lidar and its BEV, the scene's GT (GT row only), the planner's
 #: stages, the car's move and checks, the whole step.
 STEP_STAGES = ("sense", "gt", "inpaint", "skeleton", "plan", "move", "total")

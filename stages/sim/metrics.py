@@ -37,10 +37,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from stages import labels as L
+from stages.core import labels as L
+from stages.core.codes import OUTCOMES, STATUSES
 from stages.drive.metrics import Estimate, Spread
 from stages.metrics.score import percentile_interval
-from stages.sim.loop import OUTCOMES, STEP_STAGES, EpisodeResult
+from stages.sim.loop import STEP_STAGES, EpisodeResult
 
 #: CARLA's penalties for a collision: with a vehicle, with anything static.
 PENALTY_VEHICLE = 0.60
@@ -116,6 +117,57 @@ def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
         turn_took=np.array([t[2] for t in turns], bool),
         step_ms=np.concatenate([r.step_ms for r in results]) if results else np.zeros((0, len(STEP_STAGES))),
     )
+
+
+#: How a turn is stored: -1 right, +1 left.
+TURN_CODE = {"left": 1.0, "right": -1.0}
+
+
+def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
+    """(episode columns, ragged columns) that an ``occplan.sim`` file stores for a row's episodes
+    (:func:`stages.io.sim.write_sim`); the driving score is computed here, not by the writer."""
+    columns: dict[str, np.ndarray] = {
+        "episode": np.array([r.seed for r in results], np.int64),
+        "outcome": np.array([OUTCOMES.index(r.outcome) for r in results], np.uint8),
+        "route_completion": np.array([r.route_completion for r in results], np.float32),
+        "route_length_m": np.array([r.route_length_m for r in results], np.float32),
+        "time_s": np.array([r.time_s for r in results], np.float32),
+        "distance_m": np.array([r.distance_m for r in results], np.float32),
+        "noncompliant_m": np.array([r.noncompliant_m for r in results], np.float32),
+        "collision_label": np.array([r.collision_label for r in results], np.uint8),
+        "driving_score": np.array(
+            [driving_score(r.route_completion, r.distance_m, r.noncompliant_m, r.collision_label) for r in results],
+            np.float32,
+        ),  # fmt: skip
+    }
+    ragged: dict[str, list[np.ndarray]] = {
+        "trail": [r.trail.astype(np.float64) for r in results],
+        "step_ms": [r.step_ms.astype(np.float32) for r in results],
+        "step_status": [np.array([STATUSES.index(s) for s in r.step_status], np.uint8) for r in results],
+        "step_reused": [r.step_reused.astype(np.uint8) for r in results],
+        "step_safe": [r.step_safe.astype(np.uint8) for r in results],
+        "turns": [np.array([(TURN_CODE[t], c, float(took)) for t, c, took in r.turns], np.float32).reshape(-1, 3)
+                  for r in results],
+    }  # fmt: skip
+    return columns, ragged
+
+
+def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.ndarray]]) -> EpisodeColumns:
+    """The :class:`EpisodeColumns` of what :func:`stages.io.sim.read_sim` read."""
+    turns = ragged["turns"]
+    turn_episode = (
+        np.concatenate([np.full(len(t), k, np.int64) for k, t in enumerate(turns)]) if turns else np.zeros(0, np.int64)
+    )
+    allt = np.concatenate(turns) if turns else np.zeros((0, 3), np.float32)
+    steps = ragged["step_ms"]
+    real = lambda name: columns[name].astype(np.float64)  # noqa: E731
+    return EpisodeColumns(
+        seed=columns["episode"].astype(np.int64), outcome=columns["outcome"], completion=real("route_completion"),
+        distance_m=real("distance_m"), noncompliant_m=real("noncompliant_m"), time_s=real("time_s"),
+        collision_label=columns["collision_label"], driving_score=real("driving_score"),
+        turn_episode=turn_episode, turn_commit_m=allt[:, 1].astype(np.float64), turn_took=allt[:, 2] > 0.5,
+        step_ms=np.concatenate(steps).astype(np.float64) if steps else np.zeros((0, 7)),
+    )  # fmt: skip
 
 
 def _weights(n: int, n_boot: int, seed: int) -> np.ndarray:

@@ -47,11 +47,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stages.geometry import BevGeometry, invert_rigid
+from stages.core.geometry import BevGeometry, invert_rigid
 from stages.sim.episode import Episode
 
 #: How far the car sees (m): the loop passes the BEV's half side
-#: (:attr:`~stages.geometry.BevGeometry.half_extent_m`; 51.2 m for the default BEV). A junction
+#: (:attr:`~stages.core.geometry.BevGeometry.half_extent_m`; 51.2 m for the default BEV). A junction
 #: outside the car's view cannot be planned into, and aimed at from farther the exit's target
 #: picked the arm of a junction just behind the car (a local goal it cannot drive to).
 SEE_M = 51.2

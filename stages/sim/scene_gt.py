@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.synth.town import Scene
 
 _DROPPED = np.zeros(256, bool)

@@ -14,9 +14,9 @@ import math
 
 import numpy as np
 
-from stages.drive.online import StepResult
-from stages.geometry import BevGeometry, invert_rigid
+from stages.core.geometry import BevGeometry, invert_rigid
 from stages.planning.hybrid_astar import PlanResult
+from stages.planning.online import StepResult
 from stages.planning.skeleton import SkeletonGraph
 from stages.synth.town import Route
 

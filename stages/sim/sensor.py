@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages.geometry import BevGeometry, ego_from_sensor, invert_rigid, transform_points
+from stages.core.geometry import BevGeometry, ego_from_sensor, invert_rigid, transform_points
 from stages.render.bev import bev_from_points, one_per_cell
 from stages.synth.generate import SequenceSpec, draw_sensor, rig_calibration
 from stages.synth.lidar import LidarConfig, SceneIndex, index_scene, simulate_scan

@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from stages import labels as L
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry, invert_rigid
 from stages.drive.video import PLAN_RGB, DriveVideo, _label, _poly
-from stages.geometry import BevGeometry, invert_rigid
 from stages.sim.episode import Episode
 from stages.sim.loop import EpisodeResult
 from stages.sim.navigation import goal_px_of

@@ -17,7 +17,7 @@ in the towns, row 0 southmost), built once per town:
   trunk; not a sign plate 2.5 m up. A sphere (a canopy) counts where it reaches below the body's
   top, with its slice at that height.
 
-A pose's box (:data:`~stages.geometry.CAR_LENGTH_M` x :data:`~stages.geometry.CAR_WIDTH_M`,
+A pose's box (:data:`~stages.core.geometry.CAR_LENGTH_M` x :data:`~stages.core.geometry.CAR_WIDTH_M`,
 centred on the pose) is sampled every :data:`BOX_GRID_M`, edges included, and looked up. Cells are
 0.1 m, so a depth is known to within 0.07 m and a pole of 0.1 m radius covers at least one cell
 under any box grid point spacing of 0.1 m.
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stages import labels as L
-from stages.distance import euclidean_distance_px
-from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M, BevGeometry
+from stages.core import labels as L
+from stages.core.distance import euclidean_distance_px
+from stages.core.geometry import CAR_LENGTH_M, CAR_WIDTH_M, BevGeometry
 from stages.sim.scene_gt import pixel_samples_world
 from stages.synth.town import Scene
 

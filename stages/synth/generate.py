@@ -25,7 +25,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from stages import labels as L
+from stages.core import labels as L
 from stages.io import kitti360 as K
 from stages.synth.lidar import LidarConfig, index_scene, simulate_scan
 from stages.synth.town import TownConfig, frame_positions, make_route, make_town

@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 from scipy.ndimage import minimum_filter1d
 
-from stages import labels as L
-from stages.catalog import TOWN_STYLE_NAMES
+from stages.core import labels as L
+from stages.core.catalog import TOWN_STYLE_NAMES
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ TOWN_STYLES: dict[str, dict[str, float]] = {
     "inner-city": {"inner-city": 1.0},
     "suburb": {"suburb": 1.0},
 }
-assert tuple(TOWN_STYLES) == TOWN_STYLE_NAMES, "stages/catalog.py must list every town style"
+assert tuple(TOWN_STYLES) == TOWN_STYLE_NAMES, "stages/core/catalog.py must list every town style"
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,8 @@ HANG_S = 60.0
 
 @pytest.fixture(scope="module")
 def campaign_files(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from stages.models.pipeline import inpaint_file, train_model
-    from stages.planning.pipeline import plan_file, skeletonize_file
+    from stages.pipelines.models import inpaint_file, train_model
+    from stages.pipelines.plan import plan_file, skeletonize_file
 
     d = tmp_path_factory.mktemp("flip")
     frames = d / "frames.h5"

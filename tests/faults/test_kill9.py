@@ -22,7 +22,7 @@ import h5py
 import numpy as np
 import pytest
 
-from stages.errors import InputError
+from stages.core.errors import InputError
 from stages.io.artifacts import open_artifact
 
 DRIVER = Path(__file__).with_name("driver.py")
@@ -210,7 +210,7 @@ def test_kill9_during_score_leaves_the_old_folder_or_a_complete_one(tmp_path, ti
 
 def test_a_crash_after_the_tables_leaves_the_old_results_folder_untouched(tmp_path, tiny_frames, monkeypatch):
     """Deterministic twin of the kill test: score dies after writing its tables, before its figures."""
-    import stages.metrics.pipeline as pipeline
+    import stages.pipelines.score as pipeline
 
     plans = tmp_path / "p.h5"
     _run(["plan", "--map", tiny_frames, "--out", plans])

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from stages.errors import OutputError
+from stages.core.errors import OutputError
 from stages.io.artifacts import sha256_file
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-#: Frames a command processes (:func:`stages.render.split.split_rows`).
+#: Frames a command processes (:func:`stages.core.splits.split_rows`).
 SplitName = Literal["all", "train", "val", "test"]
 #: Planner profiles (:func:`stages.planning.hybrid_astar.profile_config`).
 ProfileName = Literal["default", "paper"]
@@ -19,7 +19,7 @@ PresetName = Literal["quick", "paper"]
 FillName = Literal["nearest"]
 #: Town styles of ``occplan synth --style`` (:data:`stages.synth.town.TOWN_STYLES`).
 StyleName = Literal["mixed", "inner-city", "suburb"]
-#: Layers a drive can plan on (:class:`stages.drive.online.DriveConfig`).
+#: Layers a drive can plan on (:class:`stages.planning.online.DriveConfig`).
 LayerName = Literal["lidar", "gt", "pred"]
 #: Planner modes (:mod:`stages.planning.risk`): the argmax map, or a chance constraint on the
 #: car's box being off road.

@@ -21,6 +21,9 @@ import numpy as np
 #: The car (m): a mid-size car's box, the footprint the yardstick checks and the planner covers.
 CAR_LENGTH_M = 4.5
 CAR_WIDTH_M = 1.9
+#: Half the width of the car whose swept footprint the zero-tolerance safety check and the
+#: speckle size use (m): a 2 m wide car.
+CAR_HALF_WIDTH_M = 1.0
 
 ORIENTATION = "heading-up"
 

@@ -14,19 +14,23 @@ from typing import Any
 
 import numpy as np
 
-from stages.drive.online import DriveConfig, OnlinePlanner, Predictor
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.sim import read_sim, write_sim
 from stages.metrics.formatting import value_interval, value_pm
+from stages.planning.online import DriveConfig, OnlinePlanner, Predictor
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode, world_planner
 from stages.sim.metrics import (
     FIGURES,
+    EpisodeColumns,
     SimFigures,
+    columns_of_record,
     episode_columns,
     episodes_to_decide,
     paired_difference,
+    sim_record,
     summarise,
 )
 from stages.sim.sensor import SimSensor
@@ -58,12 +62,12 @@ def row_predictor(model_file: Path | None, fill: str | None, geom: BevGeometry,
     """The predictor, row name and BEV geometry of a model (its frames' geometry), a fill, or
     neither (None; the geometry given)."""
     if model_file is not None:
-        from stages.drive.pipeline import model_predictor
+        from stages.pipelines.drive import model_predictor
 
         predictor, row = model_predictor(model_file, device)
         return predictor, row, A.artifact_geometry(model_file)
     if fill is not None:
-        from stages.catalog import FILL_DISPLAY
+        from stages.core.catalog import FILL_DISPLAY
         from stages.fill import FILLS
 
         method = FILLS[fill]
@@ -147,10 +151,8 @@ def sim_file(
               "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
               "obstacle_margin_m": cfg.planner.obstacle_margin_m,
               "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
-    from stages.io.sim import write_sim
-
-    write_sim(out, results, params=params, inputs=inputs, geometry=geom, summary_json=json.dumps(summary.as_json()),
-              row=row, force=force)  # fmt: skip
+    write_sim(out, *sim_record(results), params=params, inputs=inputs, geometry=geom,
+              summary_json=json.dumps(summary.as_json()), row=row, force=force)  # fmt: skip
     A.write_text_atomic(out.with_suffix(".md"), row_markdown(row, summary, town))
     A.write_text_atomic(out.with_suffix(".json"), json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1)
                         + "\n")  # fmt: skip
@@ -217,7 +219,7 @@ def _submit(workers: int, claim: _EpisodeCounter, seeds: list[int],
     workers = min(workers, claim.n - 1)
     if workers < 1:
         return None, []
-    from stages.render.pipeline import single_threaded_pool
+    from stages.pipelines.render import single_threaded_pool
 
     pool = single_threaded_pool(workers, initializer=_set_claim, initargs=(claim,))
     pending = [pool.apply_async(_run_claimed, (seeds, *args)) for _ in range(workers)]
@@ -236,7 +238,7 @@ def _threads(n: int | None) -> Iterator[None]:
     both cores, the idle BLAS threads spun against torch's and numba's, and the risk-aware step
     took 97 ms median against 61 ms with one BLAS thread (docs/benchmarks.md). The spawned
     workers get one BLAS thread from their environment
-    (:func:`~stages.render.pipeline.single_threaded_pool`); this process loaded its BLAS before."""
+    (:func:`~stages.pipelines.render.single_threaded_pool`); this process loaded its BLAS before."""
     import numba
     import torch
     from threadpoolctl import threadpool_limits
@@ -288,15 +290,19 @@ def _episodes_json(n: float) -> int | str | None:
     return None if np.isnan(n) else "never" if np.isinf(n) else int(n)
 
 
+def read_sim_columns(path: Path) -> tuple[str, EpisodeColumns, dict]:
+    """(row name, episode columns, the file's attributes) of an ``occplan.sim`` file, checked."""
+    row, columns, ragged, attrs = read_sim(path)
+    return row, columns_of_record(columns, ragged), attrs
+
+
 def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str, dict]:
     """The closed-loop table of several ``occplan.sim`` files (one row each, the same episodes):
     every row's figures, and each row minus ``baseline`` per episode (Markdown, JSON)."""
-    from stages.io.sim import read_sim
-
     rows = {}
     town = None
     for p in files:
-        row, cols, attrs = read_sim(p)
+        row, cols, attrs = read_sim_columns(p)
         if row in rows:
             raise InputError(p, f"is a second run of the row {row!r}")
         params = json.loads(attrs.get("params", "{}")) if isinstance(attrs.get("params"), str) else {}

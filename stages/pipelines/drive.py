@@ -18,6 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.core.codes import STATUSES
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry, path_to_other_frame
+from stages.core.splits import split_rows
 from stages.drive.metrics import (
     DIFFERENCE_KEYS,
     STAGES,
@@ -28,9 +32,6 @@ from stages.drive.metrics import (
     stability_m,
     summarise,
 )
-from stages.drive.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner, StepResult
-from stages.errors import InputError
-from stages.geometry import BevGeometry, path_to_other_frame
 from stages.io import artifacts as A
 from stages.io.drive import read_drive, write_drive
 from stages.io.frames import open_frames
@@ -40,8 +41,7 @@ from stages.metrics.registry import end_to_path_px, takes_the_turn
 from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.tables import finite_or_none
 from stages.planning.frame import start_pose
-from stages.planning.hybrid_astar import STATUSES
-from stages.render.split import split_rows
+from stages.planning.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner, StepResult
 
 #: The drive artifact's columns of :class:`FrameSafety`, in its field order.
 SAFETY_COLUMNS = ("unsafe_share", "depth_m", "first_violation_m", "unknown_share", "violation_seen")
@@ -53,8 +53,8 @@ MAX_GAP_FRAMES = 3
 def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, str]:
     """A per-frame predictor of a trained model (batch 1, as a car runs it) and its row name."""
     from stages.models.inference import predict_maps
-    from stages.models.pipeline import load_trained, resolve_device
     from stages.models.registry import display_name
+    from stages.pipelines.models import load_trained, resolve_device
 
     dev = resolve_device(device)
     model, tcfg, _, name = load_trained(model_file, dev)
@@ -81,7 +81,7 @@ class DriveSummary:
 
 def fill_predictor(method: str, frames_file: Path) -> tuple[Predictor, str]:
     """A per-frame predictor of a non-learned fill (:mod:`stages.fill`) and its row name."""
-    from stages.catalog import FILL_DISPLAY
+    from stages.core.catalog import FILL_DISPLAY
     from stages.fill import FILLS
 
     m_per_px = A.artifact_geometry(frames_file).m_per_px
@@ -128,7 +128,7 @@ def drive_file(
     """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order.
 
     The car plans with ``OnlinePlanner(cfg, geom, predictor)`` unless ``planner`` is given (any
-    :class:`~stages.drive.online.StepPlanner`; ``cfg`` then only names the drive's layer and mode).
+    :class:`~stages.planning.online.StepPlanner`; ``cfg`` then only names the drive's layer and mode).
 
     ``on_frame`` receives, per frame, what a video needs (the step result, the scan, GT, the
     car's future route in this frame's pixels, turn information).

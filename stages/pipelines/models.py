@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from stages.errors import InputError, first_line
-from stages.geometry import BevGeometry
+from stages.core.errors import InputError, first_line
+from stages.core.geometry import BevGeometry
+from stages.core.splits import split_rows
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
 from stages.io.maps import create_map_stacks, create_maps, set_inference, write_map_frames
@@ -33,7 +34,6 @@ from stages.models.registry import (
     model_config,
 )
 from stages.models.training import cpu_bf16_native, init_distributed, train, training_precision
-from stages.render.split import split_rows
 
 
 def resolve_device(name: str) -> torch.device:
@@ -116,6 +116,23 @@ class TrainSummary:
     precision: str = "fp32"
 
 
+def val_map_figures(work_geom: BevGeometry) -> Callable[[np.ndarray, np.ndarray, np.ndarray], dict[str, float]]:
+    """The per-epoch validation figures of ``occplan train``: class IoU on unseen pixels, speckle
+    and skeleton branches of the predicted work-size maps (:func:`stages.metrics.map_quality.map_quality`);
+    GT's branches are computed once, on the first epoch."""
+    from stages.metrics.map_quality import MapBranches, map_branches, map_quality
+    from stages.models.common import N_KNOWN
+
+    gt_branches: list[MapBranches] = []
+
+    def figures(pred: np.ndarray, x: np.ndarray, y: np.ndarray) -> dict[str, float]:
+        if not gt_branches:
+            gt_branches.append(map_branches(y, work_geom, "gt"))
+        return map_quality(pred, x, y, work_geom, N_KNOWN, gt_branches[0])
+
+    return figures
+
+
 def train_model(
     model_name: str,
     frames_files: list[Path],
@@ -183,7 +200,7 @@ def train_model(
     res = train(
         model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress,
         on_epoch=on_epoch, checkpoint_every_s=checkpoint_every_s,
-        val_geom=BevGeometry(tcfg.work_px, geom.m_per_px * geom.size_px / tcfg.work_px),
+        val_figures=val_map_figures(BevGeometry(tcfg.work_px, geom.m_per_px * geom.size_px / tcfg.work_px)),
     )  # fmt: skip
     dd = init_distributed(dev)
     if dd.main:

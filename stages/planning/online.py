@@ -24,11 +24,12 @@ from typing import Protocol
 
 import numpy as np
 
-from stages.catalog import LAYER_NAMES, MODE_NAMES
-from stages.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
+from stages.core.calibration import RiskCalibration
+from stages.core.catalog import LAYER_NAMES, MODE_NAMES
+from stages.core.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
 from stages.planning.frame import obstacle_clear, plan_problem, risk_problem, skeletonize_frame, solve, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
-from stages.planning.risk import RiskCalibration, RiskConfig
+from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import MASK_RULES, SkeletonGraph
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
@@ -93,9 +94,9 @@ class StepResult:
 
 
 class StepPlanner(Protocol):
-    """What a log replay drives (:func:`~stages.drive.pipeline.drive_file`): :class:`OnlinePlanner`,
+    """What a log replay drives (:func:`~stages.pipelines.drive.drive_file`): :class:`OnlinePlanner`,
     or any planner of one frame at a time (the reckless reference rows of
-    :mod:`stages.metrics.reference_rows`)."""
+    :mod:`stages.planning.reference`)."""
 
     def reset(self) -> None: ...
 

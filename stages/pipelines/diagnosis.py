@@ -1,7 +1,7 @@
 """The val diagnosis of a model (or a fill): map quality at the frames' size, as a planner sees it.
 
 :func:`val_diagnosis` predicts evenly spread val frames of each frames file, optionally cleans
-them (:mod:`stages.postprocess`), and scores them with :func:`stages.metrics.map_quality.map_quality`
+them (:mod:`stages.postprocess`), and scores them with :func:`stages.core.map_quality.map_quality`
 against the aggregated maps: class IoU on the pixels the scan did not see, speckle per km²,
 skeleton branch accuracy and ratio. GT's own speckle is the reference row.
 """
@@ -14,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
+from stages.core.labels import to_compact
+from stages.core.map_quality import speckle_per_km2
+from stages.core.splits import split_rows
 from stages.io import artifacts as A
 from stages.io.frames import open_frames
-from stages.labels import to_compact
-from stages.metrics.map_quality import map_branches, map_quality, speckle_per_km2
+from stages.metrics.map_quality import map_branches, map_quality
 from stages.models.common import N_KNOWN
-from stages.render.split import split_rows
 
 #: Val frames scored per frames file (evenly spread over its val split).
 VAL_FRAMES_PER_FILE = 200
@@ -59,7 +60,7 @@ def val_diagnosis(
         Clean the predictions first (:func:`stages.postprocess.clean_map`).
     """
     from stages.models.inference import predict_maps
-    from stages.models.pipeline import load_trained, resolve_device
+    from stages.pipelines.models import load_trained, resolve_device
     from stages.postprocess import clean_map
 
     scans, gt, geom = val_frames(frames_files, per_file)

@@ -9,15 +9,16 @@ honest if, among the pixels the model gives 0.8, about 80 % are road. This modul
   (:data:`DISTANCE_BANDS_M`): a prediction 30 m into the unseen should be less sure than one
   next to the scan. The expected calibration error (:attr:`Reliability.ece`) is the
   count-weighted mean of ``|frequency - mean probability|`` over the bins.
-* **Per box** (:func:`box_outcomes`): a planner asks whether the car's box at a pose is off the
-  road, not whether one pixel is. Neighbouring pixels are strongly correlated, so the box's risk
-  is not fixed by the pixels' risks; three pooling rules bracket it, from the pixels'
-  off-road probabilities ``q_i`` of the box (shrunk by the yardstick's tolerance):
+* **Per box** (:func:`pooled_risk`; the poses are sampled by
+  :func:`stages.planning.calibrate.box_samples`, the one box sampler): a planner asks whether the
+  car's box at a pose is off the road, not whether one pixel is. Neighbouring pixels are
+  strongly correlated, so the box's risk is not fixed by the pixels' risks; three pooling
+  rules bracket it, from the pixels' off-road probabilities ``q_i`` of the box (shrunk by the yardstick's tolerance):
   ``max q_i`` (fully correlated pixels; a lower bound on the union's probability),
   ``1 - prod(1 - q_i)`` (independent pixels) and ``min(1, sum q_i)`` (Boole's bound, an upper
   bound whatever the correlation). The outcome is the yardstick's: the box goes more than
-  :data:`~stages.metrics.compliance.TOLERANCE_M` past GT's drivable area
-  (:mod:`stages.metrics.compliance`).
+  :data:`~stages.core.footprint.TOLERANCE_M` past GT's drivable area
+  (:mod:`stages.compliance`).
 * **Temperature scaling** (:func:`fit_temperature`): the one-parameter recalibration
   ``sigmoid(logit(p) / T)``, fitted by likelihood on one set of pixels (val) and applied to
   another.
@@ -28,15 +29,14 @@ All functions take plain arrays: ``road_prob`` (H, W) float in [0, 1], ``scan`` 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from stages import labels as L
-from stages.distance import euclidean_distance_px
-from stages.geometry import CAR_LENGTH_M, CAR_WIDTH_M
-from stages.metrics.compliance import TOLERANCE_M, DepthField, box_offsets_px, box_points_px, gt_drivable
+from stages.core import labels as L
+from stages.core.distance import euclidean_distance_px
 
 #: Bands of distance (m) from the nearest pixel the scan saw: [0, 2), [2, 5), ... [20, inf).
 DISTANCE_BANDS_M: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 20.0, float("inf"))
@@ -147,20 +147,6 @@ def pixel_outcomes(road_prob: np.ndarray, scan: np.ndarray, gt: np.ndarray, m_pe
     return PixelOutcomes(prob, np.isin(gt[sel], (L.ROAD,)), dist[sel])
 
 
-@dataclass(frozen=True)
-class BoxOutcomes:
-    """Sampled boxes of some frames: each pooling rule's off-road risk and the outcome."""
-
-    risk: dict[str, np.ndarray]  # pooling -> (N,) float
-    off_road: np.ndarray  # (N,) bool: the box goes more than the tolerance past GT's road
-
-    @classmethod
-    def concatenate(cls, parts: list[BoxOutcomes]) -> BoxOutcomes:
-        """Pool several frames' boxes."""
-        return cls({k: np.concatenate([p.risk[k] for p in parts]) for k in POOLINGS},
-                   np.concatenate([p.off_road for p in parts]))  # fmt: skip
-
-
 def pooled_risk(q: np.ndarray) -> dict[str, np.ndarray]:
     """Off-road risk of boxes from their pixels' off-road probabilities ``q`` (N, Q), per pooling rule."""
     q = np.clip(np.asarray(q, dtype=np.float64), 0.0, 1.0)
@@ -169,49 +155,6 @@ def pooled_risk(q: np.ndarray) -> dict[str, np.ndarray]:
         "independent": 1.0 - np.exp(np.sum(np.log1p(-np.minimum(q, 1.0 - 1e-12)), axis=1)),
         "boole": np.minimum(q.sum(axis=1), 1.0),
     }
-
-
-def box_outcomes(road_prob: np.ndarray, scan: np.ndarray, gt: np.ndarray, m_per_px: float, n_boxes: int,
-                 rng: np.random.Generator, *, min_prob: float = 0.5) -> BoxOutcomes:  # fmt: skip
-    """Risk and outcome of up to ``n_boxes`` car boxes of one frame, at the poses a planner would try.
-
-    Poses are drawn uniformly among pixels the scan did not see and the model calls road
-    (``road_prob >= min_prob``), with a uniform heading, keeping only boxes that lie inside the
-    image over pixels GT knows (the outcome must be decidable). A box's pixels are those under
-    the points of the box shrunk by the yardstick's tolerance (a point of the full box past the
-    tolerance lies in that shrunk box's non-road pixels), one sample per distinct pixel.
-    """
-    h, w = gt.shape
-    cand_r, cand_c = np.nonzero((np.asarray(scan) == L.UNLABELED) & (np.asarray(road_prob) >= min_prob))
-    empty = BoxOutcomes({k: np.zeros(0) for k in POOLINGS}, np.zeros(0, bool))
-    if len(cand_r) == 0 or n_boxes <= 0:
-        return empty
-    pick = rng.choice(len(cand_r), size=min(n_boxes * 3, len(cand_r)), replace=False)
-    poses = np.c_[cand_c[pick], cand_r[pick], rng.uniform(-np.pi, np.pi, len(pick))].astype(np.float64)
-    tol_px = TOLERANCE_M / m_per_px
-    inner = box_offsets_px(m_per_px, CAR_LENGTH_M - 2 * TOLERANCE_M, CAR_WIDTH_M - 2 * TOLERANCE_M)
-    x, y = box_points_px(poses, inner)
-    c, r = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
-    inside = ((c >= 0) & (c < w) & (r >= 0) & (r < h)).all(axis=1)
-    c, r = np.clip(c, 0, w - 1), np.clip(r, 0, h - 1)
-    known = (gt[r, c] != L.UNLABELED).all(axis=1)
-    keep = np.nonzero(inside & known)[0][:n_boxes]
-    if len(keep) == 0:
-        return empty
-    field = DepthField.of(gt_drivable(gt))
-    full = box_offsets_px(m_per_px)
-    fx, fy = box_points_px(poses[keep], full)
-    off = field.depth_px(fx, fy).max(axis=1) > tol_px
-    q = 1.0 - np.asarray(road_prob, dtype=np.float64)[r[keep], c[keep]]
-    # One sample per distinct pixel: the box's points are 0.2 m apart, its pixels 0.4 m.
-    flat = r[keep] * w + c[keep]
-    order = np.argsort(flat, axis=1)
-    flat_sorted = np.take_along_axis(flat, order, axis=1)
-    q_sorted = np.take_along_axis(q, order, axis=1)
-    first = np.ones_like(flat_sorted, dtype=bool)
-    first[:, 1:] = flat_sorted[:, 1:] != flat_sorted[:, :-1]
-    q_distinct = np.where(first, q_sorted, 0.0)
-    return BoxOutcomes(pooled_risk(q_distinct), off)
 
 
 def _logit(p: np.ndarray) -> np.ndarray:
@@ -244,3 +187,97 @@ def fit_temperature(prob: np.ndarray, outcome: np.ndarray) -> float:
 def brier(prob: np.ndarray, outcome: np.ndarray) -> float:
     """Mean squared error of probabilities against binary outcomes."""
     return float(np.mean((np.asarray(prob, np.float64) - np.asarray(outcome, np.float64)) ** 2))
+
+
+@dataclass(frozen=True)
+class RiskCalibration:
+    """What turns a model's ``road_prob`` into a chance, fitted on val (:func:`fit_calibration`).
+
+    Attributes
+    ----------
+    band_temperatures : tuple of float
+        Temperature of ``sigmoid(logit(p) / T)`` per band of distance to the scan
+        (:data:`~stages.core.calibration.DISTANCE_BANDS_M`): the further from what the scan
+        saw, the more a model overstates its confidence.
+    box_x, box_y : tuple of float
+        A monotone map from a pose's pooled risk (the max of the calibrated pixel risks under
+        its discs) to the share of such poses whose box is off road on val (knots, linearly
+        interpolated, flat beyond).
+    fitted_on : str
+        What it was fitted on ("" for the identity).
+    """
+
+    band_temperatures: tuple[float, ...] = (1.0,) * (len(DISTANCE_BANDS_M) - 1)
+    box_x: tuple[float, ...] = (0.0, 1.0)
+    box_y: tuple[float, ...] = (0.0, 1.0)
+    fitted_on: str = ""
+
+    @property
+    def is_identity(self) -> bool:
+        return not self.fitted_on
+
+    def road_prob(self, road_prob: np.ndarray, distance_m: np.ndarray) -> np.ndarray:
+        """(H, W) float32 calibrated road probability, each pixel by its band's temperature:
+        ``sigmoid(logit(p) / T)`` (:func:`~stages.core.calibration.apply_temperature`), in one pass."""
+        p = np.clip(np.asarray(road_prob, dtype=np.float32), EPS, 1.0 - EPS)
+        edges = np.asarray(DISTANCE_BANDS_M)
+        band = np.clip(np.searchsorted(edges, distance_m, side="right") - 1, 0, len(edges) - 2)
+        inv_t = (1.0 / np.asarray(self.band_temperatures, dtype=np.float32))[band]
+        z = (np.log(p) - np.log1p(-p)) * inv_t
+        return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
+
+    def box_risk(self, pooled: np.ndarray) -> np.ndarray:
+        """Calibrated box risk of poses with pooled risk ``pooled`` (any shape)."""
+        return np.interp(np.asarray(pooled, dtype=np.float64), self.box_x, self.box_y)
+
+    def pooled_threshold(self, box_bound: float) -> float:
+        """The largest pooled risk whose calibrated box risk is within ``box_bound``
+        (-1 when even a pooled risk of 0 exceeds it: nothing predicted is admissible)."""
+        grid = np.linspace(0.0, 1.0, 2001)
+        ok = self.box_risk(grid) <= box_bound + 1e-12
+        if not ok[0]:
+            return -1.0
+        return float(grid[np.nonzero(ok)[0].max()]) if ok.all() else float(grid[int(np.argmin(ok)) - 1])
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> RiskCalibration:
+        d = json.loads(text)
+        return cls(tuple(d["band_temperatures"]), tuple(d["box_x"]), tuple(d["box_y"]), str(d.get("fitted_on", "")))
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    """What the fit did, on the same val pixels and boxes it was fitted on."""
+
+    band_pixels: tuple[int, ...]
+    band_ece_before: tuple[float, ...]
+    band_ece_after: tuple[float, ...]
+    boxes: int
+    box_ece_before: float  # pooled risk read as a box risk
+    box_ece_after: float
+    box_off_road_pct: float
+
+
+@dataclass(frozen=True)
+class CalibrationCheck:
+    """How calibrated a model's road probability is on some frames (normally test), before and
+    after a calibration fitted elsewhere (val): per pixel by band of distance to the scan, over
+    all unseen pixels, and per car box. ``raw`` reads the model's probability as it is (the
+    pooled pixel risk read as a box risk); ``calibrated`` applies the calibration's temperatures
+    and its box map."""
+
+    band_pixels: tuple[int, ...]
+    band_ece_raw: tuple[float, ...]
+    band_ece_calibrated: tuple[float, ...]
+    pixel_raw: Reliability  # all unseen, GT-known pixels
+    pixel_calibrated: Reliability
+    box_raw: Reliability  # outcome: the box leaves GT's road by more than the tolerance
+    box_calibrated: Reliability
+    box_off_road_pct: float
+
+    @property
+    def boxes(self) -> int:
+        return self.box_raw.total

@@ -17,8 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.calibration import CalibrationCheck, CalibrationReport, RiskCalibration
+from stages.core.codes import STATUSES
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
+from stages.core.splits import split_rows
 from stages.io import artifacts as A
 from stages.io.frames import FRAME_META, open_frames
 from stages.io.maps import linked_frames_file, maps_row, open_maps
@@ -33,12 +36,11 @@ from stages.io.plans import (
     write_plan_layer,
 )
 from stages.planning.arms import Arms
-from stages.planning.calibrate import CalibrationCheck, CalibrationFrame, CalibrationReport
+from stages.planning.calibrate import CalibrationFrame
 from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame, start_pose
-from stages.planning.hybrid_astar import STATUSES, PlannerConfig, profile_config
-from stages.planning.risk import RiskCalibration, RiskConfig
+from stages.planning.hybrid_astar import PlannerConfig, profile_config
+from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import SkeletonGraph
-from stages.render.split import split_rows
 
 
 @dataclass
@@ -369,7 +371,7 @@ def _worker_pool(workers: int) -> multiprocessing.pool.Pool:
     if _POOL is None or _POOL[0] != workers:
         if _POOL is not None:
             _POOL[1].terminate()
-        from stages.render.pipeline import single_threaded_pool
+        from stages.pipelines.render import single_threaded_pool
 
         _POOL = (workers, single_threaded_pool(workers))
         atexit.register(_POOL[1].terminate)
@@ -515,7 +517,7 @@ def reliability_file(
     params = {"split": split, "rule": rule, "max_frames": max_frames, "frames": len(frames)}
     write_reliability(out, check, model=model, calibrated_on=cal.fitted_on, inputs=inputs, force=force, params=params)
     if figure is not None:
-        from stages.figures import reliability_figure
+        from stages.pipelines.figures import reliability_figure
         from stages.viz import write_png
 
         figure.parent.mkdir(parents=True, exist_ok=True)

@@ -25,23 +25,14 @@ import functools
 import math
 import time
 from collections.abc import Callable
-from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stages import labels as L
-from stages.geometry import BevGeometry
-from stages.io import artifacts as A
-from stages.io.frames import FRAME_META, open_frames
-from stages.io.plans import LayerPlans
-from stages.metrics.pipeline import PlanFile
+from stages.core import labels as L
+from stages.core.geometry import BevGeometry
 from stages.planning.frame import plan_frame, skeletonize_frame, start_pose
-from stages.planning.hybrid_astar import STATUSES, PlannerConfig, PlanResult, hybrid_astar
-from stages.render.split import split_rows
-
-if TYPE_CHECKING:
-    from stages.drive.online import StepResult
+from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar
+from stages.planning.online import StepResult
 
 #: How far ahead, and as far to the left, the always-left planner aims (m).
 LEFT_AHEAD_M = 15.0
@@ -104,7 +95,6 @@ class ReferenceStepPlanner:
         pass
 
     def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
-        from stages.drive.online import StepResult
         from stages.planning.skeleton import SkeletonGraph
 
         t0 = time.perf_counter()
@@ -119,33 +109,3 @@ class ReferenceStepPlanner:
         graph = SkeletonGraph.empty((n, n))
         return StepResult(class_map, None, class_map == L.ROAD, graph, None, plan, False,
                           {"inpaint": 0.0, "skeleton": 0.0, "plan": ms, "total": ms})  # fmt: skip
-
-
-def reference_plan_files(frames_file: Path, split: str | None, cfg: PlannerConfig | None = None) -> list[PlanFile]:
-    """One in-memory plan file per :data:`REFERENCE_ROWS` row over the ``split`` frames of a
-    frames file, as ``occplan plan`` would write it (layer ``pred``, the row's name as model):
-    score them with the frames file's own plan file (``occplan.metrics.pipeline``)."""
-    frames_file = Path(frames_file)
-    with open_frames(frames_file) as f:
-        geom = A.geometry_of(f)
-        rows = split_rows(f["split"][...], split)
-        scans = f["lidar"][...][rows]
-        meta = {k: f[k][...][rows] for k in FRAME_META}
-        frame = f["frame"][...][rows]
-    cfg = cfg or PlannerConfig()
-    sha = A.sha256_file(frames_file)
-    out = []
-    for name, planner in REFERENCE_ROWS.items():
-        paths, status, arms = [], [], []
-        for scan, goal in zip(scans, meta["goal_px"], strict=True):
-            path, st, arm_rows = planner(scan, goal, geom, cfg)
-            paths.append(np.asarray(path, np.float32).reshape(-1, 3))
-            status.append(STATUSES.index(st))
-            arms.append(arm_rows)
-        st_arr = np.array(status, np.uint8)
-        n = len(paths)
-        plans = LayerPlans(paths, st_arr, st_arr == 0, np.full((n, 2), math.nan, np.float32), np.zeros(n, np.int64),
-                           arms)  # fmt: skip
-        out.append(PlanFile(Path(f"{name}.plan.h5"), sha, frames_file, ["pred"], name, math.nan, frame, meta,
-                            geom.m_per_px, {"pred": plans}))  # fmt: skip
-    return out

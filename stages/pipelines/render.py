@@ -16,13 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.geometry import BevGeometry
+from stages.core.geometry import BevGeometry
+from stages.core.splits import SPLIT_NAMES
 from stages.io import artifacts as A
 from stages.io.frames import create_frame_stacks, write_frames_header
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import HARD, EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
-from stages.render.split import SPLIT_NAMES, SplitConfig, assign_splits
+from stages.render.split import SplitConfig, assign_splits
 
 BATCH = 8
 #: Frames per resumable part (a multiple of BATCH): at most this much work is lost to a crash.

@@ -11,15 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.errors import InputError
-from stages.geometry import BevGeometry
+from stages.core.calibration import CalibrationCheck, Reliability
+from stages.core.codes import STATUSES
+from stages.core.errors import InputError
+from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.plans import read_plans
-from stages.metrics.calibration import Reliability
-from stages.planning.calibrate import CalibrationCheck
+from stages.pipelines.plan import open_layers
 from stages.planning.frame import skeletonize_frame, start_pose
-from stages.planning.hybrid_astar import STATUSES
-from stages.planning.pipeline import open_layers
 from stages.viz import PlanPanel, figure1, plan_figure
 
 #: Column order of Figure 3: OL, GT, then models in the order given.
@@ -108,9 +107,9 @@ def frame_picture(
     InputError
         The frame, row or turn is not in the file.
     """
+    from stages.core.splits import SPLIT_NAMES
     from stages.io.frames import open_frames
     from stages.render.events import DIFFICULTY_NAMES
-    from stages.render.split import SPLIT_NAMES
     from stages.viz import frame_pair_figure
 
     with open_frames(frames_file) as f:

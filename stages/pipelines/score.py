@@ -20,10 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.errors import InputError
+from stages.core.codes import STATUSES
+from stages.core.errors import InputError
+from stages.core.splits import split_rows
 from stages.io import artifacts as A
 from stages.io.folders import staged_folder
-from stages.io.frames import open_frames
+from stages.io.frames import FRAME_META, open_frames
 from stages.io.plans import LayerPlans, read_plans
 from stages.io.scores import write_scores
 from stages.metrics import registry
@@ -42,8 +44,9 @@ from stages.metrics.score import (
 )
 from stages.metrics.tables import differences_markdown, finite_or_none, write_table
 from stages.planning.arms import Arms
+from stages.planning.hybrid_astar import PlannerConfig
+from stages.planning.reference import REFERENCE_ROWS
 from stages.render.events import DIFFICULTY_NAMES, EASY, HARD, NEITHER
-from stages.render.split import split_rows
 
 
 @dataclass
@@ -405,3 +408,33 @@ def _write_scores(path: Path, scored: ScoredFrames, scores: Scores, loaded: list
     write_scores(path, params={"split": scored.split, "reference": scores.reference},
                  inputs=[A.input_record(p.path) for p in loaded], force=force, json_attrs=json_attrs, columns=columns,
                  rows=rows)  # fmt: skip
+
+
+def reference_plan_files(frames_file: Path, split: str | None, cfg: PlannerConfig | None = None) -> list[PlanFile]:
+    """One in-memory plan file per :data:`REFERENCE_ROWS` row over the ``split`` frames of a
+    frames file, as ``occplan plan`` would write it (layer ``pred``, the row's name as model):
+    score them with the frames file's own plan file (this module)."""
+    frames_file = Path(frames_file)
+    with open_frames(frames_file) as f:
+        geom = A.geometry_of(f)
+        rows = split_rows(f["split"][...], split)
+        scans = f["lidar"][...][rows]
+        meta = {k: f[k][...][rows] for k in FRAME_META}
+        frame = f["frame"][...][rows]
+    cfg = cfg or PlannerConfig()
+    sha = A.sha256_file(frames_file)
+    out = []
+    for name, planner in REFERENCE_ROWS.items():
+        paths, status, arms = [], [], []
+        for scan, goal in zip(scans, meta["goal_px"], strict=True):
+            path, st, arm_rows = planner(scan, goal, geom, cfg)
+            paths.append(np.asarray(path, np.float32).reshape(-1, 3))
+            status.append(STATUSES.index(st))
+            arms.append(arm_rows)
+        st_arr = np.array(status, np.uint8)
+        n = len(paths)
+        plans = LayerPlans(paths, st_arr, st_arr == 0, np.full((n, 2), math.nan, np.float32), np.zeros(n, np.int64),
+                           arms)  # fmt: skip
+        out.append(PlanFile(Path(f"{name}.plan.h5"), sha, frames_file, ["pred"], name, math.nan, frame, meta,
+                            geom.m_per_px, {"pred": plans}))  # fmt: skip
+    return out

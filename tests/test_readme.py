@@ -1,0 +1,35 @@
+"""The README a newcomer reads stays short, and its headline table is the results' own."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from stages.metrics.tables import headline_markdown
+
+ROOT = Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+
+def test_the_readme_is_short_and_narrow() -> None:
+    lines = README.splitlines()
+    assert len(lines) < 150, len(lines)
+    assert len(re.findall(r"\S+", README)) < 1500
+    wide = [line for line in lines if len(line) > 100]
+    assert wide == [], wide
+
+
+def test_the_headline_table_is_generated_from_the_results_and_under_eight_columns() -> None:
+    block = README.split("<!-- headline:start -->\n")[1].split("<!-- headline:end -->")[0]
+    want = headline_markdown(json.loads((ROOT / "results" / "table1.json").read_text()))
+    assert block == want, "README's headline differs from results/table1.json: paste headline_markdown's output"
+    header = block.splitlines()[0]
+    assert 2 <= header.count("|") - 1 < 8
+    assert len(block.splitlines()) >= 4  # a header, its rule and rows
+
+
+def test_the_headline_of_a_failing_row_says_na_not_zero() -> None:
+    doc = {"rows": {"X": {"frechet_px": {"all": {"value": None, "low": None, "high": None, "n": 0}}}}}
+    row = headline_markdown(doc).splitlines()[2]
+    assert row.startswith("| X | N/A") and " 0.0" not in row
