@@ -432,16 +432,19 @@ def plan(
 
     target = out or default_out(map_file, "plan")
     refuse_existing(target, force)
-    if calibration is not None and mode != "risk":
-        fail("--calibration is read by --mode risk only")
+    from stages.planning.modes import mode_spec
+
+    spec = mode_spec(mode)
+    if calibration is not None and not spec.takes_calibration:
+        fail(f"--calibration is not read by --mode {mode}")
     cal = _read_calibration(calibration)
-    if mode == "risk" and cal is None:
-        console.print("--mode risk without --calibration: a model's road probability is read as it gives it "
+    if spec.takes_calibration and cal is None:
+        console.print(f"--mode {mode} without --calibration: a model's road probability is read as it gives it "
                       "(`occplan calibrate` fits it on val)")  # fmt: skip
-    if skeleton is not None and mode == "risk":
-        fail("--skeleton is read by --mode argmax only: the risk mode traces its skeleton on its own risk set")
+    if skeleton is not None and spec.traces_own_skeleton:
+        fail(f"--skeleton is not read by --mode {mode}: it traces its skeleton on its own set")
     beside = default_out(map_file, "skeleton")
-    if skeleton is None and mode == "argmax" and beside.exists() and skeleton_mask_rule(beside) == mask:
+    if skeleton is None and not spec.traces_own_skeleton and beside.exists() and skeleton_mask_rule(beside) == mask:
         skeleton = beside  # one made with another --mask is not this plan's: computed instead
     with progress_bar("plan", unit="plans") as update:
         s = plan_file(map_file, target, layers=layer, skeleton_file=skeleton, profile=profile, split=split,
@@ -803,8 +806,11 @@ def _planning_layer(model: Path | None, fill: str | None, layer: str | None, mod
         fail("--layer pred needs --model FILE or --fill METHOD")
     if chosen != "pred" and (model or fill):
         fail(f"--layer {chosen} plans on {own}; drop --model / --fill")
-    if calibration is not None and (mode != "risk" or chosen != "pred"):
-        fail("--calibration is read by --mode risk on a model's prediction only")
+    from stages.planning.modes import mode_spec
+
+    if calibration is not None and (not mode_spec(mode).takes_calibration or chosen != "pred"):
+        fail(f"--calibration is not read by --mode {mode} on --layer {chosen}: only on a model's prediction "
+             "by a mode that takes one (--mode risk)")  # fmt: skip
     return chosen
 
 
@@ -863,8 +869,10 @@ def drive(
 
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the frames file's own layer")
     refuse_existing(out, force)
-    if mode == "risk" and chosen == "pred" and calibration is None:
-        console.print("--mode risk without --calibration: the road probability is read as the model gives it "
+    from stages.planning.modes import mode_spec
+
+    if mode_spec(mode).takes_calibration and chosen == "pred" and calibration is None:
+        console.print(f"--mode {mode} without --calibration: the road probability is read as the model gives it "
                       "(`occplan calibrate` fits it on val)")  # fmt: skip
     cfg = DriveConfig(layer=chosen, mode=mode, warm_start=warm_start, rule=mask,
                       calibration=_read_calibration(calibration))  # fmt: skip

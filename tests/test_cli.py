@@ -375,7 +375,9 @@ def test_score_of_a_split_only_plan_file_measures_safety_on_the_right_frames(tin
         for key in ("noncompliant_pct", "unsafe_length_pct", "compliant_pct"):
             assert cells["val"][row][key] == cells["all"][row][key], (row, key)
     assert cells["all"]["GT"]["noncompliant_pct"]["all"]["value"] in (0.0, None)  # GT's plans keep to GT's road
-    assert cells["val"]["OL"]["compliant_pct"]["all"]["value"] is not None
+    # Compliant plans count every frame: a share in [0, 100] over the val frames, never N/A.
+    ol = cells["val"]["OL"]["compliant_pct"]["all"]
+    assert ol["n"] > 0 and 0.0 <= ol["value"] <= 100.0 and ol["low"] <= ol["value"] <= ol["high"]
 
 
 def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from stages.compliance import CAR_WIDTH_M, path_compliance
+from stages.compliance import path_compliance
 from stages.core import labels as L
 from stages.core.footprint import TOLERANCE_M, DepthField, gt_drivable
+from stages.core.geometry import CAR_WIDTH_M
 
 M_PER_PX = 0.4
 

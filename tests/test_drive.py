@@ -3,6 +3,7 @@ safety and latency; plan reuse; the risk-aware planner; the CLI and its video.""
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -113,7 +114,13 @@ def test_drive_finds_the_known_commitment_distance(side_street, tmp_path):
     for stage in ("skeleton", "plan", "total"):
         lat = s.summary.latency_ms[stage]
         assert 0 < lat.median <= lat.p95 <= lat.max
-    assert out.with_suffix(".md").read_text().count("|") > 20 and out.with_suffix(".json").exists()
+    # The summaries beside the artifact say what the run measured: the JSON the same commitment,
+    # the Markdown one table row for the drive.
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert doc["summary"]["commitment_m"]["value"] == pytest.approx(s.summary.commitment_m.value)
+    assert doc["summary"]["frames"] == s.frames
+    md_rows = [line for line in out.with_suffix(".md").read_text().splitlines() if line.startswith("| OL")]
+    assert len(md_rows) == 1 and f"{s.summary.commitment_m.value:.1f}" in md_rows[0]
 
 
 def test_the_future_route_reaches_the_goal_of_a_turn():

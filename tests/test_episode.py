@@ -64,7 +64,9 @@ def test_every_passage_is_a_junction_the_route_goes_through(town):
         k = int(np.argmin(np.abs(ep.route.s_m - s)))
         assert np.hypot(*(ep.route.xy[k] - g.nodes[node])) <= reach(node) + 1e-9
     # A junction the route never comes near is not a passage; one it passes is.
-    closest = {n: float(np.min(np.hypot(*(ep.route.xy - g.nodes[n]).T))) for n in range(len(g.nodes)) if g.degree(n) >= 3}
+    closest = {
+        n: float(np.min(np.hypot(*(ep.route.xy - g.nodes[n]).T))) for n in range(len(g.nodes)) if g.degree(n) >= 3
+    }
     passed = {n for n, _ in passages}
     assert {n for n, d in closest.items() if d <= reach(n)} == passed
     assert any(d > reach(n) for n, d in closest.items())

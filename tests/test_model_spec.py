@@ -83,7 +83,8 @@ def test_a_trial_model_is_trained_inpainted_planned_and_scored_by_the_reproduce_
     assert "run train trial" in lines and "run inpaint trial seq 0" in lines and "run plan trial seq 3" in lines
     rows = json.loads(Path("results/table1.json").read_text())["rows"]
     assert list(rows) == ["OL", "Trial", "Nearest fill", "GT"]
-    assert rows["Trial"]["fps"]["all"]["value"] > 0 and rows["Trial"]["failed_pct"]["all"]["value"] is not None
+    failed = rows["Trial"]["failed_pct"]["all"]
+    assert rows["Trial"]["fps"]["all"]["value"] > 0 and failed["n"] > 0 and 0.0 <= failed["value"] <= 100.0
     assert "Trial" in json.loads(Path("results/heldout.table1.json").read_text())["rows"]
     assert "Trial (argmax)" in Path("results/drive.md").read_text()
     # The CLI knows it too: a training step of the trial model through `occplan train`.

@@ -23,7 +23,12 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
         for key in ("frechet_px", "aad_deg", "length_acc_pct", "failed_pct", "branch_f1_pct"):
             cell = row[key]["all"]
             v = cell["value"]
-            assert v is None or (math.isfinite(v) and v >= 0), (name, key, v)
+            # N/A only where the column has no frame to average (every plan of the row failed);
+            # a row that planned something has a finite value.
+            if v is None:
+                assert cell["n"] == 0 and row["failed_pct"]["all"]["value"] == 100, (name, key, cell)
+            else:
+                assert math.isfinite(v) and v >= 0 and cell["n"] > 0, (name, key, v)
             if v is not None and cell["low"] is not None:
                 assert cell["low"] <= v <= cell["high"], (name, key, cell)
         assert row["branch_f1_pct"]["all"]["value"] <= 100

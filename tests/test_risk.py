@@ -144,7 +144,8 @@ def test_calibrate_then_plan_in_the_risk_mode(fill_maps: tuple[Path, Path], tmp_
     assert res.exit_code == 0, res.output
     with h5py.File(out) as f:
         assert f.attrs["mode"] == "risk" and f.attrs["mask_rule"] == "fixed"
-        assert json.loads(f.attrs["params"])["calibration"] is not None
+        # The plans name the calibration they were made with (its fitted model and numbers).
+        assert json.loads(json.loads(f.attrs["params"])["calibration"]) == json.loads(calibration.to_json())
     # The scan's own layers plan in the risk mode too (their risk is 0 or 1).
     res = _cli("plan", "--map", str(frames), "--mode", "risk", "--out", str(tmp_path / "own.plan.h5"))
     assert res.exit_code == 0, res.output

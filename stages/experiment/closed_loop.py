@@ -23,6 +23,7 @@ from stages.experiment.spec import HELDOUT_SEQ, RunOptions
 from stages.experiment.steps import Steps
 from stages.io.artifacts import write_text_atomic
 from stages.io.folders import staged_folder
+from stages.planning.modes import mode_spec
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ def run_closed_loop(opts: RunOptions, log: Log, episodes: int = DEFAULT_EPISODES
     for row in sorted(ROWS, key=lambda r: RUN_ORDER.index(r.key)):
         out = folder / f"{row.key}.h5"
         model_file = model if row.model else None
-        cal = calibration if row.mode == "risk" and row.model else None
+        cal = calibration if mode_spec(row.mode).takes_calibration and row.model else None
         row_video = folder / f"{row.key}.mp4" if row.key == VIDEO_ROW else None
         steps.run(f"sim {row.key}", out, sim_row_file, [p for p in (model_file, cal) if p is not None], out=out,
                   town=town, layer=row.layer, mode=row.mode, model_file=model_file, fill=row.fill,

@@ -7,6 +7,7 @@ reproduce-table1`` runs (a test keeps the committed file equal to this output).
 from __future__ import annotations
 
 from stages.experiment.spec import TABLE1, Experiment
+from stages.planning.modes import mode_spec
 
 
 def _seq(s: int) -> str:
@@ -94,7 +95,7 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
                     f"    outs: [{', '.join(outs)}]"]  # fmt: skip
     for d in spec.drives:
         source = f" --model models/{d.model}.h5" if d.model else ""
-        risk = d.mode == "risk" and d.model in spec.risk_models
+        risk = mode_spec(d.mode).takes_calibration and d.model in spec.risk_models
         cal = f" --calibration data/{d.model}.calibration.h5" if risk else ""
         for s in seqs:
             target = f"data/drive_{d.key}_seq{_seq(s)}.h5"

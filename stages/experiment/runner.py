@@ -24,6 +24,7 @@ from stages.experiment.spec import EXTRA_SEEDS, Experiment, RunOptions, Variant
 from stages.experiment.steps import StepCall, Steps, training_identity
 from stages.io.folders import staged_folder
 from stages.io.frames import frames_path
+from stages.planning.modes import mode_spec
 
 Log = Callable[[str], None]
 
@@ -240,7 +241,7 @@ def _drives(p: Prepared, opts: RunOptions, spec: Experiment, calibrations: dict[
     out: dict[str, list[Path]] = {}
     for d in spec.drives:
         model_file = p.model_files[d.model] if d.model else None
-        cal = calibrations.get(d.model or "") if d.mode == "risk" else None
+        cal = calibrations.get(d.model or "") if mode_spec(d.mode).takes_calibration else None
         for seq in spec.sequences:
             target = opts.data / f"drive_{d.key}_seq{seq:02d}.h5"
             inputs = [p.frames[seq]] + ([model_file] if model_file else []) + ([cal] if cal else [])
@@ -256,7 +257,7 @@ def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path,
     the first sequence's test split, and a still, copied into ``results``."""
     from stages.io.frames import turn_windows
 
-    prob = [d for d in spec.drives if d.mode == "risk" and d.model]
+    prob = [d for d in spec.drives if mode_spec(d.mode).takes_calibration and d.model]
     if not prob:
         return
     seq = spec.sequences[0]
@@ -269,8 +270,8 @@ def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path,
     model_file = p.model_files[prob[0].model or ""]
     cal = calibrations.get(prob[0].model or "")
     p.steps.run(f"drive video seq {seq}", out, drive_frames_file, [p.frames[seq], model_file, *([cal] if cal else [])],
-                frames_file=p.frames[seq], out=out, layer="pred", mode="risk", model_file=model_file, split="test",
-                device=opts.device, first=first, last=last, video=video, still=still,
+                frames_file=p.frames[seq], out=out, layer="pred", mode=prob[0].mode, model_file=model_file,
+                split="test", device=opts.device, first=first, last=last, video=video, still=still,
                 calibration_file=cal)  # fmt: skip
     for src, name in ((video, "drive.mp4"), (still, "drive_frame.png")):
         if src.exists():

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from stages.core.catalog import FILL_DISPLAY
+from stages.planning.modes import DEFAULT_MODE
 
 #: Sequences whose train splits train the models and whose test splits are scored.
 SEQS: tuple[int, ...] = (0, 2, 3)
@@ -46,7 +47,7 @@ class DriveRow:
     @property
     def key(self) -> str:
         """File key: ``drive_<key>_seqNN.h5``."""
-        return self.row.split(",")[0].lower() + ("_risk" if self.mode == "risk" else "")
+        return self.row.split(",")[0].lower() + ("" if self.mode == DEFAULT_MODE else f"_{self.mode}")
 
     @property
     def label(self) -> str:

@@ -12,7 +12,7 @@ import json
 import multiprocessing.pool
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +37,10 @@ from stages.io.plans import (
 )
 from stages.planning.arms import Arms
 from stages.planning.calibrate import CalibrationFrame
-from stages.planning.frame import FrameSkeleton, plan_frame, plan_frame_risk, skeletonize_frame, start_pose
+from stages.planning.frame import FrameSkeleton, skeletonize_frame, start_pose
 from stages.planning.hybrid_astar import PlannerConfig, profile_config
+from stages.planning.modes import Frame, mode_spec
+from stages.planning.planner import FramePlanner
 from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import SkeletonGraph
 
@@ -236,33 +238,6 @@ class PlanSummary:
     used_skeleton_file: bool
 
 
-@dataclass(frozen=True)
-class FramePlanner:
-    """How every frame of a plan file is planned (a worker's copy travels with each task).
-
-    ``mode`` ``argmax`` plans on the layer's mask; ``risk`` on the chance constraint of
-    :mod:`stages.planning.risk` (``calibration`` turns a model's road probability into a chance;
-    None: the probability as the model gives it). ``rule`` is the mask rule.
-    """
-
-    geom: BevGeometry
-    cfg: PlannerConfig
-    mode: str = "argmax"
-    rule: str = "fixed"
-    risk: RiskConfig = field(default_factory=RiskConfig)
-    calibration: RiskCalibration | None = None
-
-    def plan(self, fs: FrameSkeleton, goal_px: np.ndarray, scan: np.ndarray,
-             road_prob: np.ndarray | None) -> tuple:  # fmt: skip
-        """``(local goal, PlanResult, branch count, arm rows)`` of one frame whose argmax skeleton is ``fs``."""
-        if self.mode == "argmax":
-            goal, res = plan_frame(fs.drivable, fs.graph, goal_px, self.geom, self.cfg)
-            return goal, res, fs.graph.branch_count, fs.arms.as_rows()
-        rfs, goal, res = plan_frame_risk(fs, road_prob, goal_px, self.geom, self.cfg, self.risk, self.calibration,
-                                         scan=scan)  # fmt: skip
-        return goal, res, rfs.graph.branch_count, rfs.arms.as_rows()
-
-
 def plan_file(
     map_file: str | Path,
     out: str | Path,
@@ -292,18 +267,19 @@ def plan_file(
     """
     with open_layers(map_file) as src:
         chosen = check_layers(src, layers)
-        if mode == "risk" and "pred" in chosen and src.road_prob is None:
-            raise InputError(src.path, "has no road_prob, which --mode risk plans on; run `occplan inpaint` again")
+        spec = mode_spec(mode)
+        if spec.reads_road_prob and "pred" in chosen and src.road_prob is None:
+            raise InputError(src.path, f"has no road_prob, which --mode {mode} plans on; run `occplan inpaint` again")
         rows = select_rows(src, split)
-        if row is None and mode == "risk" and src.model:
-            row = f"{src.model}, risk-aware"  # not the argmax row's name: both are scored side by side
+        if row is None and spec.row_suffix and src.model:
+            row = src.model + spec.row_suffix  # not the argmax row's name: both are scored side by side
         cfg = planner if planner is not None else profile_config(profile, src.geom.m_per_px)
         fp = FramePlanner(src.geom, cfg, mode, rule, risk or RiskConfig(), calibration)
-        if skeleton_file is not None and mode == "risk":
-            raise InputError(Path(skeleton_file), "is an argmax skeleton; the risk mode traces its own on its risk set")
+        if skeleton_file is not None and spec.traces_own_skeleton:
+            raise InputError(Path(skeleton_file), f"is an argmax skeleton; the {mode} mode traces its own")
         cache = _SkeletonCache(Path(skeleton_file), src, rule) if skeleton_file is not None else None
         n = len(rows)
-        risky = mode == "risk"
+        risky = spec.takes_calibration
         params = {"layers": chosen, "split": split, "profile": profile, "planner": asdict(cfg), "mode": mode,
                   "rule": rule, "risk": asdict(fp.risk) if risky else None,
                   "calibration": calibration.to_json() if calibration is not None and risky else None}  # fmt: skip
@@ -356,9 +332,7 @@ PlanTask = tuple[np.ndarray, str, np.ndarray, np.ndarray, "np.ndarray | None", F
 def _plan_one(task: PlanTask) -> tuple:
     """Skeletonise and plan one frame (a worker's unit of work)."""
     class_map, layer, goal_px, scan, road_prob, fp = task
-    argmax = fp.mode == "argmax"  # the risk mode traces its skeleton and arms on its own set
-    fs = skeletonize_frame(class_map, layer, fp.geom, scan=scan, rule=fp.rule, with_arms=argmax, with_graph=argmax)
-    return fp.plan(fs, goal_px, scan, road_prob)
+    return fp.plan_map(Frame(class_map, layer, scan, road_prob, goal_px))
 
 
 _POOL: tuple[int, multiprocessing.pool.Pool] | None = None
@@ -386,7 +360,7 @@ def _read_rows(stack: FrameStack, block: np.ndarray) -> np.ndarray:
 def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, fp: FramePlanner, cache: _SkeletonCache | None,
                 workers: int) -> Iterator[tuple]:  # fmt: skip
     """``(local goal, PlanResult, branch count, arm rows)`` of every row of one layer, in order."""
-    probs = src.road_prob if layer == "pred" and fp.mode == "risk" else None
+    probs = src.road_prob if layer == "pred" and fp.spec.reads_road_prob else None
     if cache is not None or workers <= 1:
         for r in rows:
             r = int(r)
@@ -396,7 +370,7 @@ def _plan_layer(src: LayerSource, layer: str, rows: np.ndarray, fp: FramePlanner
             if fs is None:
                 yield _plan_one((src.layers[layer][r], layer, src.goal_px[r], scan, prob, fp))
             else:
-                yield fp.plan(fs, src.goal_px[r], scan, prob)
+                yield fp.plan(fs, Frame(src.layers[layer][r], layer, scan, prob, src.goal_px[r]))
         return
     for a in range(0, len(rows), 64):  # read a block of maps, plan it in the workers
         block = rows[a : a + 64]

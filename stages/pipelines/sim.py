@@ -19,6 +19,7 @@ from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
 from stages.io.sim import read_sim, write_sim
 from stages.metrics.formatting import value_interval, value_pm
+from stages.planning.modes import mode_spec
 from stages.planning.online import DriveConfig, OnlinePlanner, Predictor
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode, world_planner
@@ -102,8 +103,9 @@ def sim_file(
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
     cfg = world_planner(cfg, geom)
     row = row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
-    if cfg.mode == "risk" and cfg.layer == "pred":
-        row += " (risk-aware)"
+    label = mode_spec(cfg.mode).label
+    if label and cfg.layer == "pred":
+        row += f" ({label})"
     spec = sequence_spec(town)
     sensor = SimSensor.of(spec)
     # The episodes first (a fraction of a second): a route too short for its junctions fails here.

@@ -25,17 +25,17 @@ from typing import Protocol
 import numpy as np
 
 from stages.core.calibration import RiskCalibration
-from stages.core.catalog import LAYER_NAMES, MODE_NAMES
+from stages.core.catalog import LAYER_NAMES
 from stages.core.geometry import BevGeometry, path_to_other_frame, resample_path, wrap_angle
-from stages.planning.frame import obstacle_clear, plan_problem, risk_problem, skeletonize_frame, solve, start_pose
+from stages.planning.frame import start_pose
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, poses_safe
+from stages.planning.modes import MODES, Frame
+from stages.planning.planner import FramePlanner
 from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import MASK_RULES, SkeletonGraph
 
 #: Layers the loop can plan on: the scan (OL), the aggregated map (GT, an oracle), a model's prediction.
 LAYERS = LAYER_NAMES
-#: Planner modes: the argmax map, or the chance constraint (:mod:`stages.planning.risk`).
-MODES = MODE_NAMES
 #: The car must be this close to the previous plan, and this well aligned, to keep it.
 REUSE_MAX_OFFSET_M = 0.5
 REUSE_MAX_HEADING_DEG = 10.0
@@ -76,7 +76,11 @@ class DriveConfig:
 
     def __post_init__(self) -> None:
         if self.layer not in LAYERS or self.mode not in MODES or self.rule not in MASK_RULES:
-            raise ValueError(f"layer must be one of {LAYERS}, mode one of {MODES} and rule one of {MASK_RULES}")
+            raise ValueError(f"layer must be one of {LAYERS}, mode one of {list(MODES)} and rule one of {MASK_RULES}")
+
+    def frame_planner(self, geom: BevGeometry) -> FramePlanner:
+        """The per-frame planner of the tables, with this loop's options."""
+        return FramePlanner(geom, self.planner, self.mode, self.rule, self.risk, self.calibration)
 
 
 @dataclass
@@ -142,6 +146,7 @@ class OnlinePlanner:
         if cfg.layer == "pred" and predictor is None:
             raise ValueError("layer pred needs a predictor (a trained model)")
         self.cfg, self.geom, self.predictor = cfg, geom, predictor
+        self.planner = cfg.frame_planner(geom)
         self.prev_path: np.ndarray | None = None
         self.prev_world_from_ego: np.ndarray | None = None
 
@@ -161,39 +166,27 @@ class OnlinePlanner:
             class_map = scan if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
         cfg = self.cfg
-        fs = skeletonize_frame(class_map, cfg.layer, self.geom, scan=scan, rule=cfg.rule, with_arms=False,
-                               with_graph=cfg.mode != "risk")  # fmt: skip
-        cost = safe_near = None
-        # The scan's obstacles on a prediction too (a model may miss a car the scan saw). Of the
-        # prediction's own, only those its mask keeps as obstacles: the mask declares the ego's
-        # blind disc and small holes road, and a fill's "car" pixel invented under the ego would
-        # otherwise block every start.
-        if cfg.layer == "pred":
-            keep_off = obstacle_clear((scan, class_map), self.geom, cfg.planner, drivable=fs.drivable)
-        else:
-            keep_off = obstacle_clear((class_map, scan), self.geom, cfg.planner)
-        if cfg.mode == "risk":
-            fs, risk, prob = risk_problem(fs, road_prob, goal_px, self.geom, cfg.planner, cfg.risk, cfg.calibration,
-                                          scan=scan, with_arms=False, keep_off=keep_off)  # fmt: skip
-            cost, safe_near = risk.cost, risk.safe_near
-        else:
-            prob = plan_problem(fs.drivable, fs.graph, goal_px, self.geom, cfg.planner, keep_off=keep_off)
+        frame = Frame(class_map, cfg.layer, scan, road_prob, goal_px)
+        fs = self.planner.skeleton(class_map, cfg.layer, scan, with_arms=False)
+        prepared = self.planner.prepare(fs, frame, with_arms=False)
+        prob = prepared.problem
         t2 = time.perf_counter()
-        near_m = cfg.risk.executed_m if safe_near is not None else 0.0
         result, reused = None, False
-        if cfg.warm_start and self.prev_path is not None and self.prev_world_from_ego is not None:
+        if (self.planner.spec.reusable and cfg.warm_start and self.prev_path is not None
+                and self.prev_world_from_ego is not None):  # fmt: skip
             cur_from_prev = np.linalg.inv(world_from_ego) @ self.prev_world_from_ego
             kept = reuse_previous(path_to_other_frame(self.prev_path, self.geom, cur_from_prev), prob.safe, prob.goal,
-                                  self.geom, cfg.planner, safe_near=safe_near, near_m=near_m)  # fmt: skip
+                                  self.geom, cfg.planner, safe_near=prepared.safe_near,
+                                  near_m=prepared.near_m if prepared.safe_near is not None else 0.0)  # fmt: skip
             if kept is not None:
                 length = float(np.sum(np.hypot(*np.diff(kept[:, :2], axis=0).T))) * self.geom.m_per_px
                 result, reused = PlanResult(kept, True, "ok", length, 0, 0.0), True
         if result is None:
-            planner = cfg.risk.planner(cfg.planner) if cfg.mode == "risk" else cfg.planner
-            result = solve(prob, self.geom, planner, cost, safe_near=safe_near, near_m=near_m)
+            result = prepared.solve(self.geom)
         t3 = time.perf_counter()
         self.prev_path = result.path if result.success else None
         self.prev_world_from_ego = np.asarray(world_from_ego, np.float64)
         ms = {"inpaint": 1000 * (t1 - t0), "skeleton": 1000 * (t2 - t1), "plan": 1000 * (t3 - t2),
               "total": 1000 * (t3 - t0)}  # fmt: skip
-        return StepResult(class_map, road_prob, fs.drivable, fs.graph, prob.goal, result, reused, ms)
+        return StepResult(class_map, road_prob, prepared.skeleton.drivable, prepared.skeleton.graph, prob.goal, result,
+                          reused, ms)  # fmt: skip
