@@ -65,15 +65,13 @@ def test_every_reckless_row_loses_safe_commitment_and_safety_to_ol_in_a_log_repl
     # one that always turns left, must commit to the side street later (or never) than OL.
     from stages.pipelines.drive import drive_file
     from stages.planning.online import DriveConfig
-    from stages.planning.reference import ReferenceStepPlanner
-    from tests.handmade_frames import GEOM
 
     frames = side_street_frames(tmp_path / "frames.h5", left_kerb_hidden_until=22)
     ol = drive_file(frames, tmp_path / "ol.h5", DriveConfig(layer="lidar"), row="OL", split="test").summary
     assert ol.commitment_m is not None and ol.commitment_m.value > 5 and ol.shares["compliant_pct"].value > 50
     for name in REFERENCE_ROWS:
-        s = drive_file(frames, tmp_path / f"{name}.h5", DriveConfig(layer="pred"), row=name, split="test",
-                       planner=ReferenceStepPlanner(name, GEOM)).summary  # fmt: skip
+        cfg = DriveConfig(layer="lidar", mode=REFERENCE_ROWS[name])  # a registered mode, driven as any mode
+        s = drive_file(frames, tmp_path / f"{name}.h5", cfg, row=name, split="test").summary
         assert s.frames == ol.frames, name
         assert s.commitment_m is not None and s.commitment_m.value < ol.commitment_m.value, (name, s.commitment_m)
         assert s.shares["compliant_pct"].value < ol.shares["compliant_pct"].value, (name, s.shares["compliant_pct"])

@@ -45,6 +45,8 @@ from stages.metrics.score import (
 from stages.metrics.tables import differences_markdown, finite_or_none, write_table
 from stages.planning.arms import Arms
 from stages.planning.hybrid_astar import PlannerConfig
+from stages.planning.modes import Frame
+from stages.planning.planner import FramePlanner
 from stages.planning.reference import REFERENCE_ROWS
 from stages.render.events import DIFFICULTY_NAMES, EASY, HARD, NEITHER
 
@@ -424,12 +426,13 @@ def reference_plan_files(frames_file: Path, split: str | None, cfg: PlannerConfi
     cfg = cfg or PlannerConfig()
     sha = A.sha256_file(frames_file)
     out = []
-    for name, planner in REFERENCE_ROWS.items():
+    for name, mode in REFERENCE_ROWS.items():
+        planner = FramePlanner(geom, cfg, mode)
         paths, status, arms = [], [], []
         for scan, goal in zip(scans, meta["goal_px"], strict=True):
-            path, st, arm_rows = planner(scan, goal, geom, cfg)
-            paths.append(np.asarray(path, np.float32).reshape(-1, 3))
-            status.append(STATUSES.index(st))
+            _, res, _, arm_rows = planner.plan_map(Frame(scan, "pred", scan, None, goal))
+            paths.append(np.asarray(res.path, np.float32).reshape(-1, 3))
+            status.append(STATUSES.index(res.status))
             arms.append(arm_rows)
         st_arr = np.array(status, np.uint8)
         n = len(paths)

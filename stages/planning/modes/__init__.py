@@ -5,8 +5,11 @@ names the CLI offers (:data:`stages.core.catalog.MODE_NAMES`)."""
 from __future__ import annotations
 
 from stages.core.catalog import MODE_NAMES
+from stages.planning.modes.always_left import AlwaysLeftMode
 from stages.planning.modes.argmax import ArgmaxMode
 from stages.planning.modes.base import Frame, ModeSpec, PlannerMode, Prepared
+from stages.planning.modes.map_blind import MapBlindMode
+from stages.planning.modes.optimistic import OptimisticMode
 from stages.planning.modes.risk import RiskMode
 
 #: The mode a planner uses unless told otherwise (the paper's).
@@ -38,6 +41,10 @@ def mode_spec(name: str) -> ModeSpec:
 
 register(ArgmaxMode)
 register(RiskMode)
+# The reckless reference rows (stages.planning.reference): planners the yardstick must rank below OL.
+register(OptimisticMode)
+register(MapBlindMode)
+register(AlwaysLeftMode)
 
 assert set(MODE_NAMES) <= set(MODES), "every mode the CLI offers must be registered"
 
