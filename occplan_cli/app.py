@@ -432,17 +432,17 @@ def plan(
 
     target = out or default_out(map_file, "plan")
     refuse_existing(target, force)
-    from stages.planning.modes import mode_spec
+    from stages.planning.modes import calibrated_modes, mode_spec, skeleton_modes
 
     spec = mode_spec(mode)
     if calibration is not None and not spec.takes_calibration:
-        fail(f"--calibration is not read by --mode {mode}")
+        fail(f"--calibration is read by --mode {calibrated_modes()} only")
     cal = _read_calibration(calibration)
     if spec.takes_calibration and cal is None:
         console.print(f"--mode {mode} without --calibration: a model's road probability is read as it gives it "
                       "(`occplan calibrate` fits it on val)")  # fmt: skip
     if skeleton is not None and spec.traces_own_skeleton:
-        fail(f"--skeleton is not read by --mode {mode}: it traces its skeleton on its own set")
+        fail(f"--skeleton is read by --mode {skeleton_modes()} only: --mode {mode} traces its skeleton on its own set")
     beside = default_out(map_file, "skeleton")
     if skeleton is None and not spec.traces_own_skeleton and beside.exists() and skeleton_mask_rule(beside) == mask:
         skeleton = beside  # one made with another --mask is not this plan's: computed instead
@@ -806,11 +806,10 @@ def _planning_layer(model: Path | None, fill: str | None, layer: str | None, mod
         fail("--layer pred needs --model FILE or --fill METHOD")
     if chosen != "pred" and (model or fill):
         fail(f"--layer {chosen} plans on {own}; drop --model / --fill")
-    from stages.planning.modes import mode_spec
+    from stages.planning.modes import calibrated_modes, mode_spec
 
     if calibration is not None and (not mode_spec(mode).takes_calibration or chosen != "pred"):
-        fail(f"--calibration is not read by --mode {mode} on --layer {chosen}: only on a model's prediction "
-             "by a mode that takes one (--mode risk)")  # fmt: skip
+        fail(f"--calibration is read by --mode {calibrated_modes()} on a model's prediction only")
     return chosen
 
 

@@ -30,9 +30,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stages.core.stats import Estimate, estimate, paired, ratio, ratio_replicates, resampled_means
 from stages.metrics.paths import frechet_many, resample_xy
 from stages.metrics.safety import FrameSafety
-from stages.metrics.score import Clusters, frame_clusters, percentile_interval, replicate_weights
+from stages.metrics.score import Clusters, frame_clusters, replicate_weights
 from stages.render.events import HARD
 
 #: A 10 Hz lidar's frame budget, ms.
@@ -157,36 +158,6 @@ def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarr
     return out
 
 
-def _event_means(values: np.ndarray, n_boot: int, seed: int) -> np.ndarray:
-    """(n_boot,) means of ``values`` (one per turn event) resampled over events."""
-    rng = np.random.default_rng(seed)
-    return values[rng.integers(0, len(values), (n_boot, len(values)))].mean(axis=1)
-
-
-def _ratio_replicates(w: np.ndarray, num: np.ndarray, den: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (w @ num) / (w @ den)
-
-
-def _ratio(num: np.ndarray, den: np.ndarray) -> float:
-    return float(num.sum() / den.sum()) if den.sum() else float("nan")
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """A figure and its 95 % interval (NaN bounds where there is none)."""
-
-    value: float
-    low: float
-    high: float
-    #: Events or clusters behind a paired difference (None for a row's own figure).
-    n: int | None = None
-
-    def as_json(self) -> dict[str, float | int]:
-        out: dict[str, float | int] = {"value": self.value, "low": self.low, "high": self.high}
-        return out | ({"n": self.n} if self.n is not None else {})
-
-
 @dataclass(frozen=True)
 class Spread:
     """Median, 95th percentile and maximum of a per-frame figure (latency, ms)."""
@@ -258,12 +229,12 @@ def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> DriveFigures
     commit_arr = np.array(list(commit.values()))
     commitment, committed = None, None
     if len(commit_arr):
-        commitment = Estimate(float(commit_arr.mean()), *percentile_interval(_event_means(commit_arr, n_boot, seed)))
+        commitment = estimate(float(commit_arr.mean()), resampled_means(commit_arr, n_boot, seed))
         committed = float(100 * np.mean(commit_arr > 0))
     clusters = _clusters(d)
     w = replicate_weights(clusters, n_boot, seed)
     terms = _frame_terms(d, clusters)
-    shares = {key: Estimate(_ratio(num, den), *percentile_interval(_ratio_replicates(w, num, den)))
+    shares = {key: estimate(ratio(num, den), ratio_replicates(w, num, den))
               for key, (num, den) in terms.items() if key != "failed_pct"}  # fmt: skip
     stab = d.stability_m[np.isfinite(d.stability_m)]
     return DriveFigures(
@@ -272,7 +243,7 @@ def summarise(d: DriveFrames, n_boot: int = 2000, seed: int = 0) -> DriveFigures
         shares=shares,
         stability_median_m=float(np.median(stab)) if len(stab) else float("nan"),
         stability_p95_m=float(np.percentile(stab, 95)) if len(stab) else float("nan"),
-        stability_pairs=int(len(stab)), failed_pct=_ratio(*terms["failed_pct"]), reused_pct=_share(d.reused),
+        stability_pairs=int(len(stab)), failed_pct=ratio(*terms["failed_pct"]), reused_pct=_share(d.reused),
         latency_ms={k: Spread(float(np.median(v)), float(np.percentile(v, 95)), float(v.max()))
                     for k, v in d.ms.items() if len(v)},
         over_budget_pct=_share(d.ms["total"] > BUDGET_MS),
@@ -306,13 +277,12 @@ def paired_difference(base: DriveFrames, other: DriveFrames, n_boot: int = 2000,
     keys = sorted(ca.keys() & cb.keys())
     if keys:
         diff = np.array([cb[k] - ca[k] for k in keys])
-        lo, hi = percentile_interval(_event_means(diff, n_boot, seed))
-        out["commitment_m"] = Estimate(float(diff.mean()), lo, hi, len(keys))
+        out["commitment_m"] = estimate(float(diff.mean()), resampled_means(diff, n_boot, seed), len(keys))
     clusters = _clusters(base)
     w = replicate_weights(clusters, n_boot, seed)
     ta, tb = _frame_terms(base, clusters), _frame_terms(other, clusters)
     for key, (na, da) in ta.items():
         nb, db = tb[key]
-        lo, hi = percentile_interval(_ratio_replicates(w, nb, db) - _ratio_replicates(w, na, da))
-        out[key] = Estimate(_ratio(nb, db) - _ratio(na, da), lo, hi, clusters.n)
+        out[key] = paired(ratio(na, da), ratio_replicates(w, na, da), ratio(nb, db), ratio_replicates(w, nb, db),
+                          clusters.n)  # fmt: skip
     return out

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stages.core.catalog import FILL_DISPLAY
+from stages.core.stats import Estimate
 from stages.experiment.spec import PAPER, Experiment, RunOptions, Variant
 from stages.metrics.formatting import value_interval, value_pm
-from stages.metrics.score import Cell, Difference
 from stages.pipelines.score import ScoreSummary
 
 
@@ -308,7 +308,7 @@ def _epoch_table(trained: dict[str, TrainedRow], seeded_keys: set[str]) -> str:
     return _markdown_table(["row", "epoch"] + [h for _, h, _ in EPOCH_COLUMNS], rows)
 
 
-def _seed_table(table1: dict[str, dict[str, Cell]], seeded: dict[str, list[str]]) -> str:
+def _seed_table(table1: dict[str, dict[str, Estimate]], seeded: dict[str, list[str]]) -> str:
     """Per seeded model: each seed's value, the spread (max - min) and seed 0's interval width."""
     from stages.metrics.registry import BY_KEY
 
@@ -332,7 +332,7 @@ def _seed_table(table1: dict[str, dict[str, Cell]], seeded: dict[str, list[str]]
     return _markdown_table(header, rows)
 
 
-def _pairs_table(table1: dict[str, dict[str, Cell]], pairs: list[tuple[str, str]]) -> str:
+def _pairs_table(table1: dict[str, dict[str, Estimate]], pairs: list[tuple[str, str]]) -> str:
     """Per (row, reference): row - reference, paired differences on the same frames."""
     from stages.metrics.registry import BY_KEY
     from stages.metrics.score import paired_differences
@@ -342,7 +342,7 @@ def _pairs_table(table1: dict[str, dict[str, Cell]], pairs: list[tuple[str, str]
         if row not in table1 or ref not in table1:
             continue
         pair = {r: {k: table1[r][k] for k in SPREAD_KEYS} for r in (ref, row)}
-        d: dict[str, Difference] = paired_differences(pair, ref)[row]
+        d: dict[str, Estimate] = paired_differences(pair, ref)[row]
         rows.append([f"{row} - {ref}"] + [value_interval(d[k].value, d[k].low, d[k].high, bold=True)
                                           for k in SPREAD_KEYS])  # fmt: skip
     return _markdown_table(["difference"] + [BY_KEY[k].name for k in SPREAD_KEYS], rows)

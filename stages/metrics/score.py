@@ -14,6 +14,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stages.core.stats import (
+    BOOT_SEED,
+    N_BOOT,
+    Estimate,
+    estimate,
+    paired,
+    ratio,
+    ratio_replicates,
+    stratified_weights,
+)
 from stages.metrics import registry
 from stages.metrics.registry import Metric, RowFrames
 from stages.render.events import EASY, HARD, NEITHER
@@ -23,8 +33,6 @@ CHUNK_M = 20.0
 #: An easy event (the easy frames of one chunk) needs this many scored frames.
 EASY_EVENT_MIN_FRAMES = 5
 #: Bootstrap replicates and their seed.
-N_BOOT = 2000
-BOOT_SEED = 0
 #: Subsets a cell can be computed over.
 SUBSETS = {"all": (EASY, HARD, NEITHER), "hard": (HARD,), "easy": (EASY,)}
 
@@ -59,14 +67,9 @@ def frame_clusters(group: np.ndarray, turn_id: np.ndarray, subset: np.ndarray, r
 
 
 def replicate_weights(clusters: Clusters, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> np.ndarray:
-    """(n_boot, C) float: how often each cluster is drawn in each replicate, per stratum."""
-    rng = np.random.default_rng(seed)
-    w = np.zeros((n_boot, clusters.n))
-    for stratum in (True, False):
-        idx = np.nonzero(clusters.is_event == stratum)[0]
-        if len(idx):
-            w[:, idx] = rng.multinomial(len(idx), np.full(len(idx), 1.0 / len(idx)), size=n_boot)
-    return w
+    """(n_boot, C) float: the tables' bootstrap, clusters drawn within their stratum (turn events,
+    location chunks; :func:`stages.core.stats.stratified_weights`)."""
+    return stratified_weights(clusters.is_event, n_boot, seed)
 
 
 def cluster_terms(
@@ -98,45 +101,10 @@ def cluster_terms(
         return np.where(ok, 100.0 * num / gt_num, 0.0), ok.astype(float)
 
 
-def _ratio(num: np.ndarray, den: np.ndarray) -> float:
-    d = float(den.sum())
-    return float(num.sum()) / d if d > 0 else float("nan")
-
-
-def _replicates(num: np.ndarray, den: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (weights @ num) / (weights @ den)
-
-
-@dataclass
-class Cell:
-    """One table cell: the value, its 95 % interval, the frames (or events) behind it and the
-    bootstrap replicates (kept for paired differences between rows)."""
-
-    value: float
-    low: float
-    high: float
-    n: int
-    replicates: np.ndarray
-
-    def as_json(self) -> dict[str, float | int | None]:
-        f = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
-        return {"value": f(self.value), "low": f(self.low), "high": f(self.high), "n": int(self.n)}
-
-
-def percentile_interval(reps: np.ndarray) -> tuple[float, float]:
-    """The 2.5 and 97.5 percentiles of bootstrap replicates; NaN when under 90 % are finite."""
-    good = reps[np.isfinite(reps)]
-    if len(good) < 0.9 * len(reps) or len(good) == 0:
-        return float("nan"), float("nan")
-    lo, hi = np.percentile(good, [2.5, 97.5])
-    return float(lo), float(hi)
-
-
 def metric_cell(
     metric: Metric, values: np.ndarray, gt_values: np.ndarray, subset: np.ndarray, which: str,
     clusters: Clusters, weights: np.ndarray,
-) -> Cell:  # fmt: skip
+) -> Estimate:  # fmt: skip
     """A cell of ``metric`` over the subset ``which`` ("all", "hard", "easy").
 
     Table 1's ``events`` cell is the paper's composition: hard events' mean + easy events' mean.
@@ -145,17 +113,16 @@ def metric_cell(
     if metric.aggregate == "constant":
         finite = values[np.isfinite(values)]
         v = float(finite[0]) if len(finite) else float("nan")
-        return Cell(v, float("nan"), float("nan"), int(len(values)), np.full(len(weights), v))
+        return Estimate(v, float("nan"), float("nan"), int(len(values)), np.full(len(weights), v))
     parts = ("hard", "easy") if (metric.aggregate == "events" and which == "all") else (which,)
     value, reps, n = 0.0, np.zeros(len(weights)), 0
     for part in parts:
         sel = np.isin(subset, SUBSETS[part])
         num, den = cluster_terms(metric, values, gt_values, sel, clusters)
-        value += _ratio(num, den)
-        reps = reps + _replicates(num, den, weights)
+        value += ratio(num, den)
+        reps = reps + ratio_replicates(weights, num, den)
         n += int(den.sum()) if metric.aggregate != "mean" else int(np.sum(sel & np.isfinite(values)))
-    lo, hi = percentile_interval(reps)
-    return Cell(value, lo, hi, n, reps)
+    return estimate(value, reps, n, keep=True)
 
 
 def per_frame_values(rows: dict[str, RowFrames]) -> dict[str, dict[str, np.ndarray]]:
@@ -174,8 +141,8 @@ def per_frame_values(rows: dict[str, RowFrames]) -> dict[str, dict[str, np.ndarr
 def table_cells(
     values: dict[str, dict[str, np.ndarray]], metrics: list[Metric], subset: np.ndarray, which: str,
     clusters: Clusters, weights: np.ndarray, gt_row: str = "GT",
-) -> dict[str, dict[str, Cell]]:  # fmt: skip
-    """``{row: {metric key: Cell}}`` of one table column set over the subset ``which``."""
+) -> dict[str, dict[str, Estimate]]:  # fmt: skip
+    """``{row: {metric key: Estimate}}`` of one table column set over the subset ``which``."""
     return {
         name: {
             m.key: metric_cell(m, vals[m.key], values[gt_row][m.key], subset, which, clusters, weights) for m in metrics
@@ -184,30 +151,15 @@ def table_cells(
     }
 
 
-@dataclass
-class Difference:
-    """Row minus the reference row on one metric: the value and its paired 95 % interval."""
-
-    value: float
-    low: float
-    high: float
-
-    @property
-    def outside_interval(self) -> bool:
-        """Whether 0 lies outside the interval (the difference is not resampling noise)."""
-        return bool(np.isfinite(self.low) and (self.low > 0 or self.high < 0))
-
-
-def paired_differences(cells: dict[str, dict[str, Cell]], reference: str) -> dict[str, dict[str, Difference]]:
+def paired_differences(cells: dict[str, dict[str, Estimate]], reference: str) -> dict[str, dict[str, Estimate]]:
     """``{row: {metric: row - reference}}`` with intervals from the shared bootstrap draws."""
-    out: dict[str, dict[str, Difference]] = {}
+    out: dict[str, dict[str, Estimate]] = {}
     for name, row in cells.items():
         if name == reference:
             continue
         out[name] = {}
         for key, cell in row.items():
             ref = cells[reference][key]
-            reps = cell.replicates - ref.replicates
-            lo, hi = percentile_interval(reps)
-            out[name][key] = Difference(cell.value - ref.value, lo, hi)
+            assert cell.replicates is not None and ref.replicates is not None
+            out[name][key] = paired(ref.value, ref.replicates, cell.value, cell.replicates)
     return out

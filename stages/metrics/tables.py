@@ -17,15 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.core.stats import Estimate
 from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.registry import BY_KEY, Metric
-from stages.metrics.score import Cell, Difference
 
 #: Rows that are references, never bold.
 REFERENCE_ROWS = ("GT",)
 
 
-def fmt_cell(cell: Cell | None, digits: int) -> str:
+def fmt_cell(cell: Estimate | None, digits: int) -> str:
     """``12.34 ± 0.56``, ``12.34`` without an interval, ``N/A`` without a value."""
     return "N/A" if cell is None else value_pm(cell.value, cell.low, cell.high, digits)
 
@@ -34,7 +34,7 @@ def fmt_cell(cell: Cell | None, digits: int) -> str:
 FAILURE_BOUND_ROW = "OL"
 
 
-def may_be_bold(rows: dict[str, dict[str, Cell]], name: str, m: Metric) -> bool:
+def may_be_bold(rows: dict[str, dict[str, Estimate]], name: str, m: Metric) -> bool:
     """Whether row ``name`` may be bold on ``m``: not a reference row, and on a safety column
     failing no more often than :data:`FAILURE_BOUND_ROW` (when the table has it)."""
     if name in REFERENCE_ROWS:
@@ -45,7 +45,7 @@ def may_be_bold(rows: dict[str, dict[str, Cell]], name: str, m: Metric) -> bool:
     return bool(math.isfinite(me.value) and me.value <= ol.value + 1e-9)
 
 
-def _best_value(rows: dict[str, dict[str, Cell]], m: Metric) -> float | None:
+def _best_value(rows: dict[str, dict[str, Estimate]], m: Metric) -> float | None:
     vals = [r[m.key].value for name, r in rows.items() if may_be_bold(rows, name, m) and m.key in r]
     vals = [v for v in vals if math.isfinite(v)]
     if m.best is None or not vals:
@@ -54,9 +54,9 @@ def _best_value(rows: dict[str, dict[str, Cell]], m: Metric) -> float | None:
 
 
 def table_text(
-    columns: list[dict[str, dict[str, Cell]]], metrics: list[Metric], sep: str = " / "
+    columns: list[dict[str, dict[str, Estimate]]], metrics: list[Metric], sep: str = " / "
 ) -> tuple[list[str], list[list[tuple[str, bool]]]]:
-    """Header and cells ``(text, bold)`` of a table. ``columns`` holds one ``{row: {key: Cell}}``
+    """Header and cells ``(text, bold)`` of a table. ``columns`` holds one ``{row: {key: Estimate}}``
     per part of a cell (Table 1: one; Table 2: hard, easy); a cell is bold when every part is
     the best of its column."""
     header = ["Model"] + [m.title + (" (hard / easy)" if len(columns) > 1 else "") for m in metrics]
@@ -122,12 +122,12 @@ def finite_or_none(obj: object) -> object:
 
 
 def write_table(
-    out_dir: Path, stem: str, columns: dict[str, dict[str, dict[str, Cell]]], metrics: list[Metric], caption: str,
+    out_dir: Path, stem: str, columns: dict[str, dict[str, dict[str, Estimate]]], metrics: list[Metric], caption: str,
     extra: dict | None = None,
 ) -> str:  # fmt: skip
     """Write ``stem.md``, ``.csv``, ``.json`` and ``.tex`` of a table; returns the Markdown.
 
-    ``columns`` maps a part name ("all", or "hard" and "easy") to ``{row: {key: Cell}}``; the
+    ``columns`` maps a part name ("all", or "hard" and "easy") to ``{row: {key: Estimate}}``; the
     JSON holds ``rows -> metric -> part -> {value, low, high, n}`` and ``extra``.
     """
     header, cells = table_text(list(columns.values()), metrics)
@@ -146,7 +146,7 @@ def write_table(
     return md
 
 
-def differences_markdown(diffs: dict[str, dict[str, Difference]], reference: str, keys: list[str]) -> str:
+def differences_markdown(diffs: dict[str, dict[str, Estimate]], reference: str, keys: list[str]) -> str:
     """Row - reference per metric with its paired 95 % interval; an asterisk marks a difference
     whose interval excludes 0."""
     header = ["Row - " + reference] + [BY_KEY[k].title for k in keys]

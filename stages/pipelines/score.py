@@ -23,6 +23,7 @@ import numpy as np
 from stages.core.codes import STATUSES
 from stages.core.errors import InputError
 from stages.core.splits import split_rows
+from stages.core.stats import Estimate
 from stages.io import artifacts as A
 from stages.io.folders import staged_folder
 from stages.io.frames import FRAME_META, open_frames
@@ -33,9 +34,7 @@ from stages.metrics.paths import heading_change_deg
 from stages.metrics.registry import STRAIGHT_MAX_TURN_DEG, RowFrames, in_table
 from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.score import (
-    Cell,
     Clusters,
-    Difference,
     frame_clusters,
     paired_differences,
     per_frame_values,
@@ -258,9 +257,9 @@ def score_groups(groups: list[Group], split: str) -> ScoredFrames:
 class Scores:
     """Tables 1 and 2 with intervals, and the paired differences to the reference row."""
 
-    table1: dict[str, dict[str, Cell]]
-    table2: dict[str, dict[str, dict[str, Cell]]]  # part ("hard", "easy") -> row -> key -> Cell
-    differences: dict[str, dict[str, Difference]]
+    table1: dict[str, dict[str, Estimate]]
+    table2: dict[str, dict[str, dict[str, Estimate]]]  # part ("hard", "easy") -> row -> key -> Estimate
+    differences: dict[str, dict[str, Estimate]]
     reference: str | None
     counts: dict[str, int]
     values: dict[str, dict[str, np.ndarray]]
@@ -289,8 +288,8 @@ def aggregate(scored: ScoredFrames, reference: str | None = None) -> Scores:
     ahead = registry.BY_KEY["ahead_frames"]
     counts = {f"{DIFFICULTY_NAMES[s]}_frames": int(np.sum(scored.subset == s)) for s in (HARD, EASY, NEITHER)}
     counts["frames"] = len(scored.frame)
-    counts["turn_events"] = int(t2["hard"]["GT"][ahead.key].n)
-    counts["easy_events"] = int(t2["easy"]["GT"][ahead.key].n)
+    counts["turn_events"] = int(t2["hard"]["GT"][ahead.key].n or 0)
+    counts["easy_events"] = int(t2["easy"]["GT"][ahead.key].n or 0)
     counts["clusters"] = clusters.n
     return Scores(t1, t2, diffs, reference, counts, values, clusters)
 

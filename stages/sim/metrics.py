@@ -39,16 +39,14 @@ from scipy.stats import chi2
 
 from stages.core import labels as L
 from stages.core.codes import OUTCOMES, STATUSES
-from stages.drive.metrics import Estimate, Spread
-from stages.metrics.score import percentile_interval
+from stages.core.stats import BOOT_SEED, N_BOOT, Estimate, percentile_interval, unit_weights
+from stages.drive.metrics import Spread
 from stages.sim.loop import STEP_STAGES, EpisodeResult
 
 #: CARLA's penalties for a collision: with a vehicle, with anything static.
 PENALTY_VEHICLE = 0.60
 PENALTY_STATIC = 0.65
 VEHICLE_IDS = (L.CAR, L.TRUCK)
-N_BOOT = 2000
-BOOT_SEED = 0
 #: The row figures, in table order: key, what it is, whether higher is better.
 FIGURES: tuple[tuple[str, str, bool], ...] = (
     ("route_completion_pct", "route completion (%)", True),
@@ -170,15 +168,6 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
     )  # fmt: skip
 
 
-def _weights(n: int, n_boot: int, seed: int) -> np.ndarray:
-    """(n_boot, n) how often each episode is drawn in each bootstrap replicate."""
-    rng = np.random.default_rng(seed)
-    draws = rng.integers(0, n, (n_boot, n))
-    w = np.zeros((n_boot, n))
-    np.add.at(w, (np.repeat(np.arange(n_boot), n), draws.ravel()), 1.0)
-    return w
-
-
 def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarray]:
     """A row figure and its replicates under episode weights ``w`` (n_boot, E)."""
     ones = np.ones(len(c.seed))
@@ -243,7 +232,7 @@ class SimFigures:
 
 def summarise(c: EpisodeColumns, n_boot: int = N_BOOT, seed: int = BOOT_SEED, budget_ms: float = 100.0) -> SimFigures:
     """A row's figures with 95 % intervals over episodes (module docstring)."""
-    w = _weights(len(c.seed), n_boot, seed) if len(c.seed) else np.zeros((n_boot, 0))
+    w = unit_weights(len(c.seed), n_boot, seed) if len(c.seed) else np.zeros((n_boot, 0))
     figures = {}
     for key, _, _ in FIGURES:
         value, reps = _figure(c, key, w)
@@ -342,7 +331,7 @@ def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int =
     b, o = (
         _subset(c, np.array([int(np.flatnonzero(c.seed == s)[0]) for s in shared], np.int64)) for c in (base, other)
     )
-    w = _weights(len(shared), n_boot, seed)
+    w = unit_weights(len(shared), n_boot, seed)
     out = {}
     for key, _, _ in FIGURES:
         vb, rb = _figure(b, key, w)

@@ -39,6 +39,16 @@ def mode_spec(name: str) -> ModeSpec:
     return MODES[name].spec
 
 
+def calibrated_modes() -> str:
+    """The modes that read a calibration, for a message ("risk")."""
+    return " / ".join(name for name, mode in MODES.items() if mode.spec.takes_calibration)
+
+
+def skeleton_modes() -> str:
+    """The modes that plan on the argmax skeleton (and so can read a skeleton file), for a message."""
+    return " / ".join(name for name, mode in MODES.items() if not mode.spec.traces_own_skeleton)
+
+
 register(ArgmaxMode)
 register(RiskMode)
 # The reckless reference rows (stages.planning.reference): planners the yardstick must rank below OL.
