@@ -56,7 +56,7 @@ import numpy as np
 from stages.core.footprint import TOLERANCE_M
 from stages.core.geometry import BevGeometry, ego_from_sensor, resample_path
 from stages.metrics.registry import takes_the_turn
-from stages.planning.online import DriveConfig, StepPlanner
+from stages.planning.online import DriveConfig, StepPlanner, StepResult
 from stages.sim.episode import Episode
 from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
 from stages.sim.sensor import SimSensor
@@ -225,134 +225,202 @@ def safe_commitment_m(junction_m: np.ndarray, committed: np.ndarray, decide_m: f
     return float(junction_m[first])
 
 
+class Car:
+    """The car in the world: its state, the plan it follows, and the plan it made for the next
+    period (the compute latency, module docstring)."""
+
+    def __init__(self, state: VehicleState, cfg: SimConfig) -> None:
+        self.state, self.cfg = state, cfg
+        self.active: np.ndarray | None = None  # (K, 2) the plan being followed
+        self.profile: np.ndarray | None = None
+        self.braking = False
+        self.pending: tuple[np.ndarray, bool] | None = None  # the plan made this step, for the next
+
+    def take(self, made: tuple[np.ndarray, bool] | None) -> None:
+        """Adopt the plan made a period ago (this step's without latency) and keep ``made`` for the
+        next; a failed plan brakes along the last one."""
+        if self.cfg.latency_steps == 0:
+            self.pending, made = made, None
+        if self.pending is not None:
+            plan_now, ok = self.pending
+            if ok and len(plan_now) >= 2:
+                self.active, self.profile = plan_now[:, :2], speed_profile(plan_now[:, :2], self.cfg.vehicle)
+                self.braking = False
+            else:
+                self.braking = True
+        self.pending = made
+
+    def substep(self, dt_s: float) -> None:
+        vc = self.cfg.vehicle
+        if self.active is None:
+            self.state = bicycle_step(self.state, self.state.steer_rad, -vc.max_decel_m_s2, dt_s, vc)
+        elif self.braking:
+            steer, _ = pure_pursuit_steer(self.state, self.active, vc)
+            self.state = bicycle_step(self.state, steer, -vc.max_decel_m_s2, dt_s, vc)
+        else:
+            self.state = follow(self.state, self.active, dt_s, vc, self.profile)
+
+
+class Criteria:
+    """How an episode ends (module docstring, "Outcomes"), as observers of the car: per substep
+    reached, collision, off-road (in that order, the first ends it), per step stuck and timeout;
+    and what they count on the way (distance, non-compliant distance)."""
+
+    def __init__(self, episode: Episode, cfg: SimConfig) -> None:
+        self.cfg, self.end_xy = cfg, episode.route.xy[-1]
+        self.limit_s = timeout_s(cfg, float(episode.route.s_m[-1]))
+        self.history: list[tuple[float, float, float]] = []
+        self.distance_m = self.noncompliant_m = self.run_m = 0.0
+        self.collision_label = 0
+
+    def start_step(self, t: float, pose: np.ndarray) -> None:
+        self.history.append((t, pose[0], pose[1]))
+
+    def substep(self, pose: np.ndarray, ds: float, raster: SceneRaster) -> str | None:
+        self.distance_m += ds
+        check = raster.check_boxes(pose[None])
+        if float(np.hypot(*(pose[:2] - self.end_xy))) <= self.cfg.reach_m:
+            return "reached"
+        if check.obstacle[0]:
+            self.collision_label = int(check.obstacle[0])
+            return "collision"
+        if check.depth_m[0] > self.cfg.tolerance_m:
+            self.noncompliant_m += ds
+            self.run_m += ds
+        else:
+            self.run_m = 0.0
+        return "off_road" if self.run_m >= self.cfg.off_road_run_m else None
+
+    def end_of_step(self, t: float, pose: np.ndarray) -> str | None:
+        past = [h for h in self.history if h[0] <= t - self.cfg.stuck_s]
+        if past and float(np.hypot(pose[0] - past[-1][1], pose[1] - past[-1][2])) < self.cfg.stuck_m:
+            return "stuck"
+        return "timeout" if t >= self.limit_s else None
+
+
+class Recorder:
+    """What an episode leaves: the trail, each step's timings, plan status, reuse and safety, the
+    plans, and each step's view of the next turn (for its safe commitment)."""
+
+    def __init__(self) -> None:
+        self.trail: list[tuple[float, float, float, float, float]] = []
+        self.step_ms: list[list[float]] = []
+        self.statuses: list[str] = []
+        self.reused: list[bool] = []
+        self.safe: list[bool] = []
+        self.plans: list[np.ndarray] = []
+        self.turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
+
+    def at(self, t: float, state: VehicleState) -> np.ndarray:
+        pose = centre_pose(state)
+        self.trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
+        return pose
+
+    def timings(self, sense_ms: list[float], plan_ms: dict[str, float], move_ms: float, think_ms: float) -> None:
+        """One step's row of :data:`STEP_STAGES` (ms); the total is the car's compute and its move."""
+        planned = [plan_ms.get(k, 0.0) for k in ("inpaint", "skeleton", "plan")]
+        self.step_ms.append([*sense_ms, *planned, move_ms, think_ms + move_ms])
+
+    def plan(self, step: StepResult, plan_w: np.ndarray, is_safe: bool) -> None:
+        self.statuses.append(step.plan.status)
+        self.reused.append(step.reused)
+        self.safe.append(is_safe)
+        self.plans.append(plan_w)
+
+    def result(self, episode: Episode, outcome: str, t: float, crit: Criteria, completion: float,
+               took_exit: list[bool]) -> EpisodeResult:  # fmt: skip
+        return EpisodeResult(
+            seed=episode.seed, outcome=outcome, time_s=t, distance_m=crit.distance_m,
+            noncompliant_m=crit.noncompliant_m, route_completion=completion,
+            route_length_m=float(episode.route.s_m[-1]), collision_label=crit.collision_label,
+            trail=np.asarray(self.trail, np.float64),
+            step_ms=np.asarray(self.step_ms, np.float64).reshape(-1, len(STEP_STAGES)), step_status=self.statuses,
+            step_reused=np.asarray(self.reused, bool), step_safe=np.asarray(self.safe, bool),
+            turns=_turn_outcomes(episode, self.turn_log, took_exit), plans=self.plans,
+        )  # fmt: skip
+
+
+def _sense(sensor: SimSensor, raster: SceneRaster, geom: BevGeometry, pose: np.ndarray, seed: int,
+           needs_gt: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float]]:  # fmt: skip
+    """(scan BEV, GT BEV or zeros, world_from_ego, [sense ms, gt ms]) at the box-centre ``pose``."""
+    t0 = time.perf_counter()
+    world_from_pose_ = world_from_pose(pose[None, :2], pose[None, 2])[0]
+    scan = sensor.scan_bev(world_from_pose_, geom, seed=seed)
+    world_from_ego = ego_from_sensor(world_from_pose_ @ sensor.pose_from_velo)
+    t1 = time.perf_counter()
+    gt = raster.gt_bev(world_from_ego, geom) if needs_gt else np.zeros((geom.size_px, geom.size_px), np.uint8)
+    return scan, gt, world_from_ego, [1000 * (t1 - t0), 1000 * (time.perf_counter() - t1)]
+
+
+def _judge_plan(step: StepResult, world_from_ego: np.ndarray, raster: SceneRaster, nav: Navigator, pose: np.ndarray,
+                turn: str | None, idx: int, geom: BevGeometry, cfg: SimConfig,
+                rec: Recorder) -> np.ndarray:  # fmt: skip
+    """The step's plan in the world, scored (not the car's work: untimed): its safety in the scene,
+    and whether it safely takes the next turn."""
+    plan_w = plan_to_world(step.plan.path, world_from_ego, geom) if step.plan.success else np.zeros((0, 3))
+    is_safe = plan_is_safe(raster, plan_w, cfg.tolerance_m)
+    if turn is not None and turn != "straight" and nav.approach_rad is not None:
+        # The plan's turn is measured from the approach, not from the car's heading: the car
+        # that is half-way round the corner still takes the turn.
+        change = _heading_change_deg(plan_w, nav.approach_rad) if step.plan.success else 0.0
+        takes = step.plan.success and takes_the_turn(change, TURN_DEG[turn])
+        rec.turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(takes and is_safe)))
+    rec.plan(step, plan_w, is_safe)
+    return plan_w
+
+
+def _move(car: Car, crit: Criteria, progress: _RouteProgress, raster: SceneRaster, pose: np.ndarray, t: float,
+          cfg: SimConfig) -> tuple[float, np.ndarray, str | None]:  # fmt: skip
+    """One period of driving in :attr:`SimConfig.substeps` substeps, each judged by the criteria:
+    (the clock after it, the last pose, the outcome that ended the episode or None)."""
+    sub_dt = 1.0 / cfg.hz / cfg.substeps
+    for _ in range(cfg.substeps):
+        car.substep(sub_dt)
+        t += sub_dt
+        new = centre_pose(car.state)
+        ds, pose = float(np.hypot(*(new[:2] - pose[:2]))), new
+        progress.update(pose[:2])
+        if (outcome := crit.substep(pose, ds, raster)) is not None:
+            return t, pose, outcome
+    return t, pose, None
+
+
 def run_episode(
     episode: Episode, sensor: SimSensor, raster: SceneRaster, planner: StepPlanner, geom: BevGeometry,
     cfg: SimConfig | None = None, *, needs_gt: bool = False,
     on_step: Callable[[dict], None] | None = None,
 ) -> EpisodeResult:  # fmt: skip
-    """Drive one episode with ``planner`` (module docstring). ``needs_gt`` casts the scene's GT
-    BEV for the planner (the GT row); ``on_step`` receives, per step, what a video needs."""
+    """Drive one episode with ``planner`` (module docstring): sense, plan, move under the
+    :class:`Criteria`, record. ``needs_gt`` casts the scene's GT BEV for the planner (the GT row);
+    ``on_step`` receives, per step, what a video needs."""
     cfg = cfg or SimConfig()
-    vc = cfg.vehicle
-    dt = 1.0 / cfg.hz
-    sub_dt = dt / cfg.substeps
-    state = VehicleState(*episode.start)
-    route = episode.route
-    progress = _RouteProgress(route.xy, route.s_m, cfg.on_route_m)
+    car, crit, rec = Car(VehicleState(*episode.start), cfg), Criteria(episode, cfg), Recorder()
+    progress = _RouteProgress(episode.route.xy, episode.route.s_m, cfg.on_route_m)
     nav = Navigator(episode, see_m=geom.half_extent_m)
-    limit_s = timeout_s(cfg, float(route.s_m[-1]))
-    end_xy = route.xy[-1]
     planner.reset()
-
-    active: np.ndarray | None = None  # (K, 2) the plan being followed
-    active_profile: np.ndarray | None = None
-    braking = False
-    pending: tuple[np.ndarray | None, bool] | None = None  # the plan made this step, for the next
-    trail, step_ms, statuses, reused, safe, plans = [], [], [], [], [], []
-    turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
-    history: list[tuple[float, float, float]] = []
-    distance = noncompliant = run = 0.0
-    collision_label = 0
-    outcome = "timeout"
-    t = 0.0
-    zeros = np.zeros((geom.size_px, geom.size_px), np.uint8)
-    while True:
-        pose = centre_pose(state)
-        trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
-        history.append((t, pose[0], pose[1]))
-        # --- sense
+    t, outcome = 0.0, None
+    while outcome is None:
+        pose = rec.at(t, car.state)
+        crit.start_step(t, pose)
         t0 = time.perf_counter()
-        world_from_pose_ = world_from_pose(pose[None, :2], pose[None, 2])[0]
-        scan = sensor.scan_bev(world_from_pose_, geom, seed=episode.seed * 100003 + len(trail))
-        world_from_ego = ego_from_sensor(world_from_pose_ @ sensor.pose_from_velo)
-        t1 = time.perf_counter()
-        gt = raster.gt_bev(world_from_ego, geom) if needs_gt else zeros
-        t2 = time.perf_counter()
-        # --- plan
+        scan, gt, world_from_ego, sense_ms = _sense(sensor, raster, geom, pose, episode.seed * 100003 + len(rec.trail),
+                                                    needs_gt)  # fmt: skip
         target = nav.target(pose[:2], float(pose[2]))
         idx, turn = nav.next_index, nav.next_turn
         step = planner.step(scan, gt, goal_px_of(target, world_from_ego, geom), world_from_ego)
-        t3 = time.perf_counter()
-        # --- score the plan (not the car's work: untimed)
-        plan_w = plan_to_world(step.plan.path, world_from_ego, geom) if step.plan.success else np.zeros((0, 3))
-        is_safe = plan_is_safe(raster, plan_w, cfg.tolerance_m)
-        if turn is not None and turn != "straight" and nav.approach_rad is not None:
-            # The plan's turn is measured from the approach, not from the car's heading: the car
-            # that is half-way round the corner still takes the turn.
-            change = _heading_change_deg(plan_w, nav.approach_rad) if step.plan.success else 0.0
-            takes = step.plan.success and takes_the_turn(change, TURN_DEG[turn])
-            turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(takes and is_safe)))
-        statuses.append(step.plan.status)
-        reused.append(step.reused)
-        safe.append(is_safe)
-        plans.append(plan_w)
+        think_s = time.perf_counter() - t0  # sense and plan: the car's compute
+        plan_w = _judge_plan(step, world_from_ego, raster, nav, pose, turn, idx, geom, cfg, rec)
         if on_step is not None:
             on_step({"scan": scan, "step": step, "pose": pose, "world_from_ego": world_from_ego, "plan_world": plan_w,
-                     "trail": np.asarray(trail), "target": target, "t_s": t, "turn": turn})  # fmt: skip
-        made = (plan_w, step.plan.success) if step.plan.success or step.plan.status != "goal_at_start" else None
-        if cfg.latency_steps == 0:
-            pending, made = made, None
-        # --- move: the plan made a period ago (or now, without latency)
-        if pending is not None:
-            plan_now, ok = pending
-            if ok and plan_now is not None and len(plan_now) >= 2:
-                active, active_profile, braking = plan_now[:, :2], speed_profile(plan_now[:, :2], vc), False
-            else:
-                braking = True
-        pending = made
-        done = False
+                     "trail": np.asarray(rec.trail), "target": target, "t_s": t, "turn": turn})  # fmt: skip
+        car.take((plan_w, step.plan.success) if step.plan.success or step.plan.status != "goal_at_start" else None)
         t4 = time.perf_counter()
-        for _ in range(cfg.substeps):
-            if active is None:
-                state = bicycle_step(state, state.steer_rad, -vc.max_decel_m_s2, sub_dt, vc)
-            elif braking:
-                steer, _ = pure_pursuit_steer(state, active, vc)
-                state = bicycle_step(state, steer, -vc.max_decel_m_s2, sub_dt, vc)
-            else:
-                state = follow(state, active, sub_dt, vc, active_profile)
-            t += sub_dt
-            new = centre_pose(state)
-            ds = float(np.hypot(*(new[:2] - pose[:2])))
-            distance += ds
-            pose = new
-            progress.update(pose[:2])
-            check = raster.check_boxes(pose[None])
-            if float(np.hypot(*(pose[:2] - end_xy))) <= cfg.reach_m:
-                outcome, done = "reached", True
-            elif check.obstacle[0]:
-                outcome, collision_label, done = "collision", int(check.obstacle[0]), True
-            else:
-                if check.depth_m[0] > cfg.tolerance_m:
-                    noncompliant += ds
-                    run += ds
-                else:
-                    run = 0.0
-                if run >= cfg.off_road_run_m:
-                    outcome, done = "off_road", True
-            if done:
-                break
-        t5 = time.perf_counter()
-        planned = (step.ms.get(k, 0.0) for k in ("inpaint", "skeleton", "plan"))
-        step_ms.append([1000 * (t1 - t0), 1000 * (t2 - t1), *planned, 1000 * (t5 - t4), 1000 * ((t3 - t0) + (t5 - t4))])
-        if done:
-            break
-        past = [h for h in history if h[0] <= t - cfg.stuck_s]
-        if past and float(np.hypot(pose[0] - past[-1][1], pose[1] - past[-1][2])) < cfg.stuck_m:
-            outcome = "stuck"
-            break
-        if t >= limit_s:
-            outcome = "timeout"
-            break
-    pose = centre_pose(state)
-    trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
-    completion = 1.0 if outcome == "reached" else progress.s_m / float(route.s_m[-1])
-    return EpisodeResult(
-        seed=episode.seed, outcome=outcome, time_s=t, distance_m=distance, noncompliant_m=noncompliant,
-        route_completion=completion, route_length_m=float(route.s_m[-1]), collision_label=collision_label,
-        trail=np.asarray(trail, np.float64), step_ms=np.asarray(step_ms, np.float64).reshape(-1, len(STEP_STAGES)),
-        step_status=statuses, step_reused=np.asarray(reused, bool), step_safe=np.asarray(safe, bool),
-        turns=_turn_outcomes(episode, turn_log, nav.took_exit), plans=plans,
-    )  # fmt: skip
+        t, pose, outcome = _move(car, crit, progress, raster, pose, t, cfg)
+        rec.timings(sense_ms, step.ms, 1000 * (time.perf_counter() - t4), 1000 * think_s)
+        outcome = outcome or crit.end_of_step(t, pose)
+    rec.at(t, car.state)
+    completion = 1.0 if outcome == "reached" else progress.s_m / float(episode.route.s_m[-1])
+    return rec.result(episode, outcome, t, crit, completion, nav.took_exit)
 
 
 def _turn_outcomes(
