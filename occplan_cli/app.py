@@ -963,7 +963,7 @@ def sim(
     from stages.pipelines.sim import sim_file
     from stages.planning.online import DriveConfig
     from stages.sim.episode import EpisodeError
-    from stages.sim.metrics import FIGURES
+    from stages.sim.metrics import sim_figures
 
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the scan or the scene's map")
     refuse_existing(out, force)
@@ -978,7 +978,9 @@ def sim(
         except EpisodeError as err:
             fail(f"town {town}: {err}; try a longer --route-m")
     s = run.summary
-    rows = [[name, value_pm(s.figures[k].value, s.figures[k].low, s.figures[k].high, 2)] for k, name, _ in FIGURES]
+    rows = [
+        [name, value_pm(s.figures[k].value, s.figures[k].low, s.figures[k].high, 2)] for k, name, _ in sim_figures()
+    ]
     rows.append(["outcomes", ", ".join(f"{k} {v}" for k, v in s.outcomes.items())])
     rows += [[f"latency {k} median / p95 (ms)", f"{v.median:.1f} / {v.p95:.1f}"] for k, v in s.latency_ms.items()]
     console.print(

@@ -13,8 +13,9 @@
   its node nearest the car, against this plan (both resampled to 1 px). Pairs of successful
   plans of consecutive frames only; median and 95th percentile.
 * **Safety**: as ``occplan score`` measures it (:mod:`stages.metrics.safety`), the registry's
-  definitions (:data:`SAFETY_KEYS`): compliant plans of every frame, non-compliant successful
-  plans (whole plan and first 10 m), and the zero-tolerance touch shares beside them.
+  definitions (the metrics it reports in ``"drive"``,
+  :func:`stages.metrics.registry.in_evaluation`): compliant plans of every frame, non-compliant
+  successful plans (whole plan and first 10 m), and the zero-tolerance touch shares beside them.
 * **Latency**: per stage (inpaint, skeleton, plan) and end to end, median, p95 and max (ms),
   and the share of frames over the 100 ms budget of a 10 Hz lidar.
 
@@ -127,22 +128,11 @@ def _clusters(d: DriveFrames) -> Clusters:
     return frame_clusters(d.group, d.turn_id, np.where(d.turn_id >= 0, HARD, d.difficulty), d.route_s_m)
 
 
-#: The drive's per-frame shares, defined once in the metric registry (``occplan score``'s).
-SAFETY_KEYS = (
-    "compliant_pct",
-    "noncompliant_pct",
-    "noncompliant_10m_pct",
-    "unsafe_plans_pct",
-    "unsafe_length_pct",
-    "failed_pct",
-)
-
-
 def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per cluster (numerator, denominator) of each share that is a mean over frames.
 
-    The per-frame values are the metric registry's (:data:`SAFETY_KEYS`), so ``score`` and
-    ``drive`` cannot disagree on what an unsafe or failed plan is: unsafe shares are over
+    The per-frame values are the metric registry's (its metrics reported in ``"drive"``), so
+    ``score`` and ``drive`` cannot disagree on what an unsafe or failed plan is: unsafe shares are over
     successful plans (a failed plan has no path to touch anything); compliant plans and failures
     over every frame. (No per-frame function of these reads the resolution.)
     """
@@ -150,8 +140,9 @@ def _frame_terms(d: DriveFrames, clusters: Clusters) -> dict[str, tuple[np.ndarr
 
     outcome = registry.RowFrames.outcomes_only(np.asarray(d.ok, bool), d.safety, float("nan"))
     out = {}
-    for key in SAFETY_KEYS:
-        v = registry.BY_KEY[key].per_frame(outcome)
+    for metric in registry.in_evaluation("drive"):
+        key = metric.key
+        v = metric.per_frame(outcome)
         valid = np.isfinite(v)
         num = np.bincount(clusters.code, np.where(valid, v, 0.0), minlength=clusters.n)
         out[key] = num, np.bincount(clusters.code, valid, minlength=clusters.n).astype(float)
@@ -180,7 +171,7 @@ class DriveFigures:
     commitment_by_event : dict
         ``"group:turn" -> m``.
     shares : dict
-        :data:`SAFETY_KEYS` but failures -> Estimate, from the metric registry's definitions.
+        the registry's ``"drive"`` metrics but failures -> Estimate.
     failed_pct : float
         Failed plans, share of every frame (%), the registry's ``failed_pct`` (its interval is in
         the paired differences).

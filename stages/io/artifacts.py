@@ -49,7 +49,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.drive": 2,  # 2: box compliance and the plan's end to the route (safe commitment)
     "occplan.calibration": 1,
     "occplan.reliability": 1,
-    "occplan.sim": 1,
+    "occplan.sim": 2,  # 2: each step's plan against the scene (step_depth_m, step_first_violation_m)
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

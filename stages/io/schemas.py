@@ -93,7 +93,8 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("noncompliant_m", "float32"), Dataset("collision_label", "uint8"), Dataset("driving_score", "float32"),
         Dataset("trail", "float64", (5,), ragged=True), Dataset("step_ms", "float32", (7,), ragged=True),
         Dataset("step_status", "uint8", ragged=True), Dataset("step_reused", "uint8", ragged=True),
-        Dataset("step_safe", "uint8", ragged=True), Dataset("turns", "float32", (3,), ragged=True),
+        Dataset("step_safe", "uint8", ragged=True), Dataset("step_depth_m", "float32", ragged=True),
+        Dataset("step_first_violation_m", "float32", ragged=True), Dataset("turns", "float32", (3,), ragged=True),
     ),
     "occplan.scores": (
         Dataset("frame", "int32"), Dataset("group", "int64"), Dataset("turn_id", "int32"), Dataset("subset", "uint8"),

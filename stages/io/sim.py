@@ -24,7 +24,8 @@ from stages.io import artifacts as A
 EPISODE_COLUMNS = ("episode", "outcome", "route_completion", "route_length_m", "time_s", "distance_m",
                    "noncompliant_m", "collision_label", "driving_score")  # fmt: skip
 #: Ragged datasets: one array per episode.
-RAGGED_COLUMNS = ("trail", "step_ms", "step_status", "step_reused", "step_safe", "turns")
+RAGGED_COLUMNS = ("trail", "step_ms", "step_status", "step_reused", "step_safe", "step_depth_m",
+                  "step_first_violation_m", "turns")  # fmt: skip
 
 
 def write_sim(
@@ -48,7 +49,8 @@ def write_sim(
 
 def read_sim(path: Path) -> tuple[str, dict[str, np.ndarray], dict[str, list[np.ndarray]], dict]:
     """(row name, episode columns, ragged columns, the file's attributes) of an ``occplan.sim``
-    file, checked: the names of :data:`EPISODE_COLUMNS` and of ``turns`` and ``step_ms``."""
+    file, checked: the names of :data:`EPISODE_COLUMNS`, and of the ragged ``turns``, ``step_ms``,
+    ``step_status``, ``step_depth_m`` and ``step_first_violation_m``."""
     with A.open_checked(path, "occplan.sim") as f:
         try:
             outcomes = json.loads(f.attrs["outcome_names"])
@@ -57,7 +59,8 @@ def read_sim(path: Path) -> tuple[str, dict[str, np.ndarray], dict[str, list[np.
         if outcomes != list(OUTCOMES):
             raise InputError(path, f"names the outcomes {outcomes}, this occplan knows {list(OUTCOMES)}")
         columns = {name: f[name][...] for name in EPISODE_COLUMNS}
-        ragged = {name: A.read_ragged(f, name) for name in ("turns", "step_ms")}
+        ragged = {name: A.read_ragged(f, name) for name in ("turns", "step_ms", "step_status", "step_depth_m",
+                                                            "step_first_violation_m")}  # fmt: skip
         if np.any(columns["outcome"] >= len(OUTCOMES)):
             raise InputError(path, "is damaged: an outcome index is out of range")
         return str(f.attrs.get("row", "")), columns, ragged, dict(f.attrs)

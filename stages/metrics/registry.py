@@ -344,6 +344,12 @@ class Metric:
         A safety or commitment column: a row is bold on it only when its failed share is no
         more than OL's (refusing to plan is not safety, and a planner that fails where OL plans
         has not committed earlier).
+    evaluations : tuple of str
+        Which evaluations report it besides the tables (:data:`EVALUATIONS`): ``"drive"``, a share
+        over a log replay's frames (``occplan drive``); ``"sim"``, a share over the closed loop's
+        steps (``occplan sim``, ``sim-report``: each step's plan against the scene). Only metrics
+        that read a plan's outcome and its box's compliance alone (``RowFrames.outcomes_only``)
+        can be in either: neither has a GT plan to compare with.
     """
 
     key: str
@@ -358,6 +364,7 @@ class Metric:
     digits: int = 2
     headline: bool = False
     safety: bool = False
+    evaluations: tuple[str, ...] = ()
 
     @property
     def title(self) -> str:
@@ -397,13 +404,13 @@ METRICS: tuple[Metric, ...] = (
     Metric("compliant_pct", "Compliant plans, of all frames", "%", "Compliant %", "max", compliant_per_frame,
            "mean", ("table1", "table2"), "plans that succeeded and whose car's box (4.5 x 1.9 m) never goes more "
            "than 0.3 m past GT's drivable area; every frame (a failed plan is not compliant)", headline=True,
-           safety=True),
+           safety=True, evaluations=('drive', 'sim')),
     Metric("noncompliant_pct", "Non-compliant plans", "%", "Non-compl %", "min", noncompliant_per_frame, "mean",
            ("table1", "table2"), "successful plans whose box goes more than 0.3 m past GT's drivable area",
-           safety=True),
+           safety=True, evaluations=('drive', 'sim')),
     Metric("noncompliant_10m_pct", "Non-compliant within 10 m", "%", "Non-compl 10m %", "min",
            noncompliant_10m_per_frame, "mean", ("table1", "table2"), "successful plans non-compliant within their "
-           "first 10 m (what a car replanning each frame drives)", safety=True),
+           "first 10 m (what a car replanning each frame drives)", safety=True, evaluations=('drive', 'sim')),
     Metric("noncompliant_5m_pct", "Non-compliant within 5 m", "%", "Non-compl 5m %", None,
            noncompliant_5m_per_frame, "mean", ("table1",), "successful plans non-compliant within their first 5 m; "
            "where in the plan violations lie, not bold (a plan that leaves the road at 6 m ties at 0)", safety=True),
@@ -417,20 +424,24 @@ METRICS: tuple[Metric, ...] = (
            "road); descriptive, not bold"),
     Metric("unsafe_plans_pct", "Touching plans", "%", "Touch %", None, unsafe_plan_per_frame, "mean",
            ("table1", "table2"), "zero tolerance: plans whose 2 m wide footprint touches one pixel GT knows is not "
-           "drivable (closed GT mask); successful plans; not bold"),
+           "drivable (closed GT mask); successful plans; not bold", evaluations=('drive',)),
     Metric("unsafe_length_pct", "Touching length", "%", "Touch len %", None, unsafe_length_per_frame, "mean",
            ("table1",), "share of the path's length whose footprint touches GT-known non-drivable pixels; "
-           "successful plans; not bold"),
+           "successful plans; not bold", evaluations=('drive',)),
     Metric("failed_pct", "Failed plans", "%", "Failed %", "min", failed_per_frame, "mean", ("table1", "table2"),
            "plans that did not reach their local goal, or had none beyond a car length (any failure status); "
-           "every frame", headline=True),
+           "every frame", headline=True, evaluations=('drive', 'sim')),
     Metric("fps", "Inference", "FPS", "FPS", "max", fps_per_frame, "constant", ("table1",),
            "the model's measured inference speed at batch 1 (occplan inpaint)", digits=0),
 )  # fmt: skip
 
+#: Where a metric can be reported besides the tables (:attr:`Metric.evaluations`).
+EVALUATIONS = ("drive", "sim")
+
 BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 assert len(BY_KEY) == len(METRICS), "metric keys must be unique"
 assert all(m.aggregate in AGGREGATIONS for m in METRICS)
+assert all(set(m.evaluations) <= set(EVALUATIONS) for m in METRICS)
 
 
 def headline() -> list[Metric]:
@@ -442,6 +453,12 @@ def in_table(table: str) -> list[Metric]:
     """The metrics a table shows, in column order (read at call time: a test that replaces a
     metric in :data:`METRICS` sees every table follow)."""
     return [m for m in METRICS if table in m.tables]
+
+
+def in_evaluation(evaluation: str) -> list[Metric]:
+    """The metrics ``evaluation`` ("drive" or "sim") reports, in registry order (read at call
+    time, as :func:`in_table`)."""
+    return [m for m in METRICS if evaluation in m.evaluations]
 
 
 def reference_markdown() -> str:

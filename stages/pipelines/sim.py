@@ -24,13 +24,13 @@ from stages.planning.online import DriveConfig, OnlinePlanner, Predictor
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode, world_planner
 from stages.sim.metrics import (
-    FIGURES,
     EpisodeColumns,
     SimFigures,
     columns_of_record,
     episode_columns,
     episodes_to_decide,
     paired_difference,
+    sim_figures,
     sim_record,
     summarise,
 )
@@ -274,7 +274,7 @@ def row_markdown(row: str, s: SimFigures, town: int) -> str:
     lines = [f"# Closed loop: {row} in the town of sequence {town}", "",
              f"{s.episodes} episodes; 95 % intervals over episodes.", "", "| figure | value |",
              "|---|---|"]  # fmt: skip
-    lines += [f"| {name} | {_figure_text(key, s.figures[key])} |" for key, name, _ in FIGURES]
+    lines += [f"| {name} | {_figure_text(key, s.figures[key])} |" for key, name, _ in sim_figures()]
     lines += [f"| outcomes | {', '.join(f'{k} {v}' for k, v in s.outcomes.items())} |",
               f"| turns reached / left along the exit (%) | {s.turns} / {s.took_exit_pct:.0f} |"]  # fmt: skip
     lines += [f"| latency {k} median / p95 (ms) | {v.median:.1f} / {v.p95:.1f} |" for k, v in s.latency_ms.items()]
@@ -314,31 +314,32 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
         raise InputError(Path(files[0]), f"the runs have no row {baseline!r} to compare with (rows: {list(rows)})")
     summaries = {r: summarise(c, budget_ms=BUDGET_MS) for r, c in rows.items()}
     paired = {r: paired_difference(rows[baseline], c) for r, c in rows.items() if r != baseline}
-    head = "| row | episodes | " + " | ".join(name for _, name, _ in FIGURES) + " | step median / p95 (ms) |"
-    lines = [head, "|" + "---|" * (len(FIGURES) + 3)]
+    figures = sim_figures()
+    head = "| row | episodes | " + " | ".join(name for _, name, _ in figures) + " | step median / p95 (ms) |"
+    lines = [head, "|" + "---|" * (len(figures) + 3)]
     for r, s in summaries.items():
         total = s.latency_ms.get("total")
         lat = f"{total.median:.0f} / {total.p95:.0f}" if total else "N/A"
-        cells = " | ".join(_figure_text(k, s.figures[k]) for k, _, _ in FIGURES)
+        cells = " | ".join(_figure_text(k, s.figures[k]) for k, _, _ in figures)
         lines.append(f"| {r} | {s.episodes} | {cells} | {lat} |")
     lines += ["", f"Paired differences, row minus {baseline} on the same episodes (95 % interval; bold where it "
-              "excludes 0):", "", "| row | " + " | ".join(name for _, name, _ in FIGURES) + " |",
-              "|" + "---|" * (len(FIGURES) + 1)]  # fmt: skip
+              "excludes 0):", "", "| row | " + " | ".join(name for _, name, _ in figures) + " |",
+              "|" + "---|" * (len(figures) + 1)]  # fmt: skip
     for r, d in paired.items():
         cells = " | ".join(
             value_interval(d[k].diff.value, d[k].diff.low, d[k].diff.high, 2 if k == "collisions_per_km" else 1,
-                           bold=True) for k, _, _ in FIGURES
+                           bold=True) for k, _, _ in figures
         )  # fmt: skip
         lines.append(f"| {r} | {cells} |")
     lines += ["", f"Episodes each paired comparison with {baseline} would need to be decided, were the observed "
               "difference the true one (interval half-width falling as 1/sqrt(n); non-inferiority against the "
               "margin for collisions and the non-compliant share; - where no episode differed, never where "
               "the difference is 0 or past the margin):", "",
-              "| row | " + " | ".join(name for _, name, _ in FIGURES) + " |",
-              "|" + "---|" * (len(FIGURES) + 1)]  # fmt: skip
-    needed = {r: {k: episodes_to_decide(d[k], MARGINS.get(k)) for k, _, _ in FIGURES} for r, d in paired.items()}
+              "| row | " + " | ".join(name for _, name, _ in figures) + " |",
+              "|" + "---|" * (len(figures) + 1)]  # fmt: skip
+    needed = {r: {k: episodes_to_decide(d[k], MARGINS.get(k)) for k, _, _ in figures} for r, d in paired.items()}
     for r, need in needed.items():
-        lines.append(f"| {r} | " + " | ".join(_episodes_text(need[k]) for k, _, _ in FIGURES) + " |")
+        lines.append(f"| {r} | " + " | ".join(_episodes_text(need[k]) for k, _, _ in figures) + " |")
     outcome_names = list(next(iter(summaries.values())).outcomes)
     lines += ["", "Outcomes (episodes):", "", "| row | " + " | ".join(outcome_names) + " |",
               "|" + "---|" * (len(outcome_names) + 1)]  # fmt: skip

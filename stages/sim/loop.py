@@ -136,6 +136,9 @@ class EpisodeResult:
         and whether the car left the junction the way it was told.
     plans : list of (K, 3) float64
         Each step's plan in the world (m, m, rad); (0, 3) where it failed.
+    step_depth_m, step_first_violation_m : (S,) float64
+        Each step's plan against the scene (:class:`PlanCheck`); None in records made by hand
+        (read as no plan: NaN).
     """
 
     seed: int
@@ -153,6 +156,17 @@ class EpisodeResult:
     step_safe: np.ndarray
     turns: list[tuple[str, float, bool]]
     plans: list[np.ndarray]
+    step_depth_m: np.ndarray | None = None
+    step_first_violation_m: np.ndarray | None = None
+
+    def step_check(self) -> tuple[np.ndarray, np.ndarray]:
+        """(depth, first violation) of each step's plan, NaN where not recorded."""
+        n = len(self.step_status)
+        nan = np.full(n, np.nan)
+        return (
+            nan if self.step_depth_m is None else np.asarray(self.step_depth_m, np.float64),
+            nan if self.step_first_violation_m is None else np.asarray(self.step_first_violation_m, np.float64),
+        )
 
 
 def centre_pose(state: VehicleState) -> np.ndarray:
@@ -171,14 +185,32 @@ def plan_to_world(path_px: np.ndarray, world_from_ego: np.ndarray, geom: BevGeom
     return np.c_[xy, yaw + p[:, 2] - math.pi / 2]
 
 
+@dataclass(frozen=True)
+class PlanCheck:
+    """A step's plan against the scene: the car's box along it."""
+
+    safe: bool  # within the tolerance of the road all along, and touching no obstacle
+    depth_m: float  # deepest the box goes past the road (m); NaN: no plan
+    first_violation_m: float  # along the plan, its first pose past the tolerance or on an obstacle (m); inf: none
+
+
+def check_plan(raster: SceneRaster, plan_world: np.ndarray, tolerance_m: float) -> PlanCheck:
+    """The car's box along a world plan (K, 3) against the scene's road and obstacles."""
+    if len(plan_world) == 0:
+        return PlanCheck(False, float("nan"), float("nan"))
+    dense = resample_path(plan_world, PLAN_CHECK_STEP_M) if len(plan_world) > 1 else plan_world
+    check = raster.check_boxes(dense, box_offsets_m(grid_m=PLAN_CHECK_GRID_M))
+    safe = bool(np.all(check.depth_m <= tolerance_m) and not np.any(check.obstacle))
+    bad = np.flatnonzero(~(check.depth_m <= tolerance_m) | (check.obstacle > 0))
+    along = np.r_[0.0, np.cumsum(np.hypot(*np.diff(dense[:, :2], axis=0).T))]
+    first = float(along[bad[0]]) if len(bad) else float("inf")
+    return PlanCheck(safe, float(np.max(check.depth_m)), first)
+
+
 def plan_is_safe(raster: SceneRaster, plan_world: np.ndarray, tolerance_m: float) -> bool:
     """Whether the car's box along a world plan (K, 3) stays within ``tolerance_m`` of the road
     and touches no obstacle of the scene."""
-    if len(plan_world) == 0:
-        return False
-    dense = resample_path(plan_world, PLAN_CHECK_STEP_M) if len(plan_world) > 1 else plan_world
-    check = raster.check_boxes(dense, box_offsets_m(grid_m=PLAN_CHECK_GRID_M))
-    return bool(np.all(check.depth_m <= tolerance_m) and not np.any(check.obstacle))
+    return check_plan(raster, plan_world, tolerance_m).safe
 
 
 def _heading_change_deg(plan_world: np.ndarray, heading_rad: float) -> float:
@@ -308,6 +340,8 @@ class Recorder:
         self.statuses: list[str] = []
         self.reused: list[bool] = []
         self.safe: list[bool] = []
+        self.depth: list[float] = []
+        self.first_violation: list[float] = []
         self.plans: list[np.ndarray] = []
         self.turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
 
@@ -321,10 +355,12 @@ class Recorder:
         planned = [plan_ms.get(k, 0.0) for k in ("inpaint", "skeleton", "plan")]
         self.step_ms.append([*sense_ms, *planned, move_ms, think_ms + move_ms])
 
-    def plan(self, step: StepResult, plan_w: np.ndarray, is_safe: bool) -> None:
+    def plan(self, step: StepResult, plan_w: np.ndarray, check: PlanCheck) -> None:
         self.statuses.append(step.plan.status)
         self.reused.append(step.reused)
-        self.safe.append(is_safe)
+        self.safe.append(check.safe)
+        self.depth.append(check.depth_m)
+        self.first_violation.append(check.first_violation_m)
         self.plans.append(plan_w)
 
     def result(self, episode: Episode, outcome: str, t: float, crit: Criteria, completion: float,
@@ -337,6 +373,7 @@ class Recorder:
             step_ms=np.asarray(self.step_ms, np.float64).reshape(-1, len(STEP_STAGES)), step_status=self.statuses,
             step_reused=np.asarray(self.reused, bool), step_safe=np.asarray(self.safe, bool),
             turns=_turn_outcomes(episode, self.turn_log, took_exit), plans=self.plans,
+            step_depth_m=np.asarray(self.depth, np.float64), step_first_violation_m=np.asarray(self.first_violation),
         )  # fmt: skip
 
 
@@ -358,14 +395,15 @@ def _judge_plan(step: StepResult, world_from_ego: np.ndarray, raster: SceneRaste
     """The step's plan in the world, scored (not the car's work: untimed): its safety in the scene,
     and whether it safely takes the next turn."""
     plan_w = plan_to_world(step.plan.path, world_from_ego, geom) if step.plan.success else np.zeros((0, 3))
-    is_safe = plan_is_safe(raster, plan_w, cfg.tolerance_m)
+    check = check_plan(raster, plan_w, cfg.tolerance_m)
+    is_safe = check.safe
     if turn is not None and turn != "straight" and nav.approach_rad is not None:
         # The plan's turn is measured from the approach, not from the car's heading: the car
         # that is half-way round the corner still takes the turn.
         change = _heading_change_deg(plan_w, nav.approach_rad) if step.plan.success else 0.0
         takes = step.plan.success and takes_the_turn(change, TURN_DEG[turn])
         rec.turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(takes and is_safe)))
-    rec.plan(step, plan_w, is_safe)
+    rec.plan(step, plan_w, check)
     return plan_w
 
 

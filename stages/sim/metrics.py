@@ -32,7 +32,7 @@ collision in 1 km the row's rate may still be up to 3.7 per km, and only about 3
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
@@ -41,14 +41,17 @@ from stages.core import labels as L
 from stages.core.codes import OUTCOMES, STATUSES
 from stages.core.stats import BOOT_SEED, N_BOOT, Estimate, percentile_interval, unit_weights
 from stages.drive.metrics import Spread
+from stages.metrics import registry
+from stages.metrics.registry import RowFrames
+from stages.metrics.safety import FrameSafety
 from stages.sim.loop import STEP_STAGES, EpisodeResult
 
 #: CARLA's penalties for a collision: with a vehicle, with anything static.
 PENALTY_VEHICLE = 0.60
 PENALTY_STATIC = 0.65
 VEHICLE_IDS = (L.CAR, L.TRUCK)
-#: The row figures, in table order: key, what it is, whether higher is better.
-FIGURES: tuple[tuple[str, str, bool], ...] = (
+#: The row figures of the episodes, in table order: key, what it is, whether higher is better.
+EPISODE_FIGURES: tuple[tuple[str, str, bool], ...] = (
     ("route_completion_pct", "route completion (%)", True),
     ("driving_score", "driving score (0-100)", True),
     ("reached_pct", "reached the destination (%)", True),
@@ -57,6 +60,20 @@ FIGURES: tuple[tuple[str, str, bool], ...] = (
     ("safe_commitment_m", "safe commitment per turn (m)", True),
     ("time_to_destination_s", "time to destination (s, median of reached)", False),
 )
+
+
+#: A row figure from the metric registry (its metrics reported in "sim") is keyed by this prefix.
+PLANS = "plans_"
+
+
+def sim_figures() -> tuple[tuple[str, str, bool], ...]:
+    """Every row figure, in table order: the episodes' (:data:`EPISODE_FIGURES`), then the steps'
+    plans as the tables score plans, each metric of the registry reported in ``"sim"``
+    (:func:`stages.metrics.registry.in_evaluation`; read at call time), over every step of every
+    episode, its interval over episodes."""
+    plans = tuple((PLANS + m.key, f"plans: {m.name.lower()} ({m.unit})", m.best == "max")
+                  for m in registry.in_evaluation("sim"))  # fmt: skip
+    return EPISODE_FIGURES + plans
 
 
 def driving_score(completion: float, distance_m: float, noncompliant_m: float, collision_label: int) -> float:
@@ -85,6 +102,19 @@ class EpisodeColumns:
     turn_commit_m: np.ndarray
     turn_took: np.ndarray
     step_ms: np.ndarray  # (S, len(STEP_STAGES)) every step of every episode
+    #: Per step of every episode: its episode's row, whether its plan succeeded, and its plan's
+    #: box against the scene (:class:`~stages.sim.loop.PlanCheck`; NaN where there was no plan).
+    step_episode: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    step_ok: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    step_depth_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    step_first_violation_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def step_frames(self) -> RowFrames:
+        """The steps' plans as the metric registry reads plans known by outcome and compliance."""
+        n = len(self.step_ok)
+        nan = np.full(n, np.nan)
+        safety = FrameSafety(nan, self.step_depth_m, self.step_first_violation_m, np.zeros(n), nan)
+        return RowFrames.outcomes_only(self.step_ok, safety, float("nan"))
 
     @property
     def collided(self) -> np.ndarray:
@@ -114,7 +144,20 @@ def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
         turn_commit_m=np.array([t[1] for t in turns], np.float64),
         turn_took=np.array([t[2] for t in turns], bool),
         step_ms=np.concatenate([r.step_ms for r in results]) if results else np.zeros((0, len(STEP_STAGES))),
+        **_step_columns(
+            [np.full(len(r.step_status), k, np.int64) for k, r in enumerate(results)],
+            [np.array([s == STATUSES[0] for s in r.step_status], bool) for r in results],
+            [r.step_check() for r in results],
+        ),
     )
+
+
+def _step_columns(episode: list[np.ndarray], ok: list[np.ndarray],
+                  check: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:  # fmt: skip
+    cat = lambda parts, dtype: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)  # noqa: E731
+    return {"step_episode": cat(episode, np.int64), "step_ok": cat(ok, bool),
+            "step_depth_m": cat([c[0] for c in check], np.float64),
+            "step_first_violation_m": cat([c[1] for c in check], np.float64)}  # fmt: skip
 
 
 #: How a turn is stored: -1 right, +1 left.
@@ -144,6 +187,8 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
         "step_status": [np.array([STATUSES.index(s) for s in r.step_status], np.uint8) for r in results],
         "step_reused": [r.step_reused.astype(np.uint8) for r in results],
         "step_safe": [r.step_safe.astype(np.uint8) for r in results],
+        "step_depth_m": [r.step_check()[0].astype(np.float32) for r in results],
+        "step_first_violation_m": [r.step_check()[1].astype(np.float32) for r in results],
         "turns": [np.array([(TURN_CODE[t], c, float(took)) for t, c, took in r.turns], np.float32).reshape(-1, 3)
                   for r in results],
     }  # fmt: skip
@@ -165,6 +210,9 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
         collision_label=columns["collision_label"], driving_score=real("driving_score"),
         turn_episode=turn_episode, turn_commit_m=allt[:, 1].astype(np.float64), turn_took=allt[:, 2] > 0.5,
         step_ms=np.concatenate(steps).astype(np.float64) if steps else np.zeros((0, 7)),
+        **_step_columns([np.full(len(s), k, np.int64) for k, s in enumerate(ragged["step_status"])],
+                        [np.asarray(s) == 0 for s in ragged["step_status"]],
+                        list(zip(ragged["step_depth_m"], ragged["step_first_violation_m"], strict=True))),
     )  # fmt: skip
 
 
@@ -191,6 +239,11 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
         per_ep = np.bincount(c.turn_episode, c.turn_commit_m, minlength=len(ones))
         count = np.bincount(c.turn_episode, minlength=len(ones)).astype(np.float64)
         return ratio(per_ep, count, 1.0)
+    if key.startswith(PLANS):
+        v = registry.BY_KEY[key[len(PLANS) :]].per_frame(c.step_frames())
+        valid = np.isfinite(v)
+        num = np.bincount(c.step_episode, np.where(valid, v, 0.0), minlength=len(ones))
+        return ratio(num, np.bincount(c.step_episode, valid, minlength=len(ones)).astype(np.float64), 1.0)
     if key == "time_to_destination_s":
         ok = c.reached > 0
         value = float(np.median(c.time_s[ok])) if ok.any() else float("nan")
@@ -234,7 +287,7 @@ def summarise(c: EpisodeColumns, n_boot: int = N_BOOT, seed: int = BOOT_SEED, bu
     """A row's figures with 95 % intervals over episodes (module docstring)."""
     w = unit_weights(len(c.seed), n_boot, seed) if len(c.seed) else np.zeros((n_boot, 0))
     figures = {}
-    for key, _, _ in FIGURES:
+    for key, _, _ in sim_figures():
         value, reps = _figure(c, key, w)
         lo, hi = percentile_interval(reps)
         if key == "collisions_per_km":
@@ -273,10 +326,12 @@ def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
     keep_turn = np.isin(c.turn_episode, rows)
     remap = -np.ones(len(c.seed), np.int64)
     remap[rows] = np.arange(len(rows))
+    keep_step = np.isin(c.step_episode, rows)
     return EpisodeColumns(c.seed[rows], c.outcome[rows], c.completion[rows], c.distance_m[rows], c.noncompliant_m[rows],
                           c.time_s[rows], c.collision_label[rows], c.driving_score[rows],
                           remap[c.turn_episode[keep_turn]], c.turn_commit_m[keep_turn], c.turn_took[keep_turn],
-                          c.step_ms)  # fmt: skip
+                          c.step_ms, remap[c.step_episode[keep_step]], c.step_ok[keep_step],
+                          c.step_depth_m[keep_step], c.step_first_violation_m[keep_step])  # fmt: skip
 
 
 def episodes_to_decide(p: PairedFigure, margin: float | None = None) -> float:
@@ -333,7 +388,7 @@ def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int =
     )
     w = unit_weights(len(shared), n_boot, seed)
     out = {}
-    for key, _, _ in FIGURES:
+    for key, _, _ in sim_figures():
         vb, rb = _figure(b, key, w)
         vo, ro = _figure(o, key, w)
         d = ro - rb
