@@ -300,7 +300,8 @@ def stats(
     """
     import json
 
-    from stages.render.stats import frames_statistics, statistics_rows
+    from stages.pipelines.render import frames_statistics
+    from stages.render.stats import statistics_rows
 
     with progress_bar("stats") as update:
         fractions, n = frames_statistics(frames_file, split=split, every=every, progress=update)
@@ -498,7 +499,7 @@ def calibrate(
     on the frames it was fitted on; docs/planning.md).
     """
     from stages.core.calibration import band_labels
-    from stages.pipelines.plan import calibrate_file
+    from stages.pipelines.calibrate import calibrate_file
 
     if split == "test":
         fail("--split test: calibrate on val; test is what the tables score")
@@ -545,7 +546,7 @@ def reliability(
     --calibration, calibrated (docs/planning.md). `occplan calibrate` prints the same in-sample.
     """
     from stages.core.calibration import band_labels
-    from stages.pipelines.plan import reliability_file
+    from stages.pipelines.calibrate import reliability_file
 
     refuse_existing(out, force)
     with progress_bar("reliability", unit="frames") as update:

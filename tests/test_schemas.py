@@ -27,9 +27,10 @@ from tests.sealing import edited
 
 @pytest.fixture(scope="module")
 def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from stages.pipelines.calibrate import calibrate_file, reliability_file
     from stages.pipelines.drive import drive_file
     from stages.pipelines.fill import fill_file
-    from stages.pipelines.plan import calibrate_file, plan_file, reliability_file, skeletonize_file
+    from stages.pipelines.plan import plan_file, skeletonize_file
     from stages.planning.online import DriveConfig
 
     d = tmp_path_factory.mktemp("kinds")

@@ -8,8 +8,8 @@ from typer.testing import CliRunner
 
 from occplan_cli.app import app
 from stages.core.geometry import BevGeometry
-from stages.pipelines.render import render_sequence
-from stages.render.stats import BANDS, KITTI360_SEQ0, frames_statistics, statistics_rows
+from stages.pipelines.render import frames_statistics, render_sequence
+from stages.render.stats import BANDS, KITTI360_SEQ0, statistics_rows
 from stages.synth.generate import default_spec, generate_sequence
 
 

@@ -106,7 +106,8 @@ def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment
 
 def town_statistics(results: Path, frames: dict[int, Path]) -> str:
     """``town_stats.md``: the class fractions of each sequence next to real KITTI-360."""
-    from stages.render.stats import frames_statistics, statistics_rows
+    from stages.pipelines.render import frames_statistics
+    from stages.render.stats import statistics_rows
 
     cols = {seq: frames_statistics(path, every=10)[0] for seq, path in frames.items()}
     lines = ["| layer | class | KITTI-360 seq 0 | band | " + " | ".join(f"seq {s}" for s in cols) + " |",

@@ -176,8 +176,8 @@ def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path, rul
 def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) -> Path:
     """The risk calibration of table model ``key``, fitted on the val splits of the training
     sequences (its maps of them, inpainted for this), never on test."""
+    from stages.pipelines.calibrate import calibrate_file
     from stages.pipelines.models import inpaint_file
-    from stages.pipelines.plan import calibrate_file
 
     model = p.model_files[key]
     val_maps = []
@@ -195,7 +195,7 @@ def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) ->
 
 def reliability_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str, calibration: Path) -> Path:
     """How calibrated table model ``key`` is on the test splits, raw and under its val calibration."""
-    from stages.pipelines.plan import reliability_file
+    from stages.pipelines.calibrate import reliability_file
 
     maps = [opts.data / f"{key}_seq{seq:02d}.h5" for seq in spec.sequences]
     out = opts.data / f"{key}.reliability.h5"

@@ -24,6 +24,7 @@ from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import HARD, EventConfig, frame_events
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
 from stages.render.split import SplitConfig, assign_splits
+from stages.render.stats import group_shares
 
 BATCH = 8
 #: Frames per resumable part (a multiple of BATCH): at most this much work is lost to a crash.
@@ -201,3 +202,42 @@ def _render_ranges(
         if pool is not None:
             pool.terminate()
             pool.join()
+
+
+def frames_statistics(
+    frames_file: Path, *, split: str | None = None, every: int = 1, progress: Callable[[int, int], None] | None = None
+) -> tuple[dict[str, dict[str, float]], int]:
+    """Class fractions of the GT and scan layers of a frames file.
+
+    Parameters
+    ----------
+    frames_file : Path
+        An ``occplan.frames`` file.
+    split : str, optional
+        Only frames of this split ("all" or None: every frame).
+    every : int
+        Use every ``every``-th frame (neighbouring frames are near copies).
+
+    Returns
+    -------
+    fractions : dict
+        ``{"gt": {group: fraction}, "lidar": {...}}``.
+    frames : int
+        Frames counted.
+    """
+    from stages.core.errors import InputError
+    from stages.core.splits import split_rows
+    from stages.io.frames import open_frames
+
+    with open_frames(frames_file) as f:
+        rows = split_rows(f["split"][...], split)[:: max(every, 1)]
+        if len(rows) == 0:
+            raise InputError(frames_file, f"has no {split} frames")
+        sums = {"gt": np.zeros(256), "lidar": np.zeros(256)}
+        for a in range(0, len(rows), 256):
+            chunk = rows[a : a + 256]
+            for layer in sums:  # every frame has as many pixels: pooled shares = mean of frame shares
+                sums[layer] += np.bincount(f[layer][chunk].reshape(-1), minlength=256)
+            if progress is not None:
+                progress(min(a + 256, len(rows)), len(rows))
+    return {layer: group_shares(counts) for layer, counts in sums.items()}, len(rows)

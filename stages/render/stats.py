@@ -10,9 +10,7 @@ one street is not a city, so they are a direction, not numbers to hit).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -55,45 +53,6 @@ def group_shares(counts: np.ndarray) -> dict[str, float]:
     out = {name: float(share[list(ids)].sum()) for name, ids in GROUPS.items()}
     out["other"] = max(0.0, 1.0 - sum(out.values()))
     return out
-
-
-def frames_statistics(
-    frames_file: Path, *, split: str | None = None, every: int = 1, progress: Callable[[int, int], None] | None = None
-) -> tuple[dict[str, dict[str, float]], int]:
-    """Class fractions of the GT and scan layers of a frames file.
-
-    Parameters
-    ----------
-    frames_file : Path
-        An ``occplan.frames`` file.
-    split : str, optional
-        Only frames of this split ("all" or None: every frame).
-    every : int
-        Use every ``every``-th frame (neighbouring frames are near copies).
-
-    Returns
-    -------
-    fractions : dict
-        ``{"gt": {group: fraction}, "lidar": {...}}``.
-    frames : int
-        Frames counted.
-    """
-    from stages.core.errors import InputError
-    from stages.core.splits import split_rows
-    from stages.io.frames import open_frames
-
-    with open_frames(frames_file) as f:
-        rows = split_rows(f["split"][...], split)[:: max(every, 1)]
-        if len(rows) == 0:
-            raise InputError(frames_file, f"has no {split} frames")
-        sums = {"gt": np.zeros(256), "lidar": np.zeros(256)}
-        for a in range(0, len(rows), 256):
-            chunk = rows[a : a + 256]
-            for layer in sums:  # every frame has as many pixels: pooled shares = mean of frame shares
-                sums[layer] += np.bincount(f[layer][chunk].reshape(-1), minlength=256)
-            if progress is not None:
-                progress(min(a + 256, len(rows)), len(rows))
-    return {layer: group_shares(counts) for layer, counts in sums.items()}, len(rows)
 
 
 @dataclass(frozen=True)
