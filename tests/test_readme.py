@@ -33,3 +33,25 @@ def test_the_headline_of_a_failing_row_says_na_not_zero() -> None:
     doc = {"rows": {"X": {"frechet_px": {"all": {"value": None, "low": None, "high": None, "n": 0}}}}}
     row = headline_markdown(doc).splitlines()[2]
     assert row.startswith("| X | N/A") and " 0.0" not in row
+
+
+def test_docs_name_no_commit_outside_the_history() -> None:
+    """The docs say what the code does now; which commit moved which number is docs/history.md's."""
+    import shutil
+    import subprocess
+
+    import pytest
+
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("no git checkout to tell commits from other hex words")
+    word = re.compile(r"(?<![0-9a-zA-Z_/.#-])[0-9a-f]{7,40}(?![0-9a-zA-Z_])")
+    found = {}
+    for path in sorted((ROOT / "docs").glob("*.md")):
+        if path.name == "history.md":
+            continue
+        words = {w for w in word.findall(path.read_text()) if re.search(r"[a-f]", w) and re.search(r"\d", w)}
+        commits = [w for w in sorted(words) if subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "-q",
+                                                                f"{w}^{{commit}}"], capture_output=True).returncode == 0]  # fmt: skip
+        if commits:
+            found[path.name] = commits
+    assert found == {}, found
