@@ -14,6 +14,7 @@ import typer
 
 from occplan_cli.common import (
     SYNTHETIC_ROOT,
+    OneLineErrors,
     clear_errors,
     console,
     fail,
@@ -48,6 +49,7 @@ app = typer.Typer(
         "KITTI-360 copy it renders the built-in synthetic town."
     ),
     no_args_is_help=True,
+    cls=OneLineErrors,
     pretty_exceptions_enable=False,
     rich_markup_mode="markdown",
     add_completion=False,

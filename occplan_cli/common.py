@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn, TypeVar, cast
@@ -14,8 +14,15 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TextColumn, TimeRemainingColumn
 from rich.text import Text
+from typer import Abort
+from typer.core import TyperGroup
 
 from stages.core.errors import InputError, OutputError, first_line, is_no_room
+
+try:  # typer vendors click from 0.2x on; before, it stood on click itself
+    from typer._click.exceptions import UsageError
+except ImportError:  # pragma: no cover
+    from click.exceptions import UsageError  # type: ignore[no-redef]
 
 console = Console(stderr=True)
 F = TypeVar("F", bound=Callable[..., Any])
@@ -23,6 +30,29 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: Where the synthetic town lives when no KITTI-360 copy is configured.
 SYNTHETIC_ROOT = Path("data/synthetic/KITTI-360")
 REAL_DEFAULT_ROOT = Path("data/KITTI-360")
+
+
+class OneLineErrors(TyperGroup):
+    """The app's command group: a bad command line (an unknown option, a value out of range, a
+    missing argument) is one line naming the command and what is wrong, exit code 2, like every
+    other bad input; ``--help`` still teaches."""
+
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, windows_expand_args: bool = True, **extra: Any) -> Any:  # fmt: skip
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, False, windows_expand_args, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, False, windows_expand_args, **extra)
+        except UsageError as err:
+            if type(err).__name__ != "NoArgsIsHelpError":  # that one has printed the help already
+                where = err.ctx.command_path if err.ctx is not None else "occplan"
+                console.print(f"[bold red]error:[/] {where}: {err.format_message()} (see {where} --help)",
+                              highlight=False, soft_wrap=True)  # fmt: skip
+            sys.exit(err.exit_code)
+        except Abort:
+            console.print("[yellow]aborted[/]")
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
 
 
 def fail(message: str, code: int = 2) -> NoReturn:

@@ -397,3 +397,22 @@ def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):
     assert len(full) > len(headline())  # the written table keeps every column
     res = CliRunner().invoke(app, ["stats", str(tiny_frames)], env=narrow)
     assert res.exit_code == 0 and "…" not in res.output and "KITTI-360" in res.output, res.output
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["render", "--size-px", "4"], ["plan", "--bogus"], ["sim", "--episodes", "0"], ["score"], ["train", "--epochs"]],
+)
+def test_a_bad_command_line_is_one_line_and_exit_2(argv):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / "occplan"  # the console script a user types
+    res = subprocess.run([str(exe), *argv], capture_output=True, text=True, env={**os.environ, "COLUMNS": "80"},
+                         timeout=120)  # fmt: skip
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert res.returncode == 2, res.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: occplan") and "--help" in lines[0], res.stderr
+    assert "╭" not in res.stderr and "Traceback" not in res.stderr
