@@ -21,6 +21,7 @@ from occplan_cli.common import (
     log_step,
     progress_bar,
     refuse_existing,
+    refuse_overlap,
     resolve_root,
 )
 from stages import __version__
@@ -271,6 +272,7 @@ def show(
     With `--plan`, draw the paper's figure instead: a column per planned layer, rows = semantic
     map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
     """
+    refuse_overlap({"-o": output}, {"FRAMES": frames_file, "--plan": plan_file})
     from stages.pipelines.figures import frame_picture
     from stages.viz import write_png
 
@@ -300,6 +302,7 @@ def stats(
     window; `band` is what the synthetic default town is kept within (docs/data.md; red:
     outside it). Run it on a render of your own KITTI-360 copy to compare.
     """
+    refuse_overlap({"--json": json_out}, {"FRAMES": frames_file})
     import json
 
     from stages.pipelines.render import frames_statistics
@@ -376,6 +379,7 @@ def skeletonize(
     car wide) are the branches the scoring matches against GT's; the skeleton's branch count
     (the paper's) is kept beside them.
     """
+    refuse_overlap({"--out": out}, {"--map": map_file})
     from stages.pipelines.plan import default_out, skeletonize_file
 
     target = out or default_out(map_file, "skeleton")
@@ -431,6 +435,7 @@ def plan(
     start_blocked, goal_blocked, no_road, node_limit, goal_at_start), never an error. A
     skeleton file is used only when it was made with the same --mask.
     """
+    refuse_overlap({"--out": out}, {"--map": map_file, "--skeleton": skeleton, "--calibration": calibration})
     from stages.pipelines.plan import default_out, plan_file, skeleton_mask_rule
 
     target = out or default_out(map_file, "plan")
@@ -500,6 +505,7 @@ def calibrate(
     the expected calibration error before and after, per band and per box (in-sample: measured
     on the frames it was fitted on; docs/planning.md).
     """
+    refuse_overlap({"--out": out}, {"--maps": maps})
     from stages.core.calibration import band_labels
     from stages.pipelines.calibrate import calibrate_file
 
@@ -547,6 +553,7 @@ def reliability(
     poses given a risk r, how many boxes leave GT's road by more than 0.3 m. Each raw and, with
     --calibration, calibrated (docs/planning.md). `occplan calibrate` prints the same in-sample.
     """
+    refuse_overlap({"--out": out, "--figure": figure}, {"--maps": maps, "--calibration": calibration})
     from stages.core.calibration import band_labels
     from stages.pipelines.calibrate import reliability_file
 
@@ -601,6 +608,7 @@ def score(
     written whole: a kill leaves the old one. The terminal shows the headline columns; every
     column is in the written tables.
     """
+    refuse_overlap({}, {"--plans": [*plans, *(more_plans or [])]}, folders={"--out": out})
     from stages.metrics.registry import headline
     from stages.metrics.tables import table_text
     from stages.pipelines.score import output_names, score_plans
@@ -696,6 +704,7 @@ def train(
     (bit for bit on CPU); `--resume` continues it even with other options (e.g. more epochs);
     `--force` starts over. Several GPUs or processes: `torchrun --nproc_per_node N -m occplan_cli train ...`.
     """
+    refuse_overlap({"--out": out}, {"--frames": [*frames, *(more_frames or [])]}, folders={"--run-dir": run_dir})
     from stages.pipelines.models import train_model
 
     with progress_bar(f"train {model}", unit="images") as update:
@@ -746,6 +755,7 @@ def inpaint(
     (kept in `<out>.parts/` until the file is complete). `--fill nearest` writes the same kind
     of file from a non-learned fill (each unknown pixel takes the nearest seen class within 3 m).
     """
+    refuse_overlap({"--out": out}, {"--frames": frames, "--model": model})
     if (model is None) == (fill is None):
         fail("give exactly one of --model FILE or --fill METHOD")
     refuse_existing(out, force)
@@ -865,6 +875,16 @@ def drive(
     is not drivable) and latency per stage against the 100 ms budget of a 10 Hz lidar, with
     95 % intervals over turn events.
     """
+    refuse_overlap(
+        {
+            "--out": out,
+            "its summary (OUT.md)": out.with_suffix(".md"),
+            "its JSON (OUT.json)": out.with_suffix(".json"),
+            "--video": video,
+            "--still": still,
+        },
+        {"--frames": frames, "--model": model, "--calibration": calibration},
+    )
     from stages.metrics.formatting import value_pm
     from stages.pipelines.drive import drive_with_video
     from stages.planning.online import DriveConfig
@@ -962,6 +982,15 @@ def sim(
     of distance, safe commitment per turn and latency per stage, with 95 % intervals over episodes.
     docs/sim.md states every rule.
     """
+    refuse_overlap(
+        {
+            "--out": out,
+            "its summary (OUT.md)": out.with_suffix(".md"),
+            "its JSON (OUT.json)": out.with_suffix(".json"),
+            "--video": video,
+        },
+        {"--model": model, "--calibration": calibration},
+    )
     from stages.metrics.formatting import value_pm
     from stages.pipelines.sim import sim_file
     from stages.planning.online import DriveConfig
@@ -1004,9 +1033,12 @@ def sim_report(
     baseline: Annotated[
         str, typer.Option("--baseline", help="The row the others are compared with, per episode.")
     ] = "OL",
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing OUT (and OUT.json).")] = False,
 ) -> None:
     """The closed-loop table of several `occplan sim` runs: each row's figures, and each row minus
     the baseline on the same episodes (paired 95 % intervals and one-sided bounds)."""
+    refuse_overlap({"--out": out, "its JSON (OUT.json)": out.with_suffix(".json")}, {"RUNS": runs})
+    refuse_existing(out, force)
     import json
 
     from stages.io.artifacts import write_text_atomic

@@ -138,6 +138,46 @@ def log_step(line: str) -> None:
         console.print(line, highlight=False)
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+    except OSError:
+        pass
+    return a.resolve() == b.resolve()
+
+
+def refuse_overlap(outputs: dict[str, Path | None], inputs: dict[str, Path | Sequence[Path] | None], *,
+                   folders: dict[str, Path | None] | None = None) -> None:  # fmt: skip
+    """Exit 2 with one line when a command would write over what it reads or over its own output:
+    an output (``{role: path}``) that is one of the ``inputs``, two outputs that are one file
+    (``drive --out d.md`` and its summary ``d.md``), or an input inside an output folder that is
+    written whole (``folders``)."""
+    given = {role: p for role, p in outputs.items() if p is not None}
+    read: list[tuple[str, Path]] = []
+    for role, value in inputs.items():
+        if value is None:
+            continue
+        read += [(role, Path(p)) for p in ([value] if isinstance(value, (str, Path)) else value)]
+    for role, out in given.items():
+        for in_role, path in read:
+            if _same_file(Path(out), path):
+                fail(
+                    f"{out}: is {in_role}, an input of this command, and would be written over; write {role} elsewhere"
+                )
+    roles = list(given)
+    for i, a in enumerate(roles):
+        for b in roles[i + 1 :]:
+            if _same_file(Path(given[a]), Path(given[b])):  # type: ignore[arg-type]
+                fail(f"{given[a]}: is both {a} and {b}; give them different names")
+    for role, folder in (folders or {}).items():
+        if folder is None:
+            continue
+        for in_role, path in read:
+            if path.resolve().is_relative_to(Path(folder).resolve()):
+                fail(f"{path}: ({in_role}) lies inside {role} {folder}, which is written whole; move it out first")
+
+
 def refuse_existing(path: Path, force: bool) -> None:
     """Exit 2 with one line when ``path`` exists and ``--force`` was not given."""
     if path.exists() and not force:

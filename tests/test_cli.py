@@ -416,3 +416,29 @@ def test_a_bad_command_line_is_one_line_and_exit_2(argv):
     assert res.returncode == 2, res.stderr
     assert len(lines) == 1 and lines[0].startswith("error: occplan") and "--help" in lines[0], res.stderr
     assert "╭" not in res.stderr and "Traceback" not in res.stderr
+
+
+def test_no_output_lands_on_an_input(tiny_frames, tmp_path):
+    import shutil
+
+    frames = tmp_path / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    before = frames.read_bytes()
+
+    def refused(*args, words=()):
+        res = _run(*args)
+        lines = [line for line in res.output.splitlines() if line.strip()]
+        assert res.exit_code == 2 and len(lines) == 1 and all(w in res.output for w in words), res.output
+        assert frames.read_bytes() == before
+
+    refused("plan", "--map", frames, "--out", frames, "--force", words=("frames.h5", "--map"))
+    refused("inpaint", "--fill", "nearest", "--frames", frames, "--out", frames, "--force", words=("--frames",))
+    refused("skeletonize", "--map", frames, "--out", frames, "--force", words=("--map",))
+    refused("drive", "--frames", frames, "--out", tmp_path / "d.md", words=("d.md", "summary"))
+    refused("drive", "--frames", frames, "--out", tmp_path / "d.h5", "--video", frames, words=("--frames",))
+    refused("show", frames, "-o", frames, words=("FRAMES",))
+    plans = tmp_path / "res" / "frames.plan.h5"
+    assert _run("plan", "--map", frames, "--out", plans).exit_code == 0
+    refused("score", "--plans", plans, "--out", tmp_path / "res", "--force", words=("inside --out",))
+    assert plans.exists()
+    assert not (tmp_path / "d.md").exists() and not (tmp_path / "d.h5").exists()

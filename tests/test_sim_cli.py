@@ -110,3 +110,14 @@ def test_the_closed_loop_page_judges_the_run_s_60_minutes_and_leaves_the_step_to
     assert "158 ms median | see the bench |" in fast  # two processes' step is not the bench's
     assert "| **no** |" in _page("", data, "abc", 9, 40, "", MARGINS, sim_s=3700.0)
     assert "60 minutes" not in _page("", data, "abc", 9, 8, "", MARGINS, sim_s=100.0)  # EPISODES=8: not the target
+
+
+def test_sim_report_never_writes_over_its_runs_and_replaces_only_with_force(runs: Path, tmp_path: Path) -> None:
+    before = (runs / "ol.h5").read_bytes()
+    _refused(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(runs / "ol.h5")],
+             "ol.h5", "an input")  # fmt: skip
+    assert (runs / "ol.h5").read_bytes() == before  # the run is still a run, not Markdown
+    out = tmp_path / "report.md"
+    _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)])
+    _refused(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)], "report.md", "--force")
+    _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out), "--force"])
