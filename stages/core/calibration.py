@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from stages.core import labels as L
 from stages.core.distance import euclidean_distance_px
+from stages.core.errors import InputError
 
 #: Bands of distance (m) from the nearest pixel the scan saw: [0, 2), [2, 5), ... [20, inf).
 DISTANCE_BANDS_M: tuple[float, ...] = (0.0, 2.0, 5.0, 10.0, 20.0, float("inf"))
@@ -167,6 +169,34 @@ def apply_temperature(prob: np.ndarray, temperature: float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-_logit(prob) / temperature))
 
 
+#: The temperatures a fit may give (and a calibration file may hold).
+TEMPERATURE_RANGE: tuple[float, float] = (0.05, 100.0)
+
+
+def calibration_problems(cal: RiskCalibration) -> list[str]:
+    """What is wrong with a calibration's numbers (empty when nothing): a temperature per distance
+    band, each finite and in :data:`TEMPERATURE_RANGE`; a box curve of at least two knots, its
+    pooled risks finite, in [0, 1] and increasing, its box risks finite, in [0, 1] and never
+    decreasing (a riskier pose is never safer)."""
+    out = []
+    t = np.asarray(cal.band_temperatures, np.float64)
+    x, y = np.asarray(cal.box_x, np.float64), np.asarray(cal.box_y, np.float64)
+    lo, hi = TEMPERATURE_RANGE
+    if len(t) != len(DISTANCE_BANDS_M) - 1:
+        out.append(f"has {len(t)} band temperatures, not one per distance band ({len(DISTANCE_BANDS_M) - 1})")
+    elif not (np.all(np.isfinite(t)) and np.all((t >= lo) & (t <= hi))):
+        out.append(f"has band temperatures outside [{lo:g}, {hi:g}]: {[float(v) for v in t]}")
+    if len(x) != len(y) or len(x) < 2:
+        out.append(
+            f"has a box curve of {len(x)} pooled risks and {len(y)} box risks (two knots or more, as many of each)"
+        )
+    elif not (np.all(np.isfinite(x)) and np.all((x >= 0) & (x <= 1)) and np.all(np.diff(x) > 0)):
+        out.append("has box-curve pooled risks that are not increasing within [0, 1]")
+    elif not (np.all(np.isfinite(y)) and np.all((y >= 0) & (y <= 1)) and np.all(np.diff(y) >= 0)):
+        out.append("has a box curve that is not a risk in [0, 1] never decreasing with the pooled risk")
+    return out
+
+
 def fit_temperature(prob: np.ndarray, outcome: np.ndarray) -> float:
     """The temperature in [0.05, 100] that maximises the likelihood of ``outcome`` (N,) bool under
     ``sigmoid(logit(prob) / T)`` (N,)."""
@@ -180,7 +210,7 @@ def fit_temperature(prob: np.ndarray, outcome: np.ndarray) -> float:
         # -log sigmoid(s) for y = 1, -log(1 - sigmoid(s)) for y = 0, in a stable form.
         return float(np.mean(np.logaddexp(0.0, -s) * y + np.logaddexp(0.0, s) * (1.0 - y)))
 
-    res = minimize_scalar(nll, bounds=(np.log(0.05), np.log(100.0)), method="bounded")
+    res = minimize_scalar(nll, bounds=(np.log(TEMPERATURE_RANGE[0]), np.log(TEMPERATURE_RANGE[1])), method="bounded")
     return float(np.exp(res.x))
 
 
@@ -205,12 +235,16 @@ class RiskCalibration:
         interpolated, flat beyond).
     fitted_on : str
         What it was fitted on ("" for the identity).
+    model : str
+        The row of the maps it was fitted on ("Ours"): it applies to that model's maps only ("":
+        the identity, or a calibration that does not say).
     """
 
     band_temperatures: tuple[float, ...] = (1.0,) * (len(DISTANCE_BANDS_M) - 1)
     box_x: tuple[float, ...] = (0.0, 1.0)
     box_y: tuple[float, ...] = (0.0, 1.0)
     fitted_on: str = ""
+    model: str = ""
 
     @property
     def is_identity(self) -> bool:
@@ -245,7 +279,13 @@ class RiskCalibration:
     @classmethod
     def from_json(cls, text: str) -> RiskCalibration:
         d = json.loads(text)
-        return cls(tuple(d["band_temperatures"]), tuple(d["box_x"]), tuple(d["box_y"]), str(d.get("fitted_on", "")))
+        return cls(
+            tuple(d["band_temperatures"]),
+            tuple(d["box_x"]),
+            tuple(d["box_y"]),
+            str(d.get("fitted_on", "")),
+            str(d.get("model", "")),
+        )
 
 
 @dataclass(frozen=True)
@@ -281,3 +321,11 @@ class CalibrationCheck:
     @property
     def boxes(self) -> int:
         return self.box_raw.total
+
+
+def refuse_foreign_calibration(cal: RiskCalibration | None, model_row: str, where: Path) -> None:
+    """InputError naming ``where`` when ``cal`` was fitted for another model than ``model_row``
+    (a calibration says how far one model's road probability is a chance, not another's)."""
+    if cal is not None and cal.model and model_row and cal.model != model_row:
+        raise InputError(where, f"is {model_row!r}'s; the calibration was fitted on {cal.model!r}'s maps "
+                                "(fit one on this model's val maps: occplan calibrate)")  # fmt: skip

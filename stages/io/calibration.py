@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from stages.core.calibration import CalibrationCheck, CalibrationReport, Reliability, RiskCalibration
+from stages.core.calibration import (
+    CalibrationCheck,
+    CalibrationReport,
+    Reliability,
+    RiskCalibration,
+    calibration_problems,
+)
 from stages.core.errors import InputError
 from stages.io import artifacts as A
 
@@ -38,14 +44,29 @@ def write_calibration(out: Path, cal: RiskCalibration, report: CalibrationReport
 
 
 def read_calibration(path: str | Path) -> tuple[RiskCalibration, str]:
-    """(calibration, model row) of an ``occplan.calibration`` file; one clear line when it is not one."""
+    """(calibration, model row) of an ``occplan.calibration`` file; one clear line when it is not one.
+
+    The numbers are read from the checked datasets (``band_temperature``, ``box_x``, ``box_y``),
+    refused when they are not a calibration (:func:`~stages.core.calibration.calibration_problems`)
+    or when the ``calibration`` attribute says other numbers; the model is the file's ``model``."""
     path = Path(path)
     with A.open_checked(path, "occplan.calibration") as f:
         try:
-            cal = RiskCalibration.from_json(str(f.attrs["calibration"]))
+            said = RiskCalibration.from_json(str(f.attrs["calibration"]))
         except (KeyError, ValueError, TypeError):
             raise InputError(path, "is damaged: its calibration attribute is not a risk calibration") from None
-        return cal, str(f.attrs.get("model", ""))
+        model = f.attrs.get("model", "")
+        if not isinstance(model, str):
+            raise InputError(path, "is damaged: its model attribute is not a row name")
+        numbers = {k: tuple(float(v) for v in np.asarray(f[k][()], np.float64).ravel())
+                   for k in ("band_temperature", "box_x", "box_y")}  # fmt: skip
+    cal = RiskCalibration(numbers["band_temperature"], numbers["box_x"], numbers["box_y"], said.fitted_on, model)
+    problems = calibration_problems(cal)
+    if problems:
+        raise InputError(path, f"is not a usable calibration: it {problems[0]}")
+    if (said.band_temperatures, said.box_x, said.box_y) != (cal.band_temperatures, cal.box_x, cal.box_y):
+        raise InputError(path, "is damaged: its calibration attribute and its datasets say other numbers")
+    return cal, model
 
 
 #: The reliability diagrams of an ``occplan.reliability`` file, by dataset prefix.

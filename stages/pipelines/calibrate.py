@@ -10,7 +10,7 @@ box sampler (:mod:`stages.planning.calibrate`), and this module, which reads map
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +98,7 @@ def calibrate_file(
     frames, geom, model = _calibration_frames(map_files, split, rule, max_frames, progress, "calibration")
     cfg = profile_config("default", geom.m_per_px)
     cal, report = fit_calibration(frames, geom, cfg, fitted_on=f"{split} of {', '.join(p.name for p in map_files)}")
+    cal = replace(cal, model=model)  # it applies to this model's maps only
     write_calibration(out, cal, report, model=model, params={"split": split, "rule": rule, "max_frames": max_frames},
                       inputs=[A.input_record(p) for p in map_files], force=force)  # fmt: skip
     return CalibrationSummary(cal, report, len(frames), model)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stages.core.calibration import refuse_foreign_calibration
 from stages.core.codes import STATUSES
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry, path_to_other_frame
@@ -104,8 +105,10 @@ def drive_with_video(
     row = {"lidar": "OL", "gt": "GT"}.get(cfg.layer, "")
     if model_file is not None:
         predictor, row = model_predictor(model_file, device)
+        refuse_foreign_calibration(cfg.calibration, row, model_file)
     elif fill is not None:
         predictor, row = fill_predictor(fill, frames_file)
+        refuse_foreign_calibration(cfg.calibration, row, frames_file)
     writer = DriveVideo(video) if video is not None else None
     s = drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first, last=last,
                    force=force, progress=progress, on_frame=writer.add if writer else None)  # fmt: skip

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.core.calibration import RiskCalibration
+from stages.core.calibration import RiskCalibration, refuse_foreign_calibration
 from stages.core.codes import STATUSES
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
@@ -274,6 +274,8 @@ def plan_file(
             row = src.model + spec.row_suffix  # not the argmax row's name: both are scored side by side
         cfg = planner if planner is not None else profile_config(profile, src.geom.m_per_px)
         fp = FramePlanner(src.geom, cfg, mode, rule, risk or RiskConfig(), calibration)
+        if spec.takes_calibration and "pred" in chosen:
+            refuse_foreign_calibration(calibration, src.model, src.path)
         if skeleton_file is not None and spec.traces_own_skeleton:
             raise InputError(Path(skeleton_file), f"is an argmax skeleton; the {mode} mode traces its own")
         cache = _SkeletonCache(Path(skeleton_file), src, rule) if skeleton_file is not None else None

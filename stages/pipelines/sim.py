@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from stages.core.calibration import refuse_foreign_calibration
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
@@ -101,6 +102,8 @@ def sim_file(
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
+    if cfg.layer == "pred":
+        refuse_foreign_calibration(cfg.calibration, row, model_file or calibration_file or out)
     cfg = world_planner(cfg, geom)
     row = row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
     label = mode_spec(cfg.mode).label
