@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -36,3 +37,15 @@ def tiny_frames(tiny_root: Path, tmp_path_factory: pytest.TempPathFactory) -> Pa
     out = tmp_path_factory.mktemp("frames") / "frames_seq00.h5"
     render_sequence(tiny_root, 0, out, geom=TINY_GEOM, workers=1, source="synthetic")
     return out
+
+
+@pytest.fixture(scope="session")
+def fill_maps(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The tiny frames (copied) and nearest-fill maps of them, with road_prob."""
+    from stages.pipelines.fill import fill_file
+
+    d = tmp_path_factory.mktemp("fill_maps")
+    frames = d / "frames.h5"
+    shutil.copy(tiny_frames, frames)
+    fill_file(frames, d / "maps.h5", split="all")
+    return frames, d / "maps.h5"

@@ -18,17 +18,13 @@ from tests.sealing import edited
 
 
 @pytest.fixture(scope="module")
-def fitted(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def fitted(fill_maps: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Nearest-fill maps of the tiny frames and a calibration fitted on them."""
     from stages.pipelines.calibrate import calibrate_file
-    from stages.pipelines.fill import fill_file
 
-    d = tmp_path_factory.mktemp("calvalues")
-    frames = d / "frames.h5"
-    shutil.copy(tiny_frames, frames)
-    fill_file(frames, d / "maps.h5", split="all")
-    calibrate_file([d / "maps.h5"], d / "cal.h5", split="all", max_frames=12)
-    return d / "maps.h5", d / "cal.h5"
+    cal = tmp_path_factory.mktemp("calvalues") / "cal.h5"
+    calibrate_file([fill_maps[1]], cal, split="all", max_frames=12)
+    return fill_maps[1], cal
 
 
 def _replace(name: str, value: np.ndarray) -> Callable[[h5py.File], None]:

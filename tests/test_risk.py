@@ -115,18 +115,6 @@ def test_the_risk_aware_plan_keeps_out_of_a_wall_the_argmax_plan_drives_into() -
 runner = CliRunner()
 
 
-@pytest.fixture(scope="module")
-def fill_maps(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The tiny frames (copied) and nearest-fill maps of them, with road_prob."""
-    from stages.pipelines.fill import fill_file
-
-    d = tmp_path_factory.mktemp("risk")
-    frames = d / "frames.h5"
-    shutil.copy(tiny_frames, frames)
-    fill_file(frames, d / "maps.h5", split="all")
-    return frames, d / "maps.h5"
-
-
 def _cli(*args: str) -> Result:
     return runner.invoke(app, list(args), env={"COLUMNS": "200"})
 
