@@ -273,6 +273,8 @@ def show(
     map, skeleton with waypoints (blue), planned path (blue nodes, start pink, goal green).
     """
     refuse_overlap({"-o": output}, {"FRAMES": frames_file, "--plan": plan_file})
+    if output.is_dir() or output.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        fail(f"{output}: is not a .png (or .jpg) file to write the picture to")
     from stages.pipelines.figures import frame_picture
     from stages.viz import write_png
 

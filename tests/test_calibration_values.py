@@ -108,3 +108,31 @@ def test_a_calibration_applies_only_to_the_model_it_was_fitted_for(fitted, tmp_p
     res = CliRunner().invoke(app, ["plan", "--map", str(maps), "--mode", "risk", "--calibration", str(cal),
                                    "--out", str(tmp_path / "ok.plan.h5")], env={"COLUMNS": "200"})  # fmt: skip
     assert res.exit_code == 0, res.output
+
+
+def test_attributes_of_the_wrong_kind_are_refused_in_one_line(fitted, tmp_path: Path) -> None:
+    from stages.core.errors import InputError
+    from stages.io.calibration import read_reliability
+    from stages.pipelines.calibrate import reliability_file
+
+    maps, cal = fitted
+    rel = tmp_path / "rel.h5"
+    reliability_file([maps], rel, calibration_file=cal, split="all", max_frames=6)
+    with edited(rel) as f:
+        f.attrs["summary"] = "[1, 2]"  # JSON, but a list
+    with pytest.raises(InputError, match="not a JSON object"):
+        read_reliability(rel)
+    bad = tmp_path / "maps.h5"
+    shutil.copy(maps, bad)
+    with edited(bad) as f:
+        f.attrs["fps"] = "abc"
+    res = CliRunner().invoke(app, ["plan", "--map", str(bad), "--mode", "risk", "--out", str(tmp_path / "x.plan.h5")],
+                             env={"COLUMNS": "200"})  # fmt: skip
+    assert res.exit_code == 2 and "fps attribute" in res.output and "Traceback" not in res.output, res.output
+
+
+def test_show_refuses_a_folder_or_a_non_picture_as_its_output(fill_maps, tmp_path: Path) -> None:
+    frames, _ = fill_maps
+    for target in (tmp_path, tmp_path / "x.txt"):
+        res = CliRunner().invoke(app, ["show", str(frames), "--index", "0", "-o", str(target)], env={"COLUMNS": "200"})
+        assert res.exit_code == 2 and ".png" in res.output and "Traceback" not in res.output, res.output

@@ -102,6 +102,8 @@ def read_reliability(path: str | Path) -> tuple[CalibrationCheck, dict[str, Any]
             summary = json.loads(str(f.attrs["summary"]))
         except (KeyError, ValueError):
             raise InputError(path, "is damaged: its summary attribute is not JSON") from None
+        if not isinstance(summary, dict):
+            raise InputError(path, "is damaged: its summary attribute is not a JSON object")
         rels = {}
         for d in DIAGRAMS:
             count = np.asarray(f[f"{d}_count"][()], np.int64)

@@ -102,7 +102,14 @@ def set_inference(m: h5py.File, fps: float, device: str) -> None:
 
 def maps_row(maps: h5py.File) -> tuple[str, float]:
     """(row name, inference FPS) of an open maps file (NaN when not measured)."""
-    return str(maps.attrs.get("model", "model")), float(maps.attrs.get("fps", float("nan")))
+    model, fps = maps.attrs.get("model", "model"), maps.attrs.get("fps", float("nan"))
+    try:
+        fps = float(fps)
+    except (TypeError, ValueError):
+        raise InputError(Path(maps.filename), f"is damaged: its fps attribute is not a number ({fps!r})") from None
+    if not isinstance(model, str):
+        raise InputError(Path(maps.filename), "is damaged: its model attribute is not a row name")
+    return model, fps
 
 
 def maps_device(maps: h5py.File) -> str:
