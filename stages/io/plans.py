@@ -19,6 +19,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from stages.core.codes import STATUSES
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
@@ -179,6 +180,30 @@ class PlansFile:
     mask_rule: str = "legacy"  # the planner's mask rule (files before it was recorded: legacy)
 
 
+def check_plan_values(path: Path, layer: str, plans: LayerPlans, size_px: int, n_statuses: int) -> None:
+    """InputError naming the file and the dataset when a layer's values are not plans of an image
+    of ``size_px``: paths finite and inside the image (half a pixel of slack at the border),
+    statuses known, success exactly where the status is ``ok``, local goals inside the image
+    (or NaN: none), branch counts within what an image's skeleton can hold."""
+    lo, hi = -1.0, size_px
+    for k, p in enumerate(plans.path):
+        p = np.asarray(p, np.float64)
+        if p.size and not (np.all(np.isfinite(p)) and np.all((p[:, :2] >= lo) & (p[:, :2] <= hi))):
+            raise InputError(path, f"has a {layer}/path (row {k}) that is not finite or leaves the {size_px} px image")
+    status = np.asarray(plans.status)
+    if status.size and int(status.max()) >= n_statuses:
+        raise InputError(path, f"has a {layer}/status outside its status_names ({int(status.max())})")
+    if not np.array_equal(np.asarray(plans.success, bool), status == 0):
+        raise InputError(path, f"has a {layer}/success that disagrees with its {layer}/status")
+    goal = np.asarray(plans.local_goal, np.float64).reshape(-1, 2)
+    known = goal[np.isfinite(goal).all(axis=1)]
+    if np.any(np.isinf(goal)) or np.any((known < lo) | (known > hi)):
+        raise InputError(path, f"has a {layer}/local_goal outside the {size_px} px image")
+    bc = np.asarray(plans.branch_count)
+    if bc.size and (int(bc.min()) < 0 or int(bc.max()) > size_px * size_px):
+        raise InputError(path, f"has a {layer}/branch_count no skeleton of the image can have ({int(bc.max())})")
+
+
 def read_plans(path: str | Path) -> PlansFile:
     """Every layer's plans and the frame metadata of a plan file, checked (one line naming it
     when it is unusable)."""
@@ -189,11 +214,18 @@ def read_plans(path: str | Path) -> PlansFile:
             raise InputError(path, "does not record which frames file it was planned from; plan it again")
         out = PlansFile(path, prov, f["frame"][...], {k: f[k][...] for k in FRAME_META}, A.geometry_of(f),
                         mask_rule=str(f.attrs.get("mask_rule", "legacy")))  # fmt: skip
+        if len(np.unique(out.frame)) != len(out.frame):
+            raise InputError(path, "has a frame dataset with repeated frame ids")
+        try:
+            n_statuses = len(json.loads(str(f.attrs.get("status_names", "[]")))) or len(STATUSES)
+        except ValueError:
+            raise InputError(path, "is damaged: its status_names attribute is not JSON") from None
         for layer in prov.layers:
             g = f[layer]
             out.layers[layer] = LayerPlans(A.read_ragged(g, "path"), g["status"][...], g["success"][...].astype(bool),
                                            g["local_goal"][...], g["branch_count"][...].astype(np.int64),
                                            A.read_ragged(g, "arms"))  # fmt: skip
+            check_plan_values(path, layer, out.layers[layer], out.geometry.size_px, n_statuses)
     return out
 
 
