@@ -121,3 +121,42 @@ def test_sim_report_never_writes_over_its_runs_and_replaces_only_with_force(runs
     _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)])
     _refused(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out)], "report.md", "--force")
     _ok(["sim-report", str(runs / "ol.h5"), str(runs / "gt.h5"), "--out", str(out), "--force"])
+
+
+@pytest.mark.parametrize(
+    ("dataset", "value", "words"),
+    [
+        ("route_completion", 7.0, "route_completion"),
+        ("driving_score", -3.0, "driving_score"),
+        ("time_s", float("nan"), "time_s"),
+        ("collision_label", 200, "collision_label"),
+    ],  # fmt: skip
+)
+def test_sim_report_refuses_values_that_are_not_an_episode(runs: Path, tmp_path: Path, dataset: str, value: object,
+                                                           words: str) -> None:  # fmt: skip
+    import shutil
+
+    from tests.sealing import edited
+
+    bad = tmp_path / "ol.h5"
+    shutil.copy(runs / "ol.h5", bad)
+    with edited(bad) as f:
+        data = f[dataset][...]
+        data[0] = value
+        f[dataset][...] = data
+    _refused(["sim-report", str(bad), str(runs / "gt.h5"), "--out", str(tmp_path / "r.md")], "ol.h5", words)
+
+
+def test_an_episode_seed_twice_is_refused() -> None:
+    import numpy as np
+
+    from stages.core.errors import InputError
+    from stages.io.sim import check_sim_values
+
+    cols = {"outcome": np.zeros(2, np.uint8), "episode": np.array([3, 3]), "route_completion": np.ones(2),
+            "driving_score": np.ones(2), "route_length_m": np.ones(2), "time_s": np.ones(2),
+            "distance_m": np.ones(2), "noncompliant_m": np.zeros(2), "collision_label": np.zeros(2, np.uint8)}  # fmt: skip
+    ragged = {"turns": [np.zeros((0, 3))] * 2, "step_status": [np.zeros(1, np.uint8)] * 2}
+    with pytest.raises(InputError, match="episode seed twice"):
+        check_sim_values(Path("x.h5"), cols, ragged)
+    check_sim_values(Path("x.h5"), {**cols, "episode": np.array([3, 4])}, ragged)  # distinct seeds: fine

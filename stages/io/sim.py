@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from stages.core import labels as L
 from stages.core.codes import OUTCOMES, STATUSES
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
@@ -61,6 +62,49 @@ def read_sim(path: Path) -> tuple[str, dict[str, np.ndarray], dict[str, list[np.
         columns = {name: f[name][...] for name in EPISODE_COLUMNS}
         ragged = {name: A.read_ragged(f, name) for name in ("turns", "step_ms", "step_status", "step_depth_m",
                                                             "step_first_violation_m")}  # fmt: skip
-        if np.any(columns["outcome"] >= len(OUTCOMES)):
-            raise InputError(path, "is damaged: an outcome index is out of range")
-        return str(f.attrs.get("row", "")), columns, ragged, dict(f.attrs)
+        row = f.attrs.get("row", "")
+        if not isinstance(row, str):
+            raise InputError(path, "is damaged: its row attribute is not a row name")
+        check_sim_values(path, columns, ragged)
+        return row, columns, ragged, dict(f.attrs)
+
+
+#: Collision labels an episode can record: none (0) or a KITTI-360 id of the label table.
+_KNOWN_IDS = np.zeros(256, bool)
+_KNOWN_IDS[[lab.id for lab in L.LABELS]] = True
+
+
+def check_sim_values(path: Path, columns: Mapping[str, np.ndarray], ragged: Mapping[str, Sequence[np.ndarray]]) -> None:
+    """InputError naming the file and the dataset when a closed-loop file's values are not an
+    episode's: outcomes known, episode seeds unique, route completion and driving score in
+    [0, 1], times, lengths and distances finite and not negative (the non-compliant distance no
+    more than the distance), collision labels 0 or ids of the label table, turns +1 / -1 with a
+    commitment finite and not negative, step statuses known."""
+
+    def bad(name: str, what: str) -> InputError:
+        return InputError(path, f"is not a closed-loop run: its {name} dataset has values {what}")
+
+    if np.any(columns["outcome"] >= len(OUTCOMES)):
+        raise bad("outcome", "outside outcome_names")
+    if len(np.unique(columns["episode"])) != len(columns["episode"]):
+        raise bad("episode", "repeated (an episode seed twice)")
+    for name in ("route_completion", "driving_score"):
+        v = np.asarray(columns[name], np.float64)
+        if not (np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 1))):
+            raise bad(name, "outside [0, 1]")
+    for name in ("route_length_m", "time_s", "distance_m", "noncompliant_m"):
+        v = np.asarray(columns[name], np.float64)
+        if not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+            raise bad(name, "not finite or below 0")
+    if np.any(np.asarray(columns["noncompliant_m"], np.float64) > np.asarray(columns["distance_m"], np.float64) + 1e-3):
+        raise bad("noncompliant_m", "longer than the distance driven")
+    if not np.all(_KNOWN_IDS[np.asarray(columns["collision_label"], np.uint8)]):
+        raise bad("collision_label", "naming no class of the label table")
+    for k, t in enumerate(ragged["turns"]):
+        t = np.asarray(t, np.float64).reshape(-1, 3)
+        if not (np.all(np.isin(t[:, 0], (-1.0, 1.0))) and np.all(np.isfinite(t[:, 1])) and np.all(t[:, 1] >= 0)
+                and np.all(np.isin(t[:, 2], (0.0, 1.0)))):  # fmt: skip
+            raise bad("turns", f"(episode row {k}) other than (turn +1 / -1, commitment >= 0 m, took 0 / 1)")
+    for k, s in enumerate(ragged["step_status"]):
+        if len(s) and int(np.max(s)) >= len(STATUSES):
+            raise bad("step_status", f"(episode row {k}) outside status_names")
