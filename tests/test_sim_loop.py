@@ -297,6 +297,8 @@ def test_the_driving_score_penalises_collisions_as_carla_does() -> None:
 
 
 def test_a_sim_file_round_trips(world, episode, tmp_path: Path) -> None:
+    from dataclasses import replace
+
     from stages.core.errors import InputError
     from stages.io.sim import write_sim
     from stages.pipelines.sim import read_sim_columns
@@ -304,13 +306,15 @@ def test_a_sim_file_round_trips(world, episode, tmp_path: Path) -> None:
     from stages.sim.scripted import RouteFollower
 
     res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM))
+    both = [res, replace(res, seed=res.seed + 1)]  # two episodes (a seed twice is refused on reading)
     out = tmp_path / "sim.h5"
-    write_sim(out, *sim_record([res, res]), params={"town": 0}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="route",
-              force=False)  # fmt: skip
+    write_sim(out, *sim_record(both), params={"town": 0}, inputs=[], geometry=TINY_GEOM, summary_json="{}",
+              row="route", force=False)  # fmt: skip
     row, cols, _ = read_sim_columns(out)
-    want = episode_columns([res, res])
-    assert row == "route" and np.array_equal(cols.outcome, want.outcome)
+    want = episode_columns(both)
+    assert row == "route" and np.array_equal(cols.outcome, want.outcome) and list(cols.seed) == [res.seed, res.seed + 1]
     np.testing.assert_allclose(cols.distance_m, want.distance_m, rtol=1e-6)
+    np.testing.assert_allclose(cols.step_first_violation_m, want.step_first_violation_m, rtol=1e-6)
     with pytest.raises(InputError):
         write_sim(
             out, *sim_record([res]), params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}", row="x", force=False
