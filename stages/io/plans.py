@@ -182,13 +182,16 @@ class PlansFile:
 
 def check_plan_values(path: Path, layer: str, plans: LayerPlans, size_px: int, n_statuses: int) -> None:
     """InputError naming the file and the dataset when a layer's values are not plans of an image
-    of ``size_px``: paths finite and inside the image (half a pixel of slack at the border),
+    of ``size_px``: paths finite and inside the image (a pixel of slack at the border),
     statuses known, success exactly where the status is ``ok``, local goals inside the image
     (or NaN: none), branch counts within what an image's skeleton can hold."""
     lo, hi = -1.0, size_px
-    for k, p in enumerate(plans.path):
-        p = np.asarray(p, np.float64)
-        if p.size and not (np.all(np.isfinite(p)) and np.all((p[:, :2] >= lo) & (p[:, :2] <= hi))):
+    lengths = np.array([len(p) for p in plans.path], np.int64)
+    if lengths.sum():
+        poses = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in plans.path])
+        bad = ~(np.isfinite(poses).all(axis=1) & ((poses[:, :2] >= lo) & (poses[:, :2] <= hi)).all(axis=1))
+        if bad.any():
+            k = int(np.searchsorted(np.cumsum(lengths), int(np.argmax(bad)), side="right"))
             raise InputError(path, f"has a {layer}/path (row {k}) that is not finite or leaves the {size_px} px image")
     status = np.asarray(plans.status)
     if status.size and int(status.max()) >= n_statuses:

@@ -181,14 +181,15 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
             np.float32,
         ),  # fmt: skip
     }
+    checks = [r.step_check() for r in results]
     ragged: dict[str, list[np.ndarray]] = {
         "trail": [r.trail.astype(np.float64) for r in results],
         "step_ms": [r.step_ms.astype(np.float32) for r in results],
         "step_status": [np.array([STATUSES.index(s) for s in r.step_status], np.uint8) for r in results],
         "step_reused": [r.step_reused.astype(np.uint8) for r in results],
         "step_safe": [r.step_safe.astype(np.uint8) for r in results],
-        "step_depth_m": [r.step_check()[0].astype(np.float32) for r in results],
-        "step_first_violation_m": [r.step_check()[1].astype(np.float32) for r in results],
+        "step_depth_m": [depth.astype(np.float32) for depth, _ in checks],
+        "step_first_violation_m": [first.astype(np.float32) for _, first in checks],
         "turns": [np.array([(TURN_CODE[t], c, float(took)) for t, c, took in r.turns], np.float32).reshape(-1, 3)
                   for r in results],
     }  # fmt: skip
