@@ -317,9 +317,10 @@ def stats(
     title = f"{frames_file.name}: class fractions over {n} frames ({split}); GT = aggregated map"
     console.print(_table(title, ["layer", "class", "fraction", "KITTI-360 seq 0", "band"], rows))
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        json_out.write_text(json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions},
-                                       indent=1))  # fmt: skip
+        from stages.io.artifacts import write_text_atomic
+
+        write_text_atomic(json_out, json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions},
+                                               indent=1))  # fmt: skip
         console.print(f"wrote {json_out}")
 
 
@@ -1043,12 +1044,13 @@ def sim_report(
     refuse_existing(out, force)
     import json
 
-    from stages.io.artifacts import write_text_atomic
+    from stages.io.file_set import staged_files
     from stages.pipelines.sim import closed_loop_report
 
     md, data = closed_loop_report(runs, baseline)
-    write_text_atomic(out, md)
-    write_text_atomic(out.with_suffix(".json"), json.dumps(data, indent=1) + "\n")
+    with staged_files([out, out.with_suffix(".json")], force=force) as staged:
+        staged[out].write_text(md, encoding="utf-8")
+        staged[out.with_suffix(".json")].write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     console.print(md)
     console.print(f"wrote {out}, {out.with_suffix('.json')}")
 

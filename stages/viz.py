@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -84,10 +86,16 @@ def frame_pair_figure(
     return np.concatenate([head, body, legend(np.concatenate([lidar.ravel(), gt.ravel()]), body.shape[1])], axis=0)
 
 
-def write_png(path: str, rgb: np.ndarray) -> None:
-    """Write an RGB image as PNG (raises OSError when it cannot)."""
-    if not cv2.imwrite(path, np.ascontiguousarray(rgb[:, :, ::-1])):
+def write_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
+    """Write an RGB image (H, W, 3) uint8 as PNG, through a partial file beside it, so a kill
+    never leaves half a picture at ``path`` (raises OSError when it cannot)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f"{target.stem}.partial{target.suffix}")  # cv2 picks the format by suffix
+    if not cv2.imwrite(str(partial), np.ascontiguousarray(rgb[:, :, ::-1])):
+        partial.unlink(missing_ok=True)
         raise OSError(f"could not write {path}")
+    os.replace(partial, target)
 
 
 BLUE = (30, 90, 255)

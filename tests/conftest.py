@@ -49,3 +49,23 @@ def fill_maps(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> tu
     shutil.copy(tiny_frames, frames)
     fill_file(frames, d / "maps.h5", split="all")
     return frames, d / "maps.h5"
+
+
+def write_hand_made_sim(out: Path, row: str = "OL", force: bool = False) -> None:
+    """Two hand-made closed-loop episodes of the row ``row`` (a full run needs a whole town;
+    tests/test_sim_loop.py runs them)."""
+    import numpy as np
+
+    from stages.io.sim import write_sim
+    from stages.sim.loop import EpisodeResult
+    from stages.sim.metrics import sim_record
+
+    def episode(seed: int, steps: int) -> EpisodeResult:
+        trail = np.c_[np.arange(steps + 1) * 0.1, np.arange(steps + 1) * 0.5, np.zeros((steps + 1, 2)),
+                      np.full(steps + 1, 5.0)]  # fmt: skip
+        return EpisodeResult(seed, "reached", steps * 0.1, steps * 0.5, 0.0, 1.0, steps * 0.5, 0, trail,
+                             np.ones((steps, 7)), ["ok"] * steps, np.zeros(steps, bool), np.ones(steps, bool),
+                             [("left", 12.0, True)], [])  # fmt: skip
+
+    write_sim(out, *sim_record([episode(0, 5), episode(1, 7)]), params={}, inputs=[], geometry=TINY_GEOM,
+              summary_json="{}", row=row, force=force)  # fmt: skip

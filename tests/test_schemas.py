@@ -22,6 +22,7 @@ from typer.testing import CliRunner
 from occplan_cli.app import app
 from stages.core.errors import InputError
 from stages.io.schemas import SCHEMA_DATASETS, Dataset
+from tests.conftest import write_hand_made_sim
 from tests.sealing import edited
 
 
@@ -42,29 +43,11 @@ def artifacts(tiny_frames: Path, tmp_path_factory: pytest.TempPathFactory) -> di
     drive_file(frames, d / "drive.h5", DriveConfig(layer="lidar"), row="OL", last=int(_first_ids(frames) + 6))
     calibrate_file([d / "maps.h5"], d / "cal.h5", split="all", max_frames=20)
     reliability_file([d / "maps.h5"], d / "rel.h5", calibration_file=d / "cal.h5", split="all", max_frames=10)
-    _write_sim(d / "sim.h5")
+    write_hand_made_sim(d / "sim.h5")
     return {"occplan.frames": frames, "occplan.maps": d / "maps.h5", "occplan.skeleton": d / "frames.skeleton.h5",
             "occplan.plans": d / "frames.plan.h5", "occplan.drive": d / "drive.h5",
             "occplan.calibration": d / "cal.h5", "occplan.reliability": d / "rel.h5",
             "occplan.sim": d / "sim.h5"}  # fmt: skip
-
-
-def _write_sim(out: Path) -> None:
-    """Two hand-made closed-loop episodes (a full run needs a whole town; tests/test_sim_loop.py runs them)."""
-    from stages.io.sim import write_sim
-    from stages.sim.loop import EpisodeResult
-    from stages.sim.metrics import sim_record
-    from tests.conftest import TINY_GEOM
-
-    def episode(seed: int, steps: int) -> EpisodeResult:
-        trail = np.c_[np.arange(steps + 1) * 0.1, np.arange(steps + 1) * 0.5, np.zeros((steps + 1, 2)),
-                      np.full(steps + 1, 5.0)]  # fmt: skip
-        return EpisodeResult(seed, "reached", steps * 0.1, steps * 0.5, 0.0, 1.0, steps * 0.5, 0, trail,
-                             np.ones((steps, 7)), ["ok"] * steps, np.zeros(steps, bool), np.ones(steps, bool),
-                             [("left", 12.0, True)], [])  # fmt: skip
-
-    write_sim(out, *sim_record([episode(0, 5), episode(1, 7)]), params={}, inputs=[], geometry=TINY_GEOM, summary_json="{}",
-              row="OL", force=False)  # fmt: skip
 
 
 def _first_ids(frames: Path) -> int:

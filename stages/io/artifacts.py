@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import errno
-import fcntl
 import hashlib
 import json
 import os
@@ -37,6 +35,7 @@ import numpy as np
 from stages import __version__
 from stages.core.errors import InputError, OutputError, first_line, is_no_room
 from stages.core.geometry import BevGeometry
+from stages.io.file_set import ArtifactBusyError, recover_files, target_lock  # noqa: F401 (re-exported)
 
 #: Current version of each schema. Bump on any incompatible change and say why in docs.
 SCHEMA_VERSIONS: dict[str, int] = {
@@ -53,10 +52,6 @@ SCHEMA_VERSIONS: dict[str, int] = {
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}
-
-
-class ArtifactBusyError(InputError):
-    """Another process holds the write lock of the target."""
 
 
 #: Size of the seal in front of the HDF5 image (a valid HDF5 user block size).
@@ -184,33 +179,6 @@ def _partial_path(target: Path) -> Path:
     return target.with_name(target.name + ".partial")
 
 
-def _lock_path(target: Path) -> Path:
-    return target.with_name(target.name + ".lock")
-
-
-@contextlib.contextmanager
-def _target_lock(target: Path) -> Iterator[None]:
-    lock = _lock_path(target)
-    fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            if err.errno in (errno.EAGAIN, errno.EACCES):
-                raise ArtifactBusyError(
-                    target, "another occplan process is writing this file; wait for it or pick another --out"
-                ) from None
-            raise
-        try:
-            yield
-        finally:
-            with contextlib.suppress(OSError):
-                os.unlink(lock)
-            fcntl.flock(fd, fcntl.LOCK_UN)
-    finally:
-        os.close(fd)
-
-
 @contextlib.contextmanager
 def memory_h5(path: Path) -> Iterator[h5py.File]:
     """A new HDF5 file built in memory and written to ``path`` (then fsync'ed) when the block ends.
@@ -277,7 +245,7 @@ def create_artifact(
         raise InputError(target, "already exists; pass --force to replace it")
     target.parent.mkdir(parents=True, exist_ok=True)
     partial = _partial_path(target)
-    with _target_lock(target):
+    with target_lock(target):
         with contextlib.suppress(FileNotFoundError):
             partial.unlink()  # a leftover of a crashed run; we hold the lock, so it is stale
         try:
@@ -501,6 +469,7 @@ def open_artifact(
         incomplete, or a required dataset missing or of the wrong dtype or rank.
     """
     path = Path(path)
+    recover_files(path)  # a set killed after its commit point is finished before it is read
     verify_seal(path)
     try:
         f = CheckedFile(path, "r")

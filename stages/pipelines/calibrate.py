@@ -19,6 +19,7 @@ from stages.core.calibration import CalibrationCheck, CalibrationReport, RiskCal
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.file_set import staged_files
 from stages.pipelines.plan import open_layers, select_rows
 from stages.planning.calibrate import CalibrationFrame
 from stages.planning.frame import skeletonize_frame
@@ -133,11 +134,12 @@ def reliability_file(
     check = check_calibration(frames, geom, profile_config("default", geom.m_per_px), cal)
     inputs = [A.input_record(p) for p in [*map_files, *([calibration_file] if calibration_file else [])]]
     params = {"split": split, "rule": rule, "max_frames": max_frames, "frames": len(frames)}
-    write_reliability(out, check, model=model, calibrated_on=cal.fitted_on, inputs=inputs, force=force, params=params)
-    if figure is not None:
-        from stages.pipelines.figures import reliability_figure
-        from stages.viz import write_png
+    with staged_files([out, *([figure] if figure is not None else [])], force=force) as staged:
+        write_reliability(staged[out], check, model=model, calibrated_on=cal.fitted_on, inputs=inputs, force=True,
+                          params=params)  # fmt: skip
+        if figure is not None:
+            from stages.pipelines.figures import reliability_figure
+            from stages.viz import write_png
 
-        figure.parent.mkdir(parents=True, exist_ok=True)
-        write_png(str(figure), reliability_figure({model: check}))
+            write_png(str(staged[figure]), reliability_figure({model: check}))
     return ReliabilitySummary(check, len(frames), model, cal.fitted_on)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -35,6 +35,7 @@ from stages.drive.metrics import (
 )
 from stages.io import artifacts as A
 from stages.io.drive import read_drive, write_drive
+from stages.io.file_set import staged_files, summary_set
 from stages.io.frames import open_frames
 from stages.metrics.formatting import value_interval, value_pm
 from stages.metrics.paths import heading_change_deg
@@ -109,16 +110,19 @@ def drive_with_video(
     elif fill is not None:
         predictor, row = fill_predictor(fill, frames_file)
         refuse_foreign_calibration(cfg.calibration, row, frames_file)
-    writer = DriveVideo(video) if video is not None else None
-    s = drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first, last=last,
-                   force=force, progress=progress, on_frame=writer.add if writer else None)  # fmt: skip
-    s.row = row
-    if writer is not None:
-        s.video = writer.close()
-        if still is not None and writer.still is not None:
-            still.parent.mkdir(parents=True, exist_ok=True)
-            write_png(str(still), writer.still)
-            s.still = still
+    targets = [*summary_set(out), *(p for p in (video, still) if p is not None)]
+    with staged_files(targets, force=force) as staged:
+        writer = DriveVideo(staged[video]) if video is not None else None
+        s = drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first, last=last,
+                       force=force, progress=progress, on_frame=writer.add if writer else None,
+                       staged=staged)  # fmt: skip
+        s.row = row
+        if writer is not None and video is not None:
+            writer.close()
+            s.video = video if staged[video].exists() else None  # no frame drawn, no video
+            if still is not None and writer.still is not None:
+                write_png(str(staged[still]), writer.still)
+                s.still = still
     return s
 
 
@@ -126,18 +130,22 @@ def drive_file(
     frames_file: Path, out: Path, cfg: DriveConfig, *, predictor: Predictor | None = None, row: str = "",
     split: str | None = None, first: int | None = None, last: int | None = None, force: bool = False,
     progress: Callable[[int, int], None] | None = None, on_frame: Callable[[dict], None] | None = None,
-    planner: StepPlanner | None = None,
+    planner: StepPlanner | None = None, staged: Mapping[Path, Path] | None = None,
 ) -> DriveSummary:  # fmt: skip
-    """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order.
+    """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order;
+    write ``out`` and its summaries (:func:`summary_set`) as one set.
 
     The car plans with ``OnlinePlanner(cfg, geom, predictor)`` unless ``planner`` is given (any
     :class:`~stages.planning.online.StepPlanner`; ``cfg`` then only names the drive's layer and mode).
 
     ``on_frame`` receives, per frame, what a video needs (the step result, the scan, GT, the
-    car's future route in this frame's pixels, turn information).
+    car's future route in this frame's pixels, turn information). ``staged`` is the staging of a
+    larger set (:func:`~stages.io.file_set.staged_files`) the caller holds, with ``out`` in it.
     """
-    if out.exists() and not force:
-        raise InputError(out, "already exists; pass --force to replace it")
+    if staged is None:
+        with staged_files(summary_set(out), force=force) as own:
+            return drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first,
+                              last=last, progress=progress, on_frame=on_frame, planner=planner, staged=own)  # fmt: skip
     with open_frames(frames_file) as f:
         geom = A.geometry_of(f)
         ids = f["frame"][...]
@@ -177,11 +185,12 @@ def drive_file(
     label = row or {"lidar": "OL", "gt": "GT"}.get(cfg.layer, "IM")
     params = {"layer": cfg.layer, "mode": cfg.mode, "warm_start": cfg.warm_start, "split": split, "first": first,
               "last": last, "planner": asdict(cfg.planner), "row": label}  # fmt: skip
-    _write(out, rec, ids[rows], meta, rows, turns, summary, params, frames_file, frames_sha, geom, force)
+    h5, md_file, json_file = (staged[p] for p in summary_set(out))
+    _write(h5, rec, ids[rows], meta, rows, turns, summary, params, frames_file, frames_sha, geom)
     md = drive_table({f"{label} ({cfg.mode})": summary})
-    out.with_suffix(".md").write_text(f"Log replay of {frames_file.name} ({len(rows)} frames)\n\n{md}")
+    md_file.write_text(f"Log replay of {frames_file.name} ({len(rows)} frames)\n\n{md}", encoding="utf-8")
     doc = {"params": params, "summary": summary.as_json()}
-    out.with_suffix(".json").write_text(json.dumps(finite_or_none(doc), indent=1))
+    json_file.write_text(json.dumps(finite_or_none(doc), indent=1), encoding="utf-8")
     return DriveSummary(out, len(rows), summary, md)
 
 
@@ -264,7 +273,7 @@ def _to_entry(meta: dict, turns: dict[int, float], r: int) -> float:
 
 def _write(
     out: Path, rec: _Recorder, ids: np.ndarray, meta: dict, rows: np.ndarray, turns: dict[int, float],
-    summary: DriveFigures, params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry, force: bool,
+    summary: DriveFigures, params: dict, frames_file: Path, frames_sha: str, geom: BevGeometry,
 ) -> None:  # fmt: skip
     cols = {"frame": ids.astype(np.int32), **{k: meta[k][rows] for k in ("turn_id", "difficulty", "goal_turn_deg",
                                                                          "route_s_m")},
@@ -277,7 +286,7 @@ def _write(
             "end_to_route_m": rec.end_to_route_m.astype(np.float32), "takes_turn": rec.takes,
             "stability_m": rec.stability,
             "heading_change_deg": rec.heading_change, **{f"ms_{k}": v for k, v in rec.ms.items()}}  # fmt: skip
-    write_drive(out, params=params, frames_file=frames_file, frames_sha=frames_sha, geometry=geom, force=force,
+    write_drive(out, params=params, frames_file=frames_file, frames_sha=frames_sha, geometry=geom, force=True,
                 summary_json=json.dumps(finite_or_none(summary.as_json())), status_names=list(STATUSES),
                 turn_entry_s_m=turns, paths=rec.paths, columns=cols)  # fmt: skip
 

@@ -18,6 +18,7 @@ from stages.core.calibration import refuse_foreign_calibration
 from stages.core.errors import InputError
 from stages.core.geometry import BevGeometry
 from stages.io import artifacts as A
+from stages.io.file_set import staged_files, summary_set
 from stages.io.sim import read_sim, write_sim
 from stages.metrics.formatting import value_interval, value_pm
 from stages.planning.modes import mode_spec
@@ -97,8 +98,6 @@ def sim_file(
     parallelism, and a second thread per process on a machine with ``workers`` cores only makes
     them wait on each other. An episode's result does not depend on which process ran it (the
     loop's latency is fixed, not measured), only its step timings do."""
-    if out.exists() and not force:
-        raise InputError(out, "already exists; pass --force to replace it")
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
@@ -115,53 +114,60 @@ def sim_file(
     drawn = [make_episode(sensor.town, seed, length_m=route_length_m) for seed in episode_seeds(episodes, first_seed)]
     raster = SceneRaster.of(sensor.town.scene)
     planner = OnlinePlanner(cfg, geom, predictor)
-    writer = None
-    if video is not None:
-        from stages.sim.video import SimVideo
+    targets = [*summary_set(out), *([video] if video is not None else [])]
+    with staged_files(targets, force=force) as staged:
+        writer = None
+        if video is not None:
+            from stages.sim.video import SimVideo
 
-        writer = SimVideo(video, raster, geom, row)
-    done: dict[int, EpisodeResult] = {}
-    shown = video_episode if writer is not None else -1
-    order = sorted(range(len(drawn)), key=lambda k: k != shown)  # the video's episode first
-    n_proc = max(workers, 1)
-    # Episodes go to whichever process is free next (a shared counter), not in fixed shares: their
-    # lengths differ (a stuck car ends in 10 s, a reached route drives a minute), and a fixed half
-    # each left one core idle while the other finished.
-    claim = _EpisodeCounter(len(drawn))
-    pool, pending = _submit(n_proc - 1, claim, [drawn[k].seed for k in order], town, cfg, model_file, fill, geom,
-                            sim, route_length_m, device)  # fmt: skip
-    with _threads(1 if n_proc > 1 else None):
-        while (i := claim.next()) is not None:
-            episode = drawn[order[i]]
-            on_step = writer.add if writer is not None and order[i] == shown else None
-            if on_step is not None and writer is not None:
-                writer.start(episode)
-            r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt", on_step=on_step)
-            if on_step is not None and writer is not None:
-                writer.finish(episode, r)
-            done[episode.seed] = _light(r)
-            if progress is not None:
-                progress(len(done), len(drawn))
-    for result in pending:
-        for r in result.get():
-            done[r.seed] = r
-            if progress is not None:
-                progress(len(done), len(drawn))
-    if pool is not None:
-        pool.join()
-    results = [done[ep.seed] for ep in drawn]
-    summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
-    inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
-    params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
-              "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
-              "obstacle_margin_m": cfg.planner.obstacle_margin_m,
-              "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
-    write_sim(out, *sim_record(results), params=params, inputs=inputs, geometry=geom,
-              summary_json=json.dumps(summary.as_json()), row=row, force=force)  # fmt: skip
-    A.write_text_atomic(out.with_suffix(".md"), row_markdown(row, summary, town))
-    A.write_text_atomic(out.with_suffix(".json"), json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1)
-                        + "\n")  # fmt: skip
-    return SimRun(out, row, summary, results, writer.close() if writer is not None else None)
+            writer = SimVideo(staged[video], raster, geom, row)
+        done: dict[int, EpisodeResult] = {}
+        shown = video_episode if writer is not None else -1
+        order = sorted(range(len(drawn)), key=lambda k: k != shown)  # the video's episode first
+        n_proc = max(workers, 1)
+        # Episodes go to whichever process is free next (a shared counter), not in fixed shares: their
+        # lengths differ (a stuck car ends in 10 s, a reached route drives a minute), and a fixed half
+        # each left one core idle while the other finished.
+        claim = _EpisodeCounter(len(drawn))
+        pool, pending = _submit(n_proc - 1, claim, [drawn[k].seed for k in order], town, cfg, model_file, fill, geom,
+                                sim, route_length_m, device)  # fmt: skip
+        with _threads(1 if n_proc > 1 else None):
+            while (i := claim.next()) is not None:
+                episode = drawn[order[i]]
+                on_step = writer.add if writer is not None and order[i] == shown else None
+                if on_step is not None and writer is not None:
+                    writer.start(episode)
+                r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt",
+                                on_step=on_step)  # fmt: skip
+                if on_step is not None and writer is not None:
+                    writer.finish(episode, r)
+                done[episode.seed] = _light(r)
+                if progress is not None:
+                    progress(len(done), len(drawn))
+        for result in pending:
+            for r in result.get():
+                done[r.seed] = r
+                if progress is not None:
+                    progress(len(done), len(drawn))
+        if pool is not None:
+            pool.join()
+        results = [done[ep.seed] for ep in drawn]
+        summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
+        inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
+        params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
+                  "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
+                  "obstacle_margin_m": cfg.planner.obstacle_margin_m,
+                  "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
+        h5, md_file, json_file = (staged[p] for p in summary_set(out))
+        write_sim(h5, *sim_record(results), params=params, inputs=inputs, geometry=geom,
+                  summary_json=json.dumps(summary.as_json()), row=row, force=True)  # fmt: skip
+        md_file.write_text(row_markdown(row, summary, town), encoding="utf-8")
+        json_file.write_text(json.dumps({"row": row, "town": town, **summary.as_json()}, indent=1) + "\n",
+                             encoding="utf-8")  # fmt: skip
+        if writer is not None:
+            writer.close()
+        written = video if video is not None and staged[video].exists() else None
+    return SimRun(out, row, summary, results, written)
 
 
 def _light(r: EpisodeResult) -> EpisodeResult:
