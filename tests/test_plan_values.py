@@ -60,7 +60,7 @@ CASES = {
     "success against status": (_set("gt/success", _flip_first), "gt/success"),
     "branch count INT_MAX": (_set("lidar/branch_count", _put((0,), 2**31 - 1)), "lidar/branch_count"),
     "a goal at infinity": (_set("gt/local_goal", _put((0, 0), np.inf)), "gt/local_goal"),
-    "repeated frame ids": (_set("frame", _repeat_first), "repeated frame ids"),
+    "repeated frame ids": (_set("frame", _repeat_first), "twice or out of order"),
 }
 
 

@@ -356,6 +356,8 @@ class _CheckedReads:
     member or attribute is an :class:`InputError` naming the file."""
 
     _artifact_path: Path
+    _read_rules: Mapping[str, str] = {}  # dataset base name -> value rule checked on each read
+    _size_px: int = -1
 
     def __getitem__(self, name: Any) -> Any:
         try:
@@ -372,6 +374,11 @@ class _CheckedReads:
         else:
             return obj
         out._artifact_path = self._artifact_path
+        out._size_px = self._size_px
+        if isinstance(out, CheckedGroup):
+            out._read_rules = self._read_rules
+        else:
+            out._rule = self._read_rules.get(str(obj.name).rsplit("/", 1)[-1], "")
         return out
 
     def get(self, name: str, default: Any = None) -> Any:
@@ -415,12 +422,23 @@ class CheckedDataset(h5py.Dataset):
     into :class:`InputError` naming the file and the dataset."""
 
     _artifact_path: Path
+    _rule: str = ""  # a value rule of stages.io.schemas, checked on what each read returns
+    _size_px: int = -1
 
     @property
     def attrs(self) -> CheckedAttrs:
         a = CheckedAttrs(self)
         a._artifact_path = self._artifact_path
         return a
+
+    def _checked(self, values: Any) -> Any:
+        if self._rule:
+            from stages.io.schemas import value_problem
+
+            problem = value_problem(self._rule, values, self._size_px)
+            if problem is not None:
+                raise InputError(self._artifact_path, f"dataset {self.name!r} {problem}")
+        return values
 
     def _damaged(self, err: BaseException) -> InputError:
         return InputError(self._artifact_path, f"is damaged: dataset {self.name!r} cannot be read ({first_line(err)})")
@@ -429,16 +447,19 @@ class CheckedDataset(h5py.Dataset):
         try:
             runs = _contiguous_runs(args, len(self)) if new_dtype is None and self.ndim else None
             if runs is not None:
-                return np.concatenate([super(CheckedDataset, self).__getitem__(slice(a, b)) for a, b in runs])
-            return super().__getitem__(args, new_dtype=new_dtype)
+                values = np.concatenate([super(CheckedDataset, self).__getitem__(slice(a, b)) for a, b in runs])
+            else:
+                values = super().__getitem__(args, new_dtype=new_dtype)
         except (OSError, RuntimeError, TypeError) as err:  # TypeError: a damaged datatype message
             raise self._damaged(err) from None
+        return self._checked(values)
 
     def read_direct(self, dest: np.ndarray, source_sel: Any = None, dest_sel: Any = None) -> None:
         try:
             super().read_direct(dest, source_sel, dest_sel)  # also what np.asarray(dataset) calls
         except (OSError, RuntimeError, TypeError) as err:  # TypeError: a damaged datatype message
             raise self._damaged(err) from None
+        self._checked(dest if dest_sel is None else dest[dest_sel])
 
 
 class CheckedFile(_CheckedReads, h5py.File):
@@ -487,6 +508,10 @@ def open_artifact(
             raise InputError(path, f"has {schema} version {version}, this occplan reads version {want}; re-create it")
         if not bool(f.attrs.get("complete", False)):
             raise InputError(path, "is incomplete (its writer did not finish)")
+        from stages.io.schemas import read_rules
+
+        f._read_rules = read_rules(schema)
+        f._size_px = int(f.attrs.get("size_px", -1))
         for name, (dtype, ndim) in (datasets or {}).items():
             if name not in f or not isinstance(f[name], h5py.Dataset):
                 raise InputError(path, f"has no dataset {name!r}")

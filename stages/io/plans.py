@@ -217,8 +217,6 @@ def read_plans(path: str | Path) -> PlansFile:
             raise InputError(path, "does not record which frames file it was planned from; plan it again")
         out = PlansFile(path, prov, f["frame"][...], {k: f[k][...] for k in FRAME_META}, A.geometry_of(f),
                         mask_rule=str(f.attrs.get("mask_rule", "legacy")))  # fmt: skip
-        if len(np.unique(out.frame)) != len(out.frame):
-            raise InputError(path, "has a frame dataset with repeated frame ids")
         try:
             n_statuses = len(json.loads(str(f.attrs.get("status_names", "[]")))) or len(STATUSES)
         except ValueError:

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from stages.core import labels as L
 from stages.core.errors import InputError
 
 
@@ -35,21 +36,24 @@ class Dataset:
     ragged: bool = False
     per_layer: bool = False
     optional: bool = False
+    per_row: bool = False  # in each group rows/ROW of a scores file (ROW from its `rows` attribute)
+    values: str = ""  # a rule of VALUE_RULES the values must keep ("" = any value of the dtype)
 
 
 def _meta(*extra: Dataset) -> tuple[Dataset, ...]:
     """The frame ids and per-frame metadata every frames, skeleton and plan file holds."""
     return (
-        Dataset("frame", "int32"), Dataset("split", "uint8"), Dataset("turn_id", "int32"),
-        Dataset("difficulty", "uint8"), Dataset("goal_px", "float32", (2,)), Dataset("goal_turn_deg", "float32"),
-        Dataset("route_s_m", "float64"), *extra,
+        Dataset("frame", "int32", values="increasing"), Dataset("split", "uint8"), Dataset("turn_id", "int32"),
+        Dataset("difficulty", "uint8"), Dataset("goal_px", "float32", (2,), values="in_image"),
+        Dataset("goal_turn_deg", "float32"), Dataset("route_s_m", "float64"), *extra,
     )  # fmt: skip
 
 
 #: The datasets of each schema (docs/artifacts.md lists them with their meaning).
 SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
     "occplan.frames": _meta(
-        Dataset("lidar", "uint8", ("S", "S")), Dataset("gt", "uint8", ("S", "S")), Dataset("pose", "float64", (4, 4)),
+        Dataset("lidar", "uint8", ("S", "S"), values="class_id"), Dataset("gt", "uint8", ("S", "S"), values="class_id"),
+        Dataset("pose", "float64", (4, 4)),
         Dataset("goal_clipped", "uint8", optional=True), Dataset("scan_points", "int32", optional=True),
         Dataset("labelled_fraction", "float32", optional=True),
         Dataset("turns/id", "int32", rows=False), Dataset("turns/first_frame", "int32", rows=False),
@@ -57,16 +61,17 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("turns/entry_s_m", "float32", rows=False), Dataset("turns/exit_s_m", "float32", rows=False),
     ),
     "occplan.maps": (
-        Dataset("frame", "int32"), Dataset("pred", "uint8", ("S", "S")),
-        Dataset("road_prob", "float16", ("S", "S"), optional=True),
+        Dataset("frame", "int32", values="increasing"), Dataset("pred", "uint8", ("S", "S"), values="class_id"),
+        Dataset("road_prob", "float16", ("S", "S"), optional=True, values="probability"),
     ),
     "occplan.skeleton": _meta(
-        Dataset("drivable", "uint8", ("S", "S"), per_layer=True),
-        Dataset("skeleton", "uint8", ("S", "S"), per_layer=True),
-        Dataset("waypoints", "float32", (2,), ragged=True, per_layer=True),
+        Dataset("drivable", "uint8", ("S", "S"), per_layer=True, values="binary"),
+        Dataset("skeleton", "uint8", ("S", "S"), per_layer=True, values="binary"),
+        Dataset("waypoints", "float32", (2,), ragged=True, per_layer=True, values="in_image"),
         Dataset("kinds", "uint8", ragged=True, per_layer=True),
-        Dataset("edges", "float32", (3,), ragged=True, per_layer=True),
-        Dataset("branch_count", "int32", per_layer=True), Dataset("road_px", "int32", per_layer=True),
+        Dataset("edges", "float32", (3,), ragged=True, per_layer=True, values="finite"),
+        Dataset("branch_count", "int32", per_layer=True, values="pixel_count"),
+        Dataset("road_px", "int32", per_layer=True, values="pixel_count"),
         Dataset("arms", "float32", (5,), ragged=True, per_layer=True),
     ),
     "occplan.plans": _meta(
@@ -99,6 +104,12 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
     "occplan.scores": (
         Dataset("frame", "int32"), Dataset("group", "int64"), Dataset("turn_id", "int32"), Dataset("subset", "uint8"),
         Dataset("cluster", "int64"),
+        # In rows/ROW/ for each ROW of the `rows` attribute: whether the row planned each frame,
+        # whether its plan file had it, and ("*": every other dataset there) each metric's
+        # per-frame values, NaN where the metric has none for a frame.
+        Dataset("ok", "uint8", per_row=True, values="binary"),
+        Dataset("present", "uint8", per_row=True, values="binary"),
+        Dataset("*", "float64", per_row=True, values="finite_or_nan"),
     ),
     # A model's weights are checked against the network they load into (stages.pipelines.models).
     "occplan.model": (),
@@ -114,6 +125,62 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
           for k, t in (("mean_prob", "float64"), ("frequency", "float64"), ("count", "int64"))),
     ),
 }  # fmt: skip
+
+
+#: What a dataset's values may be, beyond its dtype and shape: rule -> (check, what it asks).
+#: A check takes the values read and the image size and returns the offending value or None.
+#: Small datasets are checked when the file is opened; image stacks (a shape of ``"S"``) on
+#: every read of them (:func:`read_rules`), so a reader of a few frames decompresses no more.
+_KNOWN_ID = np.zeros(256, bool)
+_KNOWN_ID[[lab.id for lab in L.LABELS]] = True
+
+
+def _first(values: np.ndarray, bad: np.ndarray) -> Any:
+    return values[bad].flat[0].item() if bad.any() else None
+
+
+def _in_image(a: np.ndarray, size: int) -> Any:
+    a = np.asarray(a, np.float64)
+    return _first(a, ~(np.isfinite(a) & (a >= -1.0) & (a <= size)))  # a pixel of slack at the border
+
+
+def _increasing(a: np.ndarray, size: int) -> Any:
+    a = np.asarray(a)
+    step = np.diff(a.astype(np.int64))
+    return _first(a[1:], step <= 0) if a.size > 1 else None
+
+
+VALUE_RULES: dict[str, tuple[Any, str]] = {
+    "increasing": (_increasing, "holds the frame id {v} twice or out of order (frame ids are unique and increasing)"),
+    "in_image": (_in_image, "holds {v}, not a finite position inside the {size} px image"),
+    "finite": (lambda a, size: _first(a, ~np.isfinite(a)), "holds {v}, not a finite number"),
+    "finite_or_nan": (lambda a, size: _first(a, np.isinf(a)), "holds {v}, neither a finite number nor NaN (none)"),
+    "pixel_count": (lambda a, size: _first(a, (a < 0) | (a > size * size)),
+                    "holds {v}, not a count of the {size} px image's pixels"),
+    "class_id": (lambda a, size: _first(a, ~_KNOWN_ID[a]), "holds the class id {v}, which the label table lacks"),
+    "probability": (lambda a, size: _first(a, ~((a >= 0) & (a <= 1))), "holds {v}, not a probability in [0, 1]"),
+    "binary": (lambda a, size: _first(a, a > 1), "holds {v}, not 0 or 1"),
+}  # fmt: skip
+
+
+def value_problem(rule: str, values: np.ndarray, size: int) -> str | None:
+    """Why ``values`` break ``rule`` (naming the first offending value), or None."""
+    check, says = VALUE_RULES[rule]
+    a = np.asarray(values)
+    if a.size == 0:
+        return None
+    bad = check(a, size)
+    return None if bad is None else says.format(v=bad, size=size)
+
+
+def _on_read(d: Dataset) -> bool:
+    """Image stacks are checked as they are read, not when the file is opened."""
+    return "S" in d.shape
+
+
+def read_rules(schema: str) -> dict[str, str]:
+    """Dataset base name -> the rule checked on every read of it, for a schema's image stacks."""
+    return {d.name.rsplit("/", 1)[-1]: d.values for d in SCHEMA_DATASETS[schema] if d.values and _on_read(d)}
 
 
 #: The dataset whose length is a file's row count, where it is not ``frame``.
@@ -157,10 +224,38 @@ def check_datasets(f: Any, path: Path, schema: str) -> int:
     noun = f"{row_key}s"
     layers = layer_names(f, path) if any(d.per_layer for d in specs) else [""]
     for d in specs:
+        if d.per_row:
+            continue
         for layer in layers if d.per_layer else [""]:
             name = f"{layer}/{d.name}" if layer else d.name
             _check_one(f, path, name, d, size, rows, noun)
+    per_row = [d for d in specs if d.per_row]
+    if per_row:
+        _check_rows(f, path, per_row, size, rows, noun)
     return rows
+
+
+def _check_rows(f: Any, path: Path, specs: list[Dataset], size: int, rows: int, noun: str) -> None:
+    """The groups ``rows/ROW`` of a scores file: the named datasets, and ``*`` for every other."""
+    try:
+        names = json.loads(f.attrs["rows"])
+    except (ValueError, TypeError):
+        raise InputError(path, "is damaged: its rows attribute is not valid JSON") from None
+    if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+        raise InputError(path, "is damaged: its rows attribute is not a list of row names")
+    named = {d.name for d in specs if d.name != "*"}
+    other = next((d for d in specs if d.name == "*"), None)
+    for row in names:
+        group = f"rows/{row}"
+        if group not in f:
+            raise InputError(path, f"names the row {row!r} but has no group {group!r}")
+        for d in specs:
+            if d.name != "*":
+                _check_one(f, path, f"{group}/{d.name}", d, size, rows, noun)
+        if other is not None:
+            for key in f[group]:
+                if key not in named:
+                    _check_one(f, path, f"{group}/{key}", other, size, rows, noun)
 
 
 def _check_one(f: Any, path: Path, name: str, d: Dataset, size: int, rows: int, noun: str = "frames") -> None:
@@ -170,8 +265,18 @@ def _check_one(f: Any, path: Path, name: str, d: Dataset, size: int, rows: int, 
         if f"{name}/offsets" in f and f[f"{name}/offsets"].shape[0] != rows + 1:
             raise InputError(path, f"dataset {name!r} holds {f[f'{name}/offsets'].shape[0] - 1} items, the file "
                              f"has {rows} {noun}")  # fmt: skip
+        _check_values(f, path, f"{name}/values", d, size)
         return
     _check_array(f, path, name, d.dtype, d.shape, size, rows if d.rows else None, d.optional, noun)
+    _check_values(f, path, name, d, size)
+
+
+def _check_values(f: Any, path: Path, name: str, d: Dataset, size: int) -> None:
+    if not d.values or _on_read(d) or name not in f:
+        return
+    problem = value_problem(d.values, f[name][...], size)
+    if problem is not None:
+        raise InputError(path, f"dataset {name!r} {problem}")
 
 
 def _check_array(f: Any, path: Path, name: str, dtype: str, shape: tuple[int | str, ...], size: int,

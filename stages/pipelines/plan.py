@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -189,6 +190,21 @@ def skeleton_mask_rule(path: str | Path) -> str:
         return str(json.loads(str(f.attrs.get("params", "{}"))).get("rule", "legacy"))
 
 
+def _same_frames(path: Path, f: Any, ids: np.ndarray, src: LayerSource) -> None:
+    """A skeleton's frames are frames of ``src`` with the same metadata (its hash alone does not
+    see a skeleton whose frame ids were shifted and the file sealed again)."""
+    row_of = {int(v): i for i, v in enumerate(src.frame)}
+    stray = [int(v) for v in ids if int(v) not in row_of]
+    if stray:
+        raise InputError(path, f"holds frame {stray[0]}, which {src.path.name} does not have; run `occplan "
+                         "skeletonize` on it again")  # fmt: skip
+    rows = np.array([row_of[int(v)] for v in ids], np.int64)
+    for key in ("goal_px", "turn_id", "route_s_m"):
+        if not np.array_equal(f[key][...], src.meta[key][rows], equal_nan=True):
+            raise InputError(path, f"disagrees with {src.path.name} on the {key} of its frames (not the frames it "
+                             "was made from); run `occplan skeletonize` on it again")  # fmt: skip
+
+
 class _SkeletonCache:
     """Frames of an ``occplan.skeleton`` file that matches the map file, by frame id."""
 
@@ -204,7 +220,13 @@ class _SkeletonCache:
             self.f.close()
             raise InputError(path, f"was made with mask rule {made!r}, not {rule!r}; run `occplan skeletonize "
                              f"--mask {rule}` again")  # fmt: skip
-        self.rows = {int(v): i for i, v in enumerate(self.f["frame"][...])}
+        ids = self.f["frame"][...]
+        self.rows = {int(v): i for i, v in enumerate(ids)}
+        try:
+            _same_frames(path, self.f, ids, src)
+        except InputError:
+            self.f.close()
+            raise
         self.layers = set(provenance_of(self.f, path).layers)
         if int(self.f.attrs.get("size_px", -1)) != src.geom.size_px:
             self.f.close()
