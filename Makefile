@@ -11,7 +11,7 @@ PRESET  ?= auto
 KITTI360 ?=
 FORCE   ?=
 
-.PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations reproduce-closed-loop
+.PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations reproduce-closed-loop study
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -47,6 +47,12 @@ reproduce-ablations: $(STAMP)
 reproduce-closed-loop: $(STAMP)
 	$(BIN)/occplan reproduce --closed-loop --workers $(WORKERS) $(if $(EPISODES),--episodes $(EPISODES)) \
 		$(if $(FORCE),--force)
+
+## study: one study on val of the tables' data and models, STUDY=NAME (results/studies/NAME.md; docs/studies.md)
+study: $(STAMP)
+	$(if $(STUDY),,$(error STUDY=NAME: one of risk topology seen-obstacles val-table1 road-iou-by-distance work-size-ceiling bf16 branches))
+	$(BIN)/occplan reproduce --study $(STUDY) --preset $(PRESET) --workers $(WORKERS) \
+		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
 ## test: the test suite CI runs (fast, CPU only; heavy checks are marked slow)
 test: $(STAMP)

@@ -34,6 +34,7 @@ from stages.core.catalog import (
     PresetName,
     ProfileName,
     SplitName,
+    StudyName,
     StyleName,
 )
 
@@ -692,7 +693,7 @@ def train(
     run_dir: Annotated[
         Path | None, typer.Option("--run-dir", help="Checkpoints and losses.csv. Default: OUT.run/.")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", min=0, help="Random seed (default 0).")] = None,
     checkpoint_minutes: Annotated[
         float,
         typer.Option("--checkpoint-minutes", min=0.0, help="Also checkpoint within an epoch this often (minutes)."),
@@ -1111,6 +1112,14 @@ def reproduce(
     episodes: Annotated[
         int, typer.Option("--episodes", min=1, max=100000, help="With --closed-loop: episodes per row.")
     ] = 40,
+    study: Annotated[
+        StudyName | None,
+        typer.Option(
+            "--study",
+            help="Instead of the tables: one study on val of the tables' data and models "
+            "(results/studies/NAME.md; docs/experiments.md says what each asks).",
+        ),
+    ] = None,  # fmt: skip
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
     """The paper's experiment end to end (what `make reproduce-table1` runs).
@@ -1137,11 +1146,16 @@ def reproduce(
         device=device, synth_frames=synth_frames, heldout_frames=heldout_frames, azimuth_res_deg=azimuth_res_deg,
         size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds,
     )  # fmt: skip
+    if sum((ablations, closed_loop, study is not None)) > 1:
+        fail("give at most one of --ablations, --closed-loop and --study")
+    if study is not None:
+        from stages.experiment.runner import run_study
+
+        console.print(run_study(study, opts, log_step))
+        return
     if closed_loop:
         from stages.experiment.closed_loop import run_closed_loop
 
-        if ablations:
-            fail("give at most one of --ablations and --closed-loop")
         console.print(run_closed_loop(opts, log_step, episodes))
         return
     res = run_experiment(ABLATIONS if ablations else TABLE1, opts, log_step)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
@@ -66,6 +67,10 @@ def clear_errors(func: F) -> F:
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        for name, value in kwargs.items():
+            # click's ranges let NaN through (every comparison with it is false), and inf past an open end.
+            if isinstance(value, float) and not math.isfinite(value):
+                fail(f"--{name.replace('_', '-')}: {value} is not a finite number")
         try:
             return func(*args, **kwargs)
         except OutputError as err:

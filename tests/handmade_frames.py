@@ -103,7 +103,7 @@ def side_street_frames(path: Path, left_kerb_hidden_until: int = 0) -> Path:
         lidar.append(scan)
         goals.append(GEOM.ego_to_px(np.array([SIDE_Y - y0, 30.0])))  # 30 m down the side street, clipped
     goals = np.array(goals)
-    goals[:, 0] = np.clip(goals[:, 0], 1.0, GEOM.size_px - 2.0)
+    goals = np.clip(goals, 1.0, GEOM.size_px - 2.0)  # inside the image, as render clips its goals
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, 0, 3], poses[:, 1, 3] = route[:, 0], route[:, 1]
     for k, heading in enumerate(np.radians(route[:, 2])):

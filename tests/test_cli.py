@@ -140,6 +140,30 @@ def test_option_ranges(bad, tmp_path):
     assert not (tmp_path / "x.h5").exists()
 
 
+BAD_OPTION_VALUES = [
+    ["render", "--seq", "0", "--size-px", "-5"],
+    ["render", "--seq", "0", "--m-per-px", "nan"],
+    ["render", "--seq", "0", "--m-per-px", "inf"],
+    ["sim", "--town", "9", "--workers", "0"],
+    ["sim", "--town", "9", "--route-m", "nan"],
+    ["sim", "--town", "9", "--episodes", "-1"],
+    ["train", "--model", "pix2pix", "--frames", "f.h5", "--out", "m.h5", "--seed", "-3"],
+    ["train", "--model", "pix2pix", "--frames", "f.h5", "--out", "m.h5", "--checkpoint-minutes", "nan"],
+    ["train", "--model", "pix2pix", "--frames", "f.h5", "--out", "m.h5", "--epochs", "0"],
+    ["calibrate", "--maps", "m.h5", "--out", "c.h5", "--max-frames", "0"],
+    ["drive", "--frames", "f.h5", "--first", "nan"],
+]
+
+
+@pytest.mark.parametrize("args", BAD_OPTION_VALUES, ids=lambda a: " ".join(a[:1] + a[-2:]))
+def test_an_option_value_out_of_its_range_is_one_line(args, tmp_path):
+    """Negative sizes, NaN, infinity, zero workers: one line naming the command and the option, exit 2."""
+    res = _run(*args)
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert args[-2] in res.output and "Traceback" not in res.output, res.output
+
+
 def test_show_turn_draws_a_hard_frame(tiny_frames, tmp_path):
     from tests.conftest import TINY_GEOM
     from tests.handmade_frames import write_frames

@@ -84,6 +84,7 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
                     "Ours - Paper's model", "Ours + cleanup - Ours"):  # fmt: skip
         assert section in text, section
     assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten
+    _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner)
 
 
 def test_a_changed_default_reruns_a_training_step_the_arguments_alone_would_skip(tmp_path):
@@ -198,3 +199,39 @@ def test_concurrent_steps_run_side_by_side_are_remembered_and_report_their_error
     with pytest.raises(InputError, match="bad.txt: is a step that fails on purpose"):
         Steps(tmp_path / "memo2.json", False).run_concurrently(failing, 2)
     assert str(ok) in json.loads((tmp_path / "memo2.json").read_text()) and not bad.exists()
+
+
+def _study_inputs(tmp_path):
+    from stages.experiment.spec import TABLE1
+    from stages.experiment.studies import StudyInputs
+
+    data, models = tmp_path / "data", tmp_path / "models"
+    keys = ["deepfillv2", "pix2pix", "pix2pixhd", "ours"]
+    return StudyInputs({s: data / f"frames_seq{s:02d}.h5" for s in TABLE1.sequences},
+                       {k: models / f"{k}.h5" for k in keys},
+                       {k: [data / f"{k}_val_seq{s:02d}.h5" for s in TABLE1.sequences] for k in keys},
+                       {k: data / f"{k}.calibration.h5" for k in keys}, data / "studies", "cpu")  # fmt: skip
+
+
+def _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner):
+    """The studies of `reproduce --study` (the experiments that were bench scripts), on the
+    chain's data: through the CLI and the step memo for one, each study's own function at a
+    small size for the others."""
+    from stages.experiment.studies import STUDY_MODULES, study
+
+    res = runner.invoke(app, [*ARGS, "--study", "branches"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "results" / "studies" / "branches.md").read_text()
+    assert "# Study: branches" in text and "| motion | branch F1 %" in text and "rotate" in text.lower()
+    res = runner.invoke(app, [*ARGS, "--study", "branches"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0 and "up to date study branches" in " ".join(res.output.split()), res.output
+    inputs = _study_inputs(tmp_path)
+    small = {"risk": {"n": 8}, "topology": {"n": 4}, "seen-obstacles": {"n": 3}, "val-table1": {"workers": 1},
+             "road-iou-by-distance": {"per_file_frames": 4}, "work-size-ceiling": {"plans": 3, "per_file": 4},
+             "bf16": {"steps": 2}}  # fmt: skip
+    assert set(small) | {"branches"} == set(STUDY_MODULES)
+    for name, params in small.items():
+        report = study(name).run(inputs, **params)
+        assert report.markdown.count("\n|") >= 2 or name == "bf16", (name, report.markdown)
+        assert "nan [" not in report.markdown, (name, report.markdown)
+    assert (tmp_path / "data" / "studies" / "val_frames_seq00.plan.h5").exists()  # val-table1's own plans

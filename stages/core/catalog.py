@@ -28,6 +28,10 @@ ModeName = Literal["argmax", "risk"]
 MaskRuleName = Literal["fixed", "legacy"]
 #: Where torch runs.
 DeviceName = Literal["auto", "cpu", "cuda"]
+#: Studies of ``occplan reproduce --study`` (:data:`stages.experiment.studies.STUDY_MODULES`).
+StudyName = Literal[
+    "risk", "topology", "seen-obstacles", "val-table1", "road-iou-by-distance", "work-size-ceiling", "bf16", "branches"
+]
 
 SPLIT_CHOICES: tuple[str, ...] = get_args(SplitName)
 PROFILE_NAMES: tuple[str, ...] = get_args(ProfileName)
@@ -36,6 +40,7 @@ TOWN_STYLE_NAMES: tuple[str, ...] = get_args(StyleName)
 LAYER_NAMES: tuple[str, ...] = get_args(LayerName)
 MODE_NAMES: tuple[str, ...] = get_args(ModeName)
 MASK_RULE_NAMES: tuple[str, ...] = get_args(MaskRuleName)
+STUDY_NAMES: tuple[str, ...] = get_args(StudyName)
 #: Non-learned fills: CLI name -> table row name.
 FILL_DISPLAY: dict[str, str] = {"nearest": "Nearest fill"}
 assert tuple(FILL_DISPLAY) == get_args(FillName)

@@ -409,6 +409,35 @@ def _ablation_plans(
     return plans
 
 
+def run_study(name: str, opts: RunOptions, log: Log) -> str:
+    """Study ``name`` (:mod:`stages.experiment.studies`) on what the tables are made from: the
+    preparation of :data:`~stages.experiment.spec.TABLE1` (synth, render, train), every table
+    model's val maps and calibration, then the study as one more step of the memo (rerun when an
+    input's content, the study or its version changes); ``results/studies/NAME.md`` and its
+    pictures. Returns the study's Markdown."""
+    from stages.experiment.spec import TABLE1
+    from stages.experiment.studies import StudyInputs, picture_path, study, write_study
+
+    s = study(name)
+    p = prepare(TABLE1, opts, log)
+    calibrations = {key: calibration_of(p, opts, TABLE1, key) for key in p.model_files}
+    val_maps = {key: [opts.data / f"{key}_val_seq{seq:02d}.h5" for seq in TABLE1.sequences] for key in p.model_files}
+    frames = {seq: p.frames[seq] for seq in TABLE1.sequences}
+    work = opts.data / "studies"
+    study_inputs = StudyInputs(frames, dict(p.model_files), val_maps, calibrations, work, opts.device)
+    out = work / f"{s.name}.md"
+    files = [*frames.values(), *p.model_files.values(), *(m for v in val_maps.values() for m in v),
+             *calibrations.values()]  # fmt: skip
+    p.steps.run(f"study {name}", out, write_study, files, identity={"study": name, "version": s.version},
+                study_name=name, out=out, study_inputs=study_inputs)  # fmt: skip
+    with staged_folder(opts.results) as results:
+        target = results / "studies"
+        target.mkdir(exist_ok=True)
+        for src in [out, *sorted(work.glob(f"{picture_path(out, '*').name}"))]:
+            shutil.copyfile(src, target / src.name)
+    return out.read_text(encoding="utf-8")
+
+
 def run_experiment(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:
     """Run ``spec`` (its ``name`` picks the report)."""
     if spec.name == "ablations":

@@ -25,7 +25,7 @@ direction is the angle, seen from the ego, of the run's middle; its *exit* is th
 * Why circles about the ego and not the junctions' own arms: junction detection flips under
   motions that mean nothing (two skeleton junctions merged or not, a junction near the border
   kept or not), and every arm of a flipped junction is lost with it. Measured on 100 val
-  frames of seq 0 (``bench/branch_bench.py``): junction-anchored arms kept 93-95 % F1 under a
+  frames of seq 0 (``occplan reproduce --study branches``): junction-anchored arms kept 93-95 % F1 under a
   3 degree turn and 83-90 % under 5 % scaling; a 46 m circle keeps 99.5 % and 97 %.
 
 **Matching.** Arms of two maps of the same frame are matched one to one, ring by ring, by

@@ -75,7 +75,7 @@ class RiskConfig:
         stopping distance at 30 km/h from 3 m/s^2 braking (11.6 m minus the 1.4 m of a frame).
     executed_risk : float
         Bound on the probability that any pose of the executed part is off road. On seq 0's val
-        split (``bench/risk_bench.py``) boxes wholly on the scan's own mask (pooled risk 0) at
+        split (``occplan reproduce --study risk``) boxes wholly on the scan's own mask (pooled risk 0) at
         uniform headings leave GT's road in 1.5 % of cases (OL's plans on it: 0.0 % within
         10 m), so a per-box bound under 1.5 % forbids the scan's own road; 0.1 over 4 boxes
         (0.025 a box) is the smallest round bound that admits it, and no calibrated prediction

@@ -49,7 +49,7 @@ JUNCTION, END = 1, 2
 #: odd sides (centred). The scan's 5.2 / 4.4 m (13 / 11 px at 0.4 m/px) is the largest closing
 #: that kept OL's plans non-compliant within their first 10 m in <= 1 % of seq 0's val frames,
 #: with seen obstacles kept, without failing more plans than the old mask plus 1 point
-#: (``bench/seen_obstacles_bench.py``, docs/benchmarks.md): the closing joins the scan's
+#: (``occplan reproduce --study seen-obstacles``, docs/benchmarks.md): the closing joins the scan's
 #: sparse far rings into roads (branch F1 75.7 % against 58.2 % at 7 / 7 px).
 CLOSING_M: dict[str, tuple[float, float]] = {"scan": (5.2, 4.4), "map": (2.0, 2.0)}
 #: The closing before issue 24: even 8 / 6 px squares (anchored off-centre) for the scan.

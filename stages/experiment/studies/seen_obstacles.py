@@ -1,16 +1,13 @@
 """The planner's mask of the scan, on val: even kernels, seen obstacles made road, and the fixes.
 
-Usage: python bench/seen_obstacles_bench.py [--frames F.h5] [--split val] [--n 300]
-       [--model M.h5]
-
 The shipped scan mask (``stages.planning.skeleton.drivable_area``, kind ``scan``) closes the
 road with an 8 px dilation and a 6 px erosion (3.2 / 2.6 m at 0.4 m/px): even squares, which
 OpenCV anchors off-centre, so the mask grows towards the image's right and bottom; and the
 closing, the small-hole filling and the ego disc may turn pixels the scan *saw* as car,
 sidewalk or building into drivable. Issue 24 asks that seen obstacles stay obstacles in every
-layer, with symmetric elements, the constants re-derived on val. This bench plans OL (and,
-with ``--model``, the model's argmax map) on ``--n`` evenly spread frames of ``--split`` under
-each mask variant and prints, per variant, the yardstick's figures (``occplan score``'s
+layer, with symmetric elements, the constants re-derived on val. This study plans OL and Ours'
+argmax map on :data:`FRAMES` evenly spread val frames of the first training sequence under
+each mask variant and reports, per variant, the yardstick's figures (``occplan score``'s
 definitions): compliant plans of all frames, non-compliant plans (whole and first 10 m),
 failed plans, branch F1 of the mask's road arms against GT's, and ms per frame.
 
@@ -21,27 +18,24 @@ yardstick (GT's drivable area, GT's arms) never moves: only the planner's mask d
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from _frames import split_sample
 
 from stages.core import labels as L
 from stages.core.geometry import BevGeometry
-from stages.metrics.registry import (
-    RowFrames,
-    compliant_per_frame,
-    noncompliant_10m_per_frame,
-    noncompliant_per_frame,
-)
+from stages.experiment.studies import Study, StudyInputs, StudyReport, markdown_table, split_sample
+from stages.metrics.registry import RowFrames, compliant_per_frame, noncompliant_10m_per_frame, noncompliant_per_frame
 from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.planning.arms import Arms, match_arms, road_arms
 from stages.planning.frame import plan_problem, skeletonize_frame, solve
 from stages.planning.hybrid_astar import PlannerConfig, profile_config
 from stages.planning.skeleton import CLOSING_M, SkeletonConfig, component_at, drivable_area, skeleton_graph
+
+#: Val frames planned; the model whose argmax maps are planned beside the scan.
+FRAMES = 300
+MODEL = "ours"
 
 
 @dataclass(frozen=True)
@@ -99,39 +93,33 @@ def _run(maps: list[np.ndarray], scans: list[np.ndarray], gts: list[np.ndarray],
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=Path, default=Path("data/frames_seq00.h5"))
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--n", type=int, default=300)
-    ap.add_argument("--model", type=Path, default=None, help="also plan this model's argmax maps (layer pred)")
-    args = ap.parse_args()
-    sample = split_sample(args.frames, args.split, args.n)
+def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
+    from stages.models.inference import inpaint_all
+    from stages.pipelines.models import load_trained, resolve_device
+
+    frames_file = inputs.first_frames
+    sample = split_sample(frames_file, "val", n)
     geom, scans, gts, goals = sample.geom, sample.scans, sample.gts, sample.goals
     cfg = profile_config("default", geom.m_per_px)
     gt_arms = [skeletonize_frame(g, "gt", geom).arms for g in gts]
-    layers = [("OL", "scan", scans)]
-    if args.model is not None:
-        from stages.models.inference import inpaint_all
-        from stages.pipelines.models import load_trained, resolve_device
-
-        dev = resolve_device("cpu")
-        model, tcfg, _, _ = load_trained(args.model, dev)
-        arr = np.stack(scans)
-        pred = inpaint_all(model, lambda a, b: arr[a:b], len(arr), tcfg.work_px, dev)[0]
-        layers.append((args.model.stem, "map", list(pred)))
-    print(f"{len(scans)} frames of the {args.split} split of {args.frames} ({geom.size_px} px, {geom.m_per_px} m/px)")
+    dev = resolve_device(inputs.device)
+    model, tcfg, _, _ = load_trained(inputs.models[MODEL], dev)
+    arr = np.stack(scans)
+    pred = inpaint_all(model, lambda a, b: arr[a:b], len(arr), tcfg.work_px, dev)[0]
+    layers = [("OL", "scan", scans), (inputs.models[MODEL].stem, "map", list(pred))]
+    md = [f"{len(scans)} frames of the val split of {frames_file.name} ({geom.size_px} px, {geom.m_per_px} m/px)."]
+    head = ["mask", "compliant, of all (%)", "non-compliant (%)", "non-compliant within 10 m (%)", "failed (%)",
+            "branch F1 (%)", "ms / frame"]  # fmt: skip
     for label, kind, maps in layers:
-        print(f"\n### {label} (shipped closing {CLOSING_M[kind][0]} / {CLOSING_M[kind][1]} m)\n")
-        print("| mask | compliant, of all (%) | non-compliant (%) | non-compliant within 10 m (%) | failed (%) "
-              "| branch F1 (%) | ms / frame |")  # fmt: skip
-        print("|---|---|---|---|---|---|---|")
+        md.append(f"\n### {label} (shipped closing {CLOSING_M[kind][0]} / {CLOSING_M[kind][1]} m)\n")
+        rows = []
         for v in _variants(geom.m_per_px):
             r = _run(maps, scans, gts, goals, kind, v, geom, cfg, gt_arms)
-            print(f"| {v.name} | {r['compliant_pct']:.1f} | {r['noncompliant_pct']:.1f} | "
-                  f"{r['noncompliant_10m_pct']:.1f} | {r['failed_pct']:.1f} | {r['branch_f1_pct']:.1f} | "
-                  f"{r['ms']:.0f} |")  # fmt: skip
+            keys = ("compliant_pct", "noncompliant_pct", "noncompliant_10m_pct", "failed_pct", "branch_f1_pct")
+            rows.append([v.name, *(f"{r[k]:.1f}" for k in keys), f"{r['ms']:.0f}"])
+        md.append(markdown_table(head, rows))
+    return StudyReport("\n".join(md))
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Study("seen-obstacles", "The planner's mask of the scan: do odd kernels and kept seen obstacles plan better?",
+              run)  # fmt: skip

@@ -2,8 +2,8 @@
 the way training pools its targets and brought back to the frames' size, scored with the val
 diagnosis's map-quality figures (arm-matched branch F1 among them) and planned on.
 
-Usage: python bench/work_size_ceiling.py --frames data/frames_seq00.h5 data/frames_seq02.h5
-       [--work-px 256 128 64] [--plans 200]
+The training sequences' val frames, at each work size of :data:`WORK_PX`; :data:`PLANS` of them
+planned.
 
 Two ways back to the frames' grid: ``nearest`` (blocks of ``factor`` pixels, how ``inpaint``
 expanded a prediction before issue 24) and ``smooth`` (the one-hot class scores upsampled
@@ -18,7 +18,6 @@ perfect map.
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
@@ -28,8 +27,10 @@ import torch.nn.functional as F
 
 from stages.compliance import path_compliance
 from stages.core.footprint import DepthField, gt_drivable
+from stages.core.geometry import BevGeometry
 from stages.core.labels import from_compact, to_compact
 from stages.core.splits import split_rows
+from stages.experiment.studies import Study, StudyInputs, StudyReport, markdown_table, sample_rows
 from stages.io.frames import open_frames
 from stages.metrics.map_quality import map_quality
 from stages.models.common import N_KNOWN
@@ -37,6 +38,10 @@ from stages.models.data import expand_classes, pool_classes
 from stages.pipelines.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 from stages.planning.frame import plan_frame, skeletonize_frame
 from stages.planning.hybrid_astar import profile_config
+
+#: Work sizes round-tripped through (px); frames planned on (evenly spread; 0: no plans).
+WORK_PX = (256, 128, 64)
+PLANS = 200
 
 COLUMNS = ("road_iou", "miou", "road_islands_per_km2", "road_holes_per_km2", "branch_f1_pct", "branch_ratio_pct")
 #: The executed part of a plan (the yardstick's "within 10 m").
@@ -62,14 +67,13 @@ def val_goals(frames_files: list[Path], per_file: int) -> np.ndarray:
     goals = []
     for path in frames_files:
         with open_frames(path) as f:
-            rows = split_rows(f["split"][...], "val")
-            rows = rows[np.unique(np.linspace(0, len(rows) - 1, min(per_file, len(rows))).astype(int))]
+            rows = sample_rows(split_rows(f["split"][...], "val"), per_file)
             goals.append(f["goal_px"][rows])
     return np.concatenate(goals)
 
 
-def plan_figures(maps_ids: np.ndarray, scans: np.ndarray, gt: np.ndarray, goals: np.ndarray, geom,
-                 picks: np.ndarray) -> dict[str, float]:  # fmt: skip
+def plan_figures(maps_ids: np.ndarray, scans: np.ndarray, gt: np.ndarray, goals: np.ndarray,
+                 geom: BevGeometry, picks: np.ndarray) -> dict[str, float]:  # fmt: skip
     """Plans on ``maps_ids`` (KITTI-360 ids) of frames ``picks``: failed, non-compliant and
     non-compliant within the executed 10 m, as % of the frames planned."""
     cfg = profile_config("default", geom.m_per_px)
@@ -91,24 +95,19 @@ def plan_figures(maps_ids: np.ndarray, scans: np.ndarray, gt: np.ndarray, goals:
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=Path, nargs="+", required=True)
-    ap.add_argument("--work-px", type=int, nargs="+", default=[256, 128, 64], help="work sizes to round-trip through")
-    ap.add_argument("--per-file", type=int, default=VAL_FRAMES_PER_FILE)
-    ap.add_argument("--plans", type=int, default=200, help="frames planned on (evenly spread; 0: no plans)")
-    args = ap.parse_args()
-    scans, gt, geom = val_frames(args.frames, args.per_file)
-    goals = val_goals(args.frames, args.per_file)
+def run(inputs: StudyInputs, work_px: tuple[int, ...] = WORK_PX, plans: int = PLANS,
+        per_file: int = VAL_FRAMES_PER_FILE) -> StudyReport:  # fmt: skip
+    files = [f for _, f in sorted(inputs.frames.items())]
+    scans, gt, geom = val_frames(files, per_file)
+    goals = val_goals(files, per_file)
     x, y = to_compact(scans), to_compact(gt)
-    picks = np.unique(np.linspace(0, len(y) - 1, min(args.plans, len(y))).astype(int)) if args.plans else []
-    print(f"{len(y)} val frames, {geom.size_px} px at {geom.m_per_px} m/px; {len(picks)} planned")
+    picks = sample_rows(np.arange(len(y)), plans) if plans else np.zeros(0, np.int64)
+    md = [f"{len(y)} val frames, {geom.size_px} px at {geom.m_per_px} m/px; {len(picks)} planned.\n"]
     plan_cols = ("failed_pct", "noncompliant_pct", "noncompliant_10m_pct") if len(picks) else ()
-    print("| work px | back | " + " | ".join(COLUMNS + plan_cols) + " | seconds |")
-    print("|---|---|" + "---|" * (len(COLUMNS) + len(plan_cols) + 1))
     n_classes = int(max(y.max(), x.max())) + 1
-    for work_px in args.work_px:
-        factor = geom.size_px // work_px
+    table = []
+    for size in (s for s in work_px if s <= geom.size_px):  # a work size above the frames' is no ceiling
+        factor = geom.size_px // size
         pooled = pool_classes(y, factor)
         for back in ("nearest", "smooth") if factor > 1 else ("identity",):
             t = time.perf_counter()
@@ -116,9 +115,10 @@ def main() -> None:
             fig = map_quality(ceiling, x, y, geom, N_KNOWN)
             if len(picks):
                 fig |= plan_figures(from_compact(ceiling), scans, gt, goals, geom, picks)
-            cells = " | ".join(f"{fig[k]:.3f}" if k.endswith("iou") else f"{fig[k]:.1f}" for k in COLUMNS + plan_cols)
-            print(f"| {work_px} | {back} | {cells} | {time.perf_counter() - t:.1f} |")
+            cells = [f"{fig[k]:.3f}" if k.endswith("iou") else f"{fig[k]:.1f}" for k in COLUMNS + plan_cols]
+            table.append([str(size), back, *cells, f"{time.perf_counter() - t:.1f}"])
+    md.append(markdown_table(["work px", "back", *COLUMNS, *plan_cols, "seconds"], table))
+    return StudyReport("\n".join(md))
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Study("work-size-ceiling", "What could a perfect model at each work size score?", run)

@@ -1,32 +1,28 @@
 """Skeletons traced with or without the scan's seen obstacles, on val: Fréchet distance to GT's
 plan, junction branches, compliance.
 
-Usage: python bench/topology_bench.py --maps data/ours_val_seq00.h5 [--calibration CAL.h5] [--n 150]
-
 The fixed mask rule cuts what the scan saw as non-road out of every mask (a parked car's few
 points beside the kerb). Traced on that notched mask the skeleton grows a twig into every notch
 and the local goals land on the twigs. ``skeletonize_frame`` traces a model's skeleton on its
 mask without the scan's obstacles (``FrameSkeleton.topology``) and plans on the notched one; the
-scan's own mask (OL) is traced as it is. This bench plans ``--n`` evenly spread val frames of a
-maps file (a model's, with road_prob) both ways: OL, the model's argmax map and, with
-``--calibration``, its risk mode. It prints, per row and way, the mean and median discrete
-Fréchet distance (px) between the row's plan and GT's plan of the same frame, junction branches
-a frame, failed plans, non-compliant plans (box compliance, 0.3 m) and those non-compliant
-within their first 10 m, of the ``--n`` frames; "(ships)" marks the way ``skeletonize_frame``
-takes.
+scan's own mask (OL) is traced as it is. This study plans :data:`FRAMES` evenly spread frames of
+Ours' val maps of the first training sequence both ways: OL, the model's argmax map and its risk
+mode (under its calibration). It reports, per row and way, the mean and median discrete Fréchet
+distance (px) between the row's plan and GT's plan of the same frame, junction branches a frame,
+failed plans, non-compliant plans (box compliance, 0.3 m) and those non-compliant within their
+first 10 m, of the frames; "(ships)" marks the way ``skeletonize_frame`` takes.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from stages.compliance import path_compliance
 from stages.core.calibration import RiskCalibration
+from stages.experiment.studies import Study, StudyInputs, StudyReport, markdown_table, sample_rows
 from stages.io.calibration import read_calibration
 from stages.metrics.paths import discrete_frechet, resample_xy
 from stages.pipelines.plan import open_layers, select_rows
@@ -35,19 +31,18 @@ from stages.planning.hybrid_astar import PlanResult, profile_config
 from stages.planning.risk import RiskConfig
 from stages.planning.skeleton import component_at, drivable_area, mask_options, skeleton_graph
 
+#: Val frames planned; the model studied.
+FRAMES = 150
+MODEL = "ours"
+
 #: One row's planner of frame k, given the way the skeleton is traced: (skeleton, plan).
 Row = Callable[[int, bool], tuple[FrameSkeleton, PlanResult]]
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--maps", type=Path, required=True, help="a model's occplan.maps file of val frames")
-    ap.add_argument("--calibration", type=Path, default=None)
-    ap.add_argument("--n", type=int, default=150)
-    args = ap.parse_args()
-    with open_layers(args.maps) as src:
-        rows = select_rows(src, "val")
-        rows = rows[np.unique(np.linspace(0, len(rows) - 1, min(args.n, len(rows))).astype(int))]
+def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
+    maps_file = inputs.val_maps[MODEL][0]
+    with open_layers(maps_file) as src:
+        rows = sample_rows(select_rows(src, "val"), n)
         geom = src.geom
         preds = [src.layers["pred"][int(r)] for r in rows]
         scans = [src.scan(int(r)) for r in rows]
@@ -65,8 +60,8 @@ def main() -> None:
         fs = skeletonize_frame(class_map, layer, geom, scan=scans[k], with_arms=False)
         if notched:  # traced on the mask the car plans on
             return FrameSkeleton(fs.drivable, skeleton_graph(fs.drivable, m_per_px=geom.m_per_px), fs.arms)
-        opts = mask_options("fixed", layer_kind(layer), None)  # the same mask without the scan's obstacles
-        area = drivable_area(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)  # type: ignore[arg-type]
+        mask = mask_options("fixed", layer_kind(layer), None)  # the same mask without the scan's obstacles
+        area = drivable_area(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **mask)  # type: ignore[arg-type]
         topology = component_at(area, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
         return FrameSkeleton(fs.drivable, skeleton_graph(topology, m_per_px=geom.m_per_px), fs.arms, topology)
 
@@ -87,11 +82,9 @@ def main() -> None:
         return run
 
     table: dict[str, Row] = {"OL": argmax(scans, "lidar"), "model, argmax": argmax(preds, "pred")}
-    if args.calibration is not None and probs is not None:
-        table["model, risk"] = risky(read_calibration(args.calibration)[0])
-    print(f"{len(rows)} val frames of {args.maps.name}\n")
-    print("| row | skeleton traced on | Fréchet mean / median (px) | branches / frame | failed | non-compliant "
-          "| within 10 m | ms / frame |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
+    if probs is not None:
+        table["model, risk"] = risky(read_calibration(inputs.calibrations[MODEL])[0])
+    lines = []
     for name, run in table.items():
         for notched in (True, False):
             t = time.perf_counter()
@@ -113,9 +106,11 @@ def main() -> None:
             way = ("the notched mask" if notched else "the mask without the scan's obstacles") + (
                 " (ships)" if ships else ""
             )
-            print(f"| {name} | {way} | {np.mean(fr):.2f} / {np.median(fr):.2f} | {np.mean(br):.1f} | {fail} | {bad} "
-                  f"| {bad10} | {ms:.0f} |")  # fmt: skip
+            lines.append([name, way, f"{np.mean(fr):.2f} / {np.median(fr):.2f}" if fr else "N/A", f"{np.mean(br):.1f}", str(fail),
+                          str(bad), str(bad10), f"{ms:.0f}"])  # fmt: skip
+    head = ["row", "skeleton traced on", "Fréchet mean / median (px)", "branches / frame", "failed", "non-compliant",
+            "within 10 m", "ms / frame"]  # fmt: skip
+    return StudyReport(f"{len(rows)} val frames of {maps_file.name}.\n\n" + markdown_table(head, lines))
 
 
-if __name__ == "__main__":
-    main()
+STUDY = Study("topology", "Skeletons traced with or without the scan's seen obstacles: which plans better?", run)
