@@ -106,8 +106,8 @@ def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
             way = ("the notched mask" if notched else "the mask without the scan's obstacles") + (
                 " (ships)" if ships else ""
             )
-            lines.append([name, way, f"{np.mean(fr):.2f} / {np.median(fr):.2f}" if fr else "N/A", f"{np.mean(br):.1f}", str(fail),
-                          str(bad), str(bad10), f"{ms:.0f}"])  # fmt: skip
+            frechet = f"{np.mean(fr):.2f} / {np.median(fr):.2f}" if fr else "N/A"
+            lines.append([name, way, frechet, f"{np.mean(br):.1f}", str(fail), str(bad), str(bad10), f"{ms:.0f}"])
     head = ["row", "skeleton traced on", "Fréchet mean / median (px)", "branches / frame", "failed", "non-compliant",
             "within 10 m", "ms / frame"]  # fmt: skip
     return StudyReport(f"{len(rows)} val frames of {maps_file.name}.\n\n" + markdown_table(head, lines))
