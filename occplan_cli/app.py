@@ -23,9 +23,11 @@ from occplan_cli.common import (
     refuse_existing,
     refuse_overlap,
     resolve_root,
+    resolve_semantickitti_root,
 )
 from stages import __version__
 from stages.core.catalog import (
+    DatasetName,
     DeviceName,
     FillName,
     LayerName,
@@ -167,16 +169,30 @@ def synth(
 @clear_errors
 def render(
     seq: Seq = 0,
+    dataset: Annotated[
+        DatasetName,
+        typer.Option(
+            "--dataset",
+            help="kitti360 (its layout: a real copy or the synthetic town) or semantickitti (its "
+            "sequences/NN/ layout: per-scan labels; GT aggregates the labelled scans 100 either side, "
+            "moving objects left out).",
+        ),
+    ] = "kitti360",  # fmt: skip
     root: Annotated[
         Path | None,
         typer.Option(
             "--root",
-            help="KITTI-360 root. Default: $KITTI360_DATASET, then data/KITTI-360, "
-            "else the synthetic town (generated when missing).",
+            help="The dataset's root. KITTI-360: $KITTI360_DATASET, then data/KITTI-360, else the synthetic "
+            "town (generated when missing). SemanticKITTI (the folder holding sequences/): "
+            "$SEMANTICKITTI_DATASET, then data/SemanticKITTI.",
         ),
     ] = None,  # fmt: skip
     out: Annotated[
-        Path | None, typer.Option("--out", help="Output occplan.frames file. Default: data/frames_seqNN.h5.")
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Output occplan.frames file. Default: data/frames_seqNN.h5 (SemanticKITTI: data/frames_skNN.h5).",
+        ),
     ] = None,
     size_px: Annotated[int, typer.Option("--size-px", min=32, max=2048, help="BEV image side in pixels.")] = 256,
     m_per_px: Annotated[
@@ -191,8 +207,8 @@ def render(
             "--label-radius-m",
             min=0.01,
             max=5.0,
-            help="A scan point takes the label of the nearest "
-            "aggregated point within this distance, else it is unlabeled.",
+            help="KITTI-360: a scan point takes the label of the nearest aggregated point within this "
+            "distance, else it is unlabeled (SemanticKITTI labels its scans itself).",
         ),
     ] = 0.5,  # fmt: skip
     first: Annotated[
@@ -214,20 +230,26 @@ def render(
     from stages.core.geometry import BevGeometry
     from stages.io.frames import frames_path
     from stages.pipelines.render import render_sequence
+    from stages.render.semantickitti import SemanticKittiConfig
     from stages.render.sequence import RenderConfig
     from stages.synth.generate import is_complete
 
-    data_root, source = resolve_root(root)
-    target = out or frames_path(seq)
+    cfg: RenderConfig | SemanticKittiConfig
+    if dataset == "semantickitti":
+        data_root, source, cfg = resolve_semantickitti_root(root), "semantickitti", SemanticKittiConfig()
+    else:
+        (data_root, source), cfg = resolve_root(root), RenderConfig(label_radius_m=label_radius_m)
+    target = out or frames_path(seq, dataset=dataset)
+    refuse_overlap({"--out": target}, {})
     refuse_existing(target, force)
     if source == "synthetic" and not is_complete(data_root, seq):
         console.print("no KITTI-360 copy configured (--root, $KITTI360_DATASET, data/KITTI-360): "
                       f"generating the synthetic town's sequence {seq} in {data_root} first")  # fmt: skip
         _synth(data_root, seq, None, None, None, None)
     with progress_bar(f"render seq {seq}") as update:
-        s = render_sequence(data_root, seq, target, geom=BevGeometry(size_px=size_px, m_per_px=m_per_px),
-                            cfg=RenderConfig(label_radius_m=label_radius_m), workers=workers, first=first, last=last,
-                            force=force, source=source, progress=update)  # fmt: skip
+        s = render_sequence(data_root, seq, target, geom=BevGeometry(size_px=size_px, m_per_px=m_per_px), cfg=cfg,
+                            workers=workers, first=first, last=last, force=force, source=source,
+                            progress=update)  # fmt: skip
     if s.resumed_frames:
         console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already rendered")
     splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())

@@ -133,6 +133,24 @@ def resolve_root(root: Path | None) -> tuple[Path, str]:
     return SYNTHETIC_ROOT, "synthetic"
 
 
+#: Where a SemanticKITTI copy is looked for without --root or $SEMANTICKITTI_DATASET.
+SEMANTICKITTI_DEFAULT_ROOT = Path("data/SemanticKITTI")
+
+
+def resolve_semantickitti_root(root: Path | None) -> Path:
+    """The SemanticKITTI copy to read: ``--root``, else ``$SEMANTICKITTI_DATASET``, else
+    ``data/SemanticKITTI``; one line and exit 2 when none is there (no synthetic stand-in)."""
+    if root is not None:
+        return root
+    env = os.environ.get("SEMANTICKITTI_DATASET")
+    if env:
+        return Path(env)
+    if SEMANTICKITTI_DEFAULT_ROOT.exists():
+        return SEMANTICKITTI_DEFAULT_ROOT
+    fail("no SemanticKITTI copy: pass --root DIR (the folder holding sequences/), set $SEMANTICKITTI_DATASET, "
+         f"or put it at {SEMANTICKITTI_DEFAULT_ROOT}")  # fmt: skip
+
+
 def log_step(line: str) -> None:
     """Print one line of the step memo (``up to date ...``, ``run ...``), coloured."""
     if line.startswith("up to date "):

@@ -28,6 +28,8 @@ ModeName = Literal["argmax", "risk"]
 MaskRuleName = Literal["fixed", "legacy"]
 #: Where torch runs.
 DeviceName = Literal["auto", "cpu", "cuda"]
+#: Datasets ``occplan render`` reads (:mod:`stages.io.kitti360`, :mod:`stages.io.semantickitti`).
+DatasetName = Literal["kitti360", "semantickitti"]
 #: Studies of ``occplan reproduce --study`` (:data:`stages.experiment.studies.STUDY_MODULES`).
 StudyName = Literal[
     "risk", "topology", "seen-obstacles", "val-table1", "road-iou-by-distance", "work-size-ceiling", "bf16", "branches"

@@ -87,6 +87,32 @@ SKY = 23
 CAR = 26
 TRUCK = 27
 
+#: SemanticKITTI's raw label ids (semantic-kitti-api's ``labels``, not its ``learning_map``, which
+#: folds the moving classes into static ones and lane markings into road) -> occplan's ids: one
+#: table, read by the SemanticKITTI renderer (:mod:`stages.render.semantickitti`).
+SEMANTICKITTI_LABELS: dict[int, tuple[str, int]] = {
+    0: ("unlabeled", UNLABELED), 1: ("outlier", UNLABELED),
+    10: ("car", CAR), 11: ("bicycle", 33), 13: ("bus", 28), 15: ("motorcycle", 32), 16: ("on-rails", 31),
+    18: ("truck", TRUCK), 20: ("other-vehicle", 43),
+    30: ("person", 24), 31: ("bicyclist", 25), 32: ("motorcyclist", 25),
+    40: ("road", ROAD), 44: ("parking", PARKING), 48: ("sidewalk", SIDEWALK), 49: ("other-ground", GROUND),
+    50: ("building", BUILDING), 51: ("fence", FENCE), 52: ("other-structure", 42),
+    60: ("lane-marking", ROAD),  # paint on the road: road to a planner
+    70: ("vegetation", VEGETATION), 71: ("trunk", VEGETATION),  # KITTI-360 labels trunks vegetation too
+    72: ("terrain", TERRAIN), 80: ("pole", POLE), 81: ("traffic-sign", TRAFFIC_SIGN), 99: ("other-object", 44),
+    252: ("moving-car", CAR), 253: ("moving-bicyclist", 25), 254: ("moving-person", 24),
+    255: ("moving-motorcyclist", 25), 256: ("moving-on-rails", 31), 257: ("moving-bus", 28),
+    258: ("moving-truck", TRUCK), 259: ("moving-other-vehicle", 43),
+}  # fmt: skip
+#: Raw ids from this one up are moving objects: obstacles of their class in a scan, left out of
+#: the aggregated map.
+SEMANTICKITTI_MOVING = 252
+#: Lookups by raw (uint16) id: occplan id, and whether SemanticKITTI defines the id at all.
+SEMANTICKITTI_TO_ID = np.zeros(1 << 16, dtype=np.uint8)
+SEMANTICKITTI_KNOWN = np.zeros(1 << 16, dtype=bool)
+for _raw, (_name, _id) in SEMANTICKITTI_LABELS.items():
+    SEMANTICKITTI_TO_ID[_raw], SEMANTICKITTI_KNOWN[_raw] = _id, True
+
 #: Classes removed at render time: vegetation hides the road from above (the paper drops it),
 #: and sky points are sensor artefacts.
 DROPPED_AT_RENDER: tuple[int, ...] = (VEGETATION, SKY)

@@ -33,9 +33,10 @@ def _finite_poses(f: h5py.File, path: Path) -> None:
         raise InputError(path, "dataset 'pose' holds non-finite transforms")
 
 
-def frames_path(seq: int, data_dir: Path = Path("data")) -> Path:
-    """Where ``occplan render`` writes a sequence's frames file by default: ``data/frames_seqNN.h5``."""
-    return data_dir / f"frames_seq{seq:02d}.h5"
+def frames_path(seq: int, data_dir: Path = Path("data"), dataset: str = "kitti360") -> Path:
+    """Where ``occplan render`` writes a sequence's frames file by default: ``data/frames_seqNN.h5``
+    (KITTI-360, or the synthetic town), ``data/frames_skNN.h5`` (SemanticKITTI)."""
+    return data_dir / (f"frames_sk{seq:02d}.h5" if dataset == "semantickitti" else f"frames_seq{seq:02d}.h5")
 
 
 def turn_windows(path: str | Path, split: str | None = None) -> list[tuple[int, int]]:

@@ -22,6 +22,7 @@ from stages.io import artifacts as A
 from stages.io.frames import create_frame_stacks, write_frames_header
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.render.events import HARD, EventConfig, frame_events
+from stages.render.semantickitti import SemanticKittiConfig, SemanticKittiRenderer, SemanticKittiSequence
 from stages.render.sequence import FramePlan, FrameRenderer, Kitti360Sequence, RenderConfig
 from stages.render.split import SplitConfig, assign_splits
 from stages.render.stats import group_shares
@@ -48,12 +49,15 @@ class RenderSummary:
     resumed_frames: int = 0
 
 
-_worker: FrameRenderer | None = None
+_worker: FrameRenderer | SemanticKittiRenderer | None = None
 
 
-def _init_worker(root: str, seq: int, geom: BevGeometry, cfg: RenderConfig) -> None:
+def _init_worker(root: str, seq: int, geom: BevGeometry, cfg: RenderConfig | SemanticKittiConfig) -> None:
     global _worker
-    _worker = FrameRenderer(root, seq, geom, cfg)
+    if isinstance(cfg, SemanticKittiConfig):
+        _worker = SemanticKittiRenderer(root, seq, geom, cfg)
+    else:
+        _worker = FrameRenderer(root, seq, geom, cfg)
 
 
 def _render_batch(task: tuple[np.ndarray, np.ndarray, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, int, float]]:
@@ -88,7 +92,7 @@ def render_sequence(
     out: str | Path,
     *,
     geom: BevGeometry,
-    cfg: RenderConfig = RenderConfig(),  # noqa: B008
+    cfg: RenderConfig | SemanticKittiConfig = RenderConfig(),  # noqa: B008
     events_cfg: EventConfig = EventConfig(),  # noqa: B008
     split_cfg: SplitConfig | None = None,
     workers: int = 1,
@@ -98,14 +102,17 @@ def render_sequence(
     source: str = "kitti360",
     progress: Callable[[int, int], None] | None = None,
 ) -> RenderSummary:
-    """Render sequence ``seq`` of the KITTI-360 copy at ``root`` into ``out``.
+    """Render sequence ``seq`` of the dataset copy at ``root`` into ``out``: KITTI-360's layout
+    with a :class:`RenderConfig`, SemanticKITTI's with a :class:`SemanticKittiConfig`.
 
     Raises
     ------
     InputError
         missing or malformed input files, or an existing ``out`` without ``force``.
     """
-    sequence = Kitti360Sequence(root, seq)
+    sequence: Kitti360Sequence | SemanticKittiSequence = (
+        SemanticKittiSequence(root, seq) if isinstance(cfg, SemanticKittiConfig) else Kitti360Sequence(root, seq)
+    )
     plan = sequence.plan(first, last)
     if len(plan.frames) == 0:
         raise A.InputError(Path(root), f"sequence {seq} has no frame with both a pose and a scan in the range asked")
@@ -147,7 +154,7 @@ def render_sequence(
                             frames_without_scan=len(plan.no_scan), turns=turn_columns, columns=columns)  # fmt: skip
 
         # Frames are rendered range by range into <out>.parts/, so a killed run resumes there.
-        key = run_key({**{k: v for k, v in params.items() if k != "workers"}, "files": sequence.paths.fingerprint()})
+        key = run_key({**{k: v for k, v in params.items() if k != "workers"}, "files": sequence.fingerprint()})
         parts = FrameParts(out, key, _part_datasets(size))
         ranges = frame_ranges(n, RANGE_FRAMES)
         finished = parts.done(ranges)

@@ -60,6 +60,10 @@ class Kitti360Sequence:
         self.scan_frames = K.velodyne_frames(self.paths.velodyne_dir)
         self.windows = K.list_static_windows(self.paths.static_dir)
 
+    def fingerprint(self) -> str:
+        """What a render's resumable parts depend on (:meth:`~stages.io.kitti360.SequencePaths.fingerprint`)."""
+        return self.paths.fingerprint()
+
     def plan(self, first: int | None = None, last: int | None = None) -> FramePlan:
         """Frames with both a pose and a scan, optionally limited to ``first..last``."""
         lo = -np.inf if first is None else first
