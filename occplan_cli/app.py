@@ -99,25 +99,33 @@ def _table(title: str, header: list[str], rows: list[list[str]]) -> Table:
 
 
 def _synth(
-    root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None, style: str | None
-) -> None:
-    from stages.synth.generate import generate_sequence, sequence_spec
+    root: Path, seq: int, frames: int | None, seed: int | None, azimuth_res_deg: float | None, style: str | None,
+    layout: str = "kitti360",
+) -> None:  # fmt: skip
+    from stages.synth.generate import generate_semantickitti_sequence, generate_sequence, sequence_spec
 
     spec = sequence_spec(seq, frames=frames, seed=seed, azimuth_res_deg=azimuth_res_deg, style=style)
+    write = generate_semantickitti_sequence if layout == "semantickitti" else generate_sequence
     with progress_bar(f"synth seq {seq}", spec.n_frames, "scans") as update:
-        s = generate_sequence(root, seq, spec, progress=update)
-    console.print(
-        f"synthetic sequence {seq}: {s.frames} scans ({s.points_per_scan:,.0f} points each), "
-        f"{s.frames_without_pose} without pose, {s.windows} static windows, {s.route_m:.0f} m of driving, "
-        f"{s.seconds:.1f} s -> {root}"
-    )
+        s = write(root, seq, spec, progress=update)
+    files = ("per-scan labels" if layout == "semantickitti"
+             else f"{s.frames_without_pose} without pose, {s.windows} static windows")  # fmt: skip
+    console.print(f"synthetic sequence {seq} ({layout} layout): {s.frames} scans ({s.points_per_scan:,.0f} points "
+                  f"each), {files}, {s.route_m:.0f} m of driving, {s.seconds:.1f} s -> {root}")  # fmt: skip
 
 
 @app.command()
 @clear_errors
 def synth(
     seq: Seq = 0,
-    out: Annotated[Path, typer.Option("--out", help="Root of the KITTI-360-layout copy to write.")] = SYNTHETIC_ROOT,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help=f"Root of the copy to write. Default: {SYNTHETIC_ROOT} (KITTI-360's layout), "
+            "data/synthetic/SemanticKITTI (SemanticKITTI's).",
+        ),
+    ] = None,  # fmt: skip
     frames: Annotated[
         int | None,
         typer.Option(
@@ -147,6 +155,14 @@ def synth(
             "lining wide streets, closed facades) or suburb (narrower streets, houses behind front gardens).",
         ),
     ] = None,
+    layout: Annotated[
+        DatasetName,
+        typer.Option(
+            "--layout",
+            help="kitti360 (calibration, poses, scans, static windows) or semantickitti (sequences/NN/: "
+            "scans, per-scan labels, calib.txt with the rig's Tr, poses.txt): the same drive either way.",
+        ),
+    ] = "kitti360",  # fmt: skip
     force: Force = False,
 ) -> None:
     """Generate the synthetic town as a KITTI-360 copy (calibration, poses, scans, static windows).
@@ -158,11 +174,18 @@ def synth(
     right. Street widths, parking, facades, setbacks, curvature and the sensor (height, tilt,
     dead beams, dropout, noise) are drawn from ranges (docs/data.md). Deterministic for a seed.
     """
+    from stages.io.semantickitti import SequencePaths
     from stages.synth.generate import is_complete
 
-    if is_complete(out, seq) and not force:
-        fail(f"{out}: synthetic sequence {seq} already exists; pass --force to generate it again")
-    _synth(out, seq, frames, seed, azimuth_res_deg, style)
+    if layout == "semantickitti":
+        root = out or SYNTHETIC_ROOT.with_name("SemanticKITTI")
+        exists = SequencePaths(root, seq).folder.exists()
+    else:
+        root = out or SYNTHETIC_ROOT
+        exists = is_complete(root, seq)
+    if exists and not force:
+        fail(f"{root}: synthetic sequence {seq} already exists; pass --force to generate it again")
+    _synth(root, seq, frames, seed, azimuth_res_deg, style, layout)
 
 
 @app.command()

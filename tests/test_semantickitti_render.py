@@ -92,3 +92,46 @@ def test_a_label_file_of_another_point_count_is_one_line(rendered, tmp_path):
     lines = [line for line in res.output.splitlines() if line.strip()]
     assert res.exit_code == 2 and len(lines) == 1 and "000003.label" in res.output, res.output
     assert "its scan has" in res.output and not (tmp_path / "f.h5").exists()
+
+
+def test_one_town_in_both_layouts_renders_alike(tiny_frames, tmp_path):
+    """The tests' tiny town written in SemanticKITTI's layout (the same drive, scans and labels
+    as its KITTI-360 copy) renders as that copy does: OL agrees on >= 99 % of the pixels both
+    know (KITTI-360's labels are transferred from the aggregated map, SemanticKITTI's are each
+    point's own), GT on >= 97.5 % (measured 98.1 %: the rest are kerb pixels, road and sidewalk
+    swapped both ways in equal numbers, where KITTI-360's voxel-thinned static windows and the
+    raw scans put a pixel's highest point on either side of the kerb)."""
+    from stages.synth.generate import generate_semantickitti_sequence
+    from tests.conftest import TINY_SPEC
+
+    root = tmp_path / "SemanticKITTI"
+    generate_semantickitti_sequence(root, 0, TINY_SPEC)
+    out = tmp_path / "sk.h5"
+    _ok(["render", "--dataset", "semantickitti", "--root", root, "--seq", 0, "--out", out, *GEOM_ARGS])
+    with h5py.File(tiny_frames) as a, h5py.File(out) as b:
+        common = np.intersect1d(a["frame"][...], b["frame"][...])
+        assert len(common) >= 30  # KITTI-360's copy lacks the poses of a few frames; SemanticKITTI has all
+        rows_a, rows_b = np.searchsorted(a["frame"][...], common), np.searchsorted(b["frame"][...], common)
+        for layer, floor in (("lidar", 0.99), ("gt", 0.975)):
+            x, y = a[layer][...][rows_a], b[layer][...][rows_b]
+            both = (x > 0) & (y > 0)
+            assert both.sum() > 0.9 * (x > 0).sum(), layer
+            assert (x[both] == y[both]).mean() >= floor, (layer, (x[both] == y[both]).mean())
+    calib = (root / "sequences" / "00" / "calib.txt").read_text()
+    tr = np.array([float(v) for v in calib.split("Tr:")[1].split()]).reshape(3, 4)
+    assert not np.allclose(tr[:, :3], np.eye(3), atol=1e-3), "the rig's Tr is not the identity"
+
+
+def test_synth_writes_the_semantickitti_layout_through_the_cli(tmp_path):
+    from stages.io import semantickitti as S
+
+    root = tmp_path / "SK"
+    _ok(["synth", "--layout", "semantickitti", "--seq", 3, "--frames", 10, "--azimuth-res-deg", 2.0, "--out", root])
+    paths = S.SequencePaths(root, 3)
+    frames = S.scan_frames(paths)
+    assert len(frames) == 10 and len(S.read_poses(paths.poses, n_scans=10)) == 10
+    pts = S.read_velodyne_bin(paths.scan(4))
+    assert len(S.read_labels(paths.label(4), n_points=len(pts))[0]) == len(pts) > 0
+    res = runner.invoke(app, ["synth", "--layout", "semantickitti", "--seq", "3", "--frames", "10", "--out",
+                              str(root)])  # fmt: skip
+    assert res.exit_code == 2 and "already exists" in res.output

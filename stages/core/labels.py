@@ -96,7 +96,7 @@ SEMANTICKITTI_LABELS: dict[int, tuple[str, int]] = {
     18: ("truck", TRUCK), 20: ("other-vehicle", 43),
     30: ("person", 24), 31: ("bicyclist", 25), 32: ("motorcyclist", 25),
     40: ("road", ROAD), 44: ("parking", PARKING), 48: ("sidewalk", SIDEWALK), 49: ("other-ground", GROUND),
-    50: ("building", BUILDING), 51: ("fence", FENCE), 52: ("other-structure", 42),
+    50: ("building", BUILDING), 51: ("fence", FENCE), 52: ("other-structure", WALL),
     60: ("lane-marking", ROAD),  # paint on the road: road to a planner
     70: ("vegetation", VEGETATION), 71: ("trunk", VEGETATION),  # KITTI-360 labels trunks vegetation too
     72: ("terrain", TERRAIN), 80: ("pole", POLE), 81: ("traffic-sign", TRAFFIC_SIGN), 99: ("other-object", 44),
@@ -112,6 +112,12 @@ SEMANTICKITTI_TO_ID = np.zeros(1 << 16, dtype=np.uint8)
 SEMANTICKITTI_KNOWN = np.zeros(1 << 16, dtype=bool)
 for _raw, (_name, _id) in SEMANTICKITTI_LABELS.items():
     SEMANTICKITTI_TO_ID[_raw], SEMANTICKITTI_KNOWN[_raw] = _id, True
+#: occplan id -> the static SemanticKITTI id that maps onto it (the synthetic town written in
+#: SemanticKITTI's layout); 0 (unlabeled) for a class SemanticKITTI does not have (sky).
+ID_TO_SEMANTICKITTI = np.zeros(256, dtype=np.uint16)
+for _raw, (_name, _id) in sorted(SEMANTICKITTI_LABELS.items(), reverse=True):
+    if _raw < SEMANTICKITTI_MOVING and _raw > 1:
+        ID_TO_SEMANTICKITTI[_id] = _raw  # the lowest raw id of a class wins (road: 40, not lane-marking's 60)
 
 #: Classes removed at render time: vegetation hides the road from above (the paper drops it),
 #: and sky points are sensor artefacts.

@@ -27,7 +27,7 @@ import numpy as np
 
 from stages.core import labels as L
 from stages.io import kitti360 as K
-from stages.synth.lidar import LidarConfig, index_scene, simulate_scan
+from stages.synth.lidar import LidarConfig, SceneIndex, index_scene, simulate_scan
 from stages.synth.town import TownConfig, frame_positions, make_route, make_town
 
 SYNTH_FORMAT_VERSION = 2
@@ -315,6 +315,42 @@ def is_complete(root: Path, seq: int) -> bool:
     return info.get("format_version") == SYNTH_FORMAT_VERSION and not K.SequencePaths(Path(root), seq).missing()
 
 
+@dataclass
+class SimulatedDrive:
+    """A sequence's town, sensor and route, drawn from its spec: what every layout writes from.
+    ``rng`` has drawn the route; the KITTI-360 writer draws its missing poses from it next."""
+
+    rng: np.random.Generator
+    index: SceneIndex  # the scene's ray-casting index
+    lidar: LidarConfig
+    s_frames: np.ndarray  # (N,) route position of each frame (m)
+    world_from_pose: np.ndarray  # (N, 4, 4) the car's pose (KITTI-360's pose/IMU frame)
+    cams: dict[str, np.ndarray]
+    velo_from_cam0: np.ndarray
+    pose_from_velo: np.ndarray
+    rig: np.ndarray  # the lidar's mount as drawn (pose <- velodyne)
+
+    def world_from_velo(self, frame: int) -> np.ndarray:
+        return self.world_from_pose[frame] @ self.pose_from_velo
+
+
+def simulated_drive(spec: SequenceSpec) -> SimulatedDrive:
+    """The town, sensor and route of ``spec`` (deterministic in its seed)."""
+    rng = np.random.default_rng(spec.seed)
+    town = make_town(spec.town, spec.seed)
+    index = index_scene(town.scene)
+    lidar, rig = draw_sensor(spec, np.random.default_rng(spec.seed + 17))
+    need_m = spec.n_frames * 1.05 + 80.0
+    route = make_route(town.graph, need_m, rng, straight_prob=spec.town.route_straight_prob)
+    s_frames = frame_positions(route, spec.n_frames)
+    xy = np.stack([np.interp(s_frames, route.s_m, route.xy[:, i]) for i in range(2)], axis=1)
+    yaw = np.interp(s_frames, route.s_m, np.unwrap(route.heading_rad))
+    cams, velo_from_cam0 = rig_calibration(rig)
+    pose_from_velo = cams["image_00"] @ np.linalg.inv(velo_from_cam0)
+    return SimulatedDrive(rng, index, lidar, s_frames, world_from_pose(xy, yaw), cams, velo_from_cam0, pose_from_velo,
+                          rig)  # fmt: skip
+
+
 def generate_sequence(
     root: str | Path, seq: int, spec: SequenceSpec, progress: Callable[[int, int], None] | None = None
 ) -> SynthSummary:
@@ -326,18 +362,9 @@ def generate_sequence(
     if stage.exists():
         shutil.rmtree(stage)
     paths = K.SequencePaths(stage, seq)
-    rng = np.random.default_rng(spec.seed)
-    town = make_town(spec.town, spec.seed)
-    index = index_scene(town.scene)
-    lidar, rig = draw_sensor(spec, np.random.default_rng(spec.seed + 17))
-    need_m = spec.n_frames * 1.05 + 80.0
-    route = make_route(town.graph, need_m, rng, straight_prob=spec.town.route_straight_prob)
-    s_frames = frame_positions(route, spec.n_frames)
-    xy = np.stack([np.interp(s_frames, route.s_m, route.xy[:, i]) for i in range(2)], axis=1)
-    yaw = np.interp(s_frames, route.s_m, np.unwrap(route.heading_rad))
-    poses = world_from_pose(xy, yaw)
-    cams, velo_from_cam0 = rig_calibration(rig)
-    pose_from_velo = cams["image_00"] @ np.linalg.inv(velo_from_cam0)
+    d = simulated_drive(spec)
+    rng, index, lidar, s_frames, poses = d.rng, d.index, d.lidar, d.s_frames, d.world_from_pose
+    cams, velo_from_cam0, pose_from_velo = d.cams, d.velo_from_cam0, d.pose_from_velo
 
     # KITTI-360 lacks poses for the first frames and for short gaps; so does the synthetic town.
     has_pose = np.ones(spec.n_frames, dtype=bool)
@@ -399,8 +426,64 @@ def generate_sequence(
     m = marker_path(root, seq)
     m.parent.mkdir(parents=True, exist_ok=True)
     info = {"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec), "summary": asdict(summary),
-            "sensor": {"lidar": asdict(lidar), "pose_from_velo": rig.tolist()}}  # fmt: skip
+            "sensor": {"lidar": asdict(lidar), "pose_from_velo": d.rig.tolist()}}  # fmt: skip
     tmp = m.with_name(m.name + ".partial")
     tmp.write_text(json.dumps(info, indent=1, default=str))
+    os.replace(tmp, m)
+    return summary
+
+
+def semantickitti_marker_path(root: Path, seq: int) -> Path:
+    return Path(root) / ".occplan-synth" / f"semantickitti_{seq:02d}.json"
+
+
+def generate_semantickitti_sequence(
+    root: str | Path, seq: int, spec: SequenceSpec, progress: Callable[[int, int], None] | None = None
+) -> SynthSummary:
+    """Write sequence ``seq`` of the synthetic town below ``root`` in SemanticKITTI's layout
+    (:mod:`stages.io.semantickitti`): the same drive, scans and per-point labels as the
+    KITTI-360 layout's (:func:`generate_sequence` of the same spec), each scan's labels in its
+    ``.label`` (SemanticKITTI's raw ids), a pose for every scan (the left camera's, relative to
+    the first frame's: ``Tr . inv(V_0) . V_i . inv(Tr)``) and ``Tr`` the rig's own
+    velodyne -> camera transform, which is not the identity."""
+    from stages.io import semantickitti as SK
+
+    t0 = time.perf_counter()
+    root = Path(root)
+    final = SK.SequencePaths(root, seq)
+    stage = root / f".synth-partial-semantickitti-{seq:02d}"
+    if stage.exists():
+        shutil.rmtree(stage)
+    paths = SK.SequencePaths(stage, seq)
+    paths.velodyne_dir.mkdir(parents=True)
+    paths.labels_dir.mkdir()
+    d = simulated_drive(spec)
+    velo_to_cam = np.linalg.inv(d.velo_from_cam0)
+    first = np.linalg.inv(d.world_from_velo(0))
+    camera_poses = []
+    n_points = 0
+    for f in range(spec.n_frames):
+        world_from_velo = d.world_from_velo(f)
+        pts, lab = simulate_scan(d.index, world_from_velo, d.lidar, seed=spec.seed * 100003 + f)
+        SK.write_velodyne_bin(paths.scan(f), pts)
+        SK.write_labels(paths.label(f), L.ID_TO_SEMANTICKITTI[lab])
+        camera_poses.append(velo_to_cam @ first @ world_from_velo @ np.linalg.inv(velo_to_cam))
+        n_points += len(pts)
+        if progress is not None:
+            progress(f + 1, spec.n_frames)
+    SK.write_poses(paths.poses, np.stack(camera_poses))
+    SK.write_calib(paths.calib, velo_to_cam)
+    if final.folder.exists():
+        shutil.rmtree(final.folder)
+    final.folder.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(paths.folder, final.folder)
+    shutil.rmtree(stage)
+    summary = SynthSummary(seq, spec.n_frames, 0, 0, n_points / spec.n_frames, float(d.s_frames[-1]),
+                           time.perf_counter() - t0)  # fmt: skip
+    m = semantickitti_marker_path(root, seq)
+    m.parent.mkdir(parents=True, exist_ok=True)
+    tmp = m.with_name(m.name + ".partial")
+    tmp.write_text(json.dumps({"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec),
+                               "summary": asdict(summary)}, indent=1, default=str))  # fmt: skip
     os.replace(tmp, m)
     return summary
