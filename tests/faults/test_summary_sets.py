@@ -97,7 +97,9 @@ def test_a_killed_sim_leaves_its_artifact_with_its_own_summaries(tmp_path):
     left an .h5 without summaries, or beside the old run's): the new set, once read."""
     out = tmp_path / "ol.h5"
     files = [out, out.with_suffix(".md"), out.with_suffix(".json")]
-    _ok([*SIM, "--out", out])
+    write_hand_made_sim(out)  # an older run's set (hand-made: a real one costs a town's episode)
+    out.with_suffix(".md").write_text("the older run's table")
+    out.with_suffix(".json").write_text('{"older": true}')
     assert _killed_then_read([*SIM, "--first-seed", "1", "--force", "--out", out], files, "occplan.sim", 4) == "new"
     _summary_beside_is_the_artifacts(out)
     with h5py.File(out, "r") as f:
