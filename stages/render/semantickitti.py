@@ -148,12 +148,7 @@ class SemanticKittiRenderer:
         rep = one_per_cell(scan_ego, self.geom)
         lidar = bev_from_points(scan_ego[rep], ids[keep][rep], self.geom)
         canvas = BevCanvas(self.geom, world_from_ego)
-        reach = self.geom.half_extent_m * np.sqrt(2.0) + 0.5
-        centre = world_from_ego[:2, 3]
         for k in self.window(frame):
-            world, lab = self._static_world(k)
-            near = np.all(np.abs(world[:, :2] - centre) <= reach, axis=1)
-            if near.any():
-                canvas.add(world[near], lab[near])
+            canvas.add(*self._static_world(k))  # the raster skips what falls outside the view (no copy here)
         labelled = float(np.count_nonzero(ids[keep][rep])) / max(len(rep), 1)
         return RenderedFrame(lidar, canvas.image, len(xyz), labelled)
