@@ -144,6 +144,24 @@ def _in_image(a: np.ndarray, size: int) -> Any:
     return _first(a, ~(np.isfinite(a) & (a >= -1.0) & (a <= size)))  # a pixel of slack at the border
 
 
+def _class_ids(a: np.ndarray) -> Any:
+    # Every image read passes here: the label table's ids run 0..44 without a gap, so the max
+    # decides (12 us a 256 px frame, against 220 us for the table lookup of every pixel).
+    if a.dtype == np.uint8 and _KNOWN_ID[: int(a.max()) + 1].all():
+        return None
+    return _first(a, ~_KNOWN_ID[a])
+
+
+def _probabilities(a: np.ndarray) -> Any:
+    if a.dtype == np.float16:
+        # On the bits: float16 comparisons are slow in numpy. A value in [0, 1] has bits <= 1.0's
+        # (0x3C00) or is -0.0 (0x8000); NaN, inf, negatives and values above 1 have more.
+        bits = a.view(np.uint16)
+        if not ((bits > 0x3C00) & (bits != 0x8000)).any():
+            return None
+    return _first(a, ~((a >= 0) & (a <= 1)))
+
+
 def _increasing(a: np.ndarray, size: int) -> Any:
     a = np.asarray(a)
     step = np.diff(a.astype(np.int64))
@@ -157,8 +175,8 @@ VALUE_RULES: dict[str, tuple[Any, str]] = {
     "finite_or_nan": (lambda a, size: _first(a, np.isinf(a)), "holds {v}, neither a finite number nor NaN (none)"),
     "pixel_count": (lambda a, size: _first(a, (a < 0) | (a > size * size)),
                     "holds {v}, not a count of the {size} px image's pixels"),
-    "class_id": (lambda a, size: _first(a, ~_KNOWN_ID[a]), "holds the class id {v}, which the label table lacks"),
-    "probability": (lambda a, size: _first(a, ~((a >= 0) & (a <= 1))), "holds {v}, not a probability in [0, 1]"),
+    "class_id": (lambda a, size: _class_ids(a), "holds the class id {v}, which the label table lacks"),
+    "probability": (lambda a, size: _probabilities(a), "holds {v}, not a probability in [0, 1]"),
     "binary": (lambda a, size: _first(a, a > 1), "holds {v}, not 0 or 1"),
 }  # fmt: skip
 
