@@ -336,12 +336,23 @@ def show(
 @app.command()
 @clear_errors
 def stats(
-    frames_file: Annotated[Path, typer.Argument(help="An occplan.frames file (synthetic or real KITTI-360).")],
+    frames_file: Annotated[
+        Path | None, typer.Argument(help="An occplan.frames file (synthetic or real KITTI-360).")
+    ] = None,
     split: Annotated[SplitName, typer.Option("--split", help="Frames to count (all = every frame).")] = "all",
     every: Annotated[
         int, typer.Option("--every", min=1, help="Count every N-th frame (neighbours are near copies).")
     ] = 1,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write the fractions as JSON here.")] = None,
+    semantickitti: Annotated[
+        Path | None,
+        typer.Option(
+            "--semantickitti",
+            help="Instead of FRAMES: a SemanticKITTI root; each class's share of sequence --seq's labelled "
+            "points, next to the dataset's published share.",
+        ),
+    ] = None,  # fmt: skip
+    seq: Annotated[int, typer.Option("--seq", min=0, max=99, help="With --semantickitti: the sequence.")] = 8,
 ) -> None:
     """Class fractions of the aggregated map (GT) and the scan (OL), next to real KITTI-360.
 
@@ -349,7 +360,18 @@ def stats(
     reference column is real KITTI-360 (seq 0, one street, the 15 public frames) in the same
     window; `band` is what the synthetic default town is kept within (docs/data.md; red:
     outside it). Run it on a render of your own KITTI-360 copy to compare.
+
+    With --semantickitti: each class's share of a sequence's labelled points (every N-th scan),
+    next to SemanticKITTI's published share over sequences 00-10 (semantic-kitti-api,
+    config/semantic-kitti.yaml, `content`).
     """
+    if semantickitti is not None:
+        if frames_file is not None:
+            fail("give FRAMES or --semantickitti, not both")
+        _point_stats(semantickitti, seq, every, json_out)
+        return
+    if frames_file is None:
+        fail("give an occplan.frames file (FRAMES) or --semantickitti DIR")
     refuse_overlap({"--json": json_out}, {"FRAMES": frames_file})
     import json
 
@@ -367,6 +389,33 @@ def stats(
 
         write_text_atomic(json_out, json.dumps({"frames_file": str(frames_file), "frames": n, "fractions": fractions},
                                                indent=1))  # fmt: skip
+        console.print(f"wrote {json_out}")
+
+
+def _point_stats(root: Path, seq: int, every: int, json_out: Path | None) -> None:
+    import json
+
+    from stages.pipelines.render import semantickitti_point_counts
+    from stages.render.stats import point_share_rows
+
+    with progress_bar("point stats", unit="scans") as update:
+        counts, scans = semantickitti_point_counts(root, seq, every=every, progress=update)
+    share_rows = point_share_rows(counts)
+    rows = [[str(r.raw_id), r.name, f"{100 * r.share:.3f}", f"{100 * r.published:.3f}",
+             "-" if r.ratio != r.ratio else f"{r.ratio:.2f}"] for r in share_rows]  # fmt: skip
+    title = f"SemanticKITTI seq {seq:02d}: share of {int(counts.sum()):,} labelled points in {scans} scans"
+    console.print(_table(title, ["id", "class", "share (%)", "published, 00-10 (%)", "ratio"], rows))
+    if json_out is not None:
+        from stages.io.artifacts import write_text_atomic
+
+        doc = {
+            "root": str(root),
+            "seq": seq,
+            "scans": scans,
+            "points": int(counts.sum()),
+            "shares": {r.name: {"id": r.raw_id, "share": r.share, "published": r.published} for r in share_rows},
+        }
+        write_text_atomic(json_out, json.dumps(doc, indent=1))  # fmt: skip
         console.print(f"wrote {json_out}")
 
 

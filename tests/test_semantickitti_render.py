@@ -135,3 +135,23 @@ def test_synth_writes_the_semantickitti_layout_through_the_cli(tmp_path):
     res = runner.invoke(app, ["synth", "--layout", "semantickitti", "--seq", "3", "--frames", "10", "--out",
                               str(root)])  # fmt: skip
     assert res.exit_code == 2 and "already exists" in res.output
+
+
+def test_stats_puts_a_sequence_s_point_shares_beside_the_published_ones(rendered, tmp_path):
+    import json
+
+    from stages.io import semantickitti as S
+
+    root, frames = rendered
+    out = tmp_path / "shares.json"
+    text = _ok(["stats", "--semantickitti", root, "--seq", SEQ, "--every", 2, "--json", out])
+    assert "published, 00-10 (%)" in " ".join(text.split())
+    doc = json.loads(out.read_text())
+    paths = S.SequencePaths(root, SEQ)
+    raw = np.concatenate([S.read_labels(paths.label(k))[0] for k in range(0, 40, 2)])
+    assert doc["scans"] == 20 and doc["points"] == len(raw)
+    assert doc["shares"]["road"]["share"] == pytest.approx(np.mean(raw == 40))
+    assert doc["shares"]["moving-car"]["share"] == pytest.approx(np.mean(raw == 252))
+    assert doc["shares"]["road"]["published"] == pytest.approx(0.1987493871255525)  # semantic-kitti.yaml
+    res = runner.invoke(app, ["stats", str(frames), "--semantickitti", str(root)])
+    assert res.exit_code == 2 and "not both" in res.output

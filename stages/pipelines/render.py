@@ -248,3 +248,22 @@ def frames_statistics(
             if progress is not None:
                 progress(min(a + 256, len(rows)), len(rows))
     return {layer: group_shares(counts) for layer, counts in sums.items()}, len(rows)
+
+
+def semantickitti_point_counts(
+    root: str | Path, seq: int, *, every: int = 1, progress: Callable[[int, int], None] | None = None
+) -> tuple[np.ndarray, int]:
+    """Points per raw label id ((65536,) int64) over every ``every``-th scan of a SemanticKITTI
+    sequence (each label file checked against its scan), and the scans counted."""
+    from stages.io import semantickitti as S
+
+    sequence = SemanticKittiSequence(root, seq)
+    frames = sequence.frames[::every]
+    counts = np.zeros(1 << 16, np.int64)
+    for k, frame in enumerate(frames):
+        n = S.read_velodyne_bin(sequence.paths.scan(int(frame))).shape[0]
+        semantic, _ = S.read_labels(sequence.paths.label(int(frame)), n_points=n)
+        counts += np.bincount(semantic, minlength=1 << 16)
+        if progress is not None:
+            progress(k + 1, len(frames))
+    return counts, len(frames)

@@ -88,3 +88,26 @@ def statistics_rows(fractions: dict[str, dict[str, float]], *, with_other: bool 
     groups = [*GROUPS, "other"] if with_other else list(GROUPS)
     return [StatisticsRow(layer, g, fractions[layer][g], KITTI360_SEQ0.get((layer, g)), BANDS.get((layer, g)))
             for layer in ("gt", "lidar") for g in groups]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PointShareRow:
+    """One SemanticKITTI class: its share of a sequence's labelled points and the published one."""
+
+    raw_id: int
+    name: str
+    share: float
+    published: float
+
+    @property
+    def ratio(self) -> float:
+        """share / published (NaN where the published share is 0)."""
+        return self.share / self.published if self.published > 0 else float("nan")
+
+
+def point_share_rows(counts: np.ndarray) -> list[PointShareRow]:
+    """Per class of :data:`stages.core.labels.SEMANTICKITTI_LABELS`, its share of ``counts``
+    ((65536,) points per raw id) next to :data:`stages.core.labels.SEMANTICKITTI_CONTENT`."""
+    total = max(int(counts.sum()), 1)
+    return [PointShareRow(raw, name, float(counts[raw]) / total, L.SEMANTICKITTI_CONTENT.get(raw, float("nan")))
+            for raw, (name, _) in L.SEMANTICKITTI_LABELS.items()]  # fmt: skip
