@@ -61,6 +61,7 @@ CASES = {
     "branch count INT_MAX": (_set("lidar/branch_count", _put((0,), 2**31 - 1)), "lidar/branch_count"),
     "a goal at infinity": (_set("gt/local_goal", _put((0, 0), np.inf)), "gt/local_goal"),
     "repeated frame ids": (_set("frame", _repeat_first), "twice or out of order"),
+    "an fps of 'abc'": (lambda f: f.attrs.__setitem__("fps", "abc"), "fps attribute that is not a number"),
 }
 
 

@@ -139,10 +139,12 @@ def open_skeleton(path: str | Path) -> h5py.File:
 
 
 def provenance_of(f: h5py.File, path: Path) -> Provenance:
-    """The provenance attributes of an open skeleton or plan file."""
+    """The provenance attributes of an open skeleton or plan file (``fps`` must be a number)."""
+    fps = f.attrs.get("fps", math.nan)
+    if not isinstance(fps, (int, float, np.integer, np.floating)) or isinstance(fps, bool):
+        raise InputError(path, f"has an fps attribute that is not a number ({fps!r})")
     return Provenance(layer_names(f, path), str(f.attrs.get("source_file", "")), str(f.attrs.get("source_schema", "")),
-                      str(f.attrs.get("frames_sha256", "")), str(f.attrs.get("model", "")),
-                      float(f.attrs.get("fps", math.nan)))  # fmt: skip
+                      str(f.attrs.get("frames_sha256", "")), str(f.attrs.get("model", "")), float(fps))  # fmt: skip
 
 
 def recorded_inputs(f: h5py.File) -> list[dict[str, str]]:
