@@ -9,6 +9,8 @@ WORKERS ?= 2
 
 PRESET  ?= auto
 KITTI360 ?=
+DATASET ?= kitti360
+SEMANTICKITTI ?=
 FORCE   ?=
 
 .PHONY: demo test test-slow lint bench clean reproduce-table1 reproduce-ablations reproduce-closed-loop study
@@ -33,10 +35,12 @@ demo: $(STAMP)
 	$(BIN)/occplan score --plans $(DEMO)/frames_seq00.plan.h5 --out $(DEMO_RESULTS) --split all --force
 	$(BIN)/occplan stats $(DEMO)/frames_seq00.h5 --every 5
 
-## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1)
+## reproduce-table1: the paper's Table 1 and 2 end to end (PRESET=quick|paper, KITTI360=DIR, FORCE=1;
+##   DATASET=semantickitti SEMANTICKITTI=DIR: train on 00-07, 09-10, score 08, in results/semantickitti/)
 reproduce-table1: $(STAMP)
-	$(BIN)/occplan reproduce --preset $(PRESET) --workers $(WORKERS) \
-		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
+	$(BIN)/occplan reproduce --preset $(PRESET) --workers $(WORKERS) --dataset $(DATASET) \
+		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(SEMANTICKITTI),--semantickitti $(SEMANTICKITTI)) \
+		$(if $(FORCE),--force)
 
 ## reproduce-ablations: ablations of ours, 3 seeds (SEEDS=N) of ours and Pix2PixHD, cleaned maps (results/ablations.md)
 reproduce-ablations: $(STAMP)

@@ -1159,11 +1159,43 @@ def reproduce(
     kitti360: Annotated[
         Path | None, typer.Option("--kitti360", help="A real KITTI-360 root (default: the synthetic town).")
     ] = None,
-    data: Annotated[Path, typer.Option("--data", help="Folder for frames, maps and plan files.")] = Path("data"),
-    models: Annotated[Path, typer.Option("--models", help="Folder for the trained models.")] = Path("models"),
+    dataset: Annotated[
+        DatasetName,
+        typer.Option(
+            "--dataset",
+            help="kitti360 (a real copy with --kitti360, else the synthetic town) or semantickitti: train on "
+            "sequences 00-07 and 09-10 (model choices on their val splits), Table 1 on every frame of 08, "
+            "scored once; the tables only.",
+        ),
+    ] = "kitti360",  # fmt: skip
+    semantickitti: Annotated[
+        Path | None,
+        typer.Option(
+            "--semantickitti",
+            help="With --dataset semantickitti: the folder holding sequences/ (default: $SEMANTICKITTI_DATASET, "
+            "then data/SemanticKITTI).",
+        ),
+    ] = None,  # fmt: skip
+    data: Annotated[
+        Path | None,
+        typer.Option(
+            "--data", help="Folder for frames, maps and plan files [default: data; SemanticKITTI: data/semantickitti]."
+        ),
+    ] = None,  # fmt: skip
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models", help="Folder for the trained models [default: models; SemanticKITTI: models/semantickitti]."
+        ),
+    ] = None,  # fmt: skip
     results: Annotated[
-        Path, typer.Option("--results", help="Folder for tables, figures and README (written whole).")
-    ] = Path("results"),
+        Path | None,
+        typer.Option(
+            "--results",
+            help="Folder for tables, figures and README, written whole [default: results; "
+            "SemanticKITTI: results/semantickitti].",
+        ),
+    ] = None,  # fmt: skip
     workers: Annotated[int, typer.Option("--workers", min=1, max=64, help="Render and plan worker processes.")] = 2,
     device: Device = "auto",
     synth_frames: Annotated[
@@ -1224,10 +1256,14 @@ def reproduce(
     `heldout.md`, and a README naming machine, preset, seeds, data, commit and the time of each
     stage). Each step is skipped when what it wrote is still what the same call on the same
     inputs writes, so an interrupted run resumes.
+
+    With --dataset semantickitti (`make reproduce-table1 DATASET=semantickitti SEMANTICKITTI=DIR`):
+    render sequences 00-10 of the copy, train and calibrate on 00-07 and 09-10, and score every
+    frame of 08 once, in data/, models/ and results/semantickitti/.
     """
     from stages.core.catalog import PRESET_NAMES
     from stages.experiment.runner import run_experiment
-    from stages.experiment.spec import ABLATIONS, TABLE1, RunOptions
+    from stages.experiment.spec import ABLATIONS, TABLE1, TABLE1_SEMANTICKITTI, RunOptions
 
     if preset not in ("auto", *PRESET_NAMES):
         fail(f"--preset must be auto, {', '.join(PRESET_NAMES)}, not {preset!r}")
@@ -1235,13 +1271,24 @@ def reproduce(
         import torch
 
         preset = "paper" if torch.cuda.is_available() else "quick"
+    if sum((ablations, closed_loop, study is not None)) > 1:
+        fail("give at most one of --ablations, --closed-loop and --study")
+    sk_root = None
+    if semantickitti is not None and dataset != "semantickitti":
+        fail("--semantickitti DIR goes with --dataset semantickitti")
+    if dataset == "semantickitti":
+        if kitti360 is not None:
+            fail("give --kitti360 or --dataset semantickitti, not both")
+        if ablations or closed_loop or study is not None:
+            fail("--dataset semantickitti runs the tables only (no --ablations, --closed-loop or --study)")
+        sk_root = resolve_semantickitti_root(semantickitti)
+    sub = Path("semantickitti") if sk_root is not None else Path()  # its files never mix with KITTI-360's
     opts = RunOptions(
-        preset=preset, kitti360=kitti360, data=data, models=models, results=results, force=force, workers=workers,
+        preset=preset, kitti360=kitti360, semantickitti=sk_root, data=data or Path("data") / sub,
+        models=models or Path("models") / sub, results=results or Path("results") / sub, force=force, workers=workers,
         device=device, synth_frames=synth_frames, heldout_frames=heldout_frames, azimuth_res_deg=azimuth_res_deg,
         size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds,
     )  # fmt: skip
-    if sum((ablations, closed_loop, study is not None)) > 1:
-        fail("give at most one of --ablations, --closed-loop and --study")
     if study is not None:
         from stages.experiment.runner import run_study
 
@@ -1252,7 +1299,7 @@ def reproduce(
 
         console.print(run_closed_loop(opts, log_step, episodes))
         return
-    res = run_experiment(ABLATIONS if ablations else TABLE1, opts, log_step)
+    res = run_experiment(ABLATIONS if ablations else TABLE1_SEMANTICKITTI if sk_root else TABLE1, opts, log_step)
     console.print(res.table1_markdown)
     for text in res.extra_markdown:
         console.print(text)

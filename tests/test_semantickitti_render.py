@@ -155,3 +155,55 @@ def test_stats_puts_a_sequence_s_point_shares_beside_the_published_ones(rendered
     assert doc["shares"]["road"]["published"] == pytest.approx(0.1987493871255525)  # semantic-kitti.yaml
     res = runner.invoke(app, ["stats", str(frames), "--semantickitti", str(root)])
     assert res.exit_code == 2 and "not both" in res.output
+
+
+def test_reproduce_trains_on_the_training_sequences_and_scores_every_frame_of_08_once(tmp_path):
+    """The SemanticKITTI experiment (TABLE1_SEMANTICKITTI) with its training sequences cut to
+    seq 0 and one model, on two tiny towns in the dataset's layout: the models are trained and
+    calibrated on seq 0 alone, Table 1 and the drives read every frame of seq 08, and no
+    held-out table is written (08 is the held-out sequence)."""
+    import json
+    from dataclasses import replace
+
+    from stages.experiment.runner import run_experiment
+    from stages.experiment.spec import TABLE1_SEMANTICKITTI, RunOptions
+    from stages.io.frames import open_frames
+    from stages.synth.generate import generate_semantickitti_sequence
+    from tests.conftest import TINY_SPEC
+
+    root = tmp_path / "SemanticKITTI"
+    generate_semantickitti_sequence(root, 0, TINY_SPEC)
+    generate_semantickitti_sequence(root, 8, replace(TINY_SPEC, seed=6))
+    spec = replace(TABLE1_SEMANTICKITTI, sequences=(0,), models=("ours",), mask_ablation=False, reliability=False)
+    data = tmp_path / "data"
+    opts = RunOptions(preset="quick", semantickitti=root, data=data, models=tmp_path / "models",
+                      results=tmp_path / "results", workers=1, device="cpu", size_px=GEOM.size_px,
+                      m_per_px=GEOM.m_per_px, epochs=1, fps_runs=2)  # fmt: skip
+    run_experiment(spec, opts, lambda _: None)
+    with open_frames(data / "frames_sk08.h5") as f:
+        n08 = len(f["frame"])
+        assert f.attrs["source"] == "semantickitti"
+    t1 = json.loads((tmp_path / "results" / "table1.json").read_text())
+    assert list(t1["rows"]) == ["OL", "Ours", "Nearest fill", "Ours, risk-aware", "GT"]
+    assert t1["counts"]["frames"] == n08  # every frame of 08, whatever its location split
+    memo = json.loads((data / "reproduce-steps.json").read_text())
+    assert str(data / "ours_val_seq00.h5") in memo and not (data / "ours_val_seq08.h5").exists()
+    assert sorted(p.name for p in data.glob("drive_*_seq*.h5")) == [
+        "drive_gt_seq08.h5", "drive_ol_seq08.h5", "drive_ours_risk_seq08.h5", "drive_ours_seq08.h5"]  # fmt: skip
+    readme = (tmp_path / "results" / "README.md").read_text()
+    assert f"SemanticKITTI at {root}" in readme and "## Table 1 (every frame of seq 8)" in readme
+    assert not (tmp_path / "results" / "heldout.md").exists() and "heldout.md" not in readme
+    assert "every frame of seq 8" in (tmp_path / "results" / "drive.md").read_text()
+
+
+def test_reproduce_on_semantickitti_refuses_a_copy_without_a_sequence_before_any_work(tmp_path):
+    root = write_sequence(tmp_path / "SemanticKITTI")  # sequence 08 alone
+    args = ["reproduce", "--dataset", "semantickitti", "--semantickitti", str(root), "--data", str(tmp_path / "d"),
+            "--device", "cpu"]  # fmt: skip
+    res = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert res.exit_code == 2 and "sequences/00/" in res.output and len(res.output.strip().splitlines()) == 1
+    assert not (tmp_path / "d").exists()
+    res = runner.invoke(app, ["reproduce", "--semantickitti", str(root)], env={"COLUMNS": "200"})
+    assert res.exit_code == 2 and "--dataset semantickitti" in res.output
+    res = runner.invoke(app, [*args, "--ablations"], env={"COLUMNS": "200"})
+    assert res.exit_code == 2 and "tables only" in res.output

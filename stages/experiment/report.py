@@ -63,8 +63,9 @@ def commit() -> str:
         return "unknown"
 
 
-def figures(results: Path, plans_seq0: list[Path]) -> None:
-    """Figures 1 and 3 for the middle frame of the first turn window in the first sequence's test split."""
+def figures(results: Path, plans_seq0: list[Path], spec: Experiment) -> None:
+    """Figures 1 and 3 for the middle frame of the first turn window of Table 1's first sequence
+    (``plans_seq0``: its plan files)."""
     import numpy as np
 
     from stages.io.plans import plan_frames
@@ -74,14 +75,15 @@ def figures(results: Path, plans_seq0: list[Path]) -> None:
     ids, turn = plan_frames(plans_seq0[0])
     first = np.nonzero(turn == turn[turn >= 0].min())[0] if (turn >= 0).any() else np.arange(len(ids))
     frame = int(ids[first[len(first) // 2]])
-    title = f"seq 0 frame {frame} (test split)"
+    where = "every frame" if spec.score_split == "all" else f"{spec.score_split} split"
+    title = f"seq {spec.table_sequences[0]} frame {frame} ({where})"
     write_png(str(results / "figure3.png"), plan_picture(plans_seq0, frame, title, scale=1, figure=3))
     ours = [p for p in plans_seq0 if p.name.startswith("ours_")]
     write_png(str(results / "figure1.png"), plan_picture(plans_seq0[:1] + ours, frame, title, scale=1, figure=1))
 
 
 def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment) -> str:
-    """``drive.md`` and ``drive.json``: the log-replay table, every test split pooled, and the
+    """``drive.md`` and ``drive.json``: the log-replay table, Table 1's frames pooled, and the
     paired differences of the spec's ``drive_differences``."""
     from stages.drive.metrics import paired_difference, summarise
     from stages.metrics.tables import finite_or_none
@@ -90,8 +92,7 @@ def drive_results(results: Path, drives: dict[str, list[Path]], spec: Experiment
     frames = {name: read_drive_frames(files) for name, files in drives.items()}
     rows = {name: summarise(d) for name, d in frames.items()}
     diffs = {name: paired_difference(frames[a], frames[b]) for name, a, b in spec.drive_differences}
-    seqs = ", ".join(map(str, spec.sequences))
-    md = (f"Log replays over the test splits of seqs {seqs} (`occplan drive`: the car follows the recorded "
+    md = (f"Log replays over the {spec.table_frames_text} (`occplan drive`: the car follows the recorded "
           "route whatever it plans); ± = half the 95 % interval (commitment: over turn events; safety: over "
           "turn events and location chunks). Commitment is safe commitment, as `occplan score`'s frames planned "
           "ahead count it (docs/drive.md).\n\n" + drive_table(rows) + "\nPaired differences on the same "
@@ -180,8 +181,11 @@ def results_readme(
     from stages.models.registry import display_name
 
     c = main.scores.counts
-    data = "synthetic town (occplan synth)" if source == "synthetic" else f"KITTI-360 at {root}"
+    data = {"synthetic": "synthetic town (occplan synth)", "semantickitti": f"SemanticKITTI at {root}"}.get(
+        source, f"KITTI-360 at {root}"
+    )
     seqs = ", ".join(map(str, spec.sequences))
+    scored = spec.table_frames_text
     model_rows = ", ".join(display_name(m) for m in models)
     fill_rows = ", ".join(FILL_DISPLAY[f] for f in spec.fills)
     held_line = ""
@@ -189,6 +193,7 @@ def results_readme(
         h = held.scores.counts
         held_line = (f"; held-out sequence {spec.heldout} (every frame: {h['frames']} frames, {h['turn_events']} "
                      "turn events)")  # fmt: skip
+    held_files = " The held-out sequence: `heldout.md` (and `heldout.table1.*` ...)." if held is not None else ""
     text = f"""# Results
 
 Produced by `make reproduce-table1` (`occplan reproduce --preset {opts.preset}`); not edited by hand.
@@ -196,31 +201,31 @@ Produced by `make reproduce-table1` (`occplan reproduce --preset {opts.preset}`)
 * machine: {machine()}
 * preset: {opts.preset} (models: {model_rows}; floor: {fill_rows});
   seeds: training seed 0, synthetic towns seeded per sequence
-* dataset: {data}, sequences {seqs} (test split: {c["frames"]} frames, {c["turn_events"]} turn
-  events){held_line}
+* dataset: {data}, trained on sequences {seqs}; Table 1 on the {scored}: {c["frames"]} frames,
+  {c["turn_events"]} turn events{held_line}
 * BEV: {opts.size_px} px at {opts.m_per_px} m/px
 * commit: {commit_text}
 
-## Table 1 (test split of seqs {seqs})
+## Table 1 ({scored})
 
 {main.markdown1}
 Table 2 (hard / easy): `table2.md`. Paired differences with intervals: `differences.md`. Also as
 CSV, JSON and LaTeX; per-frame scores in `score.h5`; figures: `figure1.png`, `figure3.png`,
-`figures/turn_*.png`. The held-out sequence: `heldout.md` (and `heldout.table1.*` ...).
+`figures/turn_*.png`.{held_files}
 
 ## Which differences the intervals support
 
-{_differences_text(main, "test split")}
+{_differences_text(main, spec.table_frames_text)}
 {_differences_text(held, "held-out sequence") if held is not None else ""}
 
 ## Log replay (`drive.md`)
 
 {drive_md}
-A video of the risk-aware drive through the first test turn of seq 0: `drive.mp4`
+A video of the risk-aware drive through the first turn of Table 1's seq {spec.table_sequences[0]}: `drive.mp4`
 (H.264; still: `drive_frame.png`).
 {_old_mask_text(old_mask)}
 {_reliability_text(reliability_md)}
-## The synthetic town against real KITTI-360 (`town_stats.md`)
+## The frames' classes against real KITTI-360 (`town_stats.md`)
 
 {town_md}
 ## Time per stage

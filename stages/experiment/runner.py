@@ -104,8 +104,18 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
     commit = report.commit()  # at the start: the code that runs, even if the tree changes meanwhile
     steps = Steps(opts.data / "reproduce-steps.json", opts.force, log)
     geom = BevGeometry(opts.size_px, opts.m_per_px)
-    seqs = (*spec.sequences, *((spec.heldout,) if spec.heldout is not None else ()))
-    if opts.kitti360 is not None:
+    extra = [s for s in (*spec.table_sequences, *((spec.heldout,) if spec.heldout is not None else ()))
+             if s not in spec.sequences]  # fmt: skip
+    seqs = (*spec.sequences, *dict.fromkeys(extra))
+    render_cfg: dict[str, Any] = {}
+    if opts.semantickitti is not None:
+        from stages.render.semantickitti import SemanticKittiConfig, SemanticKittiSequence
+
+        root, source = opts.semantickitti, "semantickitti"
+        for seq in seqs:  # every sequence is checked before hours of work begin: one line if one is not whole
+            SemanticKittiSequence(root, seq)
+        render_cfg = {"cfg": SemanticKittiConfig()}
+    elif opts.kitti360 is not None:
         root, source = opts.kitti360, "kitti360"
     else:
         root, source = opts.data / "synthetic" / "KITTI-360", "synthetic"
@@ -118,11 +128,12 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
         # The towns are independent: generated side by side, the longest first (1.4x on 2 cores).
         calls.sort(key=lambda c: -c.kwargs["spec"].n_frames)
         steps.run_concurrently(calls, opts.workers)
-    frames = {seq: frames_path(seq, opts.data) for seq in seqs}
+    frames = {seq: frames_path(seq, opts.data, source) for seq in seqs}
     for seq in seqs:
-        marker = [] if source == "kitti360" else [marker_path(root, seq)]
+        # A real copy is not hashed (hundreds of GB): its frames are rerun with --force.
+        marker = [marker_path(root, seq)] if source == "synthetic" else []
         steps.run(f"render seq {seq}", frames[seq], render_sequence, marker, root=root, seq=seq, out=frames[seq],
-                  geom=geom, workers=opts.workers, force=True, source=source)  # fmt: skip
+                  geom=geom, workers=opts.workers, force=True, source=source, **render_cfg)  # fmt: skip
     p = Prepared(steps, commit, source, root, frames, [frames[s] for s in spec.sequences], {})
     p.model_files = {name: _train(p, opts, name, name) for name in table_models(spec)}
     return p
@@ -194,13 +205,13 @@ def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) ->
 
 
 def reliability_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str, calibration: Path) -> Path:
-    """How calibrated table model ``key`` is on the test splits, raw and under its val calibration."""
+    """How calibrated table model ``key`` is on Table 1's frames, raw and under its val calibration."""
     from stages.pipelines.calibrate import reliability_file
 
-    maps = [opts.data / f"{key}_seq{seq:02d}.h5" for seq in spec.sequences]
+    maps = [opts.data / f"{key}_seq{seq:02d}.h5" for seq in spec.table_sequences]
     out = opts.data / f"{key}.reliability.h5"
     p.steps.run(f"reliability {key}", out, reliability_file, [*maps, calibration], map_files=maps, out=out,
-                calibration_file=calibration, split="test", force=True)  # fmt: skip
+                calibration_file=calibration, split=spec.score_split, force=True)  # fmt: skip
     return out
 
 
@@ -219,10 +230,10 @@ def _risk_rows(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, calibr
 
 
 def _legacy_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int) -> list[Path]:
-    """OL/GT and every model and fill row of one sequence's test split under the mask before
+    """OL/GT and every model and fill row of one of Table 1's sequences under the mask before
     issue 24 (their maps are the tables' own): the ablation that separates the mask fix from
     the risk-aware planner."""
-    plans = [plan_own_layers(p, opts, seq, "test", rule="legacy")]
+    plans = [plan_own_layers(p, opts, seq, spec.score_split, rule="legacy")]
     for key in [*table_models(spec), *spec.fills]:
         plans.append(plan_maps(p, opts, seq, key, opts.data / f"{key}_seq{seq:02d}.h5", rule="legacy"))
     return plans
@@ -237,17 +248,19 @@ def _rows_plans(p: Prepared, opts: RunOptions, spec: Experiment, seq: int, split
 
 
 def _drives(p: Prepared, opts: RunOptions, spec: Experiment, calibrations: dict[str, Path]) -> dict[str, list[Path]]:
-    """Every drive of the spec over every test split: {label: drive files}."""
+    """Every drive of the spec over Table 1's frames of each sequence: {label: drive files}."""
     out: dict[str, list[Path]] = {}
+    # The drives' keys stay what they were for the test split (the memo of earlier runs holds).
+    split: dict[str, Any] = {} if spec.score_split == "test" else {"split": spec.score_split}
     for d in spec.drives:
         model_file = p.model_files[d.model] if d.model else None
         cal = calibrations.get(d.model or "") if mode_spec(d.mode).takes_calibration else None
-        for seq in spec.sequences:
+        for seq in spec.table_sequences:
             target = opts.data / f"drive_{d.key}_seq{seq:02d}.h5"
             inputs = [p.frames[seq]] + ([model_file] if model_file else []) + ([cal] if cal else [])
             p.steps.run(f"drive {d.row} seq {seq}", target, drive_frames_file, inputs, frames_file=p.frames[seq],
                         out=target, layer=d.layer, mode=d.mode, model_file=model_file, device=opts.device,
-                        calibration_file=cal)  # fmt: skip
+                        calibration_file=cal, **split)  # fmt: skip
             out.setdefault(d.label, []).append(target)
     return out
 
@@ -260,8 +273,8 @@ def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path,
     prob = [d for d in spec.drives if mode_spec(d.mode).takes_calibration and d.model]
     if not prob:
         return
-    seq = spec.sequences[0]
-    windows = turn_windows(p.frames[seq], split="test")
+    seq = spec.table_sequences[0]
+    windows = turn_windows(p.frames[seq], split=spec.score_split)
     if not windows:
         return
     first, last = windows[0][0] - 20, windows[0][1] + 25
@@ -271,7 +284,7 @@ def _drive_video(p: Prepared, opts: RunOptions, spec: Experiment, results: Path,
     cal = calibrations.get(prob[0].model or "")
     p.steps.run(f"drive video seq {seq}", out, drive_frames_file, [p.frames[seq], model_file, *([cal] if cal else [])],
                 frames_file=p.frames[seq], out=out, layer="pred", mode=prob[0].mode, model_file=model_file,
-                split="test", device=opts.device, first=first, last=last, video=video, still=still,
+                split=spec.score_split, device=opts.device, first=first, last=last, video=video, still=still,
                 calibration_file=cal)  # fmt: skip
     for src, name in ((video, "drive.mp4"), (still, "drive_frame.png")):
         if src.exists():
@@ -292,28 +305,30 @@ def run_table1(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult
     from stages.pipelines.score import score_plans
 
     p = prepare(spec, opts, log)
-    plans = {seq: _rows_plans(p, opts, spec, seq, "test") for seq in spec.sequences}
+    plans = {seq: _rows_plans(p, opts, spec, seq, spec.score_split) for seq in spec.table_sequences}
     held_plans = _rows_plans(p, opts, spec, spec.heldout, "all") if spec.heldout is not None else []
     # A spec of other rows (a trial model's) keeps only the risk rows of models it trains.
     calibrated = [k for k in (table_models(spec) if spec.reliability else spec.risk_models) if k in p.model_files]
     every_calibration = {key: calibration_of(p, opts, spec, key) for key in calibrated}
     checks = {key: reliability_of(p, opts, spec, key, cal) for key, cal in every_calibration.items()}
     calibrations = {k: c for k, c in every_calibration.items() if k in spec.risk_models}
-    for seq in spec.sequences:
+    for seq in spec.table_sequences:
         plans[seq] += _risk_rows(p, opts, spec, seq, calibrations)
     if spec.heldout is not None:
         held_plans += _risk_rows(p, opts, spec, spec.heldout, calibrations)
-    legacy = [f for seq in spec.sequences for f in _legacy_plans(p, opts, spec, seq)] if spec.mask_ablation else []
+    legacy = (
+        [f for seq in spec.table_sequences for f in _legacy_plans(p, opts, spec, seq)] if spec.mask_ablation else []
+    )
     drives = _drives(p, opts, spec, calibrations)
     with staged_folder(opts.results) as results:
         _drive_video(p, opts, spec, results, calibrations)
         t = time.perf_counter()
-        main = score_plans(sum(plans.values(), []), results, split="test", force=True, staged=False)
+        main = score_plans(sum(plans.values(), []), results, split=spec.score_split, force=True, staged=False)
         held = (score_plans(held_plans, results, split="all", force=True, name="heldout", staged=False)
                 if held_plans else None)  # fmt: skip
-        old_mask = (score_plans(legacy, results, split="test", force=True, name="mask_legacy", figures_on=False,
-                                staged=False) if legacy else None)  # fmt: skip
-        report.figures(results, plans[spec.sequences[0]])
+        old_mask = (score_plans(legacy, results, split=spec.score_split, force=True, name="mask_legacy",
+                                figures_on=False, staged=False) if legacy else None)  # fmt: skip
+        report.figures(results, plans[spec.table_sequences[0]], spec)
         drive_md = report.drive_results(results, drives, spec)
         town_md = report.town_statistics(results, p.frames)
         reliability_md = report.reliability_results(results, checks) if checks else ""

@@ -9,11 +9,12 @@ reproduce-table1``, :data:`ABLATIONS` is ``make reproduce-ablations``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from stages.core.catalog import FILL_DISPLAY
+from stages.io.semantickitti import SEMANTICKITTI_LABELLED, SEMANTICKITTI_VALIDATION
 from stages.planning.modes import DEFAULT_MODE
 
 #: Sequences whose train splits train the models and whose test splits are scored.
@@ -119,6 +120,12 @@ class Experiment:
         Also score every table row's maps cleaned (``occplan clean``).
     val_diagnosis : bool
         Diagnose every row on val (map quality at the frames' size).
+    scored : tuple of int or None
+        The sequences Table 1 scores (their ``score_split``); None: ``sequences``. A sequence
+        scored here and not in ``sequences`` is never trained or calibrated on.
+    score_split : str
+        The split of ``scored`` that Table 1, the drives and the calibration check read
+        (``test``: the location split; ``all``: every frame of a held-out sequence).
     """
 
     name: str
@@ -136,6 +143,22 @@ class Experiment:
     seeded: tuple[str, ...] = ()
     cleanup: bool = False
     val_diagnosis: bool = False
+    scored: tuple[int, ...] | None = None
+    score_split: str = "test"
+
+    @property
+    def table_sequences(self) -> tuple[int, ...]:
+        """The sequences Table 1 scores."""
+        return self.scored if self.scored is not None else self.sequences
+
+    @property
+    def table_frames_text(self) -> str:
+        """What Table 1 scores, in words: ``test split of seqs 0, 2, 3``, ``every frame of seq 8``."""
+        seqs = ", ".join(map(str, self.table_sequences))
+        plural = "s" if len(self.table_sequences) > 1 else ""
+        if self.score_split == "all":
+            return f"every frame of seq{plural} {seqs}"
+        return f"{self.score_split} split of seq{plural} {seqs}"
 
 
 @dataclass(frozen=True)
@@ -157,6 +180,9 @@ class RunOptions:
     m_per_px: float = 0.4
     epochs: int | None = None
     fps_runs: int = 20
+    #: A SemanticKITTI root (``sequences/NN/``): the frames are rendered from it
+    #: (:data:`TABLE1_SEMANTICKITTI`), not from KITTI-360 or the synthetic town.
+    semantickitti: Path | None = None
     #: Seeds of each ``seeded`` model in the ablations (seed 0 is the tables').
     seeds: int = 3
 
@@ -180,6 +206,19 @@ TABLE1 = Experiment(
     risk_models=("ours",),
     reliability=True,
     mask_ablation=True,
+)
+
+#: ``make reproduce-table1 DATASET=semantickitti``: the same rows, trained (and calibrated, and
+#: every model choice made) on sequences 00-07 and 09-10, whose location splits give train and
+#: val; Table 1, the drives and the calibration check on every frame of sequence 08 (the
+#: dataset's validation sequence: SemanticKITTI's test labels, 11-21, are not public), scored
+#: once. No held-out table: seq 08 is one.
+TABLE1_SEMANTICKITTI = replace(
+    TABLE1,
+    sequences=tuple(s for s in SEMANTICKITTI_LABELLED if s != SEMANTICKITTI_VALIDATION),
+    heldout=None,
+    scored=(SEMANTICKITTI_VALIDATION,),
+    score_split="all",
 )
 
 #: The paper's model: ours without occplan's L1 to the target (the reference of the ablations).

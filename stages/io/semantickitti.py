@@ -25,6 +25,11 @@ import numpy as np
 from stages.core.errors import InputError
 from stages.io.kitti360 import read_velodyne_bin, write_velodyne_bin
 
+#: The sequences whose scans have labels (11-21 are the benchmark's hidden test set).
+SEMANTICKITTI_LABELLED: tuple[int, ...] = tuple(range(11))
+#: The sequence the dataset's own split keeps for validation (and occplan scores on).
+SEMANTICKITTI_VALIDATION = 8
+
 #: The calibration lines ``calib.txt`` must hold.
 CALIB_KEYS: tuple[str, ...] = ("P0", "P1", "P2", "P3", "Tr")
 

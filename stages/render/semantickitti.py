@@ -64,7 +64,7 @@ class SemanticKittiSequence:
         self.calib = S.read_calib(self.paths.calib)
         self.camera_poses = S.read_poses(self.paths.poses, n_scans=len(self.frames))
         if not self.paths.labels_dir.is_dir():
-            raise InputError(self.paths.labels_dir, "no such folder: sequence {seq:02d} has no labels (SemanticKITTI "
+            raise InputError(self.paths.labels_dir, f"no such folder: sequence {seq:02d} has no labels (SemanticKITTI "
                              "labels sequences 00-10)")  # fmt: skip
 
     def plan(self, first: int | None = None, last: int | None = None) -> FramePlan:
