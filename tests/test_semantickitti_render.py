@@ -94,29 +94,32 @@ def test_a_label_file_of_another_point_count_is_one_line(rendered, tmp_path):
     assert "its scan has" in res.output and not (tmp_path / "f.h5").exists()
 
 
-def test_one_town_in_both_layouts_renders_alike(tiny_frames, tmp_path):
+def test_one_town_in_both_layouts_renders_alike(tiny_root, tmp_path):
     """The tests' tiny town written in SemanticKITTI's layout (the same drive, scans and labels
-    as its KITTI-360 copy) renders as that copy does: OL agrees on >= 99 % of the pixels both
-    know (KITTI-360's labels are transferred from the aggregated map, SemanticKITTI's are each
-    point's own), GT on >= 97.5 % (measured 98.1 %: the rest are kerb pixels, road and sidewalk
-    swapped both ways in equal numbers, where KITTI-360's voxel-thinned static windows and the
-    raw scans put a pixel's highest point on either side of the kerb)."""
+    as its KITTI-360 copy) renders as that copy does, at the frames' own geometry (256 px at
+    0.4 m): GT agrees on >= 99 % of the pixels both know (measured 99.1 %: the rest are kerb
+    pixels, road and sidewalk swapped both ways, where KITTI-360's voxel-thinned static windows
+    and the raw scans put a pixel's highest point on either side of the kerb; at 0.8 m pixels,
+    twice the kerb's share, 98.1 %), and OL on >= 99 % (measured 99.3 %, not all: KITTI-360's
+    scan labels are transferred from the aggregated map, SemanticKITTI's are each point's own)."""
     from stages.synth.generate import generate_semantickitti_sequence
     from tests.conftest import TINY_SPEC
 
     root = tmp_path / "SemanticKITTI"
     generate_semantickitti_sequence(root, 0, TINY_SPEC)
-    out = tmp_path / "sk.h5"
-    _ok(["render", "--dataset", "semantickitti", "--root", root, "--seq", 0, "--out", out, *GEOM_ARGS])
-    with h5py.File(tiny_frames) as a, h5py.File(out) as b:
+    kitti, out = tmp_path / "k360.h5", tmp_path / "sk.h5"
+    _ok(["render", "--root", tiny_root, "--seq", 0, "--out", kitti])
+    _ok(["render", "--dataset", "semantickitti", "--root", root, "--seq", 0, "--out", out])
+    with h5py.File(kitti) as a, h5py.File(out) as b:
+        assert a["gt"].shape[1:] == (256, 256)
         common = np.intersect1d(a["frame"][...], b["frame"][...])
         assert len(common) >= 30  # KITTI-360's copy lacks the poses of a few frames; SemanticKITTI has all
         rows_a, rows_b = np.searchsorted(a["frame"][...], common), np.searchsorted(b["frame"][...], common)
-        for layer, floor in (("lidar", 0.99), ("gt", 0.975)):
+        for layer in ("lidar", "gt"):
             x, y = a[layer][...][rows_a], b[layer][...][rows_b]
             both = (x > 0) & (y > 0)
             assert both.sum() > 0.9 * (x > 0).sum(), layer
-            assert (x[both] == y[both]).mean() >= floor, (layer, (x[both] == y[both]).mean())
+            assert (x[both] == y[both]).mean() >= 0.99, (layer, (x[both] == y[both]).mean())
     calib = (root / "sequences" / "00" / "calib.txt").read_text()
     tr = np.array([float(v) for v in calib.split("Tr:")[1].split()]).reshape(3, 4)
     assert not np.allclose(tr[:, :3], np.eye(3), atol=1e-3), "the rig's Tr is not the identity"
