@@ -26,7 +26,7 @@ from stages.models.common import (
 )
 from stages.models.data import expand_classes, pool_classes
 from stages.models.pix2pix import PatchGan, PatchGanConfig, UnetConfig, UnetGenerator
-from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator
+from stages.models.pix2pixhd import GeneratorConfig, GlobalGenerator, LocalEnhancer
 from stages.models.registry import SPECS, TrainConfig, build_model, model_config, model_names
 from stages.models.training import lr_factor, train
 from tests.sealing import edited
@@ -39,6 +39,23 @@ def test_reference_parameter_counts():
     assert count_parameters(GlobalGenerator(GeneratorConfig(3, 3, 64, 4, 9))) == pytest.approx(182.5e6, rel=1e-3)
     assert count_parameters(UnetGenerator(UnetConfig(3, 3))) == pytest.approx(54.4e6, rel=1e-3)
     assert count_parameters(PatchGan(PatchGanConfig(6))) == pytest.approx(2.77e6, rel=1e-3)
+
+
+def test_the_local_enhancer_adds_a_branch_of_half_the_config_s_width():
+    """pix2pixHD's local generator: the global generator of width ngf (without its output conv)
+    at half resolution plus a full-size branch of ngf / 2; hand-counted for the paper's widths,
+    and at a quick preset's ngf of 16 a small addition, not a 64-channel generator."""
+    g = 32  # the branch of the paper's ngf = 64
+    conv = lambda cin, cout, k: cin * cout * k * k + cout  # noqa: E731
+    branch = conv(3, g, 7) + conv(g, 2 * g, 3) + 3 * 2 * conv(2 * g, 2 * g, 3) + conv(2 * g, g, 3) + conv(g, 3, 7)
+    global_g = count_parameters(GlobalGenerator(GeneratorConfig(3, 3, 64, 4, 9)))
+    assert count_parameters(LocalEnhancer(GeneratorConfig(3, 3, 64, 4, 9, True))) == global_g - conv(64, 3, 7) + branch
+    quick_global = count_parameters(GlobalGenerator(GeneratorConfig(N_CLASSES, N_KNOWN, 16, 3, 3)))
+    quick_local = LocalEnhancer(GeneratorConfig(N_CLASSES, N_KNOWN, 16, 3, 3, True))
+    assert quick_global < count_parameters(quick_local) < 1.1 * quick_global
+    assert quick_local(torch.zeros(1, N_CLASSES, 64, 64)).shape == (1, N_KNOWN, 64, 64)
+    with pytest.raises(ValueError, match="even ngf"):
+        LocalEnhancer(GeneratorConfig(3, 3, 15, 2, 1, True))
 
 
 @pytest.mark.parametrize("name", model_names())

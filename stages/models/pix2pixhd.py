@@ -51,7 +51,6 @@ class GeneratorConfig:
     n_downsample: int = 4
     n_blocks: int = 9
     local_enhancer: bool = False
-    ngf_local: int = 32
 
 
 class GlobalGenerator(nn.Module):
@@ -110,13 +109,22 @@ class GlobalGenerator(nn.Module):
 
 
 class LocalEnhancer(nn.Module):
-    """pix2pixHD's LocalEnhancer: a full-resolution branch (ngf_local) whose downsampled features
-    are summed with the GlobalGenerator's (run at half resolution), then upsampled."""
+    """pix2pixHD's LocalEnhancer: a full-resolution branch of ``ngf // 2`` channels whose
+    downsampled features (``ngf``) are summed with those of a GlobalGenerator of width ``ngf``
+    run at half resolution, then upsampled.
+
+    Both widths follow the config's ``ngf`` (pix2pixHD: global 64, local 32), so switching the
+    enhancer on adds a small full-size branch to the generator a preset sizes, not another
+    generator of the paper's width.
+    """
 
     def __init__(self, cfg: GeneratorConfig) -> None:
         super().__init__()
-        g = cfg.ngf_local
-        self.global_g = GlobalGenerator(GeneratorConfig(cfg.in_ch, cfg.out_ch, 2 * g, cfg.n_downsample, cfg.n_blocks))
+        if cfg.ngf % 2:
+            raise ValueError(f"a local enhancer needs an even ngf (its branch has ngf / 2 channels), not {cfg.ngf}")
+        g = cfg.ngf // 2
+        self.global_g = GlobalGenerator(GeneratorConfig(cfg.in_ch, cfg.out_ch, cfg.ngf, cfg.n_downsample, cfg.n_blocks))
+        self.global_g.head = nn.Identity()  # its output conv is the enhancer's (pix2pixHD drops it too)
         self.down = nn.Sequential(
             nn.ReflectionPad2d(3), nn.Conv2d(cfg.in_ch, g, 7), _norm(g), nn.ReLU(True),
             nn.Conv2d(g, 2 * g, 3, stride=2, padding=1), _norm(2 * g), nn.ReLU(True),
