@@ -78,7 +78,7 @@ class GlobalGenerator(nn.Module):
                 )
             )
         self.body = nn.ModuleList(layers)
-        self.head = nn.Sequential(nn.ReflectionPad2d(3), nn.Conv2d(ngf, cfg.out_ch, 7))
+        self.head: nn.Module = nn.Sequential(nn.ReflectionPad2d(3), nn.Conv2d(ngf, cfg.out_ch, 7))
         # Indices into body whose outputs PatchNCE compares (-1 = the input itself).
         self.nce_layers = [-1, 0, *range(1, nd + 1), nd + max(cfg.n_blocks // 2, 1)]
         self.nce_channels = [cfg.in_ch, ngf, *[ngf * 2 ** (i + 1) for i in range(nd)], ngf * 2**nd]
