@@ -67,7 +67,12 @@ def test_the_pairs_are_what_the_scans_and_their_labels_say(rendered):
 
 
 def test_the_frames_train_plan_and_score_like_any_others(rendered, tmp_path):
-    _, frames = rendered
+    _train_plan_score(rendered[1], tmp_path)
+
+
+def _train_plan_score(frames: Path, tmp_path: Path) -> None:
+    """A tiny Pix2Pix trained on the frames, their maps and the frames' own layer planned, and
+    both plan files scored: the commands any KITTI-360 frames go through."""
     model = tmp_path / "m.h5"
     _ok(["train", "--model", "pix2pix", "--frames", frames, "--out", model, "--epochs", "1", "--device", "cpu"])
     maps = tmp_path / "maps.h5"
@@ -126,10 +131,15 @@ def test_one_town_in_both_layouts_renders_alike(tiny_root, tmp_path):
 
 
 def test_synth_writes_the_semantickitti_layout_through_the_cli(tmp_path):
+    """The synthetic town in SemanticKITTI's layout goes through the CLI end to end: synth,
+    render --dataset semantickitti, train, inpaint, plan and score."""
     from stages.io import semantickitti as S
 
     root = tmp_path / "SK"
     _ok(["synth", "--layout", "semantickitti", "--seq", 3, "--frames", 10, "--azimuth-res-deg", 2.0, "--out", root])
+    frames_h5 = tmp_path / "frames.h5"
+    _ok(["render", "--dataset", "semantickitti", "--root", root, "--seq", 3, "--out", frames_h5, *GEOM_ARGS])
+    _train_plan_score(frames_h5, tmp_path)
     paths = S.SequencePaths(root, 3)
     frames = S.scan_frames(paths)
     assert len(frames) == 10 and len(S.read_poses(paths.poses, n_scans=10)) == 10
