@@ -17,6 +17,11 @@ other classes. Two counts, both per km² of map:
 
 The GT maps' own counts are the reference: an aggregated map has a few of each (lidar
 shadows), a speckled prediction many more.
+
+Where a plan goes, the road's edge matters more than its area: the road boundary error
+(:func:`road_boundary_error_m`) is the average symmetric distance, in metres, between the
+prediction's road boundary and GT's inside the area GT knows, per band of distance to the scan
+if asked; a road drawn too wide or too narrow by k pixels scores k pixels.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import math
 import cv2
 import numpy as np
 
+from stages.core.distance import euclidean_distance_px
 from stages.core.geometry import CAR_HALF_WIDTH_M, CAR_LENGTH_M
 
 #: A car's footprint (m²): road smaller than this is no road a car could stand on, and a
@@ -102,3 +108,83 @@ def speckle_per_km2(maps: np.ndarray, m_per_px: float) -> tuple[float, float]:
     km2 = maps.shape[1] * maps.shape[2] * m_per_px * m_per_px / 1e6
     islands, holes = counts.mean(axis=0) / km2
     return float(islands), float(holes)
+
+
+def road_boundary(classes: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the road pixels of ``classes`` (H, W, compact) with a 4-neighbour that
+    ``known`` (H, W) bool says is known and ``classes`` says is not road.
+
+    Road beside an unknown pixel or the image border is no boundary: nothing says where the
+    road ends there.
+    """
+    road = classes == 1
+    other = known & ~road
+    edge = np.zeros_like(road)
+    edge[1:] |= other[:-1]
+    edge[:-1] |= other[1:]
+    edge[:, 1:] |= other[:, :-1]
+    edge[:, :-1] |= other[:, 1:]
+    return road & known & edge
+
+
+def _distance_to_px(boundary: np.ndarray) -> np.ndarray:
+    """(H, W) float64 pixels to the nearest True pixel of ``boundary``; the image's diagonal
+    everywhere when it has none (as far as a boundary inside the image could be)."""
+    if not boundary.any():
+        return np.full(boundary.shape, math.hypot(*boundary.shape))
+    return euclidean_distance_px(~boundary)
+
+
+def road_boundary_error_m(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    m_per_px: float,
+    band_m: np.ndarray | None = None,
+    bands_m: tuple[tuple[float, float], ...] = ((0.0, math.inf),),
+) -> list[tuple[float, int]]:
+    """Road boundary error: the average symmetric distance (m) between the predicted and the
+    GT road boundaries inside the area GT knows, per band.
+
+    A boundary pixel (:func:`road_boundary`) is a road pixel beside a known non-road pixel, both
+    inside GT's known area, for the prediction as for GT. Each boundary pixel of either map
+    contributes its distance to the nearest boundary pixel of the other map (anywhere in the
+    frame); a band's error is the mean over the boundary pixels of both maps that lie in it,
+    pooled over frames (the average symmetric surface distance). Identical maps give 0; a road
+    drawn 3 px too wide gives ``3 * m_per_px``; a map with no road boundary where GT has one
+    scores each of GT's boundary pixels at the image's diagonal, the worst a boundary inside
+    the image could be, so missing a boundary never scores better than drawing it badly.
+
+    Parameters
+    ----------
+    pred, gt : (N, H, W) uint8
+        Compact class maps (road = 1, unknown = 0): the prediction and the aggregated map.
+    m_per_px : float
+        Metres per pixel.
+    band_m : (N, H, W) float, optional
+        The value that places a pixel in a band (e.g. its distance to the scan, metres); with
+        ``bands_m``, each ``(lo, hi)`` taking ``lo < v <= hi`` (``0 <= v <= hi`` when ``lo`` is 0).
+    bands_m : tuple of (lo, hi)
+        The bands; the default, one band of everything, needs no ``band_m``.
+
+    Returns
+    -------
+    list of (error_m, boundary_px)
+        Per band: the error (NaN where neither map has a boundary pixel in the band) and the
+        number of boundary pixels (both maps) it averages.
+    """
+    pred, gt = np.asarray(pred), np.asarray(gt)
+    if pred.shape != gt.shape or pred.ndim != 3:
+        raise ValueError(f"pred and gt must be (N, H, W) of one shape, not {pred.shape} and {gt.shape}")
+    if band_m is None:
+        band_m = np.zeros(gt.shape)
+    sums, counts = np.zeros(len(bands_m)), np.zeros(len(bands_m), dtype=np.int64)
+    for p, g, v in zip(pred, gt, band_m, strict=True):
+        known = g != 0
+        b_pred, b_gt = road_boundary(p, known), road_boundary(g, known)
+        d_pred, d_gt = _distance_to_px(b_gt)[b_pred], _distance_to_px(b_pred)[b_gt]
+        d, at = np.concatenate([d_pred, d_gt]), np.concatenate([v[b_pred], v[b_gt]])
+        for i, (lo, hi) in enumerate(bands_m):
+            sel = (at <= hi) & ((at > lo) if lo > 0 else (at >= lo))
+            sums[i] += d[sel].sum()
+            counts[i] += int(sel.sum())
+    return [(float(s / n * m_per_px) if n else math.nan, int(n)) for s, n in zip(sums, counts, strict=True)]
