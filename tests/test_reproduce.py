@@ -234,6 +234,8 @@ def _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner):
         report = study(name).run(inputs, **params)
         assert report.markdown.count("\n|") >= 2 or name == "bf16", (name, report.markdown)
         assert "nan [" not in report.markdown, (name, report.markdown)
+        if name == "seen-obstacles":  # the model's map under the planner's rule, with its own obstacles kept too
+            assert "| the planner's rule, the map's own obstacles kept |" in report.markdown, report.markdown
         if name == "road-iou-by-distance":  # both tables, and the boundary error's paired intervals
             assert report.markdown.count("Road boundary error") == 2 and "| ours |" in report.markdown, report.markdown
     assert (tmp_path / "data" / "studies" / "val_frames_seq00.plan.h5").exists()  # val-table1's own plans

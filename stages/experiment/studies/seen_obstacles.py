@@ -12,7 +12,9 @@ definitions): compliant plans of all frames, non-compliant plans (whole and firs
 failed plans, branch F1 of the mask's road arms against GT's, and ms per frame.
 
 Variants: the shipped mask; the shipped mask with the scan's seen non-road pixels kept as
-obstacles; odd (centred) kernels of several sizes, with and without kept obstacles. The
+obstacles; odd (centred) kernels of several sizes, with and without kept obstacles; for the
+model's map also the planner's rule now (issue 24's fix) with and without the map's own known
+non-road kept as obstacles (issue 43: a parked car the model paints stays an obstacle). The
 yardstick (GT's drivable area, GT's arms) never moves: only the planner's mask does.
 """
 
@@ -46,15 +48,22 @@ class MaskVariant:
     closing_m: tuple[float, float] | None  # (dilate, erode) m; None: the layer's shipped sizes
     odd: bool
     keep_seen: bool
+    keep_own: bool = False  # the class map's own known non-road stays non-drivable (GT's rule)
 
 
-def _variants(m_per_px: float) -> list[MaskVariant]:
-    """The shipped mask, and odd closings given in pixels of this resolution."""
+def _variants(m_per_px: float, kind: str) -> list[MaskVariant]:
+    """The mask before issue 24 ("shipped"), odd closings given in pixels of this resolution,
+    and for a map the planner's rule now (odd kernels of its closing, seen obstacles kept) with
+    and without the map's own obstacles kept: a parked car the model paints stays an obstacle
+    (issue 43's question)."""
     out = [MaskVariant("shipped", None, False, False), MaskVariant("shipped, seen obstacles kept", None, False, True)]
     for d_px, e_px in ((5, 5), (7, 7), (9, 9), (9, 7), (11, 9), (13, 11), (15, 13)):
         for keep in (False, True):
             name = f"odd {d_px}/{e_px} px" + (", seen obstacles kept" if keep else "")
             out.append(MaskVariant(name, (d_px * m_per_px, e_px * m_per_px), True, keep))
+    if kind == "map":
+        out.append(MaskVariant("the planner's rule (odd, seen obstacles kept)", None, True, True))
+        out.append(MaskVariant("the planner's rule, the map's own obstacles kept", None, True, True, keep_own=True))
     return out
 
 
@@ -72,7 +81,8 @@ def _run(maps: list[np.ndarray], scans: list[np.ndarray], gts: list[np.ndarray],
     for k in range(n):
         area = drivable_area(maps[k], m_per_px=geom.m_per_px, kind=kind, ego_px=geom.ego_px,
                              closing_m=v.closing_m if v.closing_m is not None else CLOSING_M[kind], odd_kernels=v.odd,
-                             obstacles=_seen_obstacles(scans[k]) if v.keep_seen else None)  # fmt: skip
+                             obstacles=_seen_obstacles(scans[k]) if v.keep_seen else None,
+                             keep_obstacles=v.keep_own)  # fmt: skip
         drivable = component_at(area, geom.ego_px[0], geom.ego_px[1], search_px=4.0 / geom.m_per_px)
         graph = skeleton_graph(drivable, m_per_px=geom.m_per_px, cfg=SkeletonConfig())
         arms = road_arms(drivable, geom.ego_px, geom.m_per_px).flag_unknown(gts[k])
@@ -113,7 +123,7 @@ def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
     for label, kind, maps in layers:
         md.append(f"\n### {label} (shipped closing {CLOSING_M[kind][0]} / {CLOSING_M[kind][1]} m)\n")
         rows = []
-        for v in _variants(geom.m_per_px):
+        for v in _variants(geom.m_per_px, kind):
             r = _run(maps, scans, gts, goals, kind, v, geom, cfg, gt_arms)
             keys = ("compliant_pct", "noncompliant_pct", "noncompliant_10m_pct", "failed_pct", "branch_f1_pct")
             rows.append([v.name, *(f"{r[k]:.1f}" for k in keys), f"{r['ms']:.0f}"])
