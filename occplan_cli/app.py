@@ -7,6 +7,7 @@ load torch.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -402,7 +403,7 @@ def _point_stats(root: Path, seq: int, every: int, json_out: Path | None) -> Non
         counts, scans = semantickitti_point_counts(root, seq, every=every, progress=update)
     share_rows = point_share_rows(counts)
     rows = [[str(r.raw_id), r.name, f"{100 * r.share:.3f}", f"{100 * r.published:.3f}",
-             "-" if r.ratio != r.ratio else f"{r.ratio:.2f}"] for r in share_rows]  # fmt: skip
+             "-" if math.isnan(r.ratio) else f"{r.ratio:.2f}"] for r in share_rows]  # fmt: skip
     title = f"SemanticKITTI seq {seq:02d}: share of {int(counts.sum()):,} labelled points in {scans} scans"
     console.print(_table(title, ["id", "class", "share (%)", "published, 00-10 (%)", "ratio"], rows))
     if json_out is not None:
@@ -1243,7 +1244,7 @@ def reproduce(
         typer.Option(
             "--study",
             help="Instead of the tables: one study on val of the tables' data and models "
-            "(results/studies/NAME.md; docs/experiments.md says what each asks).",
+            "(results/studies/NAME.md; docs/studies.md says what each asks).",
         ),
     ] = None,  # fmt: skip
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,

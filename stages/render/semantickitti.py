@@ -146,9 +146,10 @@ class SemanticKittiRenderer:
         keep = ~np.isin(ids, L.DROPPED_AT_RENDER)
         scan_ego = transform_points(invert_rigid(world_from_ego) @ world_from_velo, xyz[keep])
         rep = one_per_cell(scan_ego, self.geom)
-        lidar = bev_from_points(scan_ego[rep], ids[keep][rep], self.geom)
+        rep_ids = ids[keep][rep]
+        lidar = bev_from_points(scan_ego[rep], rep_ids, self.geom)
         canvas = BevCanvas(self.geom, world_from_ego)
         for k in self.window(frame):
             canvas.add(*self._static_world(k))  # the raster skips what falls outside the view (no copy here)
-        labelled = float(np.count_nonzero(ids[keep][rep])) / max(len(rep), 1)
+        labelled = float(np.count_nonzero(rep_ids)) / max(len(rep), 1)
         return RenderedFrame(lidar, canvas.image, len(xyz), labelled)

@@ -27,6 +27,7 @@ import numpy as np
 
 from stages.core import labels as L
 from stages.io import kitti360 as K
+from stages.io.artifacts import write_text_atomic
 from stages.synth.lidar import LidarConfig, SceneIndex, index_scene, simulate_scan
 from stages.synth.town import TownConfig, frame_positions, make_route, make_town
 
@@ -424,12 +425,9 @@ def generate_sequence(
         time.perf_counter() - t0,
     )
     m = marker_path(root, seq)
-    m.parent.mkdir(parents=True, exist_ok=True)
     info = {"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec), "summary": asdict(summary),
             "sensor": {"lidar": asdict(lidar), "pose_from_velo": d.rig.tolist()}}  # fmt: skip
-    tmp = m.with_name(m.name + ".partial")
-    tmp.write_text(json.dumps(info, indent=1, default=str))
-    os.replace(tmp, m)
+    write_text_atomic(m, json.dumps(info, indent=1, default=str))
     return summary
 
 
@@ -480,10 +478,7 @@ def generate_semantickitti_sequence(
     shutil.rmtree(stage)
     summary = SynthSummary(seq, spec.n_frames, 0, 0, n_points / spec.n_frames, float(d.s_frames[-1]),
                            time.perf_counter() - t0)  # fmt: skip
-    m = semantickitti_marker_path(root, seq)
-    m.parent.mkdir(parents=True, exist_ok=True)
-    tmp = m.with_name(m.name + ".partial")
-    tmp.write_text(json.dumps({"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec),
-                               "summary": asdict(summary)}, indent=1, default=str))  # fmt: skip
-    os.replace(tmp, m)
+    write_text_atomic(semantickitti_marker_path(root, seq),
+                      json.dumps({"format_version": SYNTH_FORMAT_VERSION, "spec": asdict(spec),
+                                  "summary": asdict(summary)}, indent=1, default=str))  # fmt: skip
     return summary
