@@ -99,6 +99,25 @@ def test_a_label_file_of_another_point_count_is_one_line(rendered, tmp_path):
     assert "its scan has" in res.output and not (tmp_path / "f.h5").exists()
 
 
+def test_a_label_id_semantickitti_does_not_define_is_one_line(rendered, tmp_path):
+    """A raw id outside the dataset's table (7: no class) is refused naming the .label file,
+    not mapped to some class."""
+    import shutil
+
+    root, _ = rendered
+    copy = tmp_path / "SemanticKITTI"
+    shutil.copytree(root, copy)
+    label = copy / "sequences" / f"{SEQ:02d}" / "labels" / "000003.label"
+    packed = np.fromfile(label, dtype="<u4")
+    packed[0] = 7
+    packed.tofile(label)
+    res = runner.invoke(app, ["render", "--dataset", "semantickitti", "--root", str(copy), "--seq", str(SEQ), "--out",
+                              str(tmp_path / "f.h5"), *GEOM_ARGS], env={"COLUMNS": "250"})  # fmt: skip
+    lines = [line for line in res.output.splitlines() if line.strip()]
+    assert res.exit_code == 2 and len(lines) == 1 and "000003.label" in res.output, res.output
+    assert "label id 7" in res.output and not (tmp_path / "f.h5").exists()
+
+
 def test_one_town_in_both_layouts_renders_alike(tiny_root, tmp_path):
     """The tests' tiny town written in SemanticKITTI's layout (the same drive, scans and labels
     as its KITTI-360 copy) renders as that copy does, at the frames' own geometry (256 px at
