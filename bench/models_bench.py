@@ -71,7 +71,7 @@ def _train_rate(name: str, setting: str, frames: Path | None, steps: int, thread
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     tcfg = PRESETS["quick"].train
-    x, y = _pairs(frames, tcfg.work_px, tcfg.batch_size)
+    x, y = _pairs(frames, tcfg.work_px or 256, tcfg.batch_size)
     model = build_model(name, model_config(name, "quick"))
     if "channels-last" in setting:
         model = model.to(memory_format=torch.channels_last)
@@ -109,7 +109,7 @@ def _training_throughput(args: argparse.Namespace) -> None:
     native = cpu_bf16_native()
     settings = ["fp32", "fp32 + channels-last", "bf16", "bf16 + channels-last",
                 *([] if args.no_compile else [f"{shipped} + compile"])]  # fmt: skip
-    print(f"\ntraining, quick preset: batch {tcfg.batch_size} at {tcfg.work_px} px, images/s (median of "
+    print(f"\ntraining, quick preset: batch {tcfg.batch_size} at {tcfg.work_px or 256} px, images/s (median of "
           f"{args.steps} steps; {threads} threads unless named). This CPU runs bf16 "
           f"{'natively' if native else 'emulated (no AVX-512 BF16 / AMX)'}: the preset trains in "
           f"{shipped}.")  # fmt: skip
@@ -158,7 +158,7 @@ def main() -> None:
     for preset in ("quick", "paper"):
         if args.skip_inference or (preset == "paper" and args.skip_paper):
             continue
-        px = PRESETS[preset].train.work_px
+        px = PRESETS[preset].train.work_px or 256  # 0: the frames' size, 256 px here
         x = _inputs(args.frames, px, 8)
         for name in model_names():
             model = build_model(name, model_config(name, preset))

@@ -430,8 +430,8 @@ def test_deepfill_starts_seeing_its_input():
     for seed in (0, 1):
         torch.manual_seed(seed)
         model = build_model("deepfillv2", model_config("deepfillv2", "quick"))
-        x = torch.randint(0, 12, (2, 64, 64))
-        x[:, :, :32] = 0
+        x = torch.randint(0, 12, (2, 256, 256))  # the frames' size: the quick stages run at half of it
+        x[:, :, :128] = 0
         with torch.no_grad():
             _, _, coarse, refined = model._run(x)
         for scores in (coarse, refined):

@@ -52,7 +52,8 @@ def decode(scores: torch.Tensor) -> torch.Tensor:
 
 def straight_through(probs: torch.Tensor) -> torch.Tensor:
     """Hard one-hot of ``probs`` (B, C, H, W) in the forward pass, the gradient of ``probs`` backwards."""
-    hard = F.one_hot(probs.argmax(dim=1), probs.shape[1]).permute(0, 3, 1, 2).to(probs.dtype)
+    # max's indices are argmax's, ~3x faster over NCHW's channel axis on the CPU (see decode).
+    hard = F.one_hot(probs.max(dim=1).indices, probs.shape[1]).permute(0, 3, 1, 2).to(probs.dtype)
     return hard + probs - probs.detach()
 
 

@@ -37,6 +37,11 @@ def _pool(compact, factor, n_classes):  # noqa: ANN001, ANN202
     return out
 
 
+def work_size(work_px: int, frames_px: int) -> int:
+    """The side a network sees for frames of ``frames_px``: ``work_px``, 0 meaning the frames' own."""
+    return frames_px if work_px == 0 else work_px
+
+
 def pool_classes(compact: np.ndarray, factor: int) -> np.ndarray:
     """Downsample (..., H, W) compact maps by ``factor``: each block takes its most frequent
     known class, unknown only when the block has no known pixel (a scan's few points survive)."""
@@ -61,7 +66,8 @@ _LOADED: dict[tuple[tuple[str, ...], str, int], tuple[np.ndarray, np.ndarray, Be
 
 
 def load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray, np.ndarray, BevGeometry]:
-    """All frames of ``split`` from the files: x (N, work_px, work_px) scans, y maps, uint8 compact.
+    """All frames of ``split`` from the files: x (N, px, px) scans, y maps, uint8 compact, with
+    px = ``work_px`` (the frames' own size when 0).
 
     Memoised per process by the files' content hashes (the arrays are not copied: treat them
     as read-only).
@@ -83,12 +89,13 @@ def _load_pairs(files: list[Path], split: str, work_px: int) -> tuple[np.ndarray
                 geom = g
             elif g != geom:
                 raise InputError(path, f"has BEV geometry {g}, the other frames files have {geom}")
-            if g.size_px % work_px:
-                raise InputError(path, f"frames of {g.size_px} px cannot be pooled to {work_px} px")
+            px = work_size(work_px, g.size_px)
+            if g.size_px % px:
+                raise InputError(path, f"frames of {g.size_px} px cannot be pooled to {px} px")
             rows = split_rows(f["split"][...], split)
             if len(rows) == 0:
                 continue
-            factor = g.size_px // work_px
+            factor = g.size_px // px
             for k in range(0, len(rows), 256):
                 chunk = np.sort(rows)[k : k + 256]
                 xs.append(pool_classes(to_compact(f["lidar"][chunk]), factor))

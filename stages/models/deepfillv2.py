@@ -33,10 +33,12 @@ from stages.models.common import (
     encode_target,
     hinge_d_loss,
     hinge_g_loss,
+    init_weights,
     masked_cross_entropy,
     masked_l1,
     straight_through,
 )
+from stages.models.full_size import ScoreRefiner, pool_classes_torch
 from stages.models.spec import ModelSpec
 
 #: ``1 / sqrt(E[(ELU(f) * sigmoid(g))^2])`` for f, g ~ N(0, 1): the weight std, times
@@ -164,6 +166,27 @@ class DeepFillGenerator(nn.Module):
         return coarse, refined
 
 
+class DeepFillHalfSize(nn.Module):
+    """DeepFill's two stages on the class-pooled half-size scan, its refined scores brought to
+    the frames' size by a :class:`~stages.models.full_size.ScoreRefiner` that sees the full-size
+    scan; the coarse scores are upsampled bilinearly (their loss is taken at full size).
+    Same call as :class:`DeepFillGenerator`.
+    """
+
+    def __init__(self, core: DeepFillGenerator, width: int, n_blocks: int = 1) -> None:
+        super().__init__()
+        self.core = core
+        self.refiner = ScoreRefiner(core.cfg.out_ch, width, n_blocks)
+
+    def forward(self, known_onehot: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        full_onehot = torch.cat([mask, known_onehot * (1 - mask)], dim=1)  # the scan, unknown = channel 0
+        half = pool_classes_torch(full_onehot.argmax(dim=1))
+        half_known, half_seen = encode_target(half)
+        coarse, refined = self.core(half_known, 1.0 - half_seen)
+        coarse_full = F.interpolate(coarse, size=mask.shape[-2:], mode="bilinear", align_corners=False)
+        return coarse_full, self.refiner(full_onehot, refined)
+
+
 class SNPatchGan(nn.Module):
     """6 spectral-normalised 5 x 5 stride-2 convs, LeakyReLU 0.2; output flattened."""
 
@@ -200,6 +223,11 @@ class DeepFillV2Config:
     w_gan: float = 1.0
     recon: str = "ce"
     init_gain: float = GATED_ELU_GAIN
+    #: Channels of a full-size branch (:class:`DeepFillHalfSize`): both stages run on the
+    #: half-size scan and the refined scores are brought to the frames' size; 0 runs them at
+    #: the work size itself.
+    refiner_width: int = 0
+    refiner_blocks: int = 1
 
 
 class DeepFillV2Model(InpaintModel):
@@ -217,7 +245,10 @@ class DeepFillV2Model(InpaintModel):
         if cfg.recon not in RECON_LOSSES:
             choices = ", ".join(RECON_LOSSES)
             raise ValueError(f"unknown DeepFillv2 reconstruction loss {cfg.recon!r}; choose from {choices}")
-        self.generator = DeepFillGenerator(DeepFillConfig(N_KNOWN + 2, N_KNOWN, cfg.cnum, cfg.d_cnum))
+        core = DeepFillGenerator(DeepFillConfig(N_KNOWN + 2, N_KNOWN, cfg.cnum, cfg.d_cnum))
+        self.generator: nn.Module = (
+            DeepFillHalfSize(core, cfg.refiner_width, cfg.refiner_blocks) if cfg.refiner_width else core
+        )
         self.discriminator = SNPatchGan(N_KNOWN + 1, cfg.d_cnum)
         self.cfg = cfg
         # N(0, 0.02) suits networks with a norm after every conv. DeepFill has none: through its
@@ -226,6 +257,8 @@ class DeepFillV2Model(InpaintModel):
         # of biases; either way the net starts blind to its input (docs/models.md). The
         # discriminator keeps PyTorch's default: spectral norm rescales its weights anyway.
         init_gated(self.generator, cfg.init_gain)
+        if isinstance(self.generator, DeepFillHalfSize):  # a normalised branch: its residual starts near 0
+            init_weights(self.generator.refiner)
 
     def _run(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         known_onehot, known = encode_target(x)  # the input's observed classes
@@ -278,5 +311,5 @@ class DeepFillV2Model(InpaintModel):
 
 SPEC = ModelSpec(
     "deepfillv2", "DeepFillv2", 10, DeepFillV2Config, DeepFillV2Model,
-    quick={"cnum": 12, "d_cnum": 16}, tiny={"cnum": 8, "d_cnum": 8},
+    quick={"cnum": 12, "d_cnum": 16, "refiner_width": 16}, tiny={"cnum": 8, "d_cnum": 8, "refiner_width": 8},
 )  # fmt: skip

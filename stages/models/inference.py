@@ -11,7 +11,7 @@ import torch
 
 from stages.core.labels import from_compact, to_compact
 from stages.models.base import InpaintModel
-from stages.models.data import pool_classes
+from stages.models.data import pool_classes, work_size
 
 
 def predict_maps(
@@ -19,10 +19,11 @@ def predict_maps(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N, H, W) KITTI-360 id scans -> (N, H, W) predicted ids and road probabilities (float16).
 
-    The scans are pooled to the model's ``work_px``; its class scores are upsampled bilinearly
-    back to the frames' size before the argmax and the softmax (:meth:`InpaintModel.predict`).
+    The scans are pooled to the model's ``work_px`` (0: none, the network sees the frames'
+    size); its class scores are upsampled bilinearly back to the frames' size before the argmax
+    and the softmax (:meth:`InpaintModel.predict`).
     """
-    factor = lidar_ids.shape[-1] // work_px
+    factor = lidar_ids.shape[-1] // work_size(work_px, lidar_ids.shape[-1])
     x = torch.from_numpy(pool_classes(to_compact(lidar_ids), factor)).long().to(device)
     ctx = torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else nullcontext()
     with torch.no_grad(), ctx:

@@ -121,6 +121,7 @@ class OursModel(InpaintModel):
 
 SPEC = ModelSpec(
     "ours", "Ours", 40, OursConfig, OursModel,
-    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2, "nce_patches": 128},
+    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2, "nce_patches": 128,
+           "local_enhancer": True},
     tiny={"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 1, "nce_patches": 16},
 )  # fmt: skip

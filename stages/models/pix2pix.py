@@ -20,6 +20,7 @@ from stages.models.common import (
     init_weights,
     masked_l1,
 )
+from stages.models.full_size import HalfSizeGenerator
 from stages.models.spec import ModelSpec
 
 
@@ -154,6 +155,11 @@ class Pix2PixConfig:
     ndf: int = 64
     n_layers_d: int = 3
     w_l1: float = 100.0
+    #: Channels of a full-size branch (:mod:`stages.models.full_size`): with it the U-Net runs
+    #: on the half-size scan (``num_downs`` for that size) and its scores are refined to the
+    #: frames' size; 0 runs the U-Net at the work size itself.
+    refiner_width: int = 0
+    refiner_blocks: int = 1
 
 
 class Pix2PixModel(InpaintModel):
@@ -163,7 +169,10 @@ class Pix2PixModel(InpaintModel):
 
     def __init__(self, cfg: Pix2PixConfig) -> None:
         super().__init__()
-        self.generator = UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.num_downs))
+        unet = UnetGenerator(UnetConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.num_downs))
+        self.generator: nn.Module = (
+            HalfSizeGenerator(unet, N_KNOWN, cfg.refiner_width, cfg.refiner_blocks) if cfg.refiner_width else unet
+        )
         self.discriminator = PatchGan(PatchGanConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d))
         self.cfg = cfg
         init_weights(self)

@@ -51,6 +51,10 @@ class GeneratorConfig:
     n_downsample: int = 4
     n_blocks: int = 9
     local_enhancer: bool = False
+    #: Kernel of the local enhancer's two full-size convolutions (pix2pixHD: 7).
+    local_kernel: int = 7
+    #: ResNet blocks of the local enhancer's branch (pix2pixHD: 3).
+    local_blocks: int = 3
 
 
 class GlobalGenerator(nn.Module):
@@ -122,17 +126,19 @@ class LocalEnhancer(nn.Module):
         super().__init__()
         if cfg.ngf % 2:
             raise ValueError(f"a local enhancer needs an even ngf (its branch has ngf / 2 channels), not {cfg.ngf}")
-        g = cfg.ngf // 2
+        g, k = cfg.ngf // 2, cfg.local_kernel
+        if k % 2 == 0:
+            raise ValueError(f"the local enhancer's kernel must be odd, not {k}")
         self.global_g = GlobalGenerator(GeneratorConfig(cfg.in_ch, cfg.out_ch, cfg.ngf, cfg.n_downsample, cfg.n_blocks))
         self.global_g.head = nn.Identity()  # its output conv is the enhancer's (pix2pixHD drops it too)
         self.down = nn.Sequential(
-            nn.ReflectionPad2d(3), nn.Conv2d(cfg.in_ch, g, 7), _norm(g), nn.ReLU(True),
+            nn.ReflectionPad2d(k // 2), nn.Conv2d(cfg.in_ch, g, k), _norm(g), nn.ReLU(True),
             nn.Conv2d(g, 2 * g, 3, stride=2, padding=1), _norm(2 * g), nn.ReLU(True),
         )  # fmt: skip
         self.up = nn.Sequential(
-            ResnetBlock(2 * g), ResnetBlock(2 * g), ResnetBlock(2 * g),
+            *[ResnetBlock(2 * g) for _ in range(cfg.local_blocks)],
             nn.ConvTranspose2d(2 * g, g, 3, stride=2, padding=1, output_padding=1), _norm(g), nn.ReLU(True),
-            nn.ReflectionPad2d(3), nn.Conv2d(g, cfg.out_ch, 7),
+            nn.ReflectionPad2d(k // 2), nn.Conv2d(g, cfg.out_ch, k),
         )  # fmt: skip
         self.nce_layers = self.global_g.nce_layers
         self.nce_channels = self.global_g.nce_channels
@@ -232,6 +238,8 @@ class HDNetworksConfig:
     n_downsample: int = 4
     n_blocks: int = 9
     local_enhancer: bool = False
+    local_kernel: int = 7
+    local_blocks: int = 3
     ndf: int = 64
     n_layers_d: int = 3
     num_d: int = 2
@@ -239,9 +247,8 @@ class HDNetworksConfig:
 
 def build_hd_networks(cfg: HDNetworksConfig) -> tuple[GlobalGenerator | LocalEnhancer, MultiscaleDiscriminator]:
     """Generator (one-hot input -> known-class scores) and conditional discriminator on (input, map)."""
-    g = build_generator(
-        GeneratorConfig(N_CLASSES, N_KNOWN, cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer)
-    )
+    sizes = (cfg.ngf, cfg.n_downsample, cfg.n_blocks, cfg.local_enhancer, cfg.local_kernel, cfg.local_blocks)
+    g = build_generator(GeneratorConfig(N_CLASSES, N_KNOWN, *sizes))
     d = MultiscaleDiscriminator(DiscriminatorConfig(N_CLASSES + N_KNOWN, cfg.ndf, cfg.n_layers_d, cfg.num_d))
     return g, d
 
@@ -293,6 +300,7 @@ class Pix2PixHDModel(InpaintModel):
 
 SPEC = ModelSpec(
     "pix2pixhd", "Pix2PixHD", 30, Pix2PixHDConfig, Pix2PixHDModel,
-    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2},
+    quick={"ngf": 16, "n_downsample": 3, "n_blocks": 3, "ndf": 16, "n_layers_d": 2, "num_d": 2,
+           "local_enhancer": True},
     tiny={"ngf": 8, "n_downsample": 2, "n_blocks": 1, "ndf": 8, "n_layers_d": 2, "num_d": 2},
 )  # fmt: skip

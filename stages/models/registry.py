@@ -74,7 +74,9 @@ class TrainConfig:
         lr constant, then linear to 0 (the paper: 100 + 100).
     work_px : int
         Side the networks see; frames are pooled down to it (class-aware) and predictions
-        are expanded back to the frames' size.
+        are expanded back to the frames' size. 0: the frames' own size (no pooling; a network
+        may still run part of itself at half size and bring its output back with a learned
+        full-size branch, :mod:`stages.models.full_size`).
     images_per_epoch : int
         Images an epoch visits (a fresh random subset each epoch); 0 = every train frame.
         Lets the quick preset train for a fixed time however many frames the data has.
@@ -122,10 +124,12 @@ class Preset:
 
 
 #: ``paper``: the paper's schedule and the reference network sizes at 256 px (a GPU job).
-#: ``quick``: CPU-sized networks at 128 px and a short schedule that still learns: 6 epochs of
-#: 1,200 images drawn afresh from the train split each epoch (7,200 images per model, whatever
-#: the data's size), bfloat16 autocast on the CPU; the discriminators are kept small on purpose
-#: (at ngf 16 a 64-channel D was ~80 % of a step).
+#: ``quick``: CPU-sized networks whose outputs have the frames' size (256 px: each model's
+#: core runs at half size or is a small full-size network, plus a full-size branch; the spec's
+#: ``quick`` sizes) and a short schedule that still learns: 6 epochs of 1,200 images drawn
+#: afresh from the train split each epoch (7,200 images per model, whatever the data's size),
+#: bfloat16 autocast where the CPU runs it natively; the discriminators are kept small on
+#: purpose (at ngf 16 a 64-channel D was ~80 % of a step) and judge the full-size maps.
 PRESETS: dict[str, Preset] = {
     "paper": Preset(TrainConfig()),
     "quick": Preset(
@@ -134,7 +138,7 @@ PRESETS: dict[str, Preset] = {
             epochs_decay=3,
             batch_size=4,
             lr=2e-4,
-            work_px=128,
+            work_px=0,
             images_per_epoch=1200,
             cpu_bf16=True,
             val_frames=400,

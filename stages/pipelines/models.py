@@ -173,10 +173,7 @@ def train_model(
     try:
         val_x, val_y, _ = load_pairs(frames_files, "val", tcfg.work_px)
     except InputError:
-        val_x, val_y = (
-            np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
-            np.zeros((0, tcfg.work_px, tcfg.work_px), np.uint8),
-        )
+        val_x, val_y = np.zeros((0, *train_x.shape[1:]), np.uint8), np.zeros((0, *train_x.shape[1:]), np.uint8)
     if tcfg.val_frames and len(val_x) > tcfg.val_frames:  # evenly spread, the same every epoch
         keep = np.linspace(0, len(val_x) - 1, tcfg.val_frames).astype(int)
         val_x, val_y = val_x[keep], val_y[keep]
@@ -200,7 +197,7 @@ def train_model(
     res = train(
         model, (train_x, train_y), (val_x, val_y), tcfg, run_dir, device=dev, resume=resume, progress=progress,
         on_epoch=on_epoch, checkpoint_every_s=checkpoint_every_s,
-        val_figures=val_map_figures(BevGeometry(tcfg.work_px, geom.m_per_px * geom.size_px / tcfg.work_px)),
+        val_figures=val_map_figures(BevGeometry(train_x.shape[-1], geom.m_per_px * geom.size_px / train_x.shape[-1])),
     )  # fmt: skip
     dd = init_distributed(dev)
     if dd.main:

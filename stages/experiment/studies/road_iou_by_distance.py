@@ -31,7 +31,7 @@ from stages.core.map_quality import road_boundary_error_m
 from stages.core.stats import percentile_interval
 from stages.experiment.studies import Study, StudyInputs, StudyReport, markdown_table
 from stages.metrics.score import Clusters, replicate_weights
-from stages.models.data import expand_classes, pool_classes
+from stages.models.data import expand_classes, pool_classes, work_size
 from stages.models.inference import predict_maps
 from stages.pipelines.diagnosis import VAL_FRAMES_PER_FILE, val_frames
 from stages.pipelines.models import load_trained, resolve_device
@@ -134,6 +134,7 @@ def run(inputs: StudyInputs, per_file_frames: int = VAL_FRAMES_PER_FILE) -> Stud
         row(name, pred)
         counts[name] = road_counts(pred, x, y)
         boundary[name] = boundary_sums(pred, y, geom.m_per_px)
+    work_px = work_size(work_px, geom.size_px)
     factor = geom.size_px // work_px
     row(f"GT at {work_px} px (a perfect model)", expand_classes(pool_classes(y, factor), factor))
     md.append(markdown_table(["row", *bands], table))
