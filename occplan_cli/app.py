@@ -871,6 +871,8 @@ def inpaint(
     with progress_bar("inpaint") as update:
         s = inpaint_file(model, frames, out, split=split, device=device, bf16=bf16, force=force, progress=update,
                          row=row)  # fmt: skip
+    if s.trained_on:
+        console.print(f"[yellow]warning:[/yellow] {s.trained_on}", highlight=False, soft_wrap=True)
     if s.resumed_frames:
         console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already inpainted")
     note = ""

@@ -277,6 +277,17 @@ def test_train_and_inpaint_cli(tiny_frames, tmp_path):
 
     note = "bf16 argmax agreement" if cpu_bf16_native() else "this CPU has no native bf16"
     assert "FPS at batch 1" in res.stderr and note in res.stderr
+    # Its own training frames: one warning line, read from the model's provenance, and exit 0.
+    assert res.stderr.count("warning:") == 1 and "sequence 0, which" in res.stderr, res.stderr
+    from stages.pipelines.models import trained_on_warning
+
+    elsewhere = {"source": "synthetic", "seq": 7, "root": str(tmp_path)}
+    assert trained_on_warning(out, maps, elsewhere) is None  # another sequence, another file
+    assert "sequence 7" in str(trained_on_warning(out, tiny_frames, elsewhere))  # the very file it trained on
+    with h5py.File(tiny_frames) as g:
+        root = json.loads(g.attrs["params"])["root"]
+    with h5py.File(out) as f:
+        assert json.loads(f.attrs["params"])["sequences"] == [{"source": "synthetic", "seq": 0, "root": root}]
     with h5py.File(maps) as f, h5py.File(tiny_frames) as g:
         assert f["pred"].shape == g["gt"].shape and f.attrs["fps"] > 0 and f.attrs["model"] == "Pix2Pix"
         known = g["lidar"][...] > 0

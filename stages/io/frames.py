@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import h5py
@@ -75,3 +76,14 @@ def create_frame_stacks(f: h5py.File, n: int, size: int) -> dict[str, h5py.Datas
             "gt": create_frame_dataset(f, "gt", n, (size, size), np.uint8),
             "scan_points": create_frame_dataset(f, "scan_points", n, (), np.int32),
             "labelled_fraction": create_frame_dataset(f, "labelled_fraction", n, (), np.float32)}  # fmt: skip
+
+
+def sequence_identity(f: h5py.File) -> dict[str, object]:
+    """Which recording a frames file renders: its source (``synthetic``, ``kitti360``,
+    ``semantickitti``), sequence number and dataset root, as a model's provenance keeps them
+    (``occplan inpaint`` warns on frames of a sequence its model trained on)."""
+    try:
+        root = json.loads(f.attrs.get("params", "{}")).get("root", "")
+    except (ValueError, TypeError, AttributeError):
+        root = ""
+    return {"source": str(f.attrs.get("source", "")), "seq": int(f.attrs.get("seq", -1)), "root": str(root)}

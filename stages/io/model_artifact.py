@@ -75,3 +75,17 @@ def read_model(path: str | Path) -> tuple[str, dict, dict, dict[str, torch.Tenso
             raise InputError(path, "has no weights group")
         f["weights"].visititems(visit)
         return str(f.attrs["model"]), config, train, state, geometry_of(f), log
+
+
+def training_provenance(path: str | Path) -> tuple[list[dict], set[str]]:
+    """The sequences a model trained on (``params.sequences``: source, seq, root; empty for a
+    model file written before they were recorded) and its input files' SHA-256."""
+    with open_artifact(path, "occplan.model") as f:
+        try:
+            params = json.loads(f.attrs.get("params", "{}"))
+            inputs = json.loads(f.attrs.get("inputs", "[]"))
+        except (ValueError, TypeError):
+            raise InputError(path, "is damaged: its params or inputs attribute is not JSON") from None
+    seqs = params.get("sequences", []) if isinstance(params, dict) else []
+    shas = {str(i.get("sha256")) for i in inputs if isinstance(i, dict)} if isinstance(inputs, list) else set()
+    return [s for s in seqs if isinstance(s, dict)], shas

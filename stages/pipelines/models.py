@@ -17,7 +17,7 @@ from stages.core.errors import InputError, first_line
 from stages.core.geometry import BevGeometry
 from stages.core.splits import split_rows
 from stages.io import artifacts as A
-from stages.io.frames import open_frames
+from stages.io.frames import open_frames, sequence_identity
 from stages.io.maps import create_map_stacks, create_maps, set_inference, write_map_frames
 from stages.io.model_artifact import read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
@@ -170,6 +170,10 @@ def train_model(
     mcfg, tcfg = resolve_training(model_name, preset, epochs=epochs, batch_size=batch_size, seed=seed,
                                   overrides=overrides)  # fmt: skip
     train_x, train_y, geom = load_pairs(frames_files, "train", tcfg.work_px)
+    sequences = []
+    for p in frames_files:
+        with open_frames(p) as f:
+            sequences.append(sequence_identity(f))
     try:
         val_x, val_y, _ = load_pairs(frames_files, "val", tcfg.work_px)
     except InputError:
@@ -203,7 +207,7 @@ def train_model(
     if dd.main:
         params = {"model": model_name, "preset": preset, "epochs": tcfg.epochs, "batch_size": tcfg.batch_size,
                   "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir),
-                  "precision": precision}  # fmt: skip
+                  "precision": precision, "sequences": sequences}  # fmt: skip
         write_model(
             out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
             inputs, force=True,
@@ -269,6 +273,27 @@ class InpaintSummary:
     resumed_frames: int = 0
     #: ``--bf16`` was asked for on a CPU that only emulates bf16 (several times slower): fp32 kept.
     bf16_emulated: bool = False
+    #: One line when the frames render a sequence the model trained on (its scores are not
+    #: those of a town it never saw), else None.
+    trained_on: str | None = None
+
+
+def trained_on_warning(model_file: Path, frames_file: Path, identity: dict[str, object]) -> str | None:
+    """A one-line warning when ``frames_file`` (of :func:`~stages.io.frames.sequence_identity`
+    ``identity``) renders a sequence ``model_file`` trained on, read from the model's
+    provenance: the same source, sequence and dataset root, or the very file."""
+    from stages.io.model_artifact import training_provenance
+
+    seqs, shas = training_provenance(model_file)
+
+    def same(s: dict) -> bool:
+        roots = {str(Path(str(r)).resolve()) if r else "" for r in (s.get("root"), identity.get("root"))}
+        return s.get("source") == identity["source"] and s.get("seq") == identity["seq"] and len(roots) == 1
+
+    if not any(same(s) for s in seqs) and A.sha256_file(frames_file) not in shas:
+        return None
+    return (f"{frames_file} renders {identity['source']} sequence {identity['seq']}, which {model_file} was trained "
+            "on (its train split): these maps are not of a town the model never saw")  # fmt: skip
 
 
 #: Frames per resumable part of ``occplan inpaint``.
@@ -291,6 +316,7 @@ def inpaint_file(
     dev = resolve_device(device)
     model, tcfg, model_geom, name = load_trained(model_file, dev)
     with open_frames(frames_file) as f:
+        trained_on = trained_on_warning(model_file, frames_file, sequence_identity(f))
         geom = A.geometry_of(f)
         if geom != model_geom:
             raise InputError(
@@ -338,4 +364,4 @@ def inpaint_file(
             write_map_frames(m, ids)
             parts.copy_into(m, ranges)
     parts.remove()
-    return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed, emulated)
+    return InpaintSummary(n, fps, dev_name, bf16, agreement, out, resumed, emulated, trained_on)
