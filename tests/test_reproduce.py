@@ -226,7 +226,8 @@ def _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner):
     res = runner.invoke(app, [*ARGS, "--study", "branches"], env={"COLUMNS": "200"})
     assert res.exit_code == 0 and "up to date study branches" in " ".join(res.output.split()), res.output
     inputs = _study_inputs(tmp_path)
-    small = {"risk": {"n": 8}, "topology": {"n": 4}, "seen-obstacles": {"n": 3}, "val-table1": {"workers": 1},
+    small = {"risk": {"n": 8}, "topology": {"n": 4}, "seen-obstacles": {"n": 3}, "own-obstacles": {"n": 4},
+             "val-table1": {"workers": 1},
              "road-iou-by-distance": {"per_file_frames": 4}, "work-size-ceiling": {"plans": 3, "per_file": 4},
              "bf16": {"steps": 2}}  # fmt: skip
     assert set(small) | {"branches"} == set(STUDY_MODULES)
@@ -236,6 +237,8 @@ def _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner):
         assert "nan [" not in report.markdown, (name, report.markdown)
         if name == "seen-obstacles":  # the model's map under the planner's rule, with its own obstacles kept too
             assert "| the planner's rule, the map's own obstacles kept |" in report.markdown, report.markdown
+        if name == "own-obstacles":  # every model both ways, and the adoption rule's verdict on Ours
+            assert "| ours |" in report.markdown and "adopt" in report.markdown, report.markdown
         if name == "road-iou-by-distance":  # both tables, and the boundary error's paired intervals
             assert report.markdown.count("Road boundary error") == 2 and "| ours |" in report.markdown, report.markdown
     assert (tmp_path / "data" / "studies" / "val_frames_seq00.plan.h5").exists()  # val-table1's own plans

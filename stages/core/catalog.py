@@ -32,7 +32,15 @@ DeviceName = Literal["auto", "cpu", "cuda"]
 DatasetName = Literal["kitti360", "semantickitti"]
 #: Studies of ``occplan reproduce --study`` (:data:`stages.experiment.studies.STUDY_MODULES`).
 StudyName = Literal[
-    "risk", "topology", "seen-obstacles", "val-table1", "road-iou-by-distance", "work-size-ceiling", "bf16", "branches"
+    "risk",
+    "topology",
+    "seen-obstacles",
+    "own-obstacles",
+    "val-table1",
+    "road-iou-by-distance",
+    "work-size-ceiling",
+    "bf16",
+    "branches",
 ]
 
 SPLIT_CHOICES: tuple[str, ...] = get_args(SplitName)

@@ -89,6 +89,7 @@ class FrameSkeleton:
 def skeletonize_frame(
     class_map: np.ndarray, layer: str, geom: BevGeometry, cfg: SkeletonConfig | None = None, *,
     scan: np.ndarray | None = None, rule: str = "fixed", with_arms: bool = True, with_graph: bool = True,
+    own_obstacles: bool | None = None,
 ) -> FrameSkeleton:  # fmt: skip
     """Drivable mask, skeleton graph and road arms (:mod:`~stages.planning.arms`) of one layer's class map.
 
@@ -98,13 +99,16 @@ def skeletonize_frame(
     prediction's own classes count). Without ``with_arms`` the road arms (a scoring figure,
     about a third of the time) are left empty: the online loop does not need them. Without
     ``with_graph`` the skeleton is not traced either (the risk mode traces its own, on its risk
-    set: :func:`risk_skeleton`).
+    set: :func:`risk_skeleton`). ``own_obstacles`` keeps the class map's own known non-road
+    out of the closing, the hole filling and the ego disc (None: the layer's rule,
+    :data:`KEEPS_OBSTACLES`; the own-obstacles study tries it on predictions).
     """
     if layer == "lidar":
         scan = class_map
     elif layer == "gt":
         scan = None  # the reference row: GT's own known obstacles, whatever one scan saw
-    opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=layer in KEEPS_OBSTACLES)
+    keep_own = layer in KEEPS_OBSTACLES if own_obstacles is None else own_obstacles
+    opts = mask_options(rule, layer_kind(layer), scan, own_obstacles=keep_own)
     obstacles = opts.pop("obstacles", None)
     area = drivable_area(class_map, m_per_px=geom.m_per_px, kind=layer_kind(layer), ego_px=geom.ego_px, **opts)  # type: ignore[arg-type]
     ex, ey, search = geom.ego_px[0], geom.ego_px[1], 4.0 / geom.m_per_px

@@ -26,6 +26,7 @@ STUDY_MODULES: dict[str, str] = {
     "risk": "risk",
     "topology": "topology",
     "seen-obstacles": "seen_obstacles",
+    "own-obstacles": "own_obstacles",
     "val-table1": "val_table1",
     "road-iou-by-distance": "road_iou_by_distance",
     "work-size-ceiling": "work_size_ceiling",
