@@ -22,7 +22,9 @@ def test_the_readme_is_short_and_narrow() -> None:
 
 def test_the_headline_table_is_generated_from_the_results_and_under_eight_columns() -> None:
     block = README.split("<!-- headline:start -->\n")[1].split("<!-- headline:end -->")[0]
-    want = headline_markdown(json.loads((ROOT / "results" / "table1.json").read_text()))
+    results = ROOT / "results"
+    want = headline_markdown(json.loads((results / "table1.json").read_text()),
+                             json.loads((results / "table2.json").read_text()))  # fmt: skip
     assert block == want, "README's headline differs from results/table1.json: paste headline_markdown's output"
     header = block.splitlines()[0]
     assert 2 <= header.count("|") - 1 < 8
@@ -33,6 +35,9 @@ def test_the_headline_of_a_failing_row_says_na_not_zero() -> None:
     doc = {"rows": {"X": {"frechet_px": {"all": {"value": None, "low": None, "high": None, "n": 0}}}}}
     row = headline_markdown(doc).splitlines()[2]
     assert row.startswith("| X | N/A") and " 0.0" not in row
+    hard = {"rows": {"X": {"compliant_pct": {"hard": {"value": 34.0, "low": 26.0, "high": 42.0, "n": 9}}}}}
+    table = headline_markdown(doc, hard).splitlines()
+    assert table[0].endswith("| Compliant hard % |") and table[2].endswith("| 34.0 ±8.0 |")
 
 
 def test_docs_name_no_commit_outside_the_history() -> None:

@@ -161,26 +161,34 @@ def differences_markdown(diffs: dict[str, dict[str, Estimate]], reference: str, 
     return "\n".join(lines) + "\n"
 
 
-def headline_markdown(table1: dict) -> str:
+#: The headline's one Table 2 column: compliant plans of the hard (turn) frames, where a plan
+#: has to drive into predicted space.
+HARD_COLUMN = ("compliant_pct", "hard", "Compliant hard %")
+
+
+def headline_markdown(table1: dict, table2: dict | None = None) -> str:
     """The README's headline table from a Table 1 JSON (``results/table1.json``): the model and
-    each :func:`~stages.metrics.registry.headline` metric, ``value ± half the 95 % interval``.
+    each :func:`~stages.metrics.registry.headline` metric, ``value ± half the 95 % interval``;
+    with ``table2`` (``results/table2.json``) also :data:`HARD_COLUMN`.
 
     At most seven columns, so it reads at 100 characters a line; every other figure is in the
     full tables (``results/README.md``)."""
     from stages.metrics.registry import headline
 
     metrics = headline()
-    header = ["Model", *(f"{m.short}" for m in metrics)]
+    header = ["Model", *(f"{m.short}" for m in metrics), *([HARD_COLUMN[2]] if table2 is not None else [])]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, cells in table1["rows"].items():
-        out = [name]
-        for m in metrics:
-            cell = cells.get(m.key, {}).get("all")
-            if cell is None or cell.get("value") is None:
-                out.append("N/A")
-                continue
-            v, lo, hi = cell["value"], cell.get("low"), cell.get("high")
-            half = (hi - lo) / 2 if lo is not None and hi is not None else None
-            out.append(f"{v:.1f}" if half is None else f"{v:.1f} ± {half:.1f}")
-        lines.append("| " + " | ".join(out) + " |")
+        picked = [cells.get(m.key, {}).get("all") for m in metrics]
+        if table2 is not None:
+            picked.append(table2["rows"].get(name, {}).get(HARD_COLUMN[0], {}).get(HARD_COLUMN[1]))
+        lines.append("| " + " | ".join([name, *map(_headline_cell, picked)]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _headline_cell(cell: dict | None) -> str:
+    if cell is None or cell.get("value") is None:
+        return "N/A"
+    v, lo, hi = cell["value"], cell.get("low"), cell.get("high")
+    half = (hi - lo) / 2 if lo is not None and hi is not None else None
+    return f"{v:.1f}" if half is None else f"{v:.1f} ±{half:.1f}"  # one space less: 7 columns in 100 characters
