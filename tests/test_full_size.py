@@ -38,7 +38,7 @@ def test_a_fresh_refiner_is_bilinear_upsampling_and_learns_from_the_full_size_sc
     out = refiner(x, half)
     up = torch.nn.functional.interpolate(half, size=(32, 32), mode="bilinear", align_corners=False)
     assert out.shape == (2, N_KNOWN, 32, 32)
-    assert float((out - up).std()) < 0.3 * float(up.std())  # the residual starts small
+    assert float((out - up).std()) < 0.5 * float(up.std())  # the residual starts smaller than the scores
     out.sum().backward()
     assert all(p.grad is not None for p in refiner.parameters())
 

@@ -13,9 +13,9 @@ refines their half-size class scores:
     u      = bilinear_x2(s_half)                            (B, K, H, W)
     s      = u + conv(ResBlocks(conv([onehot(x), u])))      (B, K, H, W)
 
-The residual form starts as plain bilinear upsampling (the output conv starts near zero under
-the N(0, 0.02) init), so a fresh refiner is the half-size network, and what it learns is where
-the full-size scan says a border lies.
+The residual form starts near plain bilinear upsampling (under the N(0, 0.02) init the
+residual's spread is about a third of the scores'), so a fresh refiner is close to the
+half-size network, and what it learns is where the full-size scan says a border lies.
 """
 
 from __future__ import annotations

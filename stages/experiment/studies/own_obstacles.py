@@ -11,7 +11,9 @@ by more than :data:`FRECHET_SLACK_PX`.
 Each table model's argmax maps of :data:`FRAMES` evenly spread val frames of the first training
 sequence are planned both ways with the planner's own functions (``skeletonize_frame``, then
 ``plan_frame`` to the frame's route goal, the default profile), GT's map as the tables plan it,
-and each plan is judged as ``occplan score`` judges it (the registry's definitions). Paired
+and each plan is judged as ``occplan score`` judges it (the registry's definitions). The
+non-compliance compared is of *all* frames, 100 minus compliant plans (a failed plan counts
+against its variant, so one that blocks the car cannot win by planning less). Paired
 differences over frames, 95 % bootstrap intervals; frames of one sequence are correlated, so
 read them as lower bounds on the uncertainty.
 """
@@ -23,7 +25,7 @@ import numpy as np
 from stages.core.geometry import BevGeometry
 from stages.core.stats import estimate, resampled_means
 from stages.experiment.studies import Study, StudyInputs, StudyReport, markdown_table, split_sample
-from stages.metrics.registry import RowFrames, frechet_per_frame, noncompliant_per_frame
+from stages.metrics.registry import RowFrames, compliant_per_frame, frechet_per_frame
 from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.planning.arms import Arms
 from stages.planning.frame import plan_frame, skeletonize_frame
@@ -70,6 +72,17 @@ def _paired(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float, int]:
     return e.value, float(e.low), float(e.high), len(d)
 
 
+def _fmt(values: np.ndarray, digits: int) -> str:
+    finite = np.asarray(values, np.float64)[np.isfinite(values)]
+    return f"{finite.mean():.{digits}f}" if len(finite) else "N/A"
+
+
+def _fmt_d(value: float, low: float, high: float, digits: int) -> str:
+    if not np.isfinite(value):
+        return "N/A (no frame where both planned)"
+    return f"{value:+.{digits}f} [{low:+.{digits}f}, {high:+.{digits}f}]"
+
+
 def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
     from stages.models.inference import inpaint_all
     from stages.pipelines.models import load_trained, resolve_device
@@ -80,7 +93,7 @@ def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
     gt_paths, gt_ok = _plans(gts, "gt", scans, goals, geom, cfg, None)
     dev = resolve_device(inputs.device)
     arr = np.stack(scans)
-    head = ["model", "non-compliant, rule now (%)", "own obstacles kept (%)", "kept - now (points)",
+    head = ["model", "not compliant, rule now (% of all)", "own obstacles kept (%)", "kept - now (points)",
             "Frechet, rule now (px)", "kept - now (px)", "failed now / kept (%)"]  # fmt: skip
     rows, verdict = [], ""
     for name in sorted(inputs.models, key=lambda m: m != MODEL):
@@ -90,15 +103,16 @@ def run(inputs: StudyInputs, n: int = FRAMES) -> StudyReport:
         for keep in (False, True):
             paths, ok = _plans(pred, "pred", scans, goals, geom, cfg, keep)
             r = _frames(paths, ok, gt_paths, gt_ok, gts, scans, geom)
-            figures.append((noncompliant_per_frame(r), frechet_per_frame(r), 100 * float(np.mean(~ok))))
+            # Not compliant of *all* frames: a failed plan counts against a variant, so one that
+            # blocks the car cannot win by planning less.
+            figures.append((100.0 - compliant_per_frame(r), frechet_per_frame(r), 100 * float(np.mean(~ok))))
         (nc0, fr0, f0), (nc1, fr1, f1) = figures
         dn, dn_lo, dn_hi, _ = _paired(nc0, nc1)
         df, df_lo, df_hi, _ = _paired(fr0, fr1)
-        rows.append([name, f"{np.nanmean(nc0):.1f}", f"{np.nanmean(nc1):.1f}",
-                     f"{dn:+.1f} [{dn_lo:+.1f}, {dn_hi:+.1f}]", f"{np.nanmean(fr0):.2f}",
-                     f"{df:+.2f} [{df_lo:+.2f}, {df_hi:+.2f}]", f"{f0:.1f} / {f1:.1f}"])  # fmt: skip
+        rows.append([name, _fmt(nc0, 1), _fmt(nc1, 1), _fmt_d(dn, dn_lo, dn_hi, 1), _fmt(fr0, 2),
+                     _fmt_d(df, df_lo, df_hi, 2), f"{f0:.1f} / {f1:.1f}"])  # fmt: skip
         if name == MODEL:
-            adopt = dn <= -ADOPT_POINTS and df <= FRECHET_SLACK_PX
+            adopt = bool(dn <= -ADOPT_POINTS and df <= FRECHET_SLACK_PX)  # NaN (nothing to compare): no
             verdict = (f"\n{MODEL}: non-compliant {dn:+.1f} points, Frechet {df:+.2f} px with its own obstacles kept: "
                        f"by the rule (<= -{ADOPT_POINTS:g} points, <= +{FRECHET_SLACK_PX:g} px) "
                        f"{'ADOPT' if adopt else 'do not adopt'}.")  # fmt: skip
