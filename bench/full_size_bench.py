@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from models_bench import _pairs  # the same training batches as the models bench (bench/ is on sys.path)
 
-from stages.models.data import pool_classes
 from stages.models.registry import PRESETS, build_model, model_config, model_names
 from stages.models.training import _Run, _Stepper, training_precision
 
@@ -46,21 +46,6 @@ CANDIDATES: dict[str, list[dict[str, Any]]] = {
     "pix2pix": [{}, {"num_downs": 8}],
     "deepfillv2": [{}, {"refiner_width": 8}],
 }
-
-
-def _pairs(frames: Path | None, px: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    if frames is not None and frames.exists():
-        from stages.core.labels import to_compact
-        from stages.io.frames import open_frames
-
-        with open_frames(frames) as f:
-            lid, gt = to_compact(f["lidar"][:n]), to_compact(f["gt"][:n])
-        factor = lid.shape[-1] // px
-        return torch.from_numpy(pool_classes(lid, factor)).long(), torch.from_numpy(pool_classes(gt, factor)).long()
-    rng = np.random.default_rng(0)
-    x = np.where(rng.random((n, px, px)) < 0.2, rng.integers(1, 12, (n, px, px)), 0)
-    y = rng.integers(0, 12, (n, px, px))
-    return torch.from_numpy(x).long(), torch.from_numpy(y).long()
 
 
 def _rates(name: str, overrides: dict[str, Any], px: int, frames: Path | None, steps: int) -> tuple[float, float, int]:
