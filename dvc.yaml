@@ -51,69 +51,75 @@ stages:
       cmd: occplan train --model ${item} --preset ${preset} --frames data/frames_seq00.h5 data/frames_seq02.h5 data/frames_seq03.h5 --out models/${item}.h5 --force
       deps: [data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
       outs: [models/${item}.h5]
+  release:
+    foreach: [deepfillv2, pix2pix, pix2pixhd, ours]
+    do:
+      cmd: occplan release --model models/${item}.h5 --out models/released/${item}.h5 --force
+      deps: [models/${item}.h5]
+      outs: [models/released/${item}.h5]
   inpaint_plan_deepfillv2_seq00:
-    cmd: occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq00.h5 --split test --out data/deepfillv2_seq00.h5 --force && occplan plan --map data/deepfillv2_seq00.h5 --out data/deepfillv2_seq00.plan.h5 --force --workers 2
-    deps: [data/frames_seq00.h5, models/deepfillv2.h5]
+    cmd: occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq00.h5 --split test --out data/deepfillv2_seq00.h5 --force && occplan plan --map data/deepfillv2_seq00.h5 --out data/deepfillv2_seq00.plan.h5 --force --workers 2
+    deps: [data/frames_seq00.h5, models/released/deepfillv2.h5]
     outs: [data/deepfillv2_seq00.plan.h5]
   inpaint_plan_deepfillv2_seq02:
-    cmd: occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq02.h5 --split test --out data/deepfillv2_seq02.h5 --force && occplan plan --map data/deepfillv2_seq02.h5 --out data/deepfillv2_seq02.plan.h5 --force --workers 2
-    deps: [data/frames_seq02.h5, models/deepfillv2.h5]
+    cmd: occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq02.h5 --split test --out data/deepfillv2_seq02.h5 --force && occplan plan --map data/deepfillv2_seq02.h5 --out data/deepfillv2_seq02.plan.h5 --force --workers 2
+    deps: [data/frames_seq02.h5, models/released/deepfillv2.h5]
     outs: [data/deepfillv2_seq02.plan.h5]
   inpaint_plan_deepfillv2_seq03:
-    cmd: occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq03.h5 --split test --out data/deepfillv2_seq03.h5 --force && occplan plan --map data/deepfillv2_seq03.h5 --out data/deepfillv2_seq03.plan.h5 --force --workers 2
-    deps: [data/frames_seq03.h5, models/deepfillv2.h5]
+    cmd: occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq03.h5 --split test --out data/deepfillv2_seq03.h5 --force && occplan plan --map data/deepfillv2_seq03.h5 --out data/deepfillv2_seq03.plan.h5 --force --workers 2
+    deps: [data/frames_seq03.h5, models/released/deepfillv2.h5]
     outs: [data/deepfillv2_seq03.plan.h5]
   inpaint_plan_deepfillv2_seq09:
-    cmd: occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq09.h5 --split all --out data/deepfillv2_seq09.h5 --force && occplan plan --map data/deepfillv2_seq09.h5 --out data/deepfillv2_seq09.plan.h5 --force --workers 2
-    deps: [data/frames_seq09.h5, models/deepfillv2.h5]
+    cmd: occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq09.h5 --split all --out data/deepfillv2_seq09.h5 --force && occplan plan --map data/deepfillv2_seq09.h5 --out data/deepfillv2_seq09.plan.h5 --force --workers 2
+    deps: [data/frames_seq09.h5, models/released/deepfillv2.h5]
     outs: [data/deepfillv2_seq09.plan.h5]
   inpaint_plan_pix2pix_seq00:
-    cmd: occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq00.h5 --split test --out data/pix2pix_seq00.h5 --force && occplan plan --map data/pix2pix_seq00.h5 --out data/pix2pix_seq00.plan.h5 --force --workers 2
-    deps: [data/frames_seq00.h5, models/pix2pix.h5]
+    cmd: occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq00.h5 --split test --out data/pix2pix_seq00.h5 --force && occplan plan --map data/pix2pix_seq00.h5 --out data/pix2pix_seq00.plan.h5 --force --workers 2
+    deps: [data/frames_seq00.h5, models/released/pix2pix.h5]
     outs: [data/pix2pix_seq00.plan.h5]
   inpaint_plan_pix2pix_seq02:
-    cmd: occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq02.h5 --split test --out data/pix2pix_seq02.h5 --force && occplan plan --map data/pix2pix_seq02.h5 --out data/pix2pix_seq02.plan.h5 --force --workers 2
-    deps: [data/frames_seq02.h5, models/pix2pix.h5]
+    cmd: occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq02.h5 --split test --out data/pix2pix_seq02.h5 --force && occplan plan --map data/pix2pix_seq02.h5 --out data/pix2pix_seq02.plan.h5 --force --workers 2
+    deps: [data/frames_seq02.h5, models/released/pix2pix.h5]
     outs: [data/pix2pix_seq02.plan.h5]
   inpaint_plan_pix2pix_seq03:
-    cmd: occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq03.h5 --split test --out data/pix2pix_seq03.h5 --force && occplan plan --map data/pix2pix_seq03.h5 --out data/pix2pix_seq03.plan.h5 --force --workers 2
-    deps: [data/frames_seq03.h5, models/pix2pix.h5]
+    cmd: occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq03.h5 --split test --out data/pix2pix_seq03.h5 --force && occplan plan --map data/pix2pix_seq03.h5 --out data/pix2pix_seq03.plan.h5 --force --workers 2
+    deps: [data/frames_seq03.h5, models/released/pix2pix.h5]
     outs: [data/pix2pix_seq03.plan.h5]
   inpaint_plan_pix2pix_seq09:
-    cmd: occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq09.h5 --split all --out data/pix2pix_seq09.h5 --force && occplan plan --map data/pix2pix_seq09.h5 --out data/pix2pix_seq09.plan.h5 --force --workers 2
-    deps: [data/frames_seq09.h5, models/pix2pix.h5]
+    cmd: occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq09.h5 --split all --out data/pix2pix_seq09.h5 --force && occplan plan --map data/pix2pix_seq09.h5 --out data/pix2pix_seq09.plan.h5 --force --workers 2
+    deps: [data/frames_seq09.h5, models/released/pix2pix.h5]
     outs: [data/pix2pix_seq09.plan.h5]
   inpaint_plan_pix2pixhd_seq00:
-    cmd: occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq00.h5 --split test --out data/pix2pixhd_seq00.h5 --force && occplan plan --map data/pix2pixhd_seq00.h5 --out data/pix2pixhd_seq00.plan.h5 --force --workers 2
-    deps: [data/frames_seq00.h5, models/pix2pixhd.h5]
+    cmd: occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq00.h5 --split test --out data/pix2pixhd_seq00.h5 --force && occplan plan --map data/pix2pixhd_seq00.h5 --out data/pix2pixhd_seq00.plan.h5 --force --workers 2
+    deps: [data/frames_seq00.h5, models/released/pix2pixhd.h5]
     outs: [data/pix2pixhd_seq00.plan.h5]
   inpaint_plan_pix2pixhd_seq02:
-    cmd: occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq02.h5 --split test --out data/pix2pixhd_seq02.h5 --force && occplan plan --map data/pix2pixhd_seq02.h5 --out data/pix2pixhd_seq02.plan.h5 --force --workers 2
-    deps: [data/frames_seq02.h5, models/pix2pixhd.h5]
+    cmd: occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq02.h5 --split test --out data/pix2pixhd_seq02.h5 --force && occplan plan --map data/pix2pixhd_seq02.h5 --out data/pix2pixhd_seq02.plan.h5 --force --workers 2
+    deps: [data/frames_seq02.h5, models/released/pix2pixhd.h5]
     outs: [data/pix2pixhd_seq02.plan.h5]
   inpaint_plan_pix2pixhd_seq03:
-    cmd: occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq03.h5 --split test --out data/pix2pixhd_seq03.h5 --force && occplan plan --map data/pix2pixhd_seq03.h5 --out data/pix2pixhd_seq03.plan.h5 --force --workers 2
-    deps: [data/frames_seq03.h5, models/pix2pixhd.h5]
+    cmd: occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq03.h5 --split test --out data/pix2pixhd_seq03.h5 --force && occplan plan --map data/pix2pixhd_seq03.h5 --out data/pix2pixhd_seq03.plan.h5 --force --workers 2
+    deps: [data/frames_seq03.h5, models/released/pix2pixhd.h5]
     outs: [data/pix2pixhd_seq03.plan.h5]
   inpaint_plan_pix2pixhd_seq09:
-    cmd: occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq09.h5 --split all --out data/pix2pixhd_seq09.h5 --force && occplan plan --map data/pix2pixhd_seq09.h5 --out data/pix2pixhd_seq09.plan.h5 --force --workers 2
-    deps: [data/frames_seq09.h5, models/pix2pixhd.h5]
+    cmd: occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq09.h5 --split all --out data/pix2pixhd_seq09.h5 --force && occplan plan --map data/pix2pixhd_seq09.h5 --out data/pix2pixhd_seq09.plan.h5 --force --workers 2
+    deps: [data/frames_seq09.h5, models/released/pix2pixhd.h5]
     outs: [data/pix2pixhd_seq09.plan.h5]
   inpaint_plan_ours_seq00:
-    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq00.h5 --split test --out data/ours_seq00.h5 --force && occplan plan --map data/ours_seq00.h5 --out data/ours_seq00.plan.h5 --force --workers 2
-    deps: [data/frames_seq00.h5, models/ours.h5]
+    cmd: occplan inpaint --model models/released/ours.h5 --frames data/frames_seq00.h5 --split test --out data/ours_seq00.h5 --force && occplan plan --map data/ours_seq00.h5 --out data/ours_seq00.plan.h5 --force --workers 2
+    deps: [data/frames_seq00.h5, models/released/ours.h5]
     outs: [data/ours_seq00.plan.h5]
   inpaint_plan_ours_seq02:
-    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq02.h5 --split test --out data/ours_seq02.h5 --force && occplan plan --map data/ours_seq02.h5 --out data/ours_seq02.plan.h5 --force --workers 2
-    deps: [data/frames_seq02.h5, models/ours.h5]
+    cmd: occplan inpaint --model models/released/ours.h5 --frames data/frames_seq02.h5 --split test --out data/ours_seq02.h5 --force && occplan plan --map data/ours_seq02.h5 --out data/ours_seq02.plan.h5 --force --workers 2
+    deps: [data/frames_seq02.h5, models/released/ours.h5]
     outs: [data/ours_seq02.plan.h5]
   inpaint_plan_ours_seq03:
-    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq03.h5 --split test --out data/ours_seq03.h5 --force && occplan plan --map data/ours_seq03.h5 --out data/ours_seq03.plan.h5 --force --workers 2
-    deps: [data/frames_seq03.h5, models/ours.h5]
+    cmd: occplan inpaint --model models/released/ours.h5 --frames data/frames_seq03.h5 --split test --out data/ours_seq03.h5 --force && occplan plan --map data/ours_seq03.h5 --out data/ours_seq03.plan.h5 --force --workers 2
+    deps: [data/frames_seq03.h5, models/released/ours.h5]
     outs: [data/ours_seq03.plan.h5]
   inpaint_plan_ours_seq09:
-    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq09.h5 --split all --out data/ours_seq09.h5 --force && occplan plan --map data/ours_seq09.h5 --out data/ours_seq09.plan.h5 --force --workers 2
-    deps: [data/frames_seq09.h5, models/ours.h5]
+    cmd: occplan inpaint --model models/released/ours.h5 --frames data/frames_seq09.h5 --split all --out data/ours_seq09.h5 --force && occplan plan --map data/ours_seq09.h5 --out data/ours_seq09.plan.h5 --force --workers 2
+    deps: [data/frames_seq09.h5, models/released/ours.h5]
     outs: [data/ours_seq09.plan.h5]
   inpaint_plan_nearest_seq00:
     cmd: occplan inpaint --fill nearest --frames data/frames_seq00.h5 --split test --out data/nearest_seq00.h5 --force && occplan plan --map data/nearest_seq00.h5 --out data/nearest_seq00.plan.h5 --force --workers 2
@@ -132,32 +138,32 @@ stages:
     deps: [data/frames_seq09.h5]
     outs: [data/nearest_seq09.plan.h5]
   calibrate_deepfillv2:
-    cmd: occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq00.h5 --split val --out data/deepfillv2_val_seq00.h5 --force && occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq02.h5 --split val --out data/deepfillv2_val_seq02.h5 --force && occplan inpaint --model models/deepfillv2.h5 --frames data/frames_seq03.h5 --split val --out data/deepfillv2_val_seq03.h5 --force && occplan calibrate --maps data/deepfillv2_val_seq00.h5 --maps data/deepfillv2_val_seq02.h5 --maps data/deepfillv2_val_seq03.h5 --out data/deepfillv2.calibration.h5 --force
-    deps: [models/deepfillv2.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
+    cmd: occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq00.h5 --split val --out data/deepfillv2_val_seq00.h5 --force && occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq02.h5 --split val --out data/deepfillv2_val_seq02.h5 --force && occplan inpaint --model models/released/deepfillv2.h5 --frames data/frames_seq03.h5 --split val --out data/deepfillv2_val_seq03.h5 --force && occplan calibrate --maps data/deepfillv2_val_seq00.h5 --maps data/deepfillv2_val_seq02.h5 --maps data/deepfillv2_val_seq03.h5 --out data/deepfillv2.calibration.h5 --force
+    deps: [models/released/deepfillv2.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
     outs: [data/deepfillv2.calibration.h5]
   reliability_deepfillv2:
     cmd: occplan reliability --maps data/deepfillv2_seq00.h5 --maps data/deepfillv2_seq02.h5 --maps data/deepfillv2_seq03.h5 --calibration data/deepfillv2.calibration.h5 --out data/deepfillv2.reliability.h5 --force
     deps: [data/deepfillv2_seq00.plan.h5, data/deepfillv2_seq02.plan.h5, data/deepfillv2_seq03.plan.h5, data/deepfillv2.calibration.h5]
     outs: [data/deepfillv2.reliability.h5]
   calibrate_pix2pix:
-    cmd: occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq00.h5 --split val --out data/pix2pix_val_seq00.h5 --force && occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq02.h5 --split val --out data/pix2pix_val_seq02.h5 --force && occplan inpaint --model models/pix2pix.h5 --frames data/frames_seq03.h5 --split val --out data/pix2pix_val_seq03.h5 --force && occplan calibrate --maps data/pix2pix_val_seq00.h5 --maps data/pix2pix_val_seq02.h5 --maps data/pix2pix_val_seq03.h5 --out data/pix2pix.calibration.h5 --force
-    deps: [models/pix2pix.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
+    cmd: occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq00.h5 --split val --out data/pix2pix_val_seq00.h5 --force && occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq02.h5 --split val --out data/pix2pix_val_seq02.h5 --force && occplan inpaint --model models/released/pix2pix.h5 --frames data/frames_seq03.h5 --split val --out data/pix2pix_val_seq03.h5 --force && occplan calibrate --maps data/pix2pix_val_seq00.h5 --maps data/pix2pix_val_seq02.h5 --maps data/pix2pix_val_seq03.h5 --out data/pix2pix.calibration.h5 --force
+    deps: [models/released/pix2pix.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
     outs: [data/pix2pix.calibration.h5]
   reliability_pix2pix:
     cmd: occplan reliability --maps data/pix2pix_seq00.h5 --maps data/pix2pix_seq02.h5 --maps data/pix2pix_seq03.h5 --calibration data/pix2pix.calibration.h5 --out data/pix2pix.reliability.h5 --force
     deps: [data/pix2pix_seq00.plan.h5, data/pix2pix_seq02.plan.h5, data/pix2pix_seq03.plan.h5, data/pix2pix.calibration.h5]
     outs: [data/pix2pix.reliability.h5]
   calibrate_pix2pixhd:
-    cmd: occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq00.h5 --split val --out data/pix2pixhd_val_seq00.h5 --force && occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq02.h5 --split val --out data/pix2pixhd_val_seq02.h5 --force && occplan inpaint --model models/pix2pixhd.h5 --frames data/frames_seq03.h5 --split val --out data/pix2pixhd_val_seq03.h5 --force && occplan calibrate --maps data/pix2pixhd_val_seq00.h5 --maps data/pix2pixhd_val_seq02.h5 --maps data/pix2pixhd_val_seq03.h5 --out data/pix2pixhd.calibration.h5 --force
-    deps: [models/pix2pixhd.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
+    cmd: occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq00.h5 --split val --out data/pix2pixhd_val_seq00.h5 --force && occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq02.h5 --split val --out data/pix2pixhd_val_seq02.h5 --force && occplan inpaint --model models/released/pix2pixhd.h5 --frames data/frames_seq03.h5 --split val --out data/pix2pixhd_val_seq03.h5 --force && occplan calibrate --maps data/pix2pixhd_val_seq00.h5 --maps data/pix2pixhd_val_seq02.h5 --maps data/pix2pixhd_val_seq03.h5 --out data/pix2pixhd.calibration.h5 --force
+    deps: [models/released/pix2pixhd.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
     outs: [data/pix2pixhd.calibration.h5]
   reliability_pix2pixhd:
     cmd: occplan reliability --maps data/pix2pixhd_seq00.h5 --maps data/pix2pixhd_seq02.h5 --maps data/pix2pixhd_seq03.h5 --calibration data/pix2pixhd.calibration.h5 --out data/pix2pixhd.reliability.h5 --force
     deps: [data/pix2pixhd_seq00.plan.h5, data/pix2pixhd_seq02.plan.h5, data/pix2pixhd_seq03.plan.h5, data/pix2pixhd.calibration.h5]
     outs: [data/pix2pixhd.reliability.h5]
   calibrate_ours:
-    cmd: occplan inpaint --model models/ours.h5 --frames data/frames_seq00.h5 --split val --out data/ours_val_seq00.h5 --force && occplan inpaint --model models/ours.h5 --frames data/frames_seq02.h5 --split val --out data/ours_val_seq02.h5 --force && occplan inpaint --model models/ours.h5 --frames data/frames_seq03.h5 --split val --out data/ours_val_seq03.h5 --force && occplan calibrate --maps data/ours_val_seq00.h5 --maps data/ours_val_seq02.h5 --maps data/ours_val_seq03.h5 --out data/ours.calibration.h5 --force
-    deps: [models/ours.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
+    cmd: occplan inpaint --model models/released/ours.h5 --frames data/frames_seq00.h5 --split val --out data/ours_val_seq00.h5 --force && occplan inpaint --model models/released/ours.h5 --frames data/frames_seq02.h5 --split val --out data/ours_val_seq02.h5 --force && occplan inpaint --model models/released/ours.h5 --frames data/frames_seq03.h5 --split val --out data/ours_val_seq03.h5 --force && occplan calibrate --maps data/ours_val_seq00.h5 --maps data/ours_val_seq02.h5 --maps data/ours_val_seq03.h5 --out data/ours.calibration.h5 --force
+    deps: [models/released/ours.h5, data/frames_seq00.h5, data/frames_seq02.h5, data/frames_seq03.h5]
     outs: [data/ours.calibration.h5]
   reliability_ours:
     cmd: occplan reliability --maps data/ours_seq00.h5 --maps data/ours_seq02.h5 --maps data/ours_seq03.h5 --calibration data/ours.calibration.h5 --out data/ours.reliability.h5 --force
@@ -216,28 +222,28 @@ stages:
     deps: [data/frames_seq03.h5]
     outs: [data/drive_gt_seq03.h5]
   drive_ours_seq00:
-    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode argmax --model models/ours.h5 --out data/drive_ours_seq00.h5 --force
-    deps: [data/frames_seq00.h5, models/ours.h5]
+    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode argmax --model models/released/ours.h5 --out data/drive_ours_seq00.h5 --force
+    deps: [data/frames_seq00.h5, models/released/ours.h5]
     outs: [data/drive_ours_seq00.h5]
   drive_ours_seq02:
-    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode argmax --model models/ours.h5 --out data/drive_ours_seq02.h5 --force
-    deps: [data/frames_seq02.h5, models/ours.h5]
+    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode argmax --model models/released/ours.h5 --out data/drive_ours_seq02.h5 --force
+    deps: [data/frames_seq02.h5, models/released/ours.h5]
     outs: [data/drive_ours_seq02.h5]
   drive_ours_seq03:
-    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode argmax --model models/ours.h5 --out data/drive_ours_seq03.h5 --force
-    deps: [data/frames_seq03.h5, models/ours.h5]
+    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode argmax --model models/released/ours.h5 --out data/drive_ours_seq03.h5 --force
+    deps: [data/frames_seq03.h5, models/released/ours.h5]
     outs: [data/drive_ours_seq03.h5]
   drive_ours_risk_seq00:
-    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq00.h5 --force
-    deps: [data/frames_seq00.h5, models/ours.h5, data/ours.calibration.h5]
+    cmd: occplan drive --frames data/frames_seq00.h5 --split test --layer pred --mode risk --model models/released/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq00.h5 --force
+    deps: [data/frames_seq00.h5, models/released/ours.h5, data/ours.calibration.h5]
     outs: [data/drive_ours_risk_seq00.h5]
   drive_ours_risk_seq02:
-    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq02.h5 --force
-    deps: [data/frames_seq02.h5, models/ours.h5, data/ours.calibration.h5]
+    cmd: occplan drive --frames data/frames_seq02.h5 --split test --layer pred --mode risk --model models/released/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq02.h5 --force
+    deps: [data/frames_seq02.h5, models/released/ours.h5, data/ours.calibration.h5]
     outs: [data/drive_ours_risk_seq02.h5]
   drive_ours_risk_seq03:
-    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode risk --model models/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq03.h5 --force
-    deps: [data/frames_seq03.h5, models/ours.h5, data/ours.calibration.h5]
+    cmd: occplan drive --frames data/frames_seq03.h5 --split test --layer pred --mode risk --model models/released/ours.h5 --calibration data/ours.calibration.h5 --out data/drive_ours_risk_seq03.h5 --force
+    deps: [data/frames_seq03.h5, models/released/ours.h5, data/ours.calibration.h5]
     outs: [data/drive_ours_risk_seq03.h5]
   score:
     cmd: occplan score --out results --split test --force --plans data/frames_seq00.plan.h5 data/frames_seq02.plan.h5 data/frames_seq03.plan.h5 data/deepfillv2_seq00.plan.h5 data/deepfillv2_seq02.plan.h5 data/deepfillv2_seq03.plan.h5 data/pix2pix_seq00.plan.h5 data/pix2pix_seq02.plan.h5 data/pix2pix_seq03.plan.h5 data/pix2pixhd_seq00.plan.h5 data/pix2pixhd_seq02.plan.h5 data/pix2pixhd_seq03.plan.h5 data/ours_seq00.plan.h5 data/ours_seq02.plan.h5 data/ours_seq03.plan.h5 data/nearest_seq00.plan.h5 data/nearest_seq02.plan.h5 data/nearest_seq03.plan.h5 data/ours_risk_seq00.plan.h5 data/ours_risk_seq02.plan.h5 data/ours_risk_seq03.plan.h5

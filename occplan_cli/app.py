@@ -37,6 +37,7 @@ from stages.core.catalog import (
     PresetName,
     ProfileName,
     SplitName,
+    StorageName,
     StudyName,
     StyleName,
 )
@@ -45,6 +46,7 @@ if TYPE_CHECKING:
     from rich.table import Table
 
     from stages.core.calibration import RiskCalibration
+    from stages.experiment.spec import RunOptions
 
 app = typer.Typer(
     name="occplan",
@@ -696,6 +698,14 @@ def score(
         typer.Option("--reference", help="Row the differences are taken to (default: Ours, else the first model)."),
     ] = None,
     split: Split = "test",
+    columns: Annotated[
+        str | None,
+        typer.Option(
+            "--columns",
+            help="The terminal table's columns, metric keys separated by commas (e.g. "
+            "frechet_px,compliant_pct,ahead_frames,failed_pct; docs/metrics.md lists them) [default: the headline].",
+        ),
+    ] = None,  # fmt: skip
     force: Force = False,
 ) -> None:
     """Score each layer's paths against the GT paths of the same frames: the paper's Tables 1 and 2.
@@ -708,18 +718,25 @@ def score(
     column is in the written tables.
     """
     refuse_overlap({}, {"--plans": [*plans, *(more_plans or [])]}, folders={"--out": out})
-    from stages.metrics.registry import headline
+    from stages.metrics.registry import BY_KEY, headline
     from stages.metrics.tables import table_text
     from stages.pipelines.score import output_names, score_plans
 
+    metrics = headline()
+    if columns is not None:
+        keys = [k.strip() for k in columns.split(",") if k.strip()]
+        unknown = [k for k in keys if k not in BY_KEY]
+        if unknown or not keys:
+            fail(f"--columns: {', '.join(unknown) or 'no key'} is not a metric; choose from {', '.join(BY_KEY)}")
+        metrics = [BY_KEY[k] for k in keys]
     target = output_names(out, name)["score"]
     refuse_existing(target, force)
     s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force, name=name, reference=reference)
-    metrics = headline()
     _, cells = table_text([s.scores.table1], metrics)
     c = s.scores.counts
     rows = [[f"[bold]{t}[/]" if b else t for t, b in row] for row in cells]
-    title = f"Table 1, headline ({c['frames']} {split} frames, {c['turn_events']} turn events; ± 95 %)"
+    kind = "Table 1, headline" if columns is None else "Table 1"
+    title = f"{kind} ({c['frames']} {split} frames, {c['turn_events']} turn events; ± 95 %)"
     console.print(_table(title, ["Model", *(m.short for m in metrics)], rows))
     for note in s.notes:
         console.print(f"[yellow]note:[/] {note}")
@@ -881,6 +898,41 @@ def inpaint(
     elif s.bf16_emulated:
         note = "; fp32 kept: this CPU has no native bf16 (AVX-512 BF16 or AMX) and would run it several times slower"
     console.print(f"inpainted {s.frames} frames -> {s.out} ({s.fps:.1f} FPS at batch 1 on {s.device}{note})")
+
+
+@app.command()
+@clear_errors
+def release(
+    model: Annotated[Path, typer.Option("--model", help="A trained occplan.model file (from `occplan train`).")],
+    out: Annotated[Path, typer.Option("--out", help="The released occplan.model file to write.")],
+    storage: Annotated[
+        StorageName,
+        typer.Option(
+            "--storage",
+            help="How the weights are stored: auto (float16 for the models that need it to stay under 10 MB, "
+            "Pix2Pix; float32 otherwise), float32 (bit for bit) or float16 (half the bytes).",
+        ),
+    ] = "auto",  # fmt: skip
+    force: Force = False,
+) -> None:
+    """Write a model's generator alone: the file `inpaint`, `plan`, `drive` and `sim` need.
+
+    The discriminators and PatchNCE heads are training state (`train --resume` needs them; nothing
+    else does), so a released file is a third to a half of the trained one. `make weights` releases
+    every table model this way into weights/ and writes weights/manifest.json (each file's SHA-256
+    and its weights' and config's, the command and commit that trained it, its val figures).
+    """
+    refuse_overlap({"--out": out}, {"--model": model})
+    refuse_existing(out, force)
+    from stages.io.model_artifact import read_model
+    from stages.pipelines.release import HALF_PRECISION, release_entry, release_model_file
+
+    name = read_model(model)[0]
+    half = storage == "float16" or (storage == "auto" and name in HALF_PRECISION)
+    release_model_file(model, out, half=half)
+    e = release_entry(out, None)
+    size = f"{e['bytes'] / 1e6:.1f} MB, {e['storage']}, {e['generator_parameters']:,} generator parameters"
+    console.print(f"released {name} -> {out} ({size}, weights SHA-256 {e['weights_sha256'][:16]})")
 
 
 @app.command()
@@ -1249,6 +1301,23 @@ def reproduce(
             "(results/studies/NAME.md; docs/studies.md says what each asks).",
         ),
     ] = None,  # fmt: skip
+    from_weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--from-weights",
+            help="The tables from the released generators and calibrations in this folder (weights/, checked "
+            "against its manifest) instead of training them (`make reproduce-table1 FROM=weights`).",
+        ),
+    ] = None,  # fmt: skip
+    write_weights: Annotated[
+        Path | None,
+        typer.Option(
+            "--write-weights",
+            help="Instead of the tables: synth, render, train, release and calibrate every table model, and "
+            "write them with their manifest to this folder (what `make weights` runs); says whether the "
+            "weights hash as the manifest there said.",
+        ),
+    ] = None,  # fmt: skip
     force: Annotated[bool, typer.Option("--force", help="Rerun every step, up to date or not.")] = False,
 ) -> None:
     """The paper's experiment end to end (what `make reproduce-table1` runs).
@@ -1274,8 +1343,12 @@ def reproduce(
         import torch
 
         preset = "paper" if torch.cuda.is_available() else "quick"
-    if sum((ablations, closed_loop, study is not None)) > 1:
-        fail("give at most one of --ablations, --closed-loop and --study")
+    if sum((ablations, closed_loop, study is not None, write_weights is not None)) > 1:
+        fail("give at most one of --ablations, --closed-loop, --study and --write-weights")
+    if from_weights is not None and write_weights is not None:
+        fail("--from-weights reads a release and --write-weights makes one: give one of them")
+    if (from_weights is not None or write_weights is not None) and (dataset != "kitti360" or kitti360 is not None):
+        fail("the released weights are the synthetic town's: --from-weights and --write-weights take no dataset")
     sk_root = None
     if semantickitti is not None and dataset != "semantickitti":
         fail("--semantickitti DIR goes with --dataset semantickitti")
@@ -1290,8 +1363,11 @@ def reproduce(
         preset=preset, kitti360=kitti360, semantickitti=sk_root, data=data or Path("data") / sub,
         models=models or Path("models") / sub, results=results or Path("results") / sub, force=force, workers=workers,
         device=device, synth_frames=synth_frames, heldout_frames=heldout_frames, azimuth_res_deg=azimuth_res_deg,
-        size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds,
+        size_px=size_px, m_per_px=m_per_px, epochs=epochs, fps_runs=fps_runs, seeds=seeds, from_weights=from_weights,
     )  # fmt: skip
+    if write_weights is not None:
+        _write_weights(write_weights, opts)
+        return
     if study is not None:
         from stages.experiment.runner import run_study
 
@@ -1307,6 +1383,25 @@ def reproduce(
     for text in res.extra_markdown:
         console.print(text)
     console.print(res.steps_table)
+
+
+def _write_weights(out_dir: Path, opts: RunOptions) -> None:
+    """``reproduce --write-weights``: the release, its table, and whether its hashes held."""
+    from stages.experiment.runner import run_release
+    from stages.pipelines.release import MANIFEST
+
+    res = run_release(out_dir, opts, log_step)
+    rows = [[name, f"{e['bytes'] / 1e6:.1f}", e["storage"], e["weights_sha256"][:16], e["config_sha256"][:16],
+             "changed" if name in res.changed else "same" if res.previous else "new"]
+            for name, e in res.manifest["models"].items()]  # fmt: skip
+    console.print(_table(f"released weights in {out_dir}", ["model", "MB", "storage", "weights SHA-256",
+                                                            "config SHA-256", "vs manifest"], rows))  # fmt: skip
+    console.print(f"wrote {out_dir / MANIFEST}")
+    if res.changed:
+        for name, what in res.changed.items():
+            console.print(f"{name}: {what}", highlight=False, soft_wrap=True)
+        fail(f"the weights do not hash as {out_dir / MANIFEST} said before (another CPU kind, or changed code?); "
+             "the new files are written: `git diff` shows them", code=1)  # fmt: skip
 
 
 def main() -> None:

@@ -26,6 +26,8 @@ LayerName = Literal["lidar", "gt", "pred"]
 ModeName = Literal["argmax", "risk"]
 #: How the planner's mask treats what the scan saw (:data:`stages.planning.skeleton.CLOSING_M`).
 MaskRuleName = Literal["fixed", "legacy"]
+#: How ``occplan release`` stores weights (:data:`stages.pipelines.release.HALF_PRECISION`).
+StorageName = Literal["auto", "float32", "float16"]
 #: Where torch runs.
 DeviceName = Literal["auto", "cpu", "cuda"]
 #: Datasets ``occplan render`` reads (:mod:`stages.io.kitti360`, :mod:`stages.io.semantickitti`).

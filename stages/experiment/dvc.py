@@ -46,13 +46,16 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
     out += ["  train:", f"    foreach: [{', '.join(models)}]", "    do:",
             f"      cmd: occplan train --model ${{item}} --preset ${{preset}} --frames {frames} "
             "--out models/${item}.h5 --force", f"      deps: [{frames.replace(' ', ', ')}]",
-            "      outs: [models/${item}.h5]"]  # fmt: skip
+            "      outs: [models/${item}.h5]",
+            "  release:", f"    foreach: [{', '.join(models)}]", "    do:",
+            "      cmd: occplan release --model models/${item}.h5 --out models/released/${item}.h5 --force",
+            "      deps: [models/${item}.h5]", "      outs: [models/released/${item}.h5]"]  # fmt: skip
     for row in rows:
-        source = f"--model models/{row}.h5" if row in models else f"--fill {row}"
+        source = f"--model models/released/{row}.h5" if row in models else f"--fill {row}"
         for s in every:
             split = "all" if s in held else "test"
             maps = f"data/{row}_seq{_seq(s)}"
-            deps = [f"data/frames_seq{_seq(s)}.h5"] + ([f"models/{row}.h5"] if row in models else [])
+            deps = [f"data/frames_seq{_seq(s)}.h5"] + ([f"models/released/{row}.h5"] if row in models else [])
             out += [f"  inpaint_plan_{row}_seq{_seq(s)}:",
                     f"    cmd: occplan inpaint {source} --frames data/frames_seq{_seq(s)}.h5 --split {split} "
                     f"--out {maps}.h5 --force && occplan plan --map {maps}.h5 --out {maps}.plan.h5 --force --workers 2",
@@ -61,11 +64,11 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
     for key in calibrated:  # calibrated on the training sequences' val splits; risk models then plan test
         val_maps = [f"data/{key}_val_seq{_seq(s)}.h5" for s in seqs]
         cal = f"data/{key}.calibration.h5"
-        inpaints = [f"occplan inpaint --model models/{key}.h5 --frames data/frames_seq{_seq(s)}.h5 --split val "
-                    f"--out {m} --force" for s, m in zip(seqs, val_maps, strict=True)]  # fmt: skip
+        inpaints = [f"occplan inpaint --model models/released/{key}.h5 --frames data/frames_seq{_seq(s)}.h5 "
+                    f"--split val --out {m} --force" for s, m in zip(seqs, val_maps, strict=True)]  # fmt: skip
         calibrate = f"occplan calibrate {' '.join('--maps ' + m for m in val_maps)} --out {cal} --force"
         out += [f"  calibrate_{key}:", "    cmd: " + " && ".join([*inpaints, calibrate]),
-                f"    deps: [models/{key}.h5, {frames.replace(' ', ', ')}]", f"    outs: [{cal}]"]  # fmt: skip
+                f"    deps: [models/released/{key}.h5, {frames.replace(' ', ', ')}]", f"    outs: [{cal}]"]  # fmt: skip
         if spec.reliability:
             test_maps = [f"data/{key}_seq{_seq(s)}.h5" for s in seqs]
             rel = f"data/{key}.reliability.h5"
@@ -94,12 +97,12 @@ def dvc_yaml(spec: Experiment = TABLE1) -> str:
             out += [f"  plan_legacy_seq{_seq(s)}:", "    cmd: " + " && ".join(cmds), f"    deps: [{', '.join(deps)}]",
                     f"    outs: [{', '.join(outs)}]"]  # fmt: skip
     for d in spec.drives:
-        source = f" --model models/{d.model}.h5" if d.model else ""
+        source = f" --model models/released/{d.model}.h5" if d.model else ""
         risk = mode_spec(d.mode).takes_calibration and d.model in spec.risk_models
         cal = f" --calibration data/{d.model}.calibration.h5" if risk else ""
         for s in seqs:
             target = f"data/drive_{d.key}_seq{_seq(s)}.h5"
-            deps = [f"data/frames_seq{_seq(s)}.h5"] + ([f"models/{d.model}.h5"] if d.model else [])
+            deps = [f"data/frames_seq{_seq(s)}.h5"] + ([f"models/released/{d.model}.h5"] if d.model else [])
             deps += [f"data/{d.model}.calibration.h5"] if risk else []
             out += [f"  drive_{d.key}_seq{_seq(s)}:",
                     f"    cmd: occplan drive --frames data/frames_seq{_seq(s)}.h5 --split test --layer {d.layer} "

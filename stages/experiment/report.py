@@ -52,11 +52,14 @@ def machine() -> str:
 
 
 def commit() -> str:
-    """The commit of the working tree, marked when it has uncommitted changes ("unknown" outside git)."""
+    """The commit of the code that runs (the checkout this package lies in, wherever the command
+    runs), marked when it has uncommitted changes ("unknown" outside git)."""
+    code = Path(__file__).resolve().parents[2]
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                             cwd=code).stdout.strip()  # fmt: skip
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+            ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=code
         ).stdout
         return out + (" (with uncommitted changes)" if dirty.strip() else "")
     except (OSError, subprocess.CalledProcessError):

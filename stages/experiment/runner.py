@@ -1,7 +1,8 @@
 """One runner for every :class:`~stages.experiment.spec.Experiment`.
 
 synth (without KITTI-360) -> render every sequence -> train every model (and variant) ->
-inpaint each test split (and the held-out sequence), plus the fills -> plan every row ->
+release each table model's generator (:mod:`stages.pipelines.release`; or read the released
+weights, ``--from-weights``) -> inpaint each test split (and the held-out sequence), plus the fills -> plan every row ->
 drives -> score -> the report. Every step calls the function its subcommand calls and goes
 through the step memo (:mod:`stages.experiment.steps`), so a rerun skips what is up to date
 and an interrupted run resumes. The results folder is written beside its target and moved
@@ -14,9 +15,9 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from stages.core.catalog import FILL_DISPLAY
 from stages.experiment import report
@@ -25,6 +26,9 @@ from stages.experiment.steps import StepCall, Steps, training_identity
 from stages.io.folders import staged_folder
 from stages.io.frames import frames_path
 from stages.planning.modes import mode_spec
+
+if TYPE_CHECKING:
+    from stages.pipelines.release import ReleaseResult
 
 Log = Callable[[str], None]
 
@@ -63,7 +67,10 @@ class Prepared:
     root: Path
     frames: dict[int, Path]
     train_files: list[Path]
+    #: The released generator of each table model: what every map of the tables is inpainted with.
     model_files: dict[str, Path]
+    #: The released calibrations (``--from-weights``): used instead of fitting them again.
+    released_calibrations: dict[str, Path] = field(default_factory=dict)
 
 
 def table_models(spec: Experiment) -> list[str]:
@@ -91,7 +98,20 @@ def _train(p: Prepared, opts: RunOptions, key: str, model: str, variant: Variant
     p.steps.run(f"train {key}", out, train_model, p.train_files, model_name=model, frames_files=p.train_files,
                 out=out, preset=opts.preset, epochs=opts.epochs, device=opts.device, force=True,
                 run_dir=out.with_name(out.stem + ".run"), identity=training_identity(model, opts.preset, overrides),
-                call_options=_resume_interrupted(opts), **extra)  # fmt: skip
+                call_options={**_resume_interrupted(opts), "provenance": {"command": "occplan reproduce",
+                                                                          "commit": p.commit}},
+                **extra)  # fmt: skip
+    return out
+
+
+def _release(p: Prepared, opts: RunOptions, key: str, trained: Path) -> Path:
+    """The release step of a table model: its generator alone, in the storage the release gives
+    it (:data:`stages.pipelines.release.HALF_PRECISION`)."""
+    from stages.pipelines.release import HALF_PRECISION, release_model_file
+
+    out = opts.models / "released" / f"{key}.h5"
+    p.steps.run(f"release {key}", out, release_model_file, [trained], model_file=trained, out=out,
+                half=key in HALF_PRECISION)  # fmt: skip
     return out
 
 
@@ -135,7 +155,12 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
         steps.run(f"render seq {seq}", frames[seq], render_sequence, marker, root=root, seq=seq, out=frames[seq],
                   geom=geom, workers=opts.workers, force=True, source=source, **render_cfg)  # fmt: skip
     p = Prepared(steps, commit, source, root, frames, [frames[s] for s in spec.sequences], {})
-    p.model_files = {name: _train(p, opts, name, name) for name in table_models(spec)}
+    if opts.from_weights is not None:
+        from stages.pipelines.release import released_files
+
+        p.model_files, p.released_calibrations = released_files(opts.from_weights, table_models(spec))
+    else:
+        p.model_files = {name: _release(p, opts, name, _train(p, opts, name, name)) for name in table_models(spec)}
     return p
 
 
@@ -451,6 +476,19 @@ def run_study(name: str, opts: RunOptions, log: Log) -> str:
         for src in [out, *sorted(work.glob(f"{picture_path(out, '*').name}"))]:
             shutil.copyfile(src, target / src.name)
     return out.read_text(encoding="utf-8")
+
+
+def run_release(out_dir: Path, opts: RunOptions, log: Log) -> ReleaseResult:
+    """``make weights``: the tables' preparation (synth, render, train, release) and every table
+    model's calibration, copied into ``out_dir`` with their manifest."""
+    from stages.experiment.spec import TABLE1
+    from stages.pipelines.release import write_release
+
+    if opts.from_weights is not None:
+        raise ValueError("a release is made from training, not from released weights")
+    p = prepare(TABLE1, opts, log)
+    calibrations = {key: calibration_of(p, opts, TABLE1, key) for key in p.model_files}
+    return write_release(out_dir, p.model_files, calibrations)
 
 
 def run_experiment(spec: Experiment, opts: RunOptions, log: Log) -> ExperimentResult:

@@ -185,6 +185,9 @@ class RunOptions:
     semantickitti: Path | None = None
     #: Seeds of each ``seeded`` model in the ablations (seed 0 is the tables').
     seeds: int = 3
+    #: A release folder (``weights/``): its generators and calibrations replace training and
+    #: calibrating (``make reproduce-table1 FROM=weights``).
+    from_weights: Path | None = None
 
 
 _OURS, _OURS_RISK = (

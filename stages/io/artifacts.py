@@ -285,13 +285,15 @@ def create_frame_dataset(
     )
 
 
-def create_checked_dataset(f: h5py.File | h5py.Group, name: str, data: Any) -> h5py.Dataset:
+def create_checked_dataset(f: h5py.File | h5py.Group, name: str, data: Any, *, whole: bool = False) -> h5py.Dataset:
     """A dataset holding ``data``, with a Fletcher-32 checksum when it has elements to check
-    (HDF5 needs a chunked layout for it; scalars and empty arrays are stored plainly)."""
+    (HDF5 needs a chunked layout for it; scalars and empty arrays are stored plainly). ``whole``
+    stores it as one chunk: for data always read whole (a weight), h5py's guessed chunks pad
+    shapes they do not divide (a 3x3 kernel in 2x2 chunks takes 16/9 of its bytes)."""
     arr = np.asarray(data)
     if arr.ndim == 0 or arr.size == 0:
         return f.create_dataset(name, data=arr)
-    return f.create_dataset(name, data=arr, fletcher32=True, chunks=True)
+    return f.create_dataset(name, data=arr, fletcher32=True, chunks=arr.shape if whole else True)
 
 
 def write_ragged(f: h5py.File | h5py.Group, name: str, arrays: Sequence[np.ndarray]) -> None:

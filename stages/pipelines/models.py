@@ -19,7 +19,7 @@ from stages.core.splits import split_rows
 from stages.io import artifacts as A
 from stages.io.frames import open_frames, sequence_identity
 from stages.io.maps import create_map_stacks, create_maps, set_inference, write_map_frames
-from stages.io.model_artifact import read_model, write_model
+from stages.io.model_artifact import model_parts, read_model, write_model
 from stages.io.parts import FrameParts, frame_ranges, run_key
 from stages.models.base import InpaintModel
 from stages.models.data import load_pairs
@@ -152,8 +152,12 @@ def train_model(
     progress: Callable[[int, int, dict], None] | None = None,
     on_epoch: Callable[[dict, int], None] | None = None,
     on_resumed: Callable[[Path], None] | None = None,
+    provenance: Mapping[str, str] | None = None,
 ) -> TrainSummary:
     """Train ``model_name`` on the train split of ``frames_files`` and write ``out`` (occplan.model).
+
+    ``provenance`` (e.g. the command and the code's commit) is stored in the file's params, where
+    a release's manifest reads it.
 
     The run directory (default ``<out stem>.run/``) holds ``last.pt`` and ``run.json``. A rerun of
     the same configuration on the same frames continues from ``last.pt`` by itself (an interrupted
@@ -207,7 +211,7 @@ def train_model(
     if dd.main:
         params = {"model": model_name, "preset": preset, "epochs": tcfg.epochs, "batch_size": tcfg.batch_size,
                   "device": str(dev), "world_size": dd.world, "run_dir": str(run_dir),
-                  "precision": precision, "sequences": sequences}  # fmt: skip
+                  "precision": precision, "sequences": sequences, **dict(provenance or {})}  # fmt: skip
         write_model(
             out, model_name, asdict(mcfg), asdict(tcfg), model.state_dict(), geom, res.log, params,
             inputs, force=True,
@@ -236,12 +240,17 @@ def load_trained(path: Path, device: torch.device) -> tuple[InpaintModel, TrainC
         train_cfg = TrainConfig(**{k: v for k, v in tcfg.items() if k in TrainConfig.__dataclass_fields__})
         # load_state_dict would cast weights of another dtype (u1 -> float: zeroed layers) without a word.
         own = model.state_dict()
+        generator_only = model_parts(path) == "generator"
         for key, tensor in state.items():
-            if key in own and (tensor.dtype != own[key].dtype or tensor.shape != own[key].shape):
+            if key in own and generator_only and tensor.dtype == torch.float16 and own[key].dtype == torch.float32:
+                state[key] = tensor.float()  # released in half precision: widening is exact
+            elif key in own and (tensor.dtype != own[key].dtype or tensor.shape != own[key].shape):
                 raise InputError(path, f"weight {key!r} is {_kind(tensor)}, a {name} model has {_kind(own[key])}")
         missing, unexpected = model.load_state_dict(state, strict=False)
     except (TypeError, ValueError, RuntimeError) as err:  # bad config values, or weights of other shapes
         raise InputError(path, f"does not describe a loadable {name} model ({first_line(err)})") from None
+    if generator_only:  # a released file: the discriminator and heads are training state, not shipped
+        missing = [k for k in missing if k.startswith("generator.")]
     if missing or unexpected:
         raise InputError(
             path, f"weights do not fit a {name} model ({len(missing)} missing, {len(unexpected)} unexpected)"
