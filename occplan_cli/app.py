@@ -1153,12 +1153,14 @@ def sim(
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the scan or the scene's map")
     refuse_existing(out, force)
     cfg = DriveConfig(layer=chosen, mode=mode, calibration=_read_calibration(calibration))
-    with progress_bar(f"sim ({chosen}, {mode})", total=episodes, unit="episodes") as update:
+    one = episodes == 1  # one episode drives for a minute: the bar follows the route, in metres
+    with progress_bar(f"sim ({chosen}, {mode})", total=int(route_m) if one else episodes,
+                      unit="m of route" if one else "episodes") as update:  # fmt: skip
         try:
             run = sim_file(
                 out, town=town, cfg=cfg, episodes=episodes, first_seed=first_seed, model_file=model, fill=fill,
                 calibration_file=calibration, route_length_m=route_m, device=device, video=video, force=force,
-                progress=update, workers=workers,
+                progress=None if one else update, workers=workers, route_progress=update if one else None,
             )  # fmt: skip
         except EpisodeError as err:
             fail(f"town {town}: {err}; try a longer --route-m")

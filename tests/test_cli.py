@@ -421,6 +421,14 @@ def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):
     assert len(full) > len(headline())  # the written table keeps every column
     res = CliRunner().invoke(app, ["stats", str(tiny_frames)], env=narrow)
     assert res.exit_code == 0 and "…" not in res.output and "KITTI-360" in res.output, res.output
+    # --columns picks the terminal's columns (the demo's: compliant share and safe commitment).
+    res = CliRunner().invoke(app, ["score", "--plans", str(plans), "--out", str(tmp_path / "c"), "--split", "all",
+                                   "--columns", "compliant_pct,ahead_frames"], env=narrow)  # fmt: skip
+    assert res.exit_code == 0 and "Compliant" in res.output and "Ahead #" in res.output, res.output
+    assert "Frechet" not in res.output and "…" not in res.output
+    res = CliRunner().invoke(app, ["score", "--plans", str(plans), "--out", str(tmp_path / "d"), "--columns",
+                                   "compliant_pct,bogus"], env=narrow)  # fmt: skip
+    assert res.exit_code == 2 and "bogus is not a metric" in res.output and not (tmp_path / "d").exists()
 
 
 @pytest.mark.parametrize(

@@ -85,6 +85,30 @@ def test_whole_chain_on_a_tiny_configuration(tmp_path, monkeypatch):
         assert section in text, section
     assert (out / "README.md").read_text() == readme  # the tables' results are not rewritten
     _every_study_runs_on_what_the_tables_are_made_of(tmp_path, runner)
+    _released_weights_give_the_tables_of_the_full_run(tmp_path, runner, t1)
+
+
+def _released_weights_give_the_tables_of_the_full_run(tmp_path, runner, t1):
+    """`make weights` then `make reproduce-table1 FROM=weights` on fresh data: the same Table 1
+    as the run that trained (FPS aside, a timing), with no training step."""
+    res = runner.invoke(app, [*ARGS, "--write-weights", "weights"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "run train" not in res.output and "released weights in weights" in res.output
+    manifest = json.loads((tmp_path / "weights" / "manifest.json").read_text())
+    assert set(manifest["models"]) == {"deepfillv2", "pix2pix", "pix2pixhd", "ours"}
+    assert all("calibration" in e for e in manifest["models"].values())
+    again = runner.invoke(app, [*ARGS, "--write-weights", "weights"], env={"COLUMNS": "200"})
+    assert again.exit_code == 0 and "changed" not in again.output.split("vs manifest")[-1], again.output
+    res = runner.invoke(app, [*ARGS, "--from-weights", "weights", "--data", "fresh", "--results", "from_weights"],
+                        env={"COLUMNS": "200"})  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "run train" not in res.output and "run calibrate" not in res.output
+    rows = json.loads((tmp_path / "from_weights" / "table1.json").read_text())["rows"]
+    assert list(rows) == list(t1["rows"])
+    for name, row in rows.items():
+        assert {k: v for k, v in row.items() if k != "fps"} == {
+            k: v for k, v in t1["rows"][name].items() if k != "fps"
+        }, name
 
 
 def test_a_changed_default_reruns_a_training_step_the_arguments_alone_would_skip(tmp_path):

@@ -52,6 +52,25 @@ def test_the_route_through_a_free_junction_reaches_its_destination(world, episod
     assert np.hypot(*(res.trail[-1, 1:3] - episode.route.xy[-1])) <= 5.0
 
 
+def test_each_step_reports_how_far_along_the_route_the_car_is(world, episode) -> None:
+    """What `sim --episodes 1`'s progress bar shows: metres along the route, rising to its length."""
+    from stages.pipelines.sim import _step_watchers
+    from stages.sim.scripted import RouteFollower
+
+    seen: list[tuple[int, int]] = []
+    res = _run(
+        world,
+        episode,
+        RouteFollower(episode.route, TINY_GEOM),
+        on_step=_step_watchers(None, lambda m, n: seen.append((m, n))),
+    )
+    assert res.outcome == "reached" and len(seen) > 10
+    metres = [m for m, _ in seen]
+    assert metres == sorted(metres) and metres[0] < 5 and metres[-1] > 0.8 * res.route_length_m
+    assert {n for _, n in seen} == {int(res.route_length_m)}
+    assert _step_watchers(None, None) is None
+
+
 def test_a_plan_into_a_parked_car_is_a_collision(world, episode) -> None:
     from stages.sim.scripted import RouteFollower
     from stages.sim.world import SceneRaster

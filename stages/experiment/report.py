@@ -174,6 +174,13 @@ def _differences_text(summary: ScoreSummary, label: str) -> str:
     return "\n".join(lines)
 
 
+def _manifest_sha(weights_dir: Path) -> str:
+    from stages.io.artifacts import sha256_file
+    from stages.pipelines.release import MANIFEST
+
+    return sha256_file(weights_dir / MANIFEST)
+
+
 def results_readme(
     results: Path, opts: RunOptions, spec: Experiment, source: str, root: Path, main: ScoreSummary,
     held: ScoreSummary | None, drive_md: str, town_md: str, timing: str, commit_text: str, models: list[str],
@@ -197,9 +204,18 @@ def results_readme(
         held_line = (f"; held-out sequence {spec.heldout} (every frame: {h['frames']} frames, {h['turn_events']} "
                      "turn events)")  # fmt: skip
     held_files = " The held-out sequence: `heldout.md` (and `heldout.table1.*` ...)." if held is not None else ""
+    if opts.from_weights is not None:
+        how = (f"`make reproduce-table1 FROM={opts.from_weights}` (`occplan reproduce --preset {opts.preset} "
+               f"--from-weights {opts.from_weights}`)")  # fmt: skip
+        sha = _manifest_sha(opts.from_weights)[:16]
+        weights_line = (f"\n* models: the released generators and calibrations of `{opts.from_weights}/` "
+                        f"(manifest SHA-256 {sha}; `make weights` trained them)")  # fmt: skip
+    else:
+        how = f"`make reproduce-table1` (`occplan reproduce --preset {opts.preset}`)"
+        weights_line = "\n* models: trained by this run, inpainting with their released generators (`models/released/`)"
     text = f"""# Results
 
-Produced by `make reproduce-table1` (`occplan reproduce --preset {opts.preset}`); not edited by hand.
+Produced by {how}; not edited by hand.
 
 * machine: {machine()}
 * preset: {opts.preset} (models: {model_rows}; floor: {fill_rows});
@@ -207,7 +223,7 @@ Produced by `make reproduce-table1` (`occplan reproduce --preset {opts.preset}`)
 * dataset: {data}, trained on sequences {seqs}; Table 1 on the {scored}: {c["frames"]} frames,
   {c["turn_events"]} turn events{held_line}
 * BEV: {opts.size_px} px at {opts.m_per_px} m/px
-* commit: {commit_text}
+* commit: {commit_text}{weights_line}
 
 ## Table 1 ({scored})
 

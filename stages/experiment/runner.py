@@ -122,6 +122,11 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
     from stages.synth.generate import generate_sequence, marker_path, sequence_spec
 
     commit = report.commit()  # at the start: the code that runs, even if the tree changes meanwhile
+    released: tuple[dict[str, Path], dict[str, Path]] | None = None
+    if opts.from_weights is not None:  # checked before hours of work begin
+        from stages.pipelines.release import released_files
+
+        released = released_files(opts.from_weights, table_models(spec))
     steps = Steps(opts.data / "reproduce-steps.json", opts.force, log)
     geom = BevGeometry(opts.size_px, opts.m_per_px)
     extra = [s for s in (*spec.table_sequences, *((spec.heldout,) if spec.heldout is not None else ()))
@@ -155,10 +160,8 @@ def prepare(spec: Experiment, opts: RunOptions, log: Log) -> Prepared:
         steps.run(f"render seq {seq}", frames[seq], render_sequence, marker, root=root, seq=seq, out=frames[seq],
                   geom=geom, workers=opts.workers, force=True, source=source, **render_cfg)  # fmt: skip
     p = Prepared(steps, commit, source, root, frames, [frames[s] for s in spec.sequences], {})
-    if opts.from_weights is not None:
-        from stages.pipelines.release import released_files
-
-        p.model_files, p.released_calibrations = released_files(opts.from_weights, table_models(spec))
+    if released is not None:
+        p.model_files, p.released_calibrations = released
     else:
         p.model_files = {name: _release(p, opts, name, _train(p, opts, name, name)) for name in table_models(spec)}
     return p

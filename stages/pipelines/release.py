@@ -147,10 +147,11 @@ def write_release(out_dir: Path, released: Mapping[str, Path], calibrations: Map
     manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "cpu": cpu or cpu_kind(),
                 "models": models}  # fmt: skip
     check_sizes(out_dir, manifest)
-    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
-    tmp = out_dir / f".{MANIFEST}.partial"
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out_dir / MANIFEST)
+    for name, text in ((MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n"),
+                       ("README.md", manifest_markdown(manifest))):  # fmt: skip
+        tmp = out_dir / f".{name}.partial"
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, out_dir / name)
     changed: dict[str, str] = {}
     if before is not None:
         for name, e in models.items():
@@ -162,6 +163,43 @@ def write_release(out_dir: Path, released: Mapping[str, Path], calibrations: Map
             if what:
                 changed[name] = " and ".join(f"{k} {old.get(k, '')[:12]} -> {e[k][:12]}" for k in what)
     return ReleaseResult(manifest, changed, before is not None)
+
+
+def manifest_markdown(manifest: Mapping[str, Any]) -> str:
+    """``weights/README.md``: the manifest for a reader, and how to use and remake the weights."""
+    lines = [
+        "# Released weights",
+        "",
+        "Written by `make weights` (`occplan reproduce --write-weights weights`) from the manifest beside it",
+        "(`manifest.json`: every hash, the training frames and sequences). Each file is the generator",
+        "of one table model of the quick preset, trained on the synthetic town's sequences 0, 2 and 3",
+        "(never the held-out 9 that `make demo` drives), and its risk calibration, fitted on val.",
+        "",
+        f"Trained on: {manifest.get('cpu', '?')}.",
+        "",
+        "| model | file | MB | storage | generator parameters | val road IoU, unseen | val branch F1 % | trained at |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, e in manifest["models"].items():
+        val = e.get("val", {})
+        iou, f1 = val.get("road_iou_unknown"), val.get("branch_f1_pct")
+        commit = str((e.get("trained_by") or {}).get("commit") or "not recorded")[:12]
+        lines.append(f"| {name} | `{e['file']}` | {e['bytes'] / 1e6:.1f} | {e['storage']} | "
+                     f"{e['generator_parameters']:,} | {'N/A' if iou is None else f'{iou:.3f}'} | "
+                     f"{'N/A' if f1 is None else f'{f1:.1f}'} | {commit} |")  # fmt: skip
+    lines += [
+        "",
+        "```bash",
+        "occplan inpaint --model weights/ours.h5 --frames data/frames_seq09.h5 --split all --out ours.h5",
+        "occplan plan --map ours.h5 --mode risk --calibration weights/ours.calibration.h5",
+        "make reproduce-table1 FROM=weights   # the tables from these files, no training",
+        "make weights                         # retrain them; says whether the hashes held",
+        "```",
+        "",
+        "`weights_sha256` and `config_sha256` hash the numbers and the configs, not the files: a",
+        'retraining on the same CPU kind reproduces them (docs/models.md, "Released weights").',
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def check_sizes(out_dir: Path, manifest: Mapping[str, Any]) -> None:

@@ -89,6 +89,7 @@ def sim_file(
     sim: SimConfig | None = None,
     route_length_m: float = ROUTE_LENGTH_M, device: str = "cpu", video: Path | None = None, video_episode: int = 0,
     force: bool = False, progress: Callable[[int, int], None] | None = None, workers: int = 1,
+    route_progress: Callable[[int, int], None] | None = None,
 ) -> SimRun:  # fmt: skip
     """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them.
 
@@ -97,7 +98,9 @@ def sim_file(
     own town, rasters and model, each on one thread (torch, numba and BLAS): the processes are the
     parallelism, and a second thread per process on a machine with ``workers`` cores only makes
     them wait on each other. An episode's result does not depend on which process ran it (the
-    loop's latency is fixed, not measured), only its step timings do."""
+    loop's latency is fixed, not measured), only its step timings do. ``route_progress``
+    receives (metres driven along the route, its length), whole metres, at every step of the
+    episodes this process drives: a progress bar for a single long episode."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
@@ -134,12 +137,12 @@ def sim_file(
         with _threads(1 if n_proc > 1 else None):
             while (i := claim.next()) is not None:
                 episode = drawn[order[i]]
-                on_step = writer.add if writer is not None and order[i] == shown else None
-                if on_step is not None and writer is not None:
+                drawn_here = writer.add if writer is not None and order[i] == shown else None
+                if drawn_here is not None and writer is not None:
                     writer.start(episode)
                 r = run_episode(episode, sensor, raster, planner, geom, sim, needs_gt=cfg.layer == "gt",
-                                on_step=on_step)  # fmt: skip
-                if on_step is not None and writer is not None:
+                                on_step=_step_watchers(drawn_here, route_progress))  # fmt: skip
+                if drawn_here is not None and writer is not None:
                     writer.finish(episode, r)
                 done[episode.seed] = _light(r)
                 if progress is not None:
@@ -168,6 +171,22 @@ def sim_file(
             writer.close()
         written = video if video is not None and staged[video].exists() else None
     return SimRun(out, row, summary, results, written)
+
+
+def _step_watchers(
+    video: Callable[[dict], None] | None, route_progress: Callable[[int, int], None] | None
+) -> Callable[[dict], None] | None:
+    """One ``on_step`` for the video's frame and the route progress (None when neither watches)."""
+    if video is None and route_progress is None:
+        return None
+
+    def on_step(info: dict) -> None:
+        if video is not None:
+            video(info)
+        if route_progress is not None:
+            route_progress(int(info["route_m"]), max(int(info["route_length_m"]), 1))
+
+    return on_step
 
 
 def _light(r: EpisodeResult) -> EpisodeResult:

@@ -450,7 +450,8 @@ def run_episode(
         plan_w = _judge_plan(step, world_from_ego, raster, nav, pose, turn, idx, geom, cfg, rec)
         if on_step is not None:
             on_step({"scan": scan, "step": step, "pose": pose, "world_from_ego": world_from_ego, "plan_world": plan_w,
-                     "trail": np.asarray(rec.trail), "target": target, "t_s": t, "turn": turn})  # fmt: skip
+                     "trail": np.asarray(rec.trail), "target": target, "t_s": t, "turn": turn,
+                     "route_m": progress.s_m, "route_length_m": float(episode.route.s_m[-1])})  # fmt: skip
         car.take((plan_w, step.plan.success) if step.plan.success or step.plan.status != "goal_at_start" else None)
         t4 = time.perf_counter()
         t, pose, outcome = _move(car, crit, progress, raster, pose, t, cfg)
