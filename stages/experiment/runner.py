@@ -214,10 +214,13 @@ def plan_maps(p: Prepared, opts: RunOptions, seq: int, key: str, maps: Path, rul
 
 def calibration_of(p: Prepared, opts: RunOptions, spec: Experiment, key: str) -> Path:
     """The risk calibration of table model ``key``, fitted on the val splits of the training
-    sequences (its maps of them, inpainted for this), never on test."""
+    sequences (its maps of them, inpainted for this), never on test; the released one with
+    ``--from-weights``."""
     from stages.pipelines.calibrate import calibrate_file
     from stages.pipelines.models import inpaint_file
 
+    if key in p.released_calibrations:
+        return p.released_calibrations[key]
     model = p.model_files[key]
     val_maps = []
     for seq in spec.sequences:
