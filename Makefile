@@ -42,9 +42,9 @@ demo: $(STAMP)
 		--out $(DEMO_RESULTS) --split all --columns $(DEMO_COLUMNS) --force
 	$(BIN)/occplan sim --town $(DEMO_SEQ) --model $(WEIGHTS)/ours.h5 --mode risk --calibration $(WEIGHTS)/ours.calibration.h5 \
 		--episodes 1 --first-seed 1000 --route-m $(DEMO_ROUTE_M) --out $(DEMO)/sim.h5 --video $(DEMO_RESULTS)/sim.mp4 --force
-	$(BIN)/occplan show $(DEMO)/frames.h5 --turn 0 --plan $(DEMO)/frames.plan.h5 $(DEMO)/ours.plan.h5 $(DEMO)/ours_risk.plan.h5 \
-		-o $(DEMO_RESULTS)/turn0.png
-	$(BIN)/occplan show $(DEMO)/frames.h5 --turn 0 --plan $(DEMO)/frames.plan.h5 $(DEMO)/ours.plan.h5 --figure 1 \
+	$(BIN)/occplan show $(DEMO)/frames.h5 --turn 0 --plan $(DEMO)/frames.plan.h5 --plan $(DEMO)/ours.plan.h5 \
+		--plan $(DEMO)/ours_risk.plan.h5 -o $(DEMO_RESULTS)/turn0.png
+	$(BIN)/occplan show $(DEMO)/frames.h5 --turn 0 --plan $(DEMO)/frames.plan.h5 --plan $(DEMO)/ours.plan.h5 --figure 1 \
 		-o $(DEMO_RESULTS)/figure1.png
 	@echo "demo outputs:"
 	@echo "  $(DEMO_RESULTS)/table1.md, table2.md   OL, Ours, Ours risk-aware and GT on $(DEMO_FRAMES) frames of seq $(DEMO_SEQ)"
