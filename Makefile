@@ -20,12 +20,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-## demo: the product on a street no released model trained on (the held-out seq 9, 600 frames):
+## demo: the product on a street no released model trained on (the held-out seq 9, 620 scans):
 ##   inpainted by the released Ours (weights/), planned OL / Ours / Ours risk-aware / GT, scored,
 ##   one closed-loop episode of the risk-aware car as an H.264 video, figures (results/demo/)
 DEMO ?= data/demo
 DEMO_SEQ ?= 9
-DEMO_FRAMES ?= 600
+DEMO_FRAMES ?= 620
 DEMO_RESULTS ?= results/demo
 WEIGHTS ?= weights
 DEMO_ROUTE_M ?= 150
@@ -47,7 +47,7 @@ demo: $(STAMP)
 	$(BIN)/occplan show $(DEMO)/frames.h5 --turn 0 --plan $(DEMO)/frames.plan.h5 --plan $(DEMO)/ours.plan.h5 --figure 1 \
 		-o $(DEMO_RESULTS)/figure1.png
 	@echo "demo outputs:"
-	@echo "  $(DEMO_RESULTS)/table1.md, table2.md   OL, Ours, Ours risk-aware and GT on $(DEMO_FRAMES) frames of seq $(DEMO_SEQ)"
+	@echo "  $(DEMO_RESULTS)/table1.md, table2.md   OL, Ours, Ours risk-aware and GT on $(DEMO_FRAMES) scans of seq $(DEMO_SEQ)"
 	@echo "  $(DEMO_RESULTS)/sim.mp4                one closed-loop episode of the risk-aware car (H.264)"
 	@echo "  $(DEMO_RESULTS)/turn0.png, figure1.png the first turn: maps, skeletons, plans"
 	@echo "  $(DEMO)/                              frames, maps and plans (HDF5; occplan show FILE draws one)"

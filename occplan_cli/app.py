@@ -731,7 +731,9 @@ def score(
         metrics = [BY_KEY[k] for k in keys]
     target = output_names(out, name)["score"]
     refuse_existing(target, force)
-    s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force, name=name, reference=reference)
+    with progress_bar("score", unit="steps") as update:
+        s = score_plans([*plans, *(more_plans or [])], out, split=split, force=force, name=name, reference=reference,
+                        progress=update)  # fmt: skip
     _, cells = table_text([s.scores.table1], metrics)
     c = s.scores.counts
     rows = [[f"[bold]{t}[/]" if b else t for t, b in row] for row in cells]

@@ -429,6 +429,11 @@ def test_score_and_stats_tables_read_at_80_columns(tiny_frames, tmp_path):
     res = CliRunner().invoke(app, ["score", "--plans", str(plans), "--out", str(tmp_path / "d"), "--columns",
                                    "compliant_pct,bogus"], env=narrow)  # fmt: skip
     assert res.exit_code == 2 and "bogus is not a metric" in res.output and not (tmp_path / "d").exists()
+    from stages.pipelines.score import score_plans
+
+    ticks: list[tuple[int, int]] = []
+    score_plans([plans], tmp_path / "e", split="all", progress=lambda d, t: ticks.append((d, t)))
+    assert ticks[-1] == (4, 4) and [d for d, _ in ticks] == sorted(d for d, _ in ticks)  # a bar that ends full
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -317,22 +318,35 @@ def output_names(out_dir: Path, name: str | None) -> dict[str, Path]:
 def score_plans(
     plan_files: list[Path], out_dir: Path, *, split: str = "test", force: bool = False, figures_on: bool = True,
     name: str | None = None, reference: str | None = None, staged: bool = True,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ScoreSummary:  # fmt: skip
     """Score every layer of the plan files against the GT layer of the same frames; write the
     tables, differences, ``score.h5`` and figures (:func:`output_names`) into ``out_dir``.
+    ``progress(done, total)`` counts the work: each file read, the scoring, the bootstrap, the
+    writing.
 
     With ``staged`` the folder is one artifact (:func:`stages.io.folders.staged_folder`): built
     beside ``out_dir`` and moved into place when every file is written; without it (a caller
     that stages a larger folder itself) the files are written into ``out_dir`` directly.
     """
-    loaded = [load_plan_file(p) for p in plan_files]
+    total = len(plan_files) + 3
+    tick = progress or (lambda _done, _total: None)
+    loaded = []
+    for i, path in enumerate(plan_files):
+        loaded.append(load_plan_file(path))
+        tick(i + 1, total)
     scored = score_groups(group_plan_files(loaded), split)
+    tick(total - 2, total)
     scores = aggregate(scored, reference)
+    tick(total - 1, total)
     out_dir = Path(out_dir)
     if not staged:
-        return _write_outputs(out_dir, scored, scores, loaded, split, force, figures_on, name)
+        written = _write_outputs(out_dir, scored, scores, loaded, split, force, figures_on, name)
+        tick(total, total)
+        return written
     with staged_folder(out_dir) as staging:
         s = _write_outputs(staging, scored, scores, loaded, split, force, figures_on, name)
+    tick(total, total)
     return ScoreSummary(s.scores, s.markdown1, s.notes, out_dir, [out_dir / f.relative_to(staging) for f in s.figures])
 
 
