@@ -174,7 +174,14 @@ def test_dvc_yaml_is_the_one_the_table1_spec_generates():
 
     committed = (Path(__file__).parents[1] / "dvc.yaml").read_text()
     assert committed == dvc_yaml(), "dvc.yaml is stale: python -m stages.experiment.dvc > dvc.yaml"
-    for needle in ("--seq 9", "--fill nearest", "occplan drive", "--name heldout", "models/ours.h5"):
+    for needle in (
+        "--seq 9",
+        "--fill nearest",
+        "occplan drive",
+        "--name heldout",
+        "models/released/ours.h5",
+        "occplan release",
+    ):
         assert needle in committed, needle
 
 
