@@ -155,7 +155,9 @@ def test_an_episode_seed_twice_is_refused() -> None:
 
     cols = {"outcome": np.zeros(2, np.uint8), "episode": np.array([3, 3]), "route_completion": np.ones(2),
             "driving_score": np.ones(2), "route_length_m": np.ones(2), "time_s": np.ones(2),
-            "distance_m": np.ones(2), "noncompliant_m": np.zeros(2), "collision_label": np.zeros(2, np.uint8)}  # fmt: skip
+            "distance_m": np.ones(2), "noncompliant_m": np.zeros(2), "collision_label": np.zeros(2, np.uint8),
+            "nuplan_score": np.ones(2), "comfortable": np.ones(2, np.uint8), "max_offroad_m": np.zeros(2),
+            "offroad_events": np.zeros(2, np.int32), "progress_m": np.ones(2), "expert_progress_m": np.ones(2)}  # fmt: skip
     ragged = {"turns": [np.zeros((0, 3))] * 2, "step_status": [np.zeros(1, np.uint8)] * 2}
     with pytest.raises(InputError, match="episode seed twice"):
         check_sim_values(Path("x.h5"), cols, ragged)

@@ -275,14 +275,19 @@ def test_safe_commitment_counts_the_run_that_holds_at_the_decision() -> None:
 def _columns(outcomes, collisions, nc, completion, seeds=None):
     from stages.core.codes import OUTCOMES
     from stages.sim.metrics import EpisodeColumns, driving_score
+    from stages.sim.scores import nuplan_score
 
     n = len(outcomes)
     dist = np.full(n, 150.0)
     ds = [driving_score(c, 150.0, x, k) for c, x, k in zip(completion, nc, collisions, strict=True)]
+    # Off-road by 0.5 m wherever some distance was non-compliant; the expert reached the end.
+    nu = [nuplan_score(collision_label=k, max_offroad_m=0.5 if x > 0 else 0.0, progress_m=150.0 * c,
+                       expert_m=150.0, min_ttc_s=np.inf, comfortable=True)
+          for c, x, k in zip(completion, nc, collisions, strict=True)]  # fmt: skip
     return EpisodeColumns(np.arange(n) if seeds is None else np.asarray(seeds), np.array([OUTCOMES.index(o) for o in outcomes], np.uint8),
                           np.asarray(completion, float), dist, np.asarray(nc, float), np.full(n, 30.0),
                           np.asarray(collisions, np.uint8), np.asarray(ds), np.zeros(0, np.int64), np.zeros(0),
-                          np.zeros(0, bool), np.ones((n, 7)))  # fmt: skip
+                          np.zeros(0, bool), np.ones((n, 7)), nuplan_score=np.asarray(nu))  # fmt: skip
 
 
 def test_a_reckless_row_loses_every_safety_figure_and_the_driving_score() -> None:
@@ -299,7 +304,7 @@ def test_a_reckless_row_loses_every_safety_figure_and_the_driving_score() -> Non
     d = paired_difference(safe, reckless)
     for key in ("collisions_per_km", "noncompliant_pct"):
         assert d[key].diff.low > 0, key  # worse, and the interval says so
-    for key in ("driving_score", "route_completion_pct"):
+    for key in ("nuplan_score", "driving_score", "route_completion_pct"):
         assert d[key].diff.high < 0, key
     # A row compared with itself: no difference.
     same = paired_difference(safe, safe)

@@ -51,11 +51,31 @@ def test_the_steering_angle_and_its_rate_are_limited():
 
 def test_braking_stops_the_car_in_v_squared_over_twice_the_deceleration():
     s = VehicleState(0.0, 0.0, 0.0, speed_m_s=8.0)
-    for _ in range(300):  # 3 s; it needs 2
+    for _ in range(300):  # 3 s; it needs 2.4
         s = brake(s, 0.01, CFG)
     assert s.speed_m_s == 0.0
-    assert s.x_m == pytest.approx(8.0**2 / (2 * CFG.max_decel_m_s2), rel=1e-2)
+    # The braking ramps up at the emergency jerk j over tau = a / j, then holds a.
+    a, j, v = CFG.max_decel_m_s2, CFG.emergency_jerk_m_s3, 8.0
+    tau = a / j
+    ramp = v * tau - j * tau**3 / 6
+    assert s.x_m == pytest.approx(ramp + (v - j * tau**2 / 2) ** 2 / (2 * a), rel=1e-2)
     assert s.y_m == pytest.approx(0.0)
+    # Without the ramp (an infinite jerk): v^2 / 2a.
+    s = VehicleState(0.0, 0.0, 0.0, speed_m_s=8.0)
+    for _ in range(300):
+        s = bicycle_step(s, 0.0, -a, 0.01, CFG, jerk_m_s3=1e9)
+    assert s.x_m == pytest.approx(v**2 / (2 * a), rel=1e-2)
+
+
+def test_the_acceleration_changes_no_faster_than_the_jerk_limit():
+    s = VehicleState(0.0, 0.0, 0.0, speed_m_s=0.0)
+    accel = []
+    for _ in range(400):
+        s = bicycle_step(s, 0.0, CFG.speed_gain_per_s * (CFG.cruise_m_s - s.speed_m_s), 0.01, CFG)
+        accel.append(s.accel_m_s2)
+    jerk = np.diff(np.r_[0.0, accel]) / 0.01
+    assert np.max(np.abs(jerk)) <= CFG.max_jerk_m_s3 + 1e-9
+    assert max(accel) <= CFG.max_accel_m_s2
 
 
 def test_pure_pursuit_follows_a_straight_road_and_reaches_cruise_speed():

@@ -9,4 +9,4 @@ from __future__ import annotations
 #: How one Hybrid A* search ended (:func:`stages.planning.hybrid_astar.hybrid_astar`); index 0 is success.
 STATUSES: tuple[str, ...] = ("ok", "no_path", "start_blocked", "goal_blocked", "no_road", "node_limit", "goal_at_start")
 #: How one closed-loop episode ended (:func:`stages.sim.loop.run_episode`).
-OUTCOMES: tuple[str, ...] = ("reached", "collision", "off_road", "stuck", "timeout")
+OUTCOMES: tuple[str, ...] = ("reached", "collision", "off_road", "stuck", "timeout", "route_deviation")

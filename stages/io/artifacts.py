@@ -48,7 +48,7 @@ SCHEMA_VERSIONS: dict[str, int] = {
     "occplan.drive": 2,  # 2: box compliance and the plan's end to the route (safe commitment)
     "occplan.calibration": 1,
     "occplan.reliability": 1,
-    "occplan.sim": 2,  # 2: each step's plan against the scene (step_depth_m, step_first_violation_m)
+    "occplan.sim": 3,  # 3: the nuPlan-style and CARLA scores, comfort, TTC, expert progress; 2: plans vs the scene
 }
 
 _COMPRESSION = {"compression": "gzip", "compression_opts": 4}

@@ -100,6 +100,9 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("step_status", "uint8", ragged=True), Dataset("step_reused", "uint8", ragged=True),
         Dataset("step_safe", "uint8", ragged=True), Dataset("step_depth_m", "float32", ragged=True),
         Dataset("step_first_violation_m", "float32", ragged=True), Dataset("turns", "float32", (3,), ragged=True),
+        Dataset("nuplan_score", "float32"), Dataset("comfortable", "uint8"), Dataset("max_offroad_m", "float32"),
+        Dataset("offroad_events", "int32"), Dataset("progress_m", "float32"), Dataset("expert_progress_m", "float32"),
+        Dataset("step_ttc_s", "float32", ragged=True),
     ),
     "occplan.scores": (
         Dataset("frame", "int32"), Dataset("group", "int64"), Dataset("turn_id", "int32"), Dataset("subset", "uint8"),

@@ -23,10 +23,11 @@ from stages.io import artifacts as A
 
 #: Per-episode datasets, in the order they are written.
 EPISODE_COLUMNS = ("episode", "outcome", "route_completion", "route_length_m", "time_s", "distance_m",
-                   "noncompliant_m", "collision_label", "driving_score")  # fmt: skip
+                   "noncompliant_m", "collision_label", "driving_score", "nuplan_score", "comfortable",
+                   "max_offroad_m", "offroad_events", "progress_m", "expert_progress_m")  # fmt: skip
 #: Ragged datasets: one array per episode.
 RAGGED_COLUMNS = ("trail", "step_ms", "step_status", "step_reused", "step_safe", "step_depth_m",
-                  "step_first_violation_m", "turns")  # fmt: skip
+                  "step_first_violation_m", "turns", "step_ttc_s")  # fmt: skip
 
 
 def write_sim(
@@ -88,11 +89,12 @@ def check_sim_values(path: Path, columns: Mapping[str, np.ndarray], ragged: Mapp
         raise bad("outcome", "outside outcome_names")
     if len(np.unique(columns["episode"])) != len(columns["episode"]):
         raise bad("episode", "repeated (an episode seed twice)")
-    for name in ("route_completion", "driving_score"):
+    for name in ("route_completion", "driving_score", "nuplan_score"):
         v = np.asarray(columns[name], np.float64)
         if not (np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 1))):
             raise bad(name, "outside [0, 1]")
-    for name in ("route_length_m", "time_s", "distance_m", "noncompliant_m"):
+    for name in ("route_length_m", "time_s", "distance_m", "noncompliant_m", "max_offroad_m", "offroad_events",
+                 "progress_m", "expert_progress_m"):
         v = np.asarray(columns[name], np.float64)
         if not (np.all(np.isfinite(v)) and np.all(v >= 0)):
             raise bad(name, "not finite or below 0")

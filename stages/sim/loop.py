@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -59,6 +60,7 @@ from stages.metrics.registry import takes_the_turn
 from stages.planning.online import DriveConfig, StepPlanner, StepResult
 from stages.sim.episode import Episode
 from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
+from stages.sim.scores import expert_progress_m, projected_poses, time_to_collision_s
 from stages.sim.sensor import SimSensor
 from stages.sim.vehicle import VehicleConfig, VehicleState, bicycle_step, follow, pure_pursuit_steer, speed_profile
 from stages.sim.world import SceneRaster, box_offsets_m
@@ -80,6 +82,8 @@ class SimConfig:
 
     hz: float = 10.0
     substeps: int = 5
+    #: Periods (of ``1 / hz``) between a scan and the moment its plan acts on the car; meanwhile the
+    #: car follows the plan before (:func:`latency_steps_of`: a measured latency in whole periods).
     latency_steps: int = 1
     reach_m: float = 5.0
     tolerance_m: float = TOLERANCE_M
@@ -91,11 +95,20 @@ class SimConfig:
     timeout_speed_m_s: float = 3.0
     #: Progress along the route counts while the car is this near it (m).
     on_route_m: float = 4.0
+    #: The car farther than this from the route ends the episode (CARLA's route deviation, m).
+    route_deviation_m: float = 30.0
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
 
     def __post_init__(self) -> None:
-        if self.hz <= 0 or self.substeps < 1 or self.latency_steps not in (0, 1):
-            raise ValueError("hz must be > 0, substeps >= 1 and latency_steps 0 or 1")
+        if self.hz <= 0 or self.substeps < 1 or self.latency_steps < 0:
+            raise ValueError("hz must be > 0, substeps >= 1 and latency_steps >= 0")
+
+
+def latency_steps_of(latency_ms: float, hz: float = 10.0) -> int:
+    """A compute latency (ms) in whole periods of a ``hz`` loop, rounded up (0 ms: 0 periods)."""
+    if not (math.isfinite(latency_ms) and latency_ms >= 0):
+        raise ValueError(f"a latency must be a finite number of ms >= 0, not {latency_ms}")
+    return int(math.ceil(round(latency_ms * hz / 1000.0, 9)))
 
 
 def world_planner(cfg: DriveConfig, geom: BevGeometry) -> DriveConfig:
@@ -110,6 +123,13 @@ def world_planner(cfg: DriveConfig, geom: BevGeometry) -> DriveConfig:
     box no longer fitted at the tip of a scan's short road, the local goal fell on the waypoint
     behind the car, and OL stuck in 20 of 40 episodes (8 with the margin on obstacles only)."""
     return replace(cfg, planner=replace(cfg.planner, obstacle_margin_m=geom.m_per_px / 2))
+
+
+def route_curvature(heading_rad: np.ndarray, s_m: np.ndarray) -> np.ndarray:
+    """(K,) signed curvature (1/m) of a route from its headings (K,) along its arc length (K,)."""
+    if len(s_m) < 2:
+        return np.zeros(len(s_m))
+    return np.gradient(np.unwrap(np.asarray(heading_rad, np.float64)), np.asarray(s_m, np.float64))
 
 
 def timeout_s(cfg: SimConfig, route_length_m: float) -> float:
@@ -158,6 +178,15 @@ class EpisodeResult:
     plans: list[np.ndarray]
     step_depth_m: np.ndarray | None = None
     step_first_violation_m: np.ndarray | None = None
+    #: The box's deepest point past the road over every substep (m), the runs of non-compliant
+    #: driving, the route progress (m), the expert's progress in the same time (m;
+    #: :func:`~stages.sim.scores.expert_progress_m`) and each step's time to collision (s, inf:
+    #: none within the horizon; :mod:`stages.sim.scores`). Defaults: records made by hand.
+    max_offroad_m: float = 0.0
+    offroad_events: int = 0
+    progress_m: float = 0.0
+    expert_progress_m: float = 0.0
+    step_ttc_s: np.ndarray | None = None
 
     def step_check(self) -> tuple[np.ndarray, np.ndarray]:
         """(depth, first violation) of each step's plan, NaN where not recorded."""
@@ -167,6 +196,11 @@ class EpisodeResult:
             nan if self.step_depth_m is None else np.asarray(self.step_depth_m, np.float64),
             nan if self.step_first_violation_m is None else np.asarray(self.step_first_violation_m, np.float64),
         )
+
+    def ttc(self) -> np.ndarray:
+        """(S,) each step's time to collision (s), inf where not recorded."""
+        n = len(self.step_status)
+        return np.full(n, np.inf) if self.step_ttc_s is None else np.asarray(self.step_ttc_s, np.float64)
 
 
 def centre_pose(state: VehicleState) -> np.ndarray:
@@ -258,51 +292,54 @@ def safe_commitment_m(junction_m: np.ndarray, committed: np.ndarray, decide_m: f
 
 
 class Car:
-    """The car in the world: its state, the plan it follows, and the plan it made for the next
-    period (the compute latency, module docstring)."""
+    """The car in the world: its state, the plan it follows, and the plans it made that have not
+    reached it yet (the compute latency, module docstring): a queue of ``latency_steps``."""
 
     def __init__(self, state: VehicleState, cfg: SimConfig) -> None:
         self.state, self.cfg = state, cfg
         self.active: np.ndarray | None = None  # (K, 2) the plan being followed
         self.profile: np.ndarray | None = None
         self.braking = False
-        self.pending: tuple[np.ndarray, bool] | None = None  # the plan made this step, for the next
+        #: The plans made in the last ``latency_steps`` steps, oldest first (None: keep the plan).
+        self.pending: deque[tuple[np.ndarray, bool] | None] = deque([None] * cfg.latency_steps)
 
     def take(self, made: tuple[np.ndarray, bool] | None) -> None:
-        """Adopt the plan made a period ago (this step's without latency) and keep ``made`` for the
-        next; a failed plan brakes along the last one."""
-        if self.cfg.latency_steps == 0:
-            self.pending, made = made, None
-        if self.pending is not None:
-            plan_now, ok = self.pending
+        """Queue ``made`` (None: no new plan, keep the last) and adopt the plan made
+        ``latency_steps`` periods ago; a failed plan brakes along the last one."""
+        self.pending.append(made)
+        due = self.pending.popleft()
+        if due is not None:
+            plan_now, ok = due
             if ok and len(plan_now) >= 2:
                 self.active, self.profile = plan_now[:, :2], speed_profile(plan_now[:, :2], self.cfg.vehicle)
                 self.braking = False
             else:
                 self.braking = True
-        self.pending = made
 
     def substep(self, dt_s: float) -> None:
         vc = self.cfg.vehicle
         if self.active is None:
-            self.state = bicycle_step(self.state, self.state.steer_rad, -vc.max_decel_m_s2, dt_s, vc)
+            self.state = bicycle_step(self.state, self.state.steer_rad, -vc.max_decel_m_s2, dt_s, vc,
+                                      vc.emergency_jerk_m_s3)  # fmt: skip
         elif self.braking:
             steer, _ = pure_pursuit_steer(self.state, self.active, vc)
-            self.state = bicycle_step(self.state, steer, -vc.max_decel_m_s2, dt_s, vc)
+            self.state = bicycle_step(self.state, steer, -vc.max_decel_m_s2, dt_s, vc, vc.emergency_jerk_m_s3)
         else:
             self.state = follow(self.state, self.active, dt_s, vc, self.profile)
 
 
 class Criteria:
     """How an episode ends (module docstring, "Outcomes"), as observers of the car: per substep
-    reached, collision, off-road (in that order, the first ends it), per step stuck and timeout;
-    and what they count on the way (distance, non-compliant distance)."""
+    reached, collision, off-road and route deviation (in that order, the first ends it), per
+    step stuck and timeout; and what they count on the way (distance, non-compliant distance,
+    the runs of it, the box's deepest point past the road)."""
 
     def __init__(self, episode: Episode, cfg: SimConfig) -> None:
-        self.cfg, self.end_xy = cfg, episode.route.xy[-1]
+        self.cfg, self.end_xy, self.route_xy = cfg, episode.route.xy[-1], episode.route.xy
         self.limit_s = timeout_s(cfg, float(episode.route.s_m[-1]))
         self.history: list[tuple[float, float, float]] = []
-        self.distance_m = self.noncompliant_m = self.run_m = 0.0
+        self.distance_m = self.noncompliant_m = self.run_m = self.max_depth_m = 0.0
+        self.offroad_events = 0
         self.collision_label = 0
 
     def start_step(self, t: float, pose: np.ndarray) -> None:
@@ -311,17 +348,22 @@ class Criteria:
     def substep(self, pose: np.ndarray, ds: float, raster: SceneRaster) -> str | None:
         self.distance_m += ds
         check = raster.check_boxes(pose[None])
+        self.max_depth_m = max(self.max_depth_m, float(check.depth_m[0]))
         if float(np.hypot(*(pose[:2] - self.end_xy))) <= self.cfg.reach_m:
             return "reached"
         if check.obstacle[0]:
             self.collision_label = int(check.obstacle[0])
             return "collision"
         if check.depth_m[0] > self.cfg.tolerance_m:
+            self.offroad_events += self.run_m == 0.0
             self.noncompliant_m += ds
             self.run_m += ds
         else:
             self.run_m = 0.0
-        return "off_road" if self.run_m >= self.cfg.off_road_run_m else None
+        if self.run_m >= self.cfg.off_road_run_m:
+            return "off_road"
+        off_route = float(np.min(np.hypot(self.route_xy[:, 0] - pose[0], self.route_xy[:, 1] - pose[1])))
+        return "route_deviation" if off_route > self.cfg.route_deviation_m else None
 
     def end_of_step(self, t: float, pose: np.ndarray) -> str | None:
         past = [h for h in self.history if h[0] <= t - self.cfg.stuck_s]
@@ -344,6 +386,12 @@ class Recorder:
         self.first_violation: list[float] = []
         self.plans: list[np.ndarray] = []
         self.turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
+        self.ttc: list[float] = []
+
+    def time_to_collision(self, raster: SceneRaster, pose: np.ndarray, speed_m_s: float) -> None:
+        """This step's time to collision: the box carried forward at its speed and heading."""
+        hits = raster.check_boxes(projected_poses(pose, speed_m_s)).obstacle
+        self.ttc.append(time_to_collision_s(hits))
 
     def at(self, t: float, state: VehicleState) -> np.ndarray:
         pose = centre_pose(state)
@@ -364,7 +412,12 @@ class Recorder:
         self.plans.append(plan_w)
 
     def result(self, episode: Episode, outcome: str, t: float, crit: Criteria, completion: float,
-               took_exit: list[bool]) -> EpisodeResult:  # fmt: skip
+               took_exit: list[bool], progress_m: float, cfg: SimConfig) -> EpisodeResult:  # fmt: skip
+        route = episode.route
+        vc = cfg.vehicle
+        expert = expert_progress_m(route.s_m, route_curvature(route.heading_rad, route.s_m), t,
+                                   cruise_m_s=vc.cruise_m_s, max_lateral_accel_m_s2=vc.max_lateral_accel_m_s2,
+                                   max_accel_m_s2=vc.max_accel_m_s2, max_decel_m_s2=vc.max_decel_m_s2)  # fmt: skip
         return EpisodeResult(
             seed=episode.seed, outcome=outcome, time_s=t, distance_m=crit.distance_m,
             noncompliant_m=crit.noncompliant_m, route_completion=completion,
@@ -374,6 +427,8 @@ class Recorder:
             step_reused=np.asarray(self.reused, bool), step_safe=np.asarray(self.safe, bool),
             turns=_turn_outcomes(episode, self.turn_log, took_exit), plans=self.plans,
             step_depth_m=np.asarray(self.depth, np.float64), step_first_violation_m=np.asarray(self.first_violation),
+            max_offroad_m=crit.max_depth_m, offroad_events=crit.offroad_events, progress_m=progress_m,
+            expert_progress_m=expert, step_ttc_s=np.asarray(self.ttc, np.float64),
         )  # fmt: skip
 
 
@@ -440,6 +495,7 @@ def run_episode(
     while outcome is None:
         pose = rec.at(t, car.state)
         crit.start_step(t, pose)
+        rec.time_to_collision(raster, pose, car.state.speed_m_s)
         t0 = time.perf_counter()
         scan, gt, world_from_ego, sense_ms = _sense(sensor, raster, geom, pose, episode.seed * 100003 + len(rec.trail),
                                                     needs_gt)  # fmt: skip
@@ -458,8 +514,9 @@ def run_episode(
         rec.timings(sense_ms, step.ms, 1000 * (time.perf_counter() - t4), 1000 * think_s)
         outcome = outcome or crit.end_of_step(t, pose)
     rec.at(t, car.state)
-    completion = 1.0 if outcome == "reached" else progress.s_m / float(episode.route.s_m[-1])
-    return rec.result(episode, outcome, t, crit, completion, nav.took_exit)
+    length = float(episode.route.s_m[-1])
+    completion = 1.0 if outcome == "reached" else progress.s_m / length
+    return rec.result(episode, outcome, t, crit, completion, nav.took_exit, completion * length, cfg)
 
 
 def _turn_outcomes(

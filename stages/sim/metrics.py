@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
-from stages.core import labels as L
 from stages.core.codes import OUTCOMES, STATUSES
 from stages.core.stats import BOOT_SEED, N_BOOT, Estimate, percentile_interval, unit_weights
 from stages.drive.metrics import Spread
@@ -45,22 +44,27 @@ from stages.metrics import registry
 from stages.metrics.registry import RowFrames
 from stages.metrics.safety import FrameSafety
 from stages.sim.loop import STEP_STAGES, EpisodeResult
+from stages.sim.scores import VEHICLE_IDS, carla_score, comfort, nuplan_score
 
-#: CARLA's penalties for a collision: with a vehicle, with anything static.
-PENALTY_VEHICLE = 0.60
-PENALTY_STATIC = 0.65
-VEHICLE_IDS = (L.CAR, L.TRUCK)
 #: The row figures of the episodes, in table order: key, what it is, whether higher is better.
 EPISODE_FIGURES: tuple[tuple[str, str, bool], ...] = (
+    ("nuplan_score", "nuPlan-style score (0-100)", True),
+    ("driving_score", "CARLA driving score (0-100)", True),
     ("route_completion_pct", "route completion (%)", True),
-    ("driving_score", "driving score (0-100)", True),
+    ("comfortable_pct", "comfortable episodes (%)", True),
     ("reached_pct", "reached the destination (%)", True),
     ("collisions_per_km", "collisions per km", False),
+    ("offroad_per_km", "off-road events per km", False),
     ("noncompliant_pct", "non-compliant share of distance (%)", False),
     ("safe_commitment_m", "safe commitment per turn (m)", True),
     ("time_to_destination_s", "time to destination (s, median of reached)", False),
 )
 
+
+#: Infractions by kind, counted per km of driving (a row's extra table): collisions with a
+#: vehicle and with anything static, off-road runs, and the outcomes that end a route early.
+INFRACTIONS = ("collision_vehicle", "collision_static", "off_road", "route_deviation", "stuck", "timeout")
+INFRACTION_PREFIX = "per_km_"
 
 #: A row figure from the metric registry (its metrics reported in "sim") is keyed by this prefix.
 PLANS = "plans_"
@@ -76,13 +80,16 @@ def sim_figures() -> tuple[tuple[str, str, bool], ...]:
     return EPISODE_FIGURES + plans
 
 
-def driving_score(completion: float, distance_m: float, noncompliant_m: float, collision_label: int) -> float:
-    """The driving score of one episode, 0..1 (module docstring)."""
-    compliant = 1.0 - (noncompliant_m / distance_m if distance_m > 0 else 0.0)
-    penalty = 1.0
-    if collision_label:
-        penalty = PENALTY_VEHICLE if collision_label in VEHICLE_IDS else PENALTY_STATIC
-    return float(completion * max(compliant, 0.0) * penalty)
+def driving_score(completion: float, route_length_m: float, noncompliant_m: float, collision_label: int) -> float:
+    """CARLA's driving score of one episode, 0..1 (:func:`stages.sim.scores.carla_score`)."""
+    return carla_score(completion, route_length_m, noncompliant_m, collision_label)
+
+
+def episode_nuplan_score(r: EpisodeResult) -> float:
+    """The nuPlan-style score of one episode, 0..1 (:mod:`stages.sim.scores`)."""
+    return nuplan_score(collision_label=r.collision_label, max_offroad_m=r.max_offroad_m, progress_m=r.progress_m,
+                        expert_m=r.expert_progress_m, min_ttc_s=float(np.min(r.ttc(), initial=np.inf)),
+                        comfortable=comfort(r.trail)[0])  # fmt: skip
 
 
 @dataclass
@@ -108,6 +115,31 @@ class EpisodeColumns:
     step_ok: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     step_depth_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
     step_first_violation_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Per episode: the nuPlan-style score (0..1), whether comfort passed, the runs of off-road
+    #: driving, and the infractions by kind (:data:`INFRACTIONS`) as 0/1 or counts.
+    nuplan_score: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    comfortable: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    offroad_events: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def __post_init__(self) -> None:
+        # Columns made by hand without the scores: unknown (NaN), no comfort, no off-road runs.
+        n = len(self.seed)
+        if len(self.nuplan_score) != n:
+            self.nuplan_score = np.full(n, np.nan)
+        if len(self.comfortable) != n:
+            self.comfortable = np.zeros(n, bool)
+        if len(self.offroad_events) != n:
+            self.offroad_events = np.zeros(n)
+
+    def infractions(self, kind: str) -> np.ndarray:
+        """(E,) float64 each episode's count of infraction ``kind`` (:data:`INFRACTIONS`)."""
+        if kind == "off_road":
+            return self.offroad_events.astype(np.float64)
+        if kind.startswith("collision_"):
+            vehicle = np.isin(self.collision_label, VEHICLE_IDS)
+            hit = self.collision_label > 0
+            return (hit & (vehicle if kind == "collision_vehicle" else ~vehicle)).astype(np.float64)
+        return (self.outcome == OUTCOMES.index(kind)).astype(np.float64)
 
     def step_frames(self) -> RowFrames:
         """The steps' plans as the metric registry reads plans known by outcome and compliance."""
@@ -137,13 +169,16 @@ def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
         time_s=np.array([r.time_s for r in results], np.float64),
         collision_label=np.array([r.collision_label for r in results], np.uint8),
         driving_score=np.array(
-            [driving_score(r.route_completion, r.distance_m, r.noncompliant_m, r.collision_label) for r in results],
+            [driving_score(r.route_completion, r.route_length_m, r.noncompliant_m, r.collision_label) for r in results],
             np.float64,
         ),  # fmt: skip
         turn_episode=np.array([t[0] for t in turns], np.int64),
         turn_commit_m=np.array([t[1] for t in turns], np.float64),
         turn_took=np.array([t[2] for t in turns], bool),
         step_ms=np.concatenate([r.step_ms for r in results]) if results else np.zeros((0, len(STEP_STAGES))),
+        nuplan_score=np.array([episode_nuplan_score(r) for r in results], np.float64),
+        comfortable=np.array([comfort(r.trail)[0] for r in results], bool),
+        offroad_events=np.array([r.offroad_events for r in results], np.float64),
         **_step_columns(
             [np.full(len(r.step_status), k, np.int64) for k, r in enumerate(results)],
             [np.array([s == STATUSES[0] for s in r.step_status], bool) for r in results],
@@ -177,9 +212,15 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
         "noncompliant_m": np.array([r.noncompliant_m for r in results], np.float32),
         "collision_label": np.array([r.collision_label for r in results], np.uint8),
         "driving_score": np.array(
-            [driving_score(r.route_completion, r.distance_m, r.noncompliant_m, r.collision_label) for r in results],
+            [driving_score(r.route_completion, r.route_length_m, r.noncompliant_m, r.collision_label) for r in results],
             np.float32,
         ),  # fmt: skip
+        "nuplan_score": np.array([episode_nuplan_score(r) for r in results], np.float32),
+        "comfortable": np.array([comfort(r.trail)[0] for r in results], np.uint8),
+        "max_offroad_m": np.array([r.max_offroad_m for r in results], np.float32),
+        "offroad_events": np.array([r.offroad_events for r in results], np.int32),
+        "progress_m": np.array([r.progress_m for r in results], np.float32),
+        "expert_progress_m": np.array([r.expert_progress_m for r in results], np.float32),
     }
     checks = [r.step_check() for r in results]
     ragged: dict[str, list[np.ndarray]] = {
@@ -192,6 +233,7 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
         "step_first_violation_m": [first.astype(np.float32) for _, first in checks],
         "turns": [np.array([(TURN_CODE[t], c, float(took)) for t, c, took in r.turns], np.float32).reshape(-1, 3)
                   for r in results],
+        "step_ttc_s": [r.ttc().astype(np.float32) for r in results],
     }  # fmt: skip
     return columns, ragged
 
@@ -211,6 +253,8 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
         collision_label=columns["collision_label"], driving_score=real("driving_score"),
         turn_episode=turn_episode, turn_commit_m=allt[:, 1].astype(np.float64), turn_took=allt[:, 2] > 0.5,
         step_ms=np.concatenate(steps).astype(np.float64) if steps else np.zeros((0, 7)),
+        nuplan_score=real("nuplan_score"), comfortable=columns["comfortable"] > 0,
+        offroad_events=real("offroad_events"),
         **_step_columns([np.full(len(s), k, np.int64) for k, s in enumerate(ragged["step_status"])],
                         [np.asarray(s) == 0 for s in ragged["step_status"]],
                         list(zip(ragged["step_depth_m"], ragged["step_first_violation_m"], strict=True))),
@@ -226,6 +270,14 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
             value = scale * float(num.sum() / den.sum()) if den.sum() > 0 else float("nan")
             return value, scale * (w @ num) / (w @ den)
 
+    if key == "nuplan_score":
+        return ratio(c.nuplan_score, ones, 100.0)
+    if key == "comfortable_pct":
+        return ratio(c.comfortable.astype(np.float64), ones, 100.0)
+    if key == "offroad_per_km":
+        return ratio(c.offroad_events, c.distance_m, 1000.0)
+    if key.startswith(INFRACTION_PREFIX):
+        return ratio(c.infractions(key[len(INFRACTION_PREFIX):]), c.distance_m, 1000.0)
     if key == "route_completion_pct":
         return ratio(c.completion, ones, 100.0)
     if key == "driving_score":
@@ -332,7 +384,8 @@ def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
                           c.time_s[rows], c.collision_label[rows], c.driving_score[rows],
                           remap[c.turn_episode[keep_turn]], c.turn_commit_m[keep_turn], c.turn_took[keep_turn],
                           c.step_ms, remap[c.step_episode[keep_step]], c.step_ok[keep_step],
-                          c.step_depth_m[keep_step], c.step_first_violation_m[keep_step])  # fmt: skip
+                          c.step_depth_m[keep_step], c.step_first_violation_m[keep_step], c.nuplan_score[rows],
+                          c.comfortable[rows], c.offroad_events[rows])  # fmt: skip
 
 
 def episodes_to_decide(p: PairedFigure, margin: float | None = None) -> float:

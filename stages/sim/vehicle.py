@@ -65,6 +65,12 @@ class VehicleConfig:
     #: 3 m window (the shortest lookahead) still slowed the car to 4-5 m/s for the 1.6 m correction
     #: arc that starts many a fresh plan.
     curvature_window_m: float = 6.4
+    #: How fast the acceleration may change (m/s^3): half nuPlan's comfort bound on the
+    #: longitudinal jerk (4.13), which its filter reads off the speed. Without a limit the
+    #: proportional controller stepped from 2 m/s^2 to 0 on reaching cruise, a jerk of 20 m/s^3.
+    max_jerk_m_s3: float = 2.0
+    #: The jerk of braking for a failed plan (m/s^3): an emergency, beyond comfort.
+    emergency_jerk_m_s3: float = 10.0
 
     @property
     def max_curvature_per_m(self) -> float:
@@ -80,22 +86,31 @@ class VehicleState:
     heading_rad: float
     speed_m_s: float = 0.0
     steer_rad: float = 0.0
+    accel_m_s2: float = 0.0  # the acceleration of the last step (the jerk limit's reference)
 
 
 def bicycle_step(state: VehicleState, steer_cmd_rad: float, accel_cmd_m_s2: float, dt_s: float,
-                 cfg: VehicleConfig) -> VehicleState:  # fmt: skip
-    """The state ``dt_s`` later under the commands, within the car's limits (module docstring)."""
+                 cfg: VehicleConfig, jerk_m_s3: float | None = None) -> VehicleState:  # fmt: skip
+    """The state ``dt_s`` later under the commands, within the car's limits (module docstring);
+    the acceleration moves towards its command at no more than ``jerk_m_s3`` (default
+    :attr:`VehicleConfig.max_jerk_m_s3`)."""
     max_change = cfg.max_steer_rate_rad_s * dt_s
     steer = state.steer_rad + float(np.clip(steer_cmd_rad - state.steer_rad, -max_change, max_change))
     steer = float(np.clip(steer, -cfg.max_steer_rad, cfg.max_steer_rad))
     accel = float(np.clip(accel_cmd_m_s2, -cfg.max_decel_m_s2, cfg.max_accel_m_s2))
+    da = (cfg.max_jerk_m_s3 if jerk_m_s3 is None else jerk_m_s3) * dt_s
+    accel = state.accel_m_s2 + float(np.clip(accel - state.accel_m_s2, -da, da))
+    if state.speed_m_s <= 0.0 and accel < 0.0:
+        accel = 0.0  # standing still: no braking to carry into the next start
     v0 = state.speed_m_s
     v1 = max(0.0, v0 + accel * dt_s)
     v = 0.5 * (v0 + v1)  # the mean speed over the step (exact for constant acceleration)
     heading = state.heading_rad + v * math.tan(steer) / cfg.wheelbase_m * dt_s
     mid = 0.5 * (state.heading_rad + heading)
+    # A stop ends the braking: the acceleration is what the speed did.
+    applied = (v1 - v0) / dt_s if v1 == 0.0 else accel
     return VehicleState(state.x_m + v * math.cos(mid) * dt_s, state.y_m + v * math.sin(mid) * dt_s,
-                        heading, v1, steer)  # fmt: skip
+                        heading, v1, steer, applied)  # fmt: skip
 
 
 def nearest_index(state: VehicleState, path_m: np.ndarray) -> int:
@@ -190,4 +205,5 @@ def follow(state: VehicleState, path_m: np.ndarray, dt_s: float, cfg: VehicleCon
 
 def brake(state: VehicleState, dt_s: float, cfg: VehicleConfig) -> VehicleState:
     """One step of braking at the car's full deceleration, steering held (a failed plan)."""
-    return bicycle_step(state, state.steer_rad, -cfg.max_decel_m_s2, dt_s, replace(cfg, max_steer_rate_rad_s=0.0))
+    return bicycle_step(state, state.steer_rad, -cfg.max_decel_m_s2, dt_s, replace(cfg, max_steer_rate_rad_s=0.0),
+                        cfg.emergency_jerk_m_s3)  # fmt: skip
