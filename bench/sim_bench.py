@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from stages.core.geometry import BevGeometry, ego_from_sensor
+from stages.pipelines.sim import FIRST_SCORED_SEED
 from stages.planning.online import DriveConfig, OnlinePlanner
 from stages.sim.episode import make_episode
-from stages.sim.loop import STEP_STAGES, run_episode, world_planner
+from stages.sim.loop import STEP_STAGES, latency_steps_of, run_episode, world_planner
 from stages.sim.scene_gt import scene_gt_bev
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
@@ -70,6 +71,7 @@ def main() -> None:
     ap.add_argument("--calibration", type=Path)
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--route-m", type=float, default=150.0)
+    ap.add_argument("--rows", default="OL,OL risk,GT,pred argmax,pred risk", help="the rows to drive, comma-separated")
     ap.add_argument("--passive-openmp", action="store_true", help="OMP_WAIT_POLICY=PASSIVE (idle threads sleep)")
     ap.add_argument(
         "--blas-threads",
@@ -112,7 +114,8 @@ def main() -> None:
         from stages.io.calibration import read_calibration
 
         cal = read_calibration(args.calibration)[0]
-    episodes = [make_episode(sensor.town, s, length_m=args.route_m) for s in range(args.episodes)]
+    episodes = [make_episode(sensor.town, s, length_m=args.route_m)
+                for s in range(FIRST_SCORED_SEED, FIRST_SCORED_SEED + args.episodes)]  # fmt: skip
 
     # The scene's GT: the lookup against the exact rasterisation, same poses, same process.
     fast, exact, same = [], [], []
@@ -134,17 +137,21 @@ def main() -> None:
           "(worst)")  # fmt: skip
 
     rows = {"OL": (DriveConfig(layer="lidar"), None),
+            "OL risk": (DriveConfig(layer="lidar", mode="risk"), None),
+            "GT": (DriveConfig(layer="gt"), None),
             "pred argmax": (DriveConfig(layer="pred"), predictor),
             "pred risk": (DriveConfig(layer="pred", mode="risk", calibration=cal), predictor)}  # fmt: skip
     print(f"\n{'row':12s} " + " ".join(f"{s:>13s}" for s in STEP_STAGES)
-          + "   >100 ms   s/episode  sim s/episode  steal")  # fmt: skip
+          + "   >100 ms   s/episode  sim s/episode  steal  think p95 (ms)  latency periods")  # fmt: skip
     for name, (cfg, pred) in rows.items():
+        if name not in args.rows.split(","):
+            continue
         planner = OnlinePlanner(world_planner(cfg, geom), geom, pred)
         ms, wall, simmed = [], 0.0, 0.0
         ticks = cpu_ticks()
         for ep in episodes:
             a = time.perf_counter()
-            r = run_episode(ep, sensor, raster, planner, geom)
+            r = run_episode(ep, sensor, raster, planner, geom, needs_gt=cfg.layer == "gt")
             wall += time.perf_counter() - a
             simmed += r.time_s
             ms.append(r.step_ms)
@@ -154,8 +161,10 @@ def main() -> None:
         )
         over = 100 * np.mean(m[:, -1] > 100.0)
         stolen = steal_pct(ticks, cpu_ticks())
+        # The car's compute that delays a plan: inpaint + skeleton + plan (the sim's latency).
+        think = np.percentile(m[:, [STEP_STAGES.index(k) for k in ("inpaint", "skeleton", "plan")]].sum(axis=1), 95)
         print(f"{name:12s} {cells}   {over:6.1f} %   {wall / len(episodes):8.1f}  {simmed / len(episodes):8.1f}"
-              f"  {stolen:4.1f} %")  # fmt: skip
+              f"  {stolen:4.1f} %  {think:14.1f}  {latency_steps_of(think):15d}")  # fmt: skip
     print(
         "steal: CPU time the host gave to other machines during the row; above a few % the figures "
         "time the neighbours too"

@@ -1111,14 +1111,57 @@ def sim(
     ] = 40,
     first_seed: Annotated[
         int,
-        typer.Option("--first-seed", min=0, help="The first episode's seed: the same seeds give the same episodes."),
-    ] = 0,
+        typer.Option(
+            "--first-seed",
+            min=0,
+            help="The first episode's seed: the same seeds give the same episodes. "
+            "Seeds below 1000 are the ones the rules were tuned on; scored runs start at 1000.",
+        ),
+    ] = 1000,  # fmt: skip
     route_m: Annotated[
         float,
         typer.Option(
             "--route-m", min=60.0, max=2000.0, help="Each episode's route length (m), through >= 2 junctions."
         ),
     ] = 150.0,
+    reference: Annotated[
+        str | None,
+        typer.Option(
+            "--reference",
+            help="Drive a reference row instead: 'straight' (a straight plan along the "
+            "heading every step, at cruise, ignoring the map), 'optimistic' (the scan with every unseen "
+            "pixel road, the argmax planner), 'map-blind' (Hybrid A* on an all-road map to the "
+            "navigator's target, clipped into view). The timid reference: --layer gt --cruise-m-s 2.5.",
+        ),
+    ] = None,  # fmt: skip
+    cruise_m_s: Annotated[
+        float | None,
+        typer.Option(
+            "--cruise-m-s",
+            min=0.5,
+            max=20.0,
+            help="The car's cruise speed (m/s; default 8). The timid reference: --layer gt --cruise-m-s 2.5.",
+        ),
+    ] = None,  # fmt: skip
+    latency_ms: Annotated[
+        float | None,
+        typer.Option(
+            "--latency-ms",
+            min=0.0,
+            max=2000.0,
+            help="How long after its scan a plan acts on the car (ms), rounded up to whole 100 ms "
+            "periods; meanwhile the car follows the plan before. Default: the row's p95 compute "
+            "(inpaint + skeleton + plan) in bench/sim_bench.py (docs/sim.md).",
+        ),
+    ] = None,  # fmt: skip
+    shard: Annotated[
+        str,
+        typer.Option(
+            "--shard",
+            help="K/N: drive only the K-th of N disjoint sets of the episodes (every N-th "
+            "from the K-th) into OUT; `occplan sim-report` merges the shards' files into one row.",
+        ),
+    ] = "1/1",  # fmt: skip
     video: Annotated[
         Path | None, typer.Option("--video", help="Also write the first episode as a video (H.264 .mp4, or .gif).")
     ] = None,
@@ -1147,25 +1190,36 @@ def sim(
         {"--model": model, "--calibration": calibration},
     )
     from stages.metrics.formatting import value_pm
-    from stages.pipelines.sim import sim_file
+    from stages.pipelines.sim import REFERENCES, episode_seeds, parse_shard, sim_config, sim_file
     from stages.planning.online import DriveConfig
     from stages.sim.episode import EpisodeError
     from stages.sim.metrics import sim_figures
 
     chosen = _planning_layer(model, fill, layer, mode, calibration, "the scan or the scene's map")
+    if reference is not None and reference not in REFERENCES:
+        fail(f"--reference must be one of {', '.join(REFERENCES)}, not {reference!r}")
+    try:
+        shard_kn = parse_shard(shard)
+    except ValueError as err:
+        fail(f"--shard: {err}")
     refuse_existing(out, force)
     cfg = DriveConfig(layer=chosen, mode=mode, calibration=_read_calibration(calibration))
-    one = episodes == 1  # one episode drives for a minute: the bar follows the route, in metres
-    with progress_bar(f"sim ({chosen}, {mode})", total=int(route_m) if one else episodes,
+    sim_cfg = sim_config(cfg, model, latency_ms=latency_ms, cruise_m_s=cruise_m_s, reference=reference)
+    here = len(episode_seeds(episodes, first_seed, shard_kn))
+    one = here == 1  # one episode drives for a minute: the bar follows the route, in metres
+    with progress_bar(f"sim ({chosen}, {mode})", total=int(route_m) if one else max(here, 1),
                       unit="m of route" if one else "episodes") as update:  # fmt: skip
         try:
             run = sim_file(
-                out, town=town, cfg=cfg, episodes=episodes, first_seed=first_seed, model_file=model, fill=fill,
+                out, town=town, cfg=cfg, episodes=episodes, first_seed=first_seed, shard=shard_kn, reference=reference,
+                model_file=model, fill=fill, sim=sim_cfg,
                 calibration_file=calibration, route_length_m=route_m, device=device, video=video, force=force,
                 progress=None if one else update, workers=workers, route_progress=update if one else None,
             )  # fmt: skip
         except EpisodeError as err:
             fail(f"town {town}: {err}; try a longer --route-m")
+        except ValueError as err:  # a shard with no episode
+            fail(f"--shard {shard}: {err}")
     s = run.summary
     rows = [
         [name, value_pm(s.figures[k].value, s.figures[k].low, s.figures[k].high, 2)] for k, name, _ in sim_figures()

@@ -47,20 +47,64 @@ def test_sim_drives_an_episode_and_writes_its_figures(runs: Path) -> None:
 
 
 def test_sim_workers_drive_the_same_episodes_as_one_process(runs: Path) -> None:
-    """Two processes (this one drives episode 0, a single-threaded worker episode 1) give the
-    episodes one process gives: the fixture's episode 0, and episode 1 driven alone."""
+    """Two processes (this one drives the first episode, a single-threaded worker the second)
+    give the episodes one process gives: each driven alone, as a shard of the run."""
     import h5py
     import numpy as np
 
-    common = ["sim", "--town", "9", "--route-m", "100"]
-    _ok([*common, "--episodes", "2", "--workers", "2", "--out", str(runs / "w2.h5")])
-    _ok([*common, "--episodes", "1", "--first-seed", "1", "--out", str(runs / "seed1.h5")])
-    with h5py.File(runs / "w2.h5") as both, h5py.File(runs / "ol.h5") as first, h5py.File(runs / "seed1.h5") as second:
-        assert list(both["episode"][()]) == [0, 1]
+    common = ["sim", "--town", "9", "--route-m", "100", "--first-seed", "1002", "--episodes", "2"]
+    _ok([*common, "--workers", "2", "--out", str(runs / "w2.h5")])
+    for k in (1, 2):
+        _ok([*common, "--shard", f"{k}/2", "--out", str(runs / f"shard{k}.h5")])
+    with h5py.File(runs / "w2.h5") as both, h5py.File(runs / "shard1.h5") as first, \
+            h5py.File(runs / "shard2.h5") as second:  # fmt: skip
+        assert list(both["episode"][()]) == [1002, 1003]
+        assert list(first["episode"][()]) == [1002] and list(second["episode"][()]) == [1003]
         for k, alone in enumerate((first, second)):
             assert both["outcome"][k] == alone["outcome"][0]
             lo, hi = both["trail/offsets"][k : k + 2]
             np.testing.assert_array_equal(both["trail/values"][lo:hi], alone["trail/values"][()])
+
+
+def test_two_shards_merged_equal_one_run_episode_for_episode(runs: Path) -> None:
+    """``sim-report`` merges the shards of the test above (seeds 1002 and 1003, in either order)
+    into the row that ``w2.h5`` (both episodes in one run) is, figure for figure."""
+    merged = runs / "merged.md"
+    _ok(["sim-report", str(runs / "shard2.h5"), str(runs / "shard1.h5"), "--out", str(merged)])
+    one = runs / "one.md"
+    _ok(["sim-report", str(runs / "w2.h5"), "--out", str(one)])
+    a = json.loads(merged.with_suffix(".json").read_text())["rows"]["OL"]
+    b = json.loads(one.with_suffix(".json").read_text())["rows"]["OL"]
+    assert a["episodes"] == b["episodes"] == 2
+    assert a["figures"] == b["figures"] and a["outcomes"] == b["outcomes"]
+    # The same shard twice is a second run of the row, not a shard of it.
+    _refused(["sim-report", str(runs / "shard1.h5"), str(runs / "shard1.h5"), "--out", str(runs / "x.md")],
+             "shard1.h5", "second run")  # fmt: skip
+    _refused(["sim", "--town", "9", "--shard", "3/2", "--out", str(runs / "bad.h5")], "--shard")
+
+
+def test_the_references_drive_in_the_loop_and_are_named(runs: Path) -> None:
+    """Straight ahead, map-blind and the timid GT car each drive an episode (none freezes at the
+    start) under its own row name."""
+    common = ["sim", "--town", "9", "--route-m", "100", "--episodes", "1"]
+    _ok([*common, "--reference", "straight", "--out", str(runs / "straight.h5")])
+    _ok([*common, "--reference", "map-blind", "--out", str(runs / "blind.h5")])
+    _ok([*common, "--layer", "gt", "--cruise-m-s", "2.5", "--out", str(runs / "timid.h5")])
+    for name, row in (("straight", "Straight ahead"), ("blind", "Map-blind"), ("timid", "GT at 2.5 m/s")):
+        data = json.loads((runs / f"{name}.json").read_text())
+        assert data["row"] == row
+        trail_m = data["figures"]["route_completion_pct"]["value"]
+        assert trail_m > 0.0, name  # it moved along the route
+    import h5py
+
+    # The timid car loses progress against the expert (the route follower at 8 m/s): its mean
+    # route progress over the episode's time is well under the expert's, the GT car's is not.
+    ratio = {}
+    for name in ("timid", "gt"):
+        with h5py.File(runs / f"{name}.h5") as f:
+            ratio[name] = float(f["progress_m"][0] / f["expert_progress_m"][0])
+    assert ratio["timid"] < 0.75 < 0.85 < ratio["gt"], ratio
+    _refused([*common, "--reference", "sideways", "--out", str(runs / "x.h5")], "--reference")
 
 
 def test_sim_report_compares_rows_on_the_same_episodes(runs: Path) -> None:

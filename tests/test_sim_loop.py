@@ -379,8 +379,10 @@ def test_episodes_to_decide_scales_the_interval_as_one_over_root_n() -> None:
 def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does() -> None:
     """A fill's invented car pixel 1.2 m from the ego (inside clearance + margin, outside the
     footprint's own clearance; in the ego's blind disc, which the mask declares road) must not
-    block the start; the same pixel seen by the lidar must. Off the mask a predicted obstacle
-    keeps the margin, and the scan's obstacles keep it wherever they are."""
+    block the start. The same pixel seen by the lidar does not either, since the car's box (half
+    width 0.95 m) clears it (the start relief, stages.planning.frame.start_relief); seen 0.8 m
+    off, inside the box, it does. Off the mask a predicted obstacle keeps the margin, and the
+    scan's obstacles keep it wherever they are."""
     from stages.core.geometry import BevGeometry
     from stages.planning.frame import obstacle_clear
     from stages.planning.online import DriveConfig, OnlinePlanner
@@ -402,7 +404,11 @@ def test_the_margin_keeps_off_a_prediction_s_obstacles_only_where_its_mask_does(
         pred = OnlinePlanner(world_planner(DriveConfig(layer="pred", mode=mode), geom), geom, fill)
         assert pred.step(road, road, goal, wfe).plan.status != "start_blocked", mode
     seen = OnlinePlanner(world_planner(DriveConfig(layer="lidar"), geom), geom)
-    assert seen.step(with_car, with_car, goal, wfe).plan.status == "start_blocked"
+    assert seen.step(with_car, with_car, goal, wfe).plan.status == "ok"
+    touching = road.copy()
+    touching[cy, cx + 2] = L.CAR  # 0.8 m: the pixel reaches 0.6 m, inside the box
+    seen.reset()
+    assert seen.step(touching, touching, goal, wfe).plan.status == "start_blocked"
     sim = world_planner(DriveConfig(layer="pred"), geom).planner
     beside = (cy, cx + 4)  # 1.6 m from the car pixel: clear of the footprint's own 1.1 m, not of 1.3 m
     mask = np.zeros((64, 64), bool)

@@ -93,8 +93,16 @@ def check_sim_values(path: Path, columns: Mapping[str, np.ndarray], ragged: Mapp
         v = np.asarray(columns[name], np.float64)
         if not (np.all(np.isfinite(v)) and np.all((v >= 0) & (v <= 1))):
             raise bad(name, "outside [0, 1]")
-    for name in ("route_length_m", "time_s", "distance_m", "noncompliant_m", "max_offroad_m", "offroad_events",
-                 "progress_m", "expert_progress_m"):
+    for name in (
+        "route_length_m",
+        "time_s",
+        "distance_m",
+        "noncompliant_m",
+        "max_offroad_m",
+        "offroad_events",
+        "progress_m",
+        "expert_progress_m",
+    ):
         v = np.asarray(columns[name], np.float64)
         if not (np.all(np.isfinite(v)) and np.all(v >= 0)):
             raise bad(name, "not finite or below 0")

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing.pool import AsyncResult, Pool
 from pathlib import Path
 from typing import Any
@@ -22,21 +22,23 @@ from stages.io.file_set import staged_files, summary_set
 from stages.io.sim import read_sim, write_sim
 from stages.metrics.formatting import value_interval, value_pm
 from stages.planning.modes import mode_spec
-from stages.planning.online import DriveConfig, OnlinePlanner, Predictor
+from stages.planning.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner
 from stages.sim.episode import make_episode
-from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, run_episode, world_planner
+from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, latency_steps_of, run_episode, world_planner
 from stages.sim.metrics import (
     EpisodeColumns,
     SimFigures,
     columns_of_record,
     episode_columns,
     episodes_to_decide,
+    merge_columns,
     paired_difference,
     sim_figures,
     sim_record,
     summarise,
 )
 from stages.sim.sensor import SimSensor
+from stages.sim.vehicle import VehicleConfig
 from stages.sim.world import SceneRaster
 from stages.synth.generate import sequence_spec
 
@@ -78,20 +80,97 @@ def row_predictor(model_file: Path | None, fill: str | None, geom: BevGeometry,
     return None, "", geom
 
 
-def episode_seeds(episodes: int, first_seed: int = 0) -> list[int]:
-    """The seeds of a run's episodes: the same for every row."""
-    return list(range(first_seed, first_seed + episodes))
+#: Scored runs start here: the seeds below were the ones the rules were traced and tuned on
+#: (episodes 8, 17, 23, 24, 27 of seeds 0-39, docs/sim.md), so they are never reported.
+FIRST_SCORED_SEED = 1000
+#: The references driven in the loop (docs/sim.md, "Rows"): the straight-ahead car, and the
+#: reference planner modes of the tables (:mod:`stages.planning.reference`), planned on the scan.
+REFERENCES = ("straight", "optimistic", "map-blind")
+
+
+def episode_seeds(episodes: int, first_seed: int = FIRST_SCORED_SEED, shard: tuple[int, int] = (1, 1)) -> list[int]:
+    """The seeds of a run's episodes (the same for every row); with ``shard`` (K, N), the K-th
+    (1-based) of N disjoint sets of them, every N-th from the K-th: their union is the run."""
+    k, n = shard
+    if not 1 <= k <= n:
+        raise ValueError(f"a shard is K/N with 1 <= K <= N, not {k}/{n}")
+    return list(range(first_seed, first_seed + episodes))[k - 1 :: n]
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"K/N"`` -> (K, N), 1 <= K <= N; ValueError naming what is wrong."""
+    try:
+        k, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise ValueError(f"a shard is K/N (e.g. 2/4), not {text!r}") from None
+    if not 1 <= k <= n:
+        raise ValueError(f"a shard is K/N with 1 <= K <= N, not {text!r}")
+    return k, n
+
+
+#: The p95 of the car's compute per step (inpaint + skeleton + plan, ms) per (layer, mode), from
+#: ``bench/sim_bench.py`` run alone on this 2-core machine with the released Ours (its
+#: "think p95" column; docs/benchmarks.md): a row's default latency, in whole periods
+#: (:func:`~stages.sim.loop.latency_steps_of`). A fill costs what the scan's planning does.
+#: Measured at 484eb17 on seeds 1000-1001 of town 9: every row within one 100 ms period.
+ROW_COMPUTE_P95_MS: dict[tuple[str, str], float] = {
+    ("lidar", "argmax"): 15.7, ("lidar", "risk"): 18.1, ("gt", "argmax"): 23.2,
+    ("pred", "argmax"): 56.1, ("pred", "risk"): 61.9,
+}  # fmt: skip
+
+
+def default_latency_ms(cfg: DriveConfig, model_file: Path | None, reference: str | None = None) -> float:
+    """A row's default latency (ms): its p95 compute (:data:`ROW_COMPUTE_P95_MS`); the
+    reference planner modes plan the scan's way, the straight-ahead reference computes nothing."""
+    if reference == "straight":
+        return 0.0
+    layer = "pred" if model_file is not None else ("lidar" if cfg.layer == "pred" else cfg.layer)
+    mode = "risk" if mode_spec(cfg.mode).takes_calibration else "argmax"  # the reference modes plan as argmax
+    return ROW_COMPUTE_P95_MS.get((layer, mode), ROW_COMPUTE_P95_MS[("lidar", "argmax")])
+
+
+def sim_config(cfg: DriveConfig, model_file: Path | None, *, latency_ms: float | None = None,
+               cruise_m_s: float | None = None, reference: str | None = None) -> SimConfig:  # fmt: skip
+    """The loop's rules for a row: its latency (``latency_ms``, else :func:`default_latency_ms`)
+    in whole periods, and the car's cruise (``cruise_m_s``, else the car's)."""
+    base = SimConfig()
+    ms = default_latency_ms(cfg, model_file, reference) if latency_ms is None else latency_ms
+    vehicle = base.vehicle if cruise_m_s is None else replace(base.vehicle, cruise_m_s=cruise_m_s)
+    return replace(base, latency_steps=latency_steps_of(ms, base.hz), vehicle=vehicle)
+
+
+def row_name(cfg: DriveConfig, model_row: str, reference: str | None, cruise_m_s: float) -> str:
+    """The row's name in the tables: the model's (or fill's) name, OL or GT, with the planner
+    mode's label; a reference's own name; a cruise other than the car's, as "at V m/s"."""
+    from stages.planning.reference import REFERENCE_ROWS
+
+    if reference == "straight":
+        return "Straight ahead"
+    by_mode = {mode: row for row, mode in REFERENCE_ROWS.items()}
+    if cfg.mode in by_mode:
+        row = by_mode[cfg.mode]
+    else:
+        row = model_row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
+        label = mode_spec(cfg.mode).label
+        if label:
+            row += f" ({label})"
+    if cruise_m_s != VehicleConfig().cruise_m_s:
+        row += f" at {cruise_m_s:g} m/s"
+    return row
 
 
 def sim_file(
-    out: Path, *, town: int, cfg: DriveConfig, episodes: int, first_seed: int = 0, model_file: Path | None = None,
+    out: Path, *, town: int, cfg: DriveConfig, episodes: int, first_seed: int = FIRST_SCORED_SEED,
+    shard: tuple[int, int] = (1, 1), reference: str | None = None, model_file: Path | None = None,
     fill: str | None = None, calibration_file: Path | None = None, geom: BevGeometry | None = None,
     sim: SimConfig | None = None,
     route_length_m: float = ROUTE_LENGTH_M, device: str = "cpu", video: Path | None = None, video_episode: int = 0,
     force: bool = False, progress: Callable[[int, int], None] | None = None, workers: int = 1,
     route_progress: Callable[[int, int], None] | None = None,
 ) -> SimRun:  # fmt: skip
-    """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` and write them.
+    """Drive ``episodes`` episodes of sequence ``town``'s town with the planner ``cfg`` (or the
+    ``reference`` of :data:`REFERENCES`) and write them; with ``shard`` (K, N) only the K-th of N
+    disjoint sets of those episodes (:func:`episode_seeds`; ``sim-report`` merges the shards).
 
     With ``workers`` > 1 the episodes go to that many processes, each taking the next when it is
     free: this one (which drives the video's episode first) and ``workers - 1`` others with their
@@ -106,17 +185,22 @@ def sim_file(
     predictor, row, geom = row_predictor(model_file, fill, geom or BevGeometry(), device)
     if cfg.layer == "pred":
         refuse_foreign_calibration(cfg.calibration, row, model_file or calibration_file or out)
+    if reference is not None and reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {REFERENCES}")
+    if reference in ("optimistic", "map-blind"):
+        cfg = replace(cfg, layer="lidar", mode=reference)
     cfg = world_planner(cfg, geom)
-    row = row or {"lidar": "OL", "gt": "GT"}[cfg.layer]
-    label = mode_spec(cfg.mode).label
-    if label and cfg.layer == "pred":
-        row += f" ({label})"
+    sim = sim or SimConfig()
+    row = row_name(cfg, row, reference, sim.vehicle.cruise_m_s)
     spec = sequence_spec(town)
     sensor = SimSensor.of(spec)
     # The episodes first (a fraction of a second): a route too short for its junctions fails here.
-    drawn = [make_episode(sensor.town, seed, length_m=route_length_m) for seed in episode_seeds(episodes, first_seed)]
+    seeds = episode_seeds(episodes, first_seed, shard)
+    if not seeds:
+        raise ValueError(f"shard {shard[0]}/{shard[1]} of {episodes} episodes has none")
+    drawn = [make_episode(sensor.town, seed, length_m=route_length_m) for seed in seeds]
     raster = SceneRaster.of(sensor.town.scene)
-    planner = OnlinePlanner(cfg, geom, predictor)
+    planner = step_planner(cfg, geom, predictor, reference)
     targets = [*summary_set(out), *([video] if video is not None else [])]
     with staged_files(targets, force=force) as staged:
         writer = None
@@ -133,7 +217,7 @@ def sim_file(
         # each left one core idle while the other finished.
         claim = _EpisodeCounter(len(drawn))
         pool, pending = _submit(n_proc - 1, claim, [drawn[k].seed for k in order], town, cfg, model_file, fill, geom,
-                                sim, route_length_m, device)  # fmt: skip
+                                sim, route_length_m, device, reference)  # fmt: skip
         with _threads(1 if n_proc > 1 else None):
             while (i := claim.next()) is not None:
                 episode = drawn[order[i]]
@@ -158,9 +242,10 @@ def sim_file(
         summary = summarise(episode_columns(results), budget_ms=BUDGET_MS)
         inputs = [A.input_record(p) for p in (model_file, calibration_file) if p is not None]
         params = {"town": town, "layer": cfg.layer, "mode": cfg.mode, "episodes": episodes, "first_seed": first_seed,
+                  "shard": f"{shard[0]}/{shard[1]}", "reference": reference or "",
                   "route_length_m": route_length_m, "fill": fill or "", "warm_start": cfg.warm_start,
                   "obstacle_margin_m": cfg.planner.obstacle_margin_m,
-                  "sim": json.dumps(_sim_params(sim or SimConfig()))}  # fmt: skip
+                  "sim": json.dumps(_sim_params(sim))}  # fmt: skip
         h5, md_file, json_file = (staged[p] for p in summary_set(out))
         write_sim(h5, *sim_record(results), params=params, inputs=inputs, geometry=geom,
                   summary_json=json.dumps(summary.as_json()), row=row, force=True)  # fmt: skip
@@ -224,9 +309,19 @@ def _set_claim(claim: _EpisodeCounter) -> None:
     _claim = claim
 
 
+def step_planner(cfg: DriveConfig, geom: BevGeometry, predictor: Predictor | None,
+                 reference: str | None = None) -> StepPlanner:  # fmt: skip
+    """What a row drives: the reference of :data:`REFERENCES`, else the online planner of ``cfg``."""
+    if reference == "straight":
+        from stages.sim.scripted import StraightAhead
+
+        return StraightAhead(geom)
+    return OnlinePlanner(cfg, geom, predictor)
+
+
 def _run_claimed(
     seeds: list[int], town: int, cfg: DriveConfig, model_file: Path | None, fill: str | None, geom: BevGeometry,
-    sim: SimConfig | None, route_length_m: float, device: str,
+    sim: SimConfig | None, route_length_m: float, device: str, reference: str | None,
 ) -> list[EpisodeResult]:  # fmt: skip
     """A worker's episodes: its own town, rasters and model, then ``seeds[i]`` for each index it
     claims until none is left."""
@@ -234,7 +329,7 @@ def _run_claimed(
     predictor, _, geom = row_predictor(model_file, fill, geom, device)
     sensor = SimSensor.of(sequence_spec(town))
     raster = SceneRaster.of(sensor.town.scene)
-    planner = OnlinePlanner(cfg, geom, predictor)
+    planner = step_planner(cfg, geom, predictor, reference)
     out = []
     while (i := _claim.next()) is not None:
         ep = make_episode(sensor.town, seeds[i], length_m=route_length_m)
@@ -329,15 +424,14 @@ def read_sim_columns(path: Path) -> tuple[str, EpisodeColumns, dict]:
 def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str, dict]:
     """The closed-loop table of several ``occplan.sim`` files (one row each, the same episodes):
     every row's figures, and each row minus ``baseline`` per episode (Markdown, JSON)."""
-    rows = {}
+    parts: dict[str, list[tuple[Path, EpisodeColumns, dict]]] = {}
     town = None
     for p in files:
         row, cols, attrs = read_sim_columns(p)
-        if row in rows:
-            raise InputError(p, f"is a second run of the row {row!r}")
         params = json.loads(attrs.get("params", "{}")) if isinstance(attrs.get("params"), str) else {}
         town = params.get("town", town)
-        rows[row] = cols
+        parts.setdefault(row, []).append((p, cols, params))
+    rows = {row: _merged_row(row, shards) for row, shards in parts.items()}
     if baseline not in rows:
         raise InputError(Path(files[0]), f"the runs have no row {baseline!r} to compare with (rows: {list(rows)})")
     summaries = {r: summarise(c, budget_ms=BUDGET_MS) for r, c in rows.items()}
@@ -382,6 +476,23 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
             "episodes_to_decide": {r: {k: _episodes_json(v) for k, v in need.items()}
                                    for r, need in needed.items()}}  # fmt: skip
     return "\n".join(lines) + "\n", data
+
+
+def _merged_row(row: str, shards: list[tuple[Path, EpisodeColumns, dict]]) -> EpisodeColumns:
+    """One row from its files: one run, or the shards of one (``sim --shard K/N``), which must
+    agree on everything but the shard and share no episode."""
+    if len(shards) == 1:
+        return shards[0][1]
+    first_path, _, first = shards[0]
+    same = {k: v for k, v in first.items() if k != "shard"}
+    for path, _, params in shards[1:]:
+        if {k: v for k, v in params.items() if k != "shard"} != same or params.get("shard") == first.get("shard"):
+            raise InputError(path, f"is a second run of the row {row!r} (not another shard of {first_path.name}: "
+                             "the same shard, or other settings)")  # fmt: skip
+    try:
+        return merge_columns([c for _, c, _ in shards])
+    except ValueError as err:
+        raise InputError(shards[-1][0], f"{err} of the row {row!r}") from None
 
 
 def non_inferior(paired: dict, key: str) -> bool:

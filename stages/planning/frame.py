@@ -167,12 +167,70 @@ def obstacle_clear(
     return safe_mask(~obstacle, (cfg.clearance_m + cfg.obstacle_margin_m) / geom.m_per_px)
 
 
+#: How far from the start (m) the start's own clearance replaces the footprint's
+#: (:func:`start_relief`): the car's length, so the whole box can leave a tight spot.
+START_RELIEF_M = CAR_LENGTH_M
+
+
+def start_relief(drivable: np.ndarray, safe: np.ndarray, geom: BevGeometry, cfg: PlannerConfig) -> np.ndarray | None:
+    """(H, W) bool: where the footprint's disc centres may also be near the start when the start
+    itself is not in ``safe`` (closer to the mask's edge than the footprint's clearance, or to an
+    obstacle than its margin), so that the car can leave the place it stands in (as Nav2's Smac
+    planner lets a robot leave a tight spot); None when the start is safe, or when the car's own
+    box at the start covers a pixel off ``drivable`` (then it is blocked: ``start_blocked``).
+
+    Within :data:`START_RELIEF_M` of the start, a disc centre may be where the clearance from
+    the mask's edge is at least the least clearance the start's own disc centres have (less half
+    a pixel for the sampling; at most the footprint's), less the outward swing of the rear disc
+    on the gentlest arc, ``R - sqrt(R^2 + d^2)`` for its radius ``R`` and the disc's offset
+    ``d`` (0.13 m for the default car): the planner's car turns about its box centre, so moving
+    away from a kerb on its right swings its tail towards it. Beyond, ``safe`` holds as
+    everywhere."""
+    from stages.core.distance import euclidean_distance_px
+    from stages.core.footprint import box_offsets_px, box_points_px
+
+    start = np.array([start_pose(geom)])
+    m = geom.m_per_px
+    need_px = cfg.clearance_m / m
+    offs = np.asarray(cfg.disc_offsets_m) / m
+    th = start[0, 2]
+    cx = start[0, 0] + offs * math.cos(th)
+    cy = start[0, 1] - offs * math.sin(th)
+    h, w = drivable.shape
+    r = np.clip(np.floor(cy + 0.5).astype(int), 0, h - 1)
+    c = np.clip(np.floor(cx + 0.5).astype(int), 0, w - 1)
+    if np.all(safe[r, c]):
+        return None
+    pad = int(math.ceil(need_px)) + 2
+    padded = np.pad(np.asarray(drivable, bool), pad, mode="edge")
+    clearance = euclidean_distance_px(padded)[pad:-pad, pad:-pad]
+    gentlest = float(np.min(np.abs(cfg.curvatures()[cfg.curvatures() != 0]))) if np.any(cfg.curvatures()) else 0.0
+    swing_m = 0.0
+    if gentlest > 0:
+        radius, d = 1.0 / gentlest, float(np.max(np.abs(cfg.disc_offsets_m)))
+        swing_m = math.hypot(radius, d) - radius
+    have_px = min(float(np.min(clearance[r, c])) - 0.5, need_px) - swing_m / m
+    # The box's own points, a hair inside its outline: an edge on a pixel's border touches it.
+    box = box_offsets_px(m, cfg.car_length_m, cfg.car_width_m, grid_m=m / 2) * (1.0 - 1e-6)
+    bx, by = box_points_px(start, box)
+    br = np.floor(by[0] + 0.5).astype(int)
+    bc = np.floor(bx[0] + 0.5).astype(int)
+    inside = (br >= 0) & (br < h) & (bc >= 0) & (bc < w)
+    if not np.all(drivable[br[inside], bc[inside]]) or have_px < 1.0:
+        return None
+    yy, xx = np.mgrid[0:h, 0:w]
+    near = np.hypot(xx - start[0, 0], yy - start[0, 1]) <= START_RELIEF_M / m
+    return near & (clearance >= have_px)
+
+
 def plan_problem(
     drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, *,
     snap_m: float = 6.0, safe: np.ndarray | None = None, keep_off: np.ndarray | None = None,
 ) -> PlanProblem:  # fmt: skip
     """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
-    of one frame. ``keep_off`` (:func:`obstacle_clear`), when given, narrows the safe set.
+    of one frame. ``keep_off`` (:func:`obstacle_clear`), when given, narrows the safe set. Near
+    a start that has less clearance than the footprint asks, the start's own clearance holds
+    (:func:`start_relief`): ``start_blocked`` then means the car's box overlaps what is not road.
 
     A local goal within :data:`~stages.core.geometry.CAR_LENGTH_M` of the start is no goal (status
     ``goal_at_start``): a map whose skeleton collapses onto the ego (every pixel road) gives no
@@ -183,6 +241,9 @@ def plan_problem(
         safe = safe_mask(drivable, cfg.clearance_m / geom.m_per_px)
     if keep_off is not None:
         safe = safe & keep_off
+    relief = start_relief(drivable, safe, geom, cfg)
+    if relief is not None:
+        safe = safe | relief
     reachable = component_at(safe, start[0], start[1], search_px=0.0)
     # The goal is a place the car can stop on, its whole box on the road (not the tip of a road
     # that ends, where only its centre would fit).
@@ -270,6 +331,9 @@ def risk_problem(
     rfs, field = risk_skeleton(fs, q, geom, cfg, risk, calibration, assumed=assumed, with_arms=with_arms)
     if keep_off is not None:
         field = replace(field, safe_near=field.safe_near & keep_off, safe_far=field.safe_far & keep_off)
+    relief = start_relief(rfs.drivable, field.safe_near, geom, cfg)
+    if relief is not None:
+        field = replace(field, safe_near=field.safe_near | relief, safe_far=field.safe_far | relief)
     return rfs, field, plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
 
 

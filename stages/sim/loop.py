@@ -60,7 +60,7 @@ from stages.metrics.registry import takes_the_turn
 from stages.planning.online import DriveConfig, StepPlanner, StepResult
 from stages.sim.episode import Episode
 from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
-from stages.sim.scores import expert_progress_m, projected_poses, time_to_collision_s
+from stages.sim.scores import expert_progress_m, mean_progress_m, projected_poses, time_to_collision_s
 from stages.sim.sensor import SimSensor
 from stages.sim.vehicle import VehicleConfig, VehicleState, bicycle_step, follow, pure_pursuit_steer, speed_profile
 from stages.sim.world import SceneRaster, box_offsets_m
@@ -179,9 +179,9 @@ class EpisodeResult:
     step_depth_m: np.ndarray | None = None
     step_first_violation_m: np.ndarray | None = None
     #: The box's deepest point past the road over every substep (m), the runs of non-compliant
-    #: driving, the route progress (m), the expert's progress in the same time (m;
-    #: :func:`~stages.sim.scores.expert_progress_m`) and each step's time to collision (s, inf:
-    #: none within the horizon; :mod:`stages.sim.scores`). Defaults: records made by hand.
+    #: driving, the mean route progress over the episode's time (m), the expert's over the same
+    #: time (m; :mod:`stages.sim.scores`: ``expert_progress_m``, ``mean_progress_m``) and each
+    #: step's time to collision (s, inf: none within the horizon). Defaults: records made by hand.
     max_offroad_m: float = 0.0
     offroad_events: int = 0
     progress_m: float = 0.0
@@ -387,15 +387,17 @@ class Recorder:
         self.plans: list[np.ndarray] = []
         self.turn_log: list[tuple[int, float, bool]] = []  # (instruction index, junction distance, committed)
         self.ttc: list[float] = []
+        self.route_m: list[float] = []  # route progress at each trail sample
 
     def time_to_collision(self, raster: SceneRaster, pose: np.ndarray, speed_m_s: float) -> None:
         """This step's time to collision: the box carried forward at its speed and heading."""
         hits = raster.check_boxes(projected_poses(pose, speed_m_s)).obstacle
         self.ttc.append(time_to_collision_s(hits))
 
-    def at(self, t: float, state: VehicleState) -> np.ndarray:
+    def at(self, t: float, state: VehicleState, route_m: float) -> np.ndarray:
         pose = centre_pose(state)
         self.trail.append((t, pose[0], pose[1], pose[2], state.speed_m_s))
+        self.route_m.append(route_m)
         return pose
 
     def timings(self, sense_ms: list[float], plan_ms: dict[str, float], move_ms: float, think_ms: float) -> None:
@@ -412,12 +414,17 @@ class Recorder:
         self.plans.append(plan_w)
 
     def result(self, episode: Episode, outcome: str, t: float, crit: Criteria, completion: float,
-               took_exit: list[bool], progress_m: float, cfg: SimConfig) -> EpisodeResult:  # fmt: skip
+               took_exit: list[bool], cfg: SimConfig) -> EpisodeResult:  # fmt: skip
         route = episode.route
         vc = cfg.vehicle
-        expert = expert_progress_m(route.s_m, route_curvature(route.heading_rad, route.s_m), t,
-                                   cruise_m_s=vc.cruise_m_s, max_lateral_accel_m_s2=vc.max_lateral_accel_m_s2,
+        times = np.array([row[0] for row in self.trail])
+        expert = expert_progress_m(route.s_m, route_curvature(route.heading_rad, route.s_m), times,
+                                   cruise_m_s=VehicleConfig().cruise_m_s,
+                                   max_lateral_accel_m_s2=vc.max_lateral_accel_m_s2,
                                    max_accel_m_s2=vc.max_accel_m_s2, max_decel_m_s2=vc.max_decel_m_s2)  # fmt: skip
+        ego = np.array(self.route_m)
+        if outcome == "reached":
+            ego[-1] = float(route.s_m[-1])
         return EpisodeResult(
             seed=episode.seed, outcome=outcome, time_s=t, distance_m=crit.distance_m,
             noncompliant_m=crit.noncompliant_m, route_completion=completion,
@@ -427,8 +434,9 @@ class Recorder:
             step_reused=np.asarray(self.reused, bool), step_safe=np.asarray(self.safe, bool),
             turns=_turn_outcomes(episode, self.turn_log, took_exit), plans=self.plans,
             step_depth_m=np.asarray(self.depth, np.float64), step_first_violation_m=np.asarray(self.first_violation),
-            max_offroad_m=crit.max_depth_m, offroad_events=crit.offroad_events, progress_m=progress_m,
-            expert_progress_m=expert, step_ttc_s=np.asarray(self.ttc, np.float64),
+            max_offroad_m=crit.max_depth_m, offroad_events=crit.offroad_events,
+            progress_m=mean_progress_m(times, ego), expert_progress_m=mean_progress_m(times, np.asarray(expert)),
+            step_ttc_s=np.asarray(self.ttc, np.float64),
         )  # fmt: skip
 
 
@@ -493,7 +501,7 @@ def run_episode(
     planner.reset()
     t, outcome = 0.0, None
     while outcome is None:
-        pose = rec.at(t, car.state)
+        pose = rec.at(t, car.state, progress.s_m)
         crit.start_step(t, pose)
         rec.time_to_collision(raster, pose, car.state.speed_m_s)
         t0 = time.perf_counter()
@@ -513,10 +521,9 @@ def run_episode(
         t, pose, outcome = _move(car, crit, progress, raster, pose, t, cfg)
         rec.timings(sense_ms, step.ms, 1000 * (time.perf_counter() - t4), 1000 * think_s)
         outcome = outcome or crit.end_of_step(t, pose)
-    rec.at(t, car.state)
-    length = float(episode.route.s_m[-1])
-    completion = 1.0 if outcome == "reached" else progress.s_m / length
-    return rec.result(episode, outcome, t, crit, completion, nav.took_exit, completion * length, cfg)
+    rec.at(t, car.state, progress.s_m)
+    completion = 1.0 if outcome == "reached" else progress.s_m / float(episode.route.s_m[-1])
+    return rec.result(episode, outcome, t, crit, completion, nav.took_exit, cfg)
 
 
 def _turn_outcomes(

@@ -277,7 +277,7 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
     if key == "offroad_per_km":
         return ratio(c.offroad_events, c.distance_m, 1000.0)
     if key.startswith(INFRACTION_PREFIX):
-        return ratio(c.infractions(key[len(INFRACTION_PREFIX):]), c.distance_m, 1000.0)
+        return ratio(c.infractions(key[len(INFRACTION_PREFIX) :]), c.distance_m, 1000.0)
     if key == "route_completion_pct":
         return ratio(c.completion, ones, 100.0)
     if key == "driving_score":
@@ -386,6 +386,37 @@ def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
                           c.step_ms, remap[c.step_episode[keep_step]], c.step_ok[keep_step],
                           c.step_depth_m[keep_step], c.step_first_violation_m[keep_step], c.nuplan_score[rows],
                           c.comfortable[rows], c.offroad_events[rows])  # fmt: skip
+
+
+def merge_columns(parts: Sequence[EpisodeColumns]) -> EpisodeColumns:
+    """One row's columns from the shards that drove disjoint sets of its episodes, ordered by
+    seed as one run would be (:func:`stages.pipelines.sim.episode_seeds`). ValueError when two
+    shards drove the same episode."""
+    seeds = np.concatenate([c.seed for c in parts])
+    if len(np.unique(seeds)) != len(seeds):
+        raise ValueError("two shards drove the same episode")
+    offsets = np.cumsum([0, *(len(c.seed) for c in parts)])
+    cat = lambda name: np.concatenate([getattr(c, name) for c in parts])  # noqa: E731
+    shifted = lambda name: np.concatenate([getattr(c, name) + o for c, o in zip(parts, offsets, strict=False)])  # noqa: E731
+    merged = EpisodeColumns(
+        cat("seed"), cat("outcome"), cat("completion"), cat("distance_m"), cat("noncompliant_m"), cat("time_s"),
+        cat("collision_label"), cat("driving_score"), shifted("turn_episode"), cat("turn_commit_m"), cat("turn_took"),
+        cat("step_ms"), shifted("step_episode"), cat("step_ok"), cat("step_depth_m"), cat("step_first_violation_m"),
+        cat("nuplan_score"), cat("comfortable"), cat("offroad_events"),
+    )  # fmt: skip
+    order = np.argsort(merged.seed, kind="stable")
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    turn_episode, step_episode = rank[merged.turn_episode], rank[merged.step_episode]
+    t, st = np.argsort(turn_episode, kind="stable"), np.argsort(step_episode, kind="stable")
+    return EpisodeColumns(
+        merged.seed[order], merged.outcome[order], merged.completion[order], merged.distance_m[order],
+        merged.noncompliant_m[order], merged.time_s[order], merged.collision_label[order],
+        merged.driving_score[order], turn_episode[t], merged.turn_commit_m[t], merged.turn_took[t],
+        merged.step_ms, step_episode[st], merged.step_ok[st], merged.step_depth_m[st],
+        merged.step_first_violation_m[st], merged.nuplan_score[order], merged.comfortable[order],
+        merged.offroad_events[order],
+    )  # fmt: skip
 
 
 def episodes_to_decide(p: PairedFigure, margin: float | None = None) -> float:

@@ -27,8 +27,12 @@ the car is compared with: nuPlan's ``ego_progress_along_expert_route``.
 * ``drivable_area_compliance``: 0 when a corner of the box was ever more than 0.3 m outside the
   road (nuPlan's ``max_violation_threshold``), else 1;
 * ``making_progress``: 0 when ``progress < 0.2`` (nuPlan's threshold), else 1;
-* ``progress``: ``min(1, ego's route progress / expert's)`` over the same time, 1 when the
-  expert has not moved :data:`MIN_EXPERT_PROGRESS_M`;
+* ``progress``: ``min(1, ego's mean route progress / expert's)``, each the mean over the
+  episode's time of how far along the route it was (:func:`mean_progress_m`), 1 when the expert's
+  mean is under :data:`MIN_EXPERT_PROGRESS_M`. nuPlan compares the progress at the end of a
+  fixed 15 s scenario; an episode here ends when the car arrives, when the expert has long
+  arrived too, so the final progress would rank a car that crawled to the destination with
+  one that drove there: the mean over time keeps the time it took;
 * ``ttc``: 1 when the time to collision stayed at or above 0.95 s at every step (the box carried
   forward at its speed and heading, every 0.1 s up to 1 s), else 0;
 * ``comfortable``: :func:`comfort`'s pass.
@@ -130,12 +134,12 @@ def comfort(trail: np.ndarray) -> tuple[bool, dict[str, float]]:
 
 
 def expert_progress_m(
-    route_s_m: np.ndarray, route_curvature_per_m: np.ndarray, t_s: float, *, cruise_m_s: float,
+    route_s_m: np.ndarray, route_curvature_per_m: np.ndarray, t_s: float | np.ndarray, *, cruise_m_s: float,
     max_lateral_accel_m_s2: float, max_accel_m_s2: float, max_decel_m_s2: float,
-) -> float:  # fmt: skip
-    """How far along the route (m) the expert is ``t_s`` after starting from rest: the route
-    driven at ``min(cruise, sqrt(a_lat / |kappa|))``, limited backwards by the braking
-    deceleration and forwards by the acceleration (module docstring)."""
+) -> float | np.ndarray:  # fmt: skip
+    """How far along the route (m) the expert is ``t_s`` (a time or an array of them) after
+    starting from rest: the route driven at ``min(cruise, sqrt(a_lat / |kappa|))``, limited
+    backwards by the braking deceleration and forwards by the acceleration (module docstring)."""
     s = np.asarray(route_s_m, np.float64)
     with np.errstate(divide="ignore"):
         v = np.minimum(cruise_m_s, np.sqrt(max_lateral_accel_m_s2 / np.abs(np.asarray(route_curvature_per_m))))
@@ -149,9 +153,18 @@ def expert_progress_m(
     with np.errstate(divide="ignore"):
         dt = np.where(v[1:] + v[:-1] > 0, 2.0 * ds / (v[1:] + v[:-1]), np.inf)
     clock = np.r_[0.0, np.cumsum(dt)]
-    if t_s >= clock[-1]:
-        return float(s[-1])
-    return float(np.interp(t_s, clock, s))
+    finite = np.isfinite(clock)
+    out = np.interp(t_s, clock[finite], s[finite])
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def mean_progress_m(t_s: np.ndarray, progress_m: np.ndarray) -> float:
+    """The mean over time (m) of a route progress sampled at times ``t_s`` (trapezoids); the
+    progress itself at a single sample."""
+    t, p = np.asarray(t_s, np.float64), np.asarray(progress_m, np.float64)
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(p[-1]) if len(p) else 0.0
+    return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t)) / (t[-1] - t[0]))
 
 
 @dataclass(frozen=True)

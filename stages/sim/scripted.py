@@ -54,3 +54,23 @@ class RouteFollower:
         length = float(s[j - 1] - s[i])
         return StepResult(scan, None, empty.drivable, empty.graph, path[-1, :2],
                           PlanResult(path, True, "ok", length, 0, 0.0), False, {})  # fmt: skip
+
+
+class StraightAhead:
+    """The straight-ahead reference (docs/sim.md, "Rows"): every step, a straight plan
+    ``ahead_m`` along the car's heading, whatever the map or the route says. The car drives it at
+    cruise; it must lose to OL, or the scores reward ignoring the world."""
+
+    def __init__(self, geom: BevGeometry, *, ahead_m: float = 40.0) -> None:
+        self.geom, self.ahead_m = geom, ahead_m
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
+        n, geom = self.geom.size_px, self.geom
+        ahead = np.arange(0.0, self.ahead_m + 1e-9, 0.8)
+        px = geom.ego_to_px(np.stack([ahead, np.zeros_like(ahead)], axis=1))  # ego +x is the heading
+        path = np.c_[px, np.full(len(ahead), math.pi / 2)]
+        return StepResult(scan, None, np.zeros((n, n), bool), SkeletonGraph.empty((n, n)), path[-1, :2],
+                          PlanResult(path, True, "ok", self.ahead_m, 0, 0.0), False, {})  # fmt: skip

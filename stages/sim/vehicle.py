@@ -69,6 +69,14 @@ class VehicleConfig:
     #: longitudinal jerk (4.13), which its filter reads off the speed. Without a limit the
     #: proportional controller stepped from 2 m/s^2 to 0 on reaching cruise, a jerk of 20 m/s^3.
     max_jerk_m_s3: float = 2.0
+    #: The steering moves no faster than keeps the yaw acceleration ``v tan'(delta) / L`` within
+    #: this (rad/s^2): three quarters of nuPlan's comfort bound (1.93). At cruise the steering
+    #: rate limit alone allowed 8 / 2.7 x 0.8 = 2.4 rad/s^2, and the GT oracle's correction
+    #: steering after a replan failed comfort in 2 of 3 episodes.
+    max_yaw_accel_rad_s2: float = 1.45
+    #: And the lateral jerk ``v^2 tan'(delta) / L`` within this (m/s^3): nuPlan's jerk magnitude
+    #: (8.37) counts it, and with the yaw acceleration alone capped it reached 8-9 m/s^3 at cruise.
+    max_lateral_jerk_m_s3: float = 5.0
     #: The jerk of braking for a failed plan (m/s^3): an emergency, beyond comfort.
     emergency_jerk_m_s3: float = 10.0
 
@@ -94,7 +102,13 @@ def bicycle_step(state: VehicleState, steer_cmd_rad: float, accel_cmd_m_s2: floa
     """The state ``dt_s`` later under the commands, within the car's limits (module docstring);
     the acceleration moves towards its command at no more than ``jerk_m_s3`` (default
     :attr:`VehicleConfig.max_jerk_m_s3`)."""
-    max_change = cfg.max_steer_rate_rad_s * dt_s
+    rate = cfg.max_steer_rate_rad_s
+    if state.speed_m_s > 0 and cfg.max_yaw_accel_rad_s2 > 0:
+        sec2 = 1.0 / math.cos(state.steer_rad) ** 2  # d tan(delta) / d delta
+        v = state.speed_m_s
+        rate = min(rate, cfg.max_yaw_accel_rad_s2 * cfg.wheelbase_m / (v * sec2),
+                   cfg.max_lateral_jerk_m_s3 * cfg.wheelbase_m / (v * v * sec2))  # fmt: skip
+    max_change = rate * dt_s
     steer = state.steer_rad + float(np.clip(steer_cmd_rad - state.steer_rad, -max_change, max_change))
     steer = float(np.clip(steer, -cfg.max_steer_rad, cfg.max_steer_rad))
     accel = float(np.clip(accel_cmd_m_s2, -cfg.max_decel_m_s2, cfg.max_accel_m_s2))
