@@ -72,10 +72,11 @@ reproduce-ablations: $(STAMP)
 	$(BIN)/occplan reproduce --ablations --preset $(PRESET) --workers $(WORKERS) $(if $(SEEDS),--seeds $(SEEDS)) \
 		$(if $(KITTI360),--kitti360 $(KITTI360)) $(if $(FORCE),--force)
 
-## reproduce-closed-loop: every closed-loop row on the held-out town, EPISODES=N per row (results/closed_loop.md)
+## reproduce-closed-loop: every closed-loop row on towns 9 and 11, EPISODES=N per row (results/closed_loop.md);
+##   CORE=1: the five core rows on town 9; FROM=weights: the released Ours
 reproduce-closed-loop: $(STAMP)
 	$(BIN)/occplan reproduce --closed-loop --workers $(WORKERS) $(if $(EPISODES),--episodes $(EPISODES)) \
-		$(if $(FORCE),--force)
+		$(if $(CORE),--core-only) $(if $(FROM),--from-weights $(FROM)) $(if $(FORCE),--force)
 
 ## study: one study on val of the tables' data and models, STUDY=NAME (results/studies/NAME.md; docs/studies.md)
 study: $(STAMP)

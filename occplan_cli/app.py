@@ -241,6 +241,7 @@ def render(
         int | None, typer.Option("--first", help="First frame id to render (splits and turns use the frames rendered).")
     ] = None,
     last: Annotated[int | None, typer.Option("--last", help="Last frame id to render.")] = None,
+    scan_memory_s: ScanMemoryS = 0.0,
     workers: Workers = 1,
     force: Force = False,
 ) -> None:
@@ -275,7 +276,7 @@ def render(
     with progress_bar(f"render seq {seq}") as update:
         s = render_sequence(data_root, seq, target, geom=BevGeometry(size_px=size_px, m_per_px=m_per_px), cfg=cfg,
                             workers=workers, first=first, last=last, force=force, source=source,
-                            progress=update)  # fmt: skip
+                            progress=update, scan_memory_s=scan_memory_s)  # fmt: skip
     if s.resumed_frames:
         console.print(f"resumed an interrupted run: {s.resumed_frames} of {s.frames} frames were already rendered")
     splits = ", ".join(f"{k} {v}" for k, v in s.split_counts.items())
@@ -446,6 +447,17 @@ Mode = Annotated[
         "the road -- tightly over the first 10 m it will drive before replanning, loosely beyond -- "
         "and prefer sure, wide road (docs/planning.md, risk-aware planning). On lidar and gt the "
         "chance is 0 or 1.",
+    ),
+]  # fmt: skip
+ScanMemoryS = Annotated[
+    float,
+    typer.Option(
+        "--scan-memory-s",
+        min=0.0,
+        max=10.0,
+        help="Fill each scan with what the scans of this many seconds before saw, moved by the car's own "
+        "odometry (the blind ring around the lidar, the shadows of parked cars); a seen obstacle stays one. "
+        "0: off (docs/sim.md, scan memory).",
     ),
 ]  # fmt: skip
 Calibration = Annotated[
@@ -1018,6 +1030,7 @@ def drive(
         Path | None, typer.Option("--still", help="With --video: a PNG of one frame in the first turn window.")
     ] = None,
     device: Device = "auto",
+    scan_memory_s: ScanMemoryS = 0.0,
     force: Force = False,
 ) -> None:
     """Replay a sequence the way a car runs the pipeline: frame after frame, this frame's scan only.
@@ -1055,7 +1068,8 @@ def drive(
                       calibration=_read_calibration(calibration))  # fmt: skip
     with progress_bar(f"drive ({mode})") as update:
         s = drive_with_video(frames, out, cfg, model_file=model, fill=fill, split=split, device=device, first=first,
-                             last=last, video=video, still=still, force=force, progress=update)  # fmt: skip
+                             last=last, video=video, still=still, force=force, progress=update,
+                             scan_memory_s=scan_memory_s)  # fmt: skip
     sm = s.summary
     c, ok, near = sm.commitment_m, sm.shares["compliant_pct"], sm.shares["noncompliant_10m_pct"]
     rows = [["turn events", f"{sm.turn_events}"],
@@ -1167,6 +1181,7 @@ def sim(
     ] = None,
     device: Device = "auto",
     workers: Workers = 1,
+    scan_memory_s: ScanMemoryS = 0.0,
     force: Force = False,
 ) -> None:
     """Close the loop: the car drives its own plans through the synthetic town.
@@ -1175,10 +1190,13 @@ def sim(
     only "straight / left / right at the next junction" and a destination a few metres off. At
     10 Hz it casts the lidar at its own pose, renders the BEV, inpaints (with --model), plans to a
     local goal taken from its own map and the next instruction, and drives the plan with a
-    kinematic bicycle and pure pursuit. An episode ends reached, collision, off_road, stuck or
-    timeout. Reports route completion, driving score, collisions per km, the non-compliant share
-    of distance, safe commitment per turn and latency per stage, with 95 % intervals over episodes.
-    docs/sim.md states every rule.
+    kinematic bicycle and pure pursuit, the plan acting after the configured latency. An episode
+    ends reached, collision, off_road, stuck, timeout or route_deviation. Reports the nuPlan-style
+    score (0 for a box corner > 0.3 m off the road, a collision or no progress; progress against
+    the route follower, time to collision, comfort), CARLA's driving score, route completion,
+    collisions and off-road events per km, safe commitment per turn and latency per stage, with
+    95 % intervals over episodes. Scored seeds start at 1000. docs/sim.md states every rule and
+    its source.
     """
     refuse_overlap(
         {
@@ -1204,7 +1222,8 @@ def sim(
         fail(f"--shard: {err}")
     refuse_existing(out, force)
     cfg = DriveConfig(layer=chosen, mode=mode, calibration=_read_calibration(calibration))
-    sim_cfg = sim_config(cfg, model, latency_ms=latency_ms, cruise_m_s=cruise_m_s, reference=reference)
+    sim_cfg = sim_config(cfg, model, latency_ms=latency_ms, cruise_m_s=cruise_m_s, reference=reference,
+                         scan_memory_s=scan_memory_s)  # fmt: skip
     here = len(episode_seeds(episodes, first_seed, shard_kn))
     one = here == 1  # one episode drives for a minute: the bar follows the route, in metres
     with progress_bar(f"sim ({chosen}, {mode})", total=int(route_m) if one else max(here, 1),
@@ -1343,14 +1362,23 @@ def reproduce(
         bool,
         typer.Option(
             "--closed-loop",
-            help="Instead of the tables: `occplan sim` of every closed-loop row (OL, GT, Ours argmax and "
-            "risk-aware, Nearest fill) on the held-out town with the tables' models, and "
+            help="Instead of the tables: `occplan sim` of every closed-loop row (OL and Ours, argmax and "
+            "risk-aware, the GT oracle, and the references: straight ahead, optimistic map, map-blind, timid) "
+            "on the held-out town and town 11, from seed 1000, with the tables' models (or --from-weights), and "
             "results/closed_loop.md (what `make reproduce-closed-loop` runs).",
         ),
     ] = False,  # fmt: skip
     episodes: Annotated[
         int, typer.Option("--episodes", min=1, max=100000, help="With --closed-loop: episodes per row.")
     ] = 40,
+    core_only: Annotated[
+        bool,
+        typer.Option(
+            "--core-only",
+            help="With --closed-loop: only the five core rows (OL, OL risk-aware, GT, "
+            "Ours, Ours risk-aware) on the first town.",
+        ),
+    ] = False,  # fmt: skip
     study: Annotated[
         StudyName | None,
         typer.Option(
@@ -1432,9 +1460,10 @@ def reproduce(
         console.print(run_study(study, opts, log_step))
         return
     if closed_loop:
-        from stages.experiment.closed_loop import run_closed_loop
+        from stages.experiment.closed_loop import TOWNS, run_closed_loop
 
-        console.print(run_closed_loop(opts, log_step, episodes))
+        console.print(run_closed_loop(opts, log_step, episodes, towns=TOWNS[:1] if core_only else TOWNS,
+                                      core_only=core_only))  # fmt: skip
         return
     res = run_experiment(ABLATIONS if ablations else TABLE1_SEMANTICKITTI if sk_root else TABLE1, opts, log_step)
     console.print(res.table1_markdown)

@@ -65,7 +65,7 @@ def write_hand_made_sim(out: Path, row: str = "OL", force: bool = False) -> None
                       np.full(steps + 1, 5.0)]  # fmt: skip
         return EpisodeResult(seed, "reached", steps * 0.1, steps * 0.5, 0.0, 1.0, steps * 0.5, 0, trail,
                              np.ones((steps, 7)), ["ok"] * steps, np.zeros(steps, bool), np.ones(steps, bool),
-                             [("left", 12.0, True)], [])  # fmt: skip
+                             [("left", 12.0, True, 0)], [])  # fmt: skip
 
     write_sim(out, *sim_record([episode(0, 5), episode(1, 7)]), params={}, inputs=[], geometry=TINY_GEOM,
               summary_json="{}", row=row, force=force)  # fmt: skip

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -114,6 +115,8 @@ def test_sim_report_compares_rows_on_the_same_episodes(runs: Path) -> None:
     data = json.loads(out.with_suffix(".json").read_text())
     assert set(data["rows"]) == {"OL", "GT"} and "GT" in data["paired"]
     assert data["paired"]["GT"]["route_completion_pct"]["n"] == 1
+    assert "Infractions per km by kind" in text and "nuPlan-style score" in text
+    assert data["infractions_per_km"]["OL"]["km"] > 0.0
 
 
 def test_sim_refuses_bad_input_in_one_line(runs: Path, tmp_path: Path) -> None:
@@ -136,24 +139,47 @@ def test_reproduce_closed_loop_needs_the_tables_models(tmp_path: Path) -> None:
 
 
 def test_reproduce_closed_loop_drives_every_row_once_the_targets_first() -> None:
-    from stages.experiment.closed_loop import ROWS, RUN_ORDER
+    from stages.experiment.closed_loop import ROWS, RUN_ORDER, TOWNS
+    from stages.pipelines.sim import FIRST_SCORED_SEED, episode_seeds
 
     assert sorted(RUN_ORDER) == sorted(r.key for r in ROWS)
     # OL is the baseline of every paired target, the risk-aware row the one they compare with it.
     assert RUN_ORDER[:2] == ("ol", "ours_risk")
+    assert [r.key for r in ROWS if r.core] == ["ol", "ol_risk", "gt", "ours", "ours_risk"]
+    # The scored episodes are fresh: never the seeds the rules were tuned on (0-39), on the
+    # held-out town and on one no model trains on.
+    assert FIRST_SCORED_SEED == 1000 and min(episode_seeds(40)) == 1000
+    assert TOWNS == (9, 11)
 
 
-def test_the_closed_loop_page_judges_the_run_s_60_minutes_and_leaves_the_step_to_the_bench() -> None:
-    from stages.experiment.closed_loop import _page
+def test_the_closed_loop_page_states_each_target_with_its_figure() -> None:
+    from stages.experiment.closed_loop import ROWS, _page
     from stages.pipelines.sim import MARGINS
 
-    risk = {"latency_ms": {"total": {"median": 158.0}}, "figures": {}}
-    data = {"rows": {"Ours (risk-aware)": risk}, "paired": {}}
-    fast = _page("", data, "abc", 9, 40, "", MARGINS, sim_s=2667.0)
-    assert "| 44.5 minutes of driving (the steps' times below) | yes |" in fast
-    assert "158 ms median | see the bench |" in fast  # two processes' step is not the bench's
-    assert "| **no** |" in _page("", data, "abc", 9, 40, "", MARGINS, sim_s=3700.0)
-    assert "60 minutes" not in _page("", data, "abc", 9, 8, "", MARGINS, sim_s=100.0)  # EPISODES=8: not the target
+    def fig(v: float, lo: float | None = None, hi: float | None = None) -> dict:
+        return {"value": v, "low": v if lo is None else lo, "high": v if hi is None else hi,
+                "one_sided_upper_95": v if hi is None else hi}  # fmt: skip
+
+    gt = {"figures": {"route_completion_pct": fig(100.0), "comfortable_pct": fig(97.5), "straight_speed_m_s": fig(7.6)},
+          "outcomes": {"collision": 0, "off_road": 0}}  # fmt: skip
+    risk = {"latency_ms": {"total": {"median": 158.0}}, "figures": {"nuplan_score": fig(80.0)}}
+    paired = {"Ours (risk-aware)": {"nuplan_score": fig(12.0, 4.0, 20.0), "collisions_per_km": fig(0.0, 0.0, 0.4),
+                                    "noncompliant_pct": fig(-0.2, -0.5, 0.1), "safe_commitment_m": fig(9.0, 5.0, 13.0)},
+              "Straight ahead": {"nuplan_score": fig(-50.0, -60.0, 3.0)}}  # fmt: skip
+    data = {"rows": {"GT": gt, "Ours (risk-aware)": risk}, "paired": paired}
+    times = {"sim ol town 9": 600.0, "sim ours_risk town 9": 1500.0, "sim straight town 9": 300.0}
+    page = _page([(9, "TABLE", data)], "abc", 40, "", MARGINS, times, list(ROWS))
+    assert "| GT oracle: comfortable in >= 95 % of episodes | 97.5 % | yes |" in page
+    assert "| GT oracle: median speed on straight road >= 90 % of the 8 m/s cruise | 7.60 m/s | yes |" in page
+    assert "nuPlan-style score higher (interval above 0) | +12.0 [+4.0, +20.0] | yes |" in page
+    assert "safe commitment per turn >= 8 m earlier (paired by turn) | +9.0 [+5.0, +13.0] m | yes |" in page
+    # A reference whose interval reaches above 0 has not lost.
+    assert (
+        "| Straight ahead loses to OL on the nuPlan-style score (interval below 0) | -50.0 [-60.0, +3.0] | **no** |"
+        in page
+    )
+    assert "the five core rows on town 9: 35.0 min" in page and "every row on every town: 40.0 min" in page
+    assert "158 ms median | see the bench" in page  # two processes' step is not the bench's
 
 
 def test_sim_report_never_writes_over_its_runs_and_replaces_only_with_force(runs: Path, tmp_path: Path) -> None:
@@ -202,7 +228,34 @@ def test_an_episode_seed_twice_is_refused() -> None:
             "distance_m": np.ones(2), "noncompliant_m": np.zeros(2), "collision_label": np.zeros(2, np.uint8),
             "nuplan_score": np.ones(2), "comfortable": np.ones(2, np.uint8), "max_offroad_m": np.zeros(2),
             "offroad_events": np.zeros(2, np.int32), "progress_m": np.ones(2), "expert_progress_m": np.ones(2)}  # fmt: skip
-    ragged = {"turns": [np.zeros((0, 3))] * 2, "step_status": [np.zeros(1, np.uint8)] * 2}
+    ragged = {"turns": [np.zeros((0, 4))] * 2, "step_status": [np.zeros(1, np.uint8)] * 2}
     with pytest.raises(InputError, match="episode seed twice"):
         check_sim_values(Path("x.h5"), cols, ragged)
     check_sim_values(Path("x.h5"), {**cols, "episode": np.array([3, 4])}, ragged)  # distinct seeds: fine
+
+
+def test_episode_8_still_reaches_with_the_instruction_given_as_soon_as_the_junction_can_be_seen(
+    tmp_path: Path,
+) -> None:
+    """Episode 8 of town 9: the car starts at a T-junction heading into the side street, told to
+    turn right 48 m on. Aimed at that early with any waypoint allowed, the local goal was the
+    end of the cross street behind it and it never moved; the navigator now keeps the local goal
+    ahead (docs/sim.md, navigation)."""
+    from stages.pipelines.sim import sim_config, sim_file
+    from stages.planning.online import DriveConfig
+    from stages.sim.episode import make_episode
+    from stages.sim.navigation import SEE_M
+    from stages.sim.sensor import SimSensor
+    from stages.synth.generate import sequence_spec
+
+    episode = make_episode(SimSensor.of(sequence_spec(9)).town, 8, length_m=150.0)
+    first = episode.instructions[0]
+    start = np.array(episode.start[:2])
+    assert 36.2 < float(np.hypot(*(np.array(first.junction_xy) - start))) <= SEE_M  # aimed at from the start now
+    # The GT oracle (the row the bug stopped): it drives off and reaches. (OL sticks here under the
+    # old rule and the new alike: its scan gives no path past the first junction.)
+    cfg = DriveConfig(layer="gt")
+    run = sim_file(tmp_path / "gt.h5", town=9, cfg=cfg, episodes=1, first_seed=8, sim=sim_config(cfg, None),
+                   force=True)  # fmt: skip
+    r = run.results[0]
+    assert r.outcome == "reached" and r.distance_m > 100.0, (r.outcome, r.distance_m)

@@ -93,7 +93,9 @@ def test_a_plan_over_the_kerb_leaves_the_drivable_area(world, episode) -> None:
     from stages.sim.loop import SimConfig
     from stages.sim.scripted import RouteFollower
 
-    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM, offset_m=7.0))
+    # 9 m to the right: past the parking lane (7 m met a parked car first once the car steered
+    # within its comfort limits and drove its plans smoothed) and over the kerb.
+    res = _run(world, episode, RouteFollower(episode.route, TINY_GEOM, offset_m=9.0))
     assert res.outcome == "off_road", res.outcome
     assert res.noncompliant_m >= SimConfig().off_road_run_m
     assert res.route_completion < 0.5
@@ -212,19 +214,26 @@ def test_the_navigator_aims_beyond_the_junction_in_the_instruction_s_direction()
     np.testing.assert_allclose(nav.target(np.array([0.0, -21.0]), -math.pi / 2), [-10.0, -30.0] + EXIT_M * to_dest)
 
 
-def test_the_navigator_aims_at_an_exit_only_once_it_can_be_in_view_and_keeps_its_direction_after() -> None:
+def test_the_navigator_aims_at_an_exit_once_it_can_be_in_view_and_keeps_its_direction_after() -> None:
     from stages.sim.episode import Episode, Instruction
-    from stages.sim.navigation import AHEAD_M, EXIT_IN_VIEW_M, EXIT_M, Navigator
+    from stages.sim.navigation import AHEAD_M, EXIT_IN_VIEW_M, EXIT_M, NEAR_M, Navigator
 
     route = Route(np.zeros((2, 2)), np.zeros(2), np.array([0.0, 1.0]))
-    ep = Episode((-48.0, 0.0, 0.0), (500.0, 500.0), (Instruction("right", (0.0, 0.0), 48.0),), route, 0)
+    ep = Episode((-60.0, 0.0, 0.0), (500.0, 500.0), (Instruction("right", (0.0, 0.0), 60.0),), route, 0)
     see = 51.2
-    # 48 m off, the junction is in view but its exit barely: straight on along the road.
-    np.testing.assert_allclose(Navigator(ep, see_m=see).target(np.array([-48.0, 0.0]), 0.0), [-48.0 + AHEAD_M, 0.0])
-    # Within see_m - EXIT_IN_VIEW_M: beyond the junction along the exit.
-    near = -(see - EXIT_IN_VIEW_M) + 0.5
+    # 60 m off, the junction cannot be in view: straight on along the road, any waypoint.
     nav = Navigator(ep, see_m=see)
+    np.testing.assert_allclose(nav.target(np.array([-60.0, 0.0]), 0.0), [-60.0 + AHEAD_M, 0.0])
+    assert nav.min_ahead_m is None
+    # 48 m off, it can: beyond the junction along the exit, the local goal no more than
+    # EXIT_IN_VIEW_M short of the junction (not the cross street behind the car, episode 8).
+    nav = Navigator(ep, see_m=see)
+    np.testing.assert_allclose(nav.target(np.array([-48.0, 0.0]), 0.0), [0.0, -EXIT_M], atol=1e-9)
+    assert nav.min_ahead_m == pytest.approx(48.0 - EXIT_IN_VIEW_M)
+    # Within NEAR_M of the junction every waypoint may be the goal (the exit lies beside the car).
+    near = -(NEAR_M - 0.5)
     np.testing.assert_allclose(nav.target(np.array([near, 0.0]), 0.0), [0.0, -EXIT_M], atol=1e-9)
+    assert nav.min_ahead_m is None
     # Out along the exit, still turning (heading 23 degrees short of the new street): the
     # target ahead is along the exit, not the car's heading; 20 m on, the heading again.
     nav.target(np.array([-5.0, 0.0]), 0.0)

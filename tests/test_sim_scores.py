@@ -116,3 +116,28 @@ def test_a_configured_latency_delays_a_plan_by_its_periods() -> None:
             if car.active is not None and adopted_at is None:
                 adopted_at = k
         assert adopted_at == steps
+
+
+def _turn_row(commit: list[tuple[int, int, float]], n: int = 4):  # noqa: ANN202
+    """Hand-made columns of ``n`` reached episodes with turns (episode, instruction index, commitment m)."""
+    from stages.core.codes import OUTCOMES
+    from stages.sim.metrics import EpisodeColumns
+
+    e = np.array([c[0] for c in commit], np.int64)
+    return EpisodeColumns(np.arange(n) + 1000, np.full(n, OUTCOMES.index("reached"), np.uint8), np.ones(n),
+                          np.full(n, 150.0), np.zeros(n), np.full(n, 30.0), np.zeros(n, np.uint8), np.ones(n), e,
+                          np.array([c[2] for c in commit]), np.ones(len(commit), bool), np.ones((n, 7)),
+                          turn_index=np.array([c[1] for c in commit], np.int64))  # fmt: skip
+
+
+def test_commitment_is_paired_by_turn_over_the_turns_both_rows_reached() -> None:
+    from stages.sim.metrics import paired_difference
+
+    # The base reached the first turn of every episode (10 m each); the other row reached them
+    # too (20 m each) and a second turn in episode 0 (0 m) that the base never got to.
+    base = _turn_row([(k, 0, 10.0) for k in range(4)])
+    other = _turn_row([(k, 0, 20.0) for k in range(4)] + [(0, 1, 0.0)])
+    d = paired_difference(base, other)["safe_commitment_m"]
+    # Over the shared turns: +10 m; counting the extra turn would have given 16 - 10 = +6.
+    assert d.diff.value == pytest.approx(10.0)
+    assert d.diff.low == pytest.approx(10.0) and d.diff.high == pytest.approx(10.0)

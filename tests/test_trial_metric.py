@@ -68,7 +68,7 @@ def test_a_trial_metric_reaches_the_closed_loop_report(trial, tmp_path: Path) ->
         trail = np.c_[np.arange(n + 1) * 0.1, np.arange(n + 1) * 0.5, np.zeros((n + 1, 2)), np.full(n + 1, 5.0)]
         ok = np.array([s == "ok" for s in statuses])
         return EpisodeResult(seed, "reached", n * 0.1, n * 0.5, 0.0, 1.0, n * 0.5, 0, trail, np.ones((n, 7)),
-                             statuses, np.zeros(n, bool), ok, [("left", 12.0, True)], [],
+                             statuses, np.zeros(n, bool), ok, [("left", 12.0, True, 0)], [],
                              np.where(ok, 0.1, np.nan), np.where(ok, np.inf, np.nan))  # fmt: skip
 
     files = []

@@ -135,3 +135,26 @@ def test_a_plan_tighter_than_the_steering_allows_is_not_feasible():
 def test_the_nearest_point_is_the_closest_one():
     path = np.c_[np.arange(10.0), np.zeros(10)]
     assert nearest_index(VehicleState(6.2, 3.0, 0.0), path) == 6
+
+
+def test_a_plan_is_stitched_onto_the_car_and_smoothed_within_its_spare_clearance():
+    from stages.sim.vehicle import path_curvature, smooth_path, stitch_path
+
+    # Hybrid A*'s way: 1.6 m arcs, straight then a 5.5 m turn, then straight (kinks between).
+    pts, x, y, th = [], 0.0, 0.0, 0.0
+    for k in range(30):
+        kappa = 1 / 5.5 if 10 <= k < 14 else 0.0
+        for _ in range(2):
+            th += kappa * 0.8
+            x, y = x + 0.8 * math.cos(th), y + 0.8 * math.sin(th)
+            pts.append((x, y))
+    plan = np.array(pts)
+    smooth = smooth_path(plan)
+    assert np.allclose(smooth[[0, -1]], plan[[0, -1]])  # the ends stay
+    assert np.max(np.hypot(*(smooth - plan).T)) <= 0.15 + 1e-9  # within the footprint's spare
+    # The curvature's jumps (0 -> 1/5.5 in one point) are spread: its steepest change is less.
+    assert np.max(np.abs(np.diff(path_curvature(smooth)))) < np.max(np.abs(np.diff(path_curvature(plan))))
+    # Stitched: the plan from its point nearest the car on, the car's position first.
+    car = np.array([8.3, 0.4])
+    joined = stitch_path(plan, car)
+    assert np.allclose(joined[0], car) and np.allclose(joined[1], plan[9]) and len(joined) == len(plan) - 8

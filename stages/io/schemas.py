@@ -99,9 +99,10 @@ SCHEMA_DATASETS: dict[str, tuple[Dataset, ...]] = {
         Dataset("trail", "float64", (5,), ragged=True), Dataset("step_ms", "float32", (7,), ragged=True),
         Dataset("step_status", "uint8", ragged=True), Dataset("step_reused", "uint8", ragged=True),
         Dataset("step_safe", "uint8", ragged=True), Dataset("step_depth_m", "float32", ragged=True),
-        Dataset("step_first_violation_m", "float32", ragged=True), Dataset("turns", "float32", (3,), ragged=True),
+        Dataset("step_first_violation_m", "float32", ragged=True), Dataset("turns", "float32", (4,), ragged=True),
         Dataset("nuplan_score", "float32"), Dataset("comfortable", "uint8"), Dataset("max_offroad_m", "float32"),
         Dataset("offroad_events", "int32"), Dataset("progress_m", "float32"), Dataset("expert_progress_m", "float32"),
+        Dataset("straight_speed_m_s", "float32"),
         Dataset("step_ttc_s", "float32", ragged=True),
     ),
     "occplan.scores": (

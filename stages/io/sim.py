@@ -24,7 +24,8 @@ from stages.io import artifacts as A
 #: Per-episode datasets, in the order they are written.
 EPISODE_COLUMNS = ("episode", "outcome", "route_completion", "route_length_m", "time_s", "distance_m",
                    "noncompliant_m", "collision_label", "driving_score", "nuplan_score", "comfortable",
-                   "max_offroad_m", "offroad_events", "progress_m", "expert_progress_m")  # fmt: skip
+                   "max_offroad_m", "offroad_events", "progress_m", "expert_progress_m",
+                   "straight_speed_m_s")  # fmt: skip
 #: Ragged datasets: one array per episode.
 RAGGED_COLUMNS = ("trail", "step_ms", "step_status", "step_reused", "step_safe", "step_depth_m",
                   "step_first_violation_m", "turns", "step_ttc_s")  # fmt: skip
@@ -111,10 +112,12 @@ def check_sim_values(path: Path, columns: Mapping[str, np.ndarray], ragged: Mapp
     if not np.all(_KNOWN_IDS[np.asarray(columns["collision_label"], np.uint8)]):
         raise bad("collision_label", "naming no class of the label table")
     for k, t in enumerate(ragged["turns"]):
-        t = np.asarray(t, np.float64).reshape(-1, 3)
+        t = np.asarray(t, np.float64).reshape(-1, 4)
         if not (np.all(np.isin(t[:, 0], (-1.0, 1.0))) and np.all(np.isfinite(t[:, 1])) and np.all(t[:, 1] >= 0)
-                and np.all(np.isin(t[:, 2], (0.0, 1.0)))):  # fmt: skip
-            raise bad("turns", f"(episode row {k}) other than (turn +1 / -1, commitment >= 0 m, took 0 / 1)")
+                and np.all(np.isin(t[:, 2], (0.0, 1.0))) and np.all(t[:, 3] >= 0)
+                and np.all(t[:, 3] == np.round(t[:, 3]))):  # fmt: skip
+            raise bad("turns", f"(episode row {k}) other than (turn +1 / -1, commitment >= 0 m, took 0 / 1, "
+                      "instruction index >= 0)")  # fmt: skip
     for k, s in enumerate(ragged["step_status"]):
         if len(s) and int(np.max(s)) >= len(STATUSES):
             raise bad("step_status", f"(episode row {k}) outside status_names")

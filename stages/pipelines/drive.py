@@ -44,12 +44,15 @@ from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.tables import finite_or_none
 from stages.planning.frame import start_pose
 from stages.planning.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner, StepResult
+from stages.render.memory import ScanMemory
 
 #: The drive artifact's columns of :class:`FrameSafety`, in its field order.
 SAFETY_COLUMNS = ("unsafe_share", "depth_m", "first_violation_m", "unknown_share", "violation_seen")
 
 #: Frame ids further apart than this start a new stretch of driving.
 MAX_GAP_FRAMES = 3
+#: KITTI-360's lidar rate (Hz): a frame id's time, for the scan memory.
+FRAME_RATE_HZ = 10.0
 
 
 def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, str]:
@@ -95,7 +98,7 @@ def drive_with_video(
     frames_file: Path, out: Path, cfg: DriveConfig, *, model_file: Path | None = None, fill: str | None = None,
     split: str | None = "test", device: str = "auto", first: int | None = None, last: int | None = None,
     video: Path | None = None, still: Path | None = None, force: bool = True,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, scan_memory_s: float = 0.0,
 ) -> DriveSummary:  # fmt: skip
     """``occplan drive``: the predictor of ``model_file`` or ``fill`` (neither: the frames' own
     ``cfg.layer``), the drive, and optionally its video and a still of its first turn."""
@@ -115,7 +118,7 @@ def drive_with_video(
         writer = DriveVideo(staged[video]) if video is not None else None
         s = drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first, last=last,
                        force=force, progress=progress, on_frame=writer.add if writer else None,
-                       staged=staged)  # fmt: skip
+                       staged=staged, scan_memory_s=scan_memory_s)  # fmt: skip
         s.row = row
         if writer is not None and video is not None:
             writer.close()
@@ -130,7 +133,7 @@ def drive_file(
     frames_file: Path, out: Path, cfg: DriveConfig, *, predictor: Predictor | None = None, row: str = "",
     split: str | None = None, first: int | None = None, last: int | None = None, force: bool = False,
     progress: Callable[[int, int], None] | None = None, on_frame: Callable[[dict], None] | None = None,
-    planner: StepPlanner | None = None, staged: Mapping[Path, Path] | None = None,
+    planner: StepPlanner | None = None, staged: Mapping[Path, Path] | None = None, scan_memory_s: float = 0.0,
 ) -> DriveSummary:  # fmt: skip
     """Drive the frames of ``frames_file`` (a split, and/or frame ids ``first..last``) in order;
     write ``out`` and its summaries (:func:`summary_set`) as one set.
@@ -141,11 +144,14 @@ def drive_file(
     ``on_frame`` receives, per frame, what a video needs (the step result, the scan, GT, the
     car's future route in this frame's pixels, turn information). ``staged`` is the staging of a
     larger set (:func:`~stages.io.file_set.staged_files`) the caller holds, with ``out`` in it.
+    ``scan_memory_s`` > 0 fills each scan with those of the last ``scan_memory_s`` seconds
+    (:class:`~stages.render.memory.ScanMemory`, moved by the frames' poses; KITTI-360's 10 Hz).
     """
     if staged is None:
         with staged_files(summary_set(out), force=force) as own:
             return drive_file(frames_file, out, cfg, predictor=predictor, row=row, split=split, first=first,
-                              last=last, progress=progress, on_frame=on_frame, planner=planner, staged=own)  # fmt: skip
+                              last=last, progress=progress, on_frame=on_frame, planner=planner, staged=own,
+                              scan_memory_s=scan_memory_s)  # fmt: skip
     with open_frames(frames_file) as f:
         geom = A.geometry_of(f)
         ids = f["frame"][...]
@@ -161,14 +167,20 @@ def drive_file(
         turns = {int(i): float(e) for i, e in zip(f["turns/id"][...], f["turns/entry_s_m"][...], strict=True)}
         planner = planner if planner is not None else OnlinePlanner(cfg, geom, predictor)
         rec = _Recorder(len(rows))
+        memory = ScanMemory(geom, scan_memory_s) if scan_memory_s > 0 else None
         prev = None
         for k, r in enumerate(rows):
             r = int(r)
             if prev is not None and ids[r] - ids[prev] > MAX_GAP_FRAMES:
                 planner.reset()
+                if memory is not None:
+                    memory.reset()
                 prev = None
             scan, gt = f["lidar"][r], f["gt"][r]
-            step = planner.step(scan, gt, meta["goal_px"][r], meta["pose"][r])
+            seen = None
+            if memory is not None:
+                seen = memory.update(scan, meta["pose"][r], float(ids[r]) / FRAME_RATE_HZ)
+            step = planner.step(scan, gt, meta["goal_px"][r], meta["pose"][r], seen=seen)
             future_px = _future_route(meta, ids, r, geom)
             rec.add(k, step, scan, gt, geom, meta, r, prev, future_px)
             if on_frame is not None:
@@ -184,7 +196,8 @@ def drive_file(
     summary = summarise(frames)
     label = row or {"lidar": "OL", "gt": "GT"}.get(cfg.layer, "IM")
     params = {"layer": cfg.layer, "mode": cfg.mode, "warm_start": cfg.warm_start, "split": split, "first": first,
-              "last": last, "planner": asdict(cfg.planner), "row": label}  # fmt: skip
+              "last": last, "planner": asdict(cfg.planner), "row": label,
+              "scan_memory_s": scan_memory_s}  # fmt: skip
     h5, md_file, json_file = (staged[p] for p in summary_set(out))
     _write(h5, rec, ids[rows], meta, rows, turns, summary, params, frames_file, frames_sha, geom)
     md = drive_table({f"{label} ({cfg.mode})": summary})

@@ -13,6 +13,7 @@ import os
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -101,9 +102,13 @@ def render_sequence(
     force: bool = False,
     source: str = "kitti360",
     progress: Callable[[int, int], None] | None = None,
+    scan_memory_s: float = 0.0,
 ) -> RenderSummary:
     """Render sequence ``seq`` of the dataset copy at ``root`` into ``out``: KITTI-360's layout
-    with a :class:`RenderConfig`, SemanticKITTI's with a :class:`SemanticKittiConfig`.
+    with a :class:`RenderConfig`, SemanticKITTI's with a :class:`SemanticKittiConfig`. With
+    ``scan_memory_s`` > 0 each frame's scan (``lidar``) is filled with what the scans of that many
+    seconds before saw (:class:`~stages.render.memory.ScanMemory`, moved by the poses, frames at
+    10 Hz; a gap of more than 3 frames starts it again): the scans a log replay with memory sees.
 
     Raises
     ------
@@ -133,6 +138,7 @@ def render_sequence(
         "render": asdict(cfg),
         "events": asdict(events_cfg),
         "split": asdict(split_cfg),
+        "scan_memory_s": scan_memory_s,
     }
     with A.create_artifact(out, "occplan.frames", stage="render", params=params, geometry=geom, force=force) as f:
         turn_columns = {
@@ -163,10 +169,25 @@ def render_sequence(
                        progress, resumed, n)  # fmt: skip
         create_frame_stacks(f, n, size)
         parts.copy_into(f, ranges)
+        if scan_memory_s > 0:
+            _fill_from_memory(f["lidar"], plan.frames, plan.world_from_ego, geom, scan_memory_s)
     parts.remove()
     counts = {SPLIT_NAMES[k]: int(np.sum(split == k)) for k in SPLIT_NAMES}
     hard = int((ev.difficulty == HARD).sum())
     return RenderSummary(n, len(plan.no_pose), len(plan.no_scan), len(ev.events), hard, counts, str(out), resumed)
+
+
+def _fill_from_memory(lidar: Any, frames: np.ndarray, world_from_ego: np.ndarray, geom: BevGeometry,
+                      window_s: float) -> None:  # fmt: skip
+    """Each scan of the (N, H, W) dataset ``lidar`` filled in frame order from the ones before
+    it (:class:`~stages.render.memory.ScanMemory`), in place."""
+    from stages.render.memory import ScanMemory
+
+    memory = ScanMemory(geom, window_s)
+    for i in range(len(frames)):
+        if i and frames[i] - frames[i - 1] > 3:
+            memory.reset()
+        lidar[i] = memory.update(lidar[i], world_from_ego[i], float(frames[i]) / 10.0)
 
 
 def _render_ranges(

@@ -26,6 +26,7 @@ from stages.planning.online import DriveConfig, OnlinePlanner, Predictor, StepPl
 from stages.sim.episode import make_episode
 from stages.sim.loop import STEP_STAGES, EpisodeResult, SimConfig, latency_steps_of, run_episode, world_planner
 from stages.sim.metrics import (
+    INFRACTIONS,
     EpisodeColumns,
     SimFigures,
     columns_of_record,
@@ -33,9 +34,11 @@ from stages.sim.metrics import (
     episodes_to_decide,
     merge_columns,
     paired_difference,
+    restrict_turns,
     sim_figures,
     sim_record,
     summarise,
+    turn_keys,
 )
 from stages.sim.sensor import SimSensor
 from stages.sim.vehicle import VehicleConfig
@@ -130,13 +133,14 @@ def default_latency_ms(cfg: DriveConfig, model_file: Path | None, reference: str
 
 
 def sim_config(cfg: DriveConfig, model_file: Path | None, *, latency_ms: float | None = None,
-               cruise_m_s: float | None = None, reference: str | None = None) -> SimConfig:  # fmt: skip
+               cruise_m_s: float | None = None, reference: str | None = None,
+               scan_memory_s: float = 0.0) -> SimConfig:  # fmt: skip
     """The loop's rules for a row: its latency (``latency_ms``, else :func:`default_latency_ms`)
-    in whole periods, and the car's cruise (``cruise_m_s``, else the car's)."""
+    in whole periods, the car's cruise (``cruise_m_s``, else the car's) and the scan memory."""
     base = SimConfig()
     ms = default_latency_ms(cfg, model_file, reference) if latency_ms is None else latency_ms
     vehicle = base.vehicle if cruise_m_s is None else replace(base.vehicle, cruise_m_s=cruise_m_s)
-    return replace(base, latency_steps=latency_steps_of(ms, base.hz), vehicle=vehicle)
+    return replace(base, latency_steps=latency_steps_of(ms, base.hz), vehicle=vehicle, scan_memory_s=scan_memory_s)
 
 
 def row_name(cfg: DriveConfig, model_row: str, reference: str | None, cruise_m_s: float) -> str:
@@ -434,7 +438,10 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
     rows = {row: _merged_row(row, shards) for row, shards in parts.items()}
     if baseline not in rows:
         raise InputError(Path(files[0]), f"the runs have no row {baseline!r} to compare with (rows: {list(rows)})")
-    summaries = {r: summarise(c, budget_ms=BUDGET_MS) for r, c in rows.items()}
+    # Each row's commitment over the turns every row reached (paired differences: over the turns
+    # both rows reached), not over whichever turns each survived to.
+    common = set.intersection(*(turn_keys(c) for c in rows.values()))
+    summaries = {r: summarise(restrict_turns(c, common), budget_ms=BUDGET_MS) for r, c in rows.items()}
     paired = {r: paired_difference(rows[baseline], c) for r, c in rows.items() if r != baseline}
     figures = sim_figures()
     head = "| row | episodes | " + " | ".join(name for _, name, _ in figures) + " | step median / p95 (ms) |"
@@ -462,6 +469,17 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
     needed = {r: {k: episodes_to_decide(d[k], MARGINS.get(k)) for k, _, _ in figures} for r, d in paired.items()}
     for r, need in needed.items():
         lines.append(f"| {r} | " + " | ".join(_episodes_text(need[k]) for k, _, _ in figures) + " |")
+    lines += ["", "Infractions per km by kind (events over the kilometres each row drove; off-road: runs of the box "
+              "more than 0.3 m past the road), and the share of reached turns left along the exit:", "",
+              "| row | km | " + " | ".join(INFRACTIONS) + " | left along the exit (%) |",
+              "|" + "---|" * (len(INFRACTIONS) + 3)]  # fmt: skip
+    infractions = {}
+    for r, c in rows.items():
+        km = float(c.distance_m.sum()) / 1000.0
+        per_km = {k: float(c.infractions(k).sum()) / km if km > 0 else float("nan") for k in INFRACTIONS}
+        infractions[r] = {"km": km, **per_km}
+        cells = " | ".join(f"{per_km[k]:.2f}" for k in INFRACTIONS)
+        lines.append(f"| {r} | {km:.2f} | {cells} | {summaries[r].took_exit_pct:.0f} |")
     outcome_names = list(next(iter(summaries.values())).outcomes)
     lines += ["", "Outcomes (episodes):", "", "| row | " + " | ".join(outcome_names) + " |",
               "|" + "---|" * (len(outcome_names) + 1)]  # fmt: skip
@@ -470,7 +488,7 @@ def closed_loop_report(files: Sequence[Path], baseline: str = "OL") -> tuple[str
               "|" + "---|" * (len(STEP_STAGES) + 1)]  # fmt: skip
     for r, s in summaries.items():
         lines.append(f"| {r} | " + " | ".join(f"{v.median:.1f} / {v.p95:.1f}" for v in s.latency_ms.values()) + " |")
-    data = {"town": town, "baseline": baseline, "margins": MARGINS,
+    data = {"town": town, "baseline": baseline, "margins": MARGINS, "infractions_per_km": infractions,
             "rows": {r: s.as_json() for r, s in summaries.items()},
             "paired": {r: {k: v.as_json() for k, v in d.items()} for r, d in paired.items()},
             "episodes_to_decide": {r: {k: _episodes_json(v) for k, v in need.items()}

@@ -43,14 +43,21 @@ def start_pose(geom: BevGeometry) -> tuple[float, float, float]:
 
 
 def local_goal(
-    graph: SkeletonGraph, goal_px: np.ndarray, reachable: np.ndarray | None = None, snap_px: float = 10.0
+    graph: SkeletonGraph,
+    goal_px: np.ndarray,
+    reachable: np.ndarray | None = None,
+    snap_px: float = 10.0,
+    min_ahead_px: float | None = None,
+    ego_py: float = 0.0,
 ) -> np.ndarray | None:
     """The local goal: the waypoint nearest the evaluation goal (px, py), as in the paper.
 
     With ``reachable`` (the pixels the car's centre can reach from the start), waypoints more
     than ``snap_px`` from it are skipped and the chosen one is moved onto its nearest
     reachable pixel: an end waypoint sits at the tip of the road mask, nearer its edge than
-    the car's half-width. None when no waypoint qualifies.
+    the car's half-width. With ``min_ahead_px``, only waypoints at least that far ahead of the
+    ego (``ego_py - py``: the BEV is heading up) qualify, or, where none is, the farthest ahead.
+    None when no waypoint qualifies.
     """
     if len(graph.waypoints) == 0 or not np.all(np.isfinite(goal_px)):
         return None
@@ -65,6 +72,9 @@ def local_goal(
         if not ok.any():
             return None
         wp = np.stack([near_c, near_r], axis=1).astype(np.float64)[ok]
+    if min_ahead_px is not None:
+        ahead = ego_py - wp[:, 1]
+        wp = wp[ahead >= min(min_ahead_px, float(ahead.max()))]
     d = np.hypot(*(wp - np.asarray(goal_px, dtype=np.float64)).T)
     return wp[int(np.argmin(d))]
 
@@ -226,9 +236,11 @@ def start_relief(drivable: np.ndarray, safe: np.ndarray, geom: BevGeometry, cfg:
 def plan_problem(
     drivable: np.ndarray, graph: SkeletonGraph, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig, *,
     snap_m: float = 6.0, safe: np.ndarray | None = None, keep_off: np.ndarray | None = None,
+    min_ahead_m: float | None = None,
 ) -> PlanProblem:  # fmt: skip
-    """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`)
-    of one frame. ``keep_off`` (:func:`obstacle_clear`), when given, narrows the safe set. Near
+    """Start (the ego), safe set (for ``cfg``'s footprint) and local goal (see :func:`local_goal`;
+    ``min_ahead_m``: only waypoints that far ahead of the ego) of one frame. ``keep_off``
+    (:func:`obstacle_clear`), when given, narrows the safe set. Near
     a start that has less clearance than the footprint asks, the start's own clearance holds
     (:func:`start_relief`): ``start_blocked`` then means the car's box overlaps what is not road.
 
@@ -248,7 +260,8 @@ def plan_problem(
     # The goal is a place the car can stop on, its whole box on the road (not the tip of a road
     # that ends, where only its centre would fit).
     standable = reachable & standable_mask(safe, cfg, geom.m_per_px)
-    goal = local_goal(graph, goal_px, standable if standable.any() else reachable, snap_m / geom.m_per_px)
+    goal = local_goal(graph, goal_px, standable if standable.any() else reachable, snap_m / geom.m_per_px,
+                      None if min_ahead_m is None else min_ahead_m / geom.m_per_px, start[1])  # fmt: skip
     failure = None
     if goal is None:
         failure = (
@@ -319,7 +332,7 @@ def plan_frame(
 def risk_problem(
     fs: FrameSkeleton, road_prob: np.ndarray | None, goal_px: np.ndarray, geom: BevGeometry, cfg: PlannerConfig,
     risk: RiskConfig, calibration: RiskCalibration | None = None, *, scan: np.ndarray | None = None,
-    with_arms: bool = True, keep_off: np.ndarray | None = None,
+    with_arms: bool = True, keep_off: np.ndarray | None = None, min_ahead_m: float | None = None,
 ) -> tuple[FrameSkeleton, RiskField, PlanProblem]:  # fmt: skip
     """The risk mode's view of one frame whose argmax skeleton is ``fs``: its skeleton, risk field
     and planning problem (:mod:`stages.planning.risk`). ``road_prob`` is None on the lidar and GT
@@ -334,7 +347,8 @@ def risk_problem(
     relief = start_relief(rfs.drivable, field.safe_near, geom, cfg)
     if relief is not None:
         field = replace(field, safe_near=field.safe_near | relief, safe_far=field.safe_far | relief)
-    return rfs, field, plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far)
+    return rfs, field, plan_problem(rfs.drivable, rfs.graph, goal_px, geom, cfg, safe=field.safe_far,
+                                    min_ahead_m=min_ahead_m)  # fmt: skip
 
 
 def plan_frame_risk(

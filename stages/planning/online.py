@@ -104,7 +104,8 @@ class StepPlanner(Protocol):
 
     def reset(self) -> None: ...
 
-    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult: ...
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray, *,
+             goal_min_ahead_m: float | None = None, seen: np.ndarray | None = None) -> StepResult: ...  # fmt: skip
 
 
 def reuse_previous(
@@ -154,20 +155,26 @@ class OnlinePlanner:
         """Forget the previous plan (a jump in the drive)."""
         self.prev_path, self.prev_world_from_ego = None, None
 
-    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
-        """Plan one frame from its scan (and, for the GT layer, its aggregated map)."""
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray, *,
+             goal_min_ahead_m: float | None = None, seen: np.ndarray | None = None) -> StepResult:  # fmt: skip
+        """Plan one frame from its scan (and, for the GT layer, its aggregated map); with
+        ``goal_min_ahead_m`` only waypoints that far ahead may be the local goal. ``seen``, when
+        given, is what the car saw of this frame beyond its scan (the scan filled from memory,
+        :mod:`stages.render.memory`): the lidar layer plans on it, and a prediction's mask keeps
+        what it saw; the model still inpaints the single scan it was trained on."""
         t0 = time.perf_counter()
         road_prob = None
+        seen = scan if seen is None else seen
         if self.cfg.layer == "pred":
             assert self.predictor is not None
             class_map, road_prob = self.predictor(scan)
             road_prob = np.asarray(road_prob, np.float32)
         else:
-            class_map = scan if self.cfg.layer == "lidar" else gt
+            class_map = seen if self.cfg.layer == "lidar" else gt
         t1 = time.perf_counter()
         cfg = self.cfg
-        frame = Frame(class_map, cfg.layer, scan, road_prob, goal_px)
-        fs = self.planner.skeleton(class_map, cfg.layer, scan, with_arms=False)
+        frame = Frame(class_map, cfg.layer, seen, road_prob, goal_px, goal_min_ahead_m)
+        fs = self.planner.skeleton(class_map, cfg.layer, seen, with_arms=False)
         prepared = self.planner.prepare(fs, frame, with_arms=False)
         prob = prepared.problem
         t2 = time.perf_counter()

@@ -56,15 +56,26 @@ import numpy as np
 
 from stages.core.footprint import TOLERANCE_M
 from stages.core.geometry import BevGeometry, ego_from_sensor, resample_path
-from stages.metrics.registry import takes_the_turn
+from stages.metrics.registry import safely_committed, takes_the_turn
 from stages.planning.online import DriveConfig, StepPlanner, StepResult
+from stages.render.memory import ScanMemory
 from stages.sim.episode import Episode
 from stages.sim.navigation import NEAR_M, Navigator, goal_px_of
 from stages.sim.scores import expert_progress_m, mean_progress_m, projected_poses, time_to_collision_s
 from stages.sim.sensor import SimSensor
-from stages.sim.vehicle import VehicleConfig, VehicleState, bicycle_step, follow, pure_pursuit_steer, speed_profile
+from stages.sim.vehicle import (
+    VehicleConfig,
+    VehicleState,
+    bicycle_step,
+    follow,
+    pure_pursuit_steer,
+    smooth_path,
+    speed_profile,
+    stitch_path,
+)
 from stages.sim.world import SceneRaster, box_offsets_m
 from stages.synth.generate import world_from_pose
+from stages.synth.town import Route
 
 #: Per-step timings (ms): the lidar and its BEV, the scene's GT (GT row only), the planner's
 #: stages, the car's move and checks, the whole step.
@@ -97,6 +108,11 @@ class SimConfig:
     on_route_m: float = 4.0
     #: The car farther than this from the route ends the episode (CARLA's route deviation, m).
     route_deviation_m: float = 30.0
+    #: Fill each scan with those of this many seconds before (0: off; :mod:`stages.render.memory`).
+    scan_memory_s: float = 0.0
+    #: Drive each plan stitched onto the car and smoothed as a path
+    #: (:func:`~stages.sim.vehicle.stitch_path`, :func:`~stages.sim.vehicle.smooth_path`).
+    smooth: bool = True
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
 
     def __post_init__(self) -> None:
@@ -132,6 +148,27 @@ def route_curvature(heading_rad: np.ndarray, s_m: np.ndarray) -> np.ndarray:
     return np.gradient(np.unwrap(np.asarray(heading_rad, np.float64)), np.asarray(s_m, np.float64))
 
 
+#: Straight road for :func:`straight_speed_m_s`: no curvature over this (1/m) from
+#: ``STRAIGHT_BEHIND_M`` behind to ``STRAIGHT_AHEAD_M`` ahead along the route, after ``STRAIGHT_AFTER_S``.
+STRAIGHT_KAPPA = 0.01
+STRAIGHT_BEHIND_M, STRAIGHT_AHEAD_M, STRAIGHT_AFTER_S = 10.0, 30.0, 5.0
+
+
+def straight_speed_m_s(trail: np.ndarray, route_m: np.ndarray, route: Route) -> float:
+    """The median speed (m/s) of the trail's samples (T, 5) where the route is straight around
+    the car's route progress ``route_m`` (T,) (module constants); NaN where none is."""
+    if len(trail) == 0:
+        return float("nan")
+    kappa = np.abs(route_curvature(route.heading_rad, route.s_m))
+    bent_s = route.s_m[kappa > STRAIGHT_KAPPA]
+    keep = trail[:, 0] >= STRAIGHT_AFTER_S
+    if len(bent_s):
+        lo = np.searchsorted(bent_s, route_m - STRAIGHT_BEHIND_M)
+        hi = np.searchsorted(bent_s, route_m + STRAIGHT_AHEAD_M, side="right")
+        keep &= hi == lo
+    return float(np.median(trail[keep, 4])) if keep.any() else float("nan")
+
+
 def timeout_s(cfg: SimConfig, route_length_m: float) -> float:
     """How long an episode may last (s): the route at :attr:`SimConfig.timeout_speed_m_s`, plus a base."""
     return cfg.timeout_base_s + route_length_m / cfg.timeout_speed_m_s
@@ -151,9 +188,10 @@ class EpisodeResult:
         The planner's status at each step (``ok``, ``no_path``, ...).
     step_reused, step_safe : (S,) bool
         Whether the step's plan was the previous one kept, and whether it was safe in the scene.
-    turns : list of (str, float, bool)
+    turns : list of (str, float, bool, int)
         Per left or right instruction the car reached: the turn, the safe commitment distance (m),
-        and whether the car left the junction the way it was told.
+        whether the car left the junction the way it was told, and the instruction's index (rows
+        are paired by turn on it).
     plans : list of (K, 3) float64
         Each step's plan in the world (m, m, rad); (0, 3) where it failed.
     step_depth_m, step_first_violation_m : (S,) float64
@@ -174,7 +212,7 @@ class EpisodeResult:
     step_status: list[str]
     step_reused: np.ndarray
     step_safe: np.ndarray
-    turns: list[tuple[str, float, bool]]
+    turns: list[tuple[str, float, bool, int]]
     plans: list[np.ndarray]
     step_depth_m: np.ndarray | None = None
     step_first_violation_m: np.ndarray | None = None
@@ -187,6 +225,9 @@ class EpisodeResult:
     progress_m: float = 0.0
     expert_progress_m: float = 0.0
     step_ttc_s: np.ndarray | None = None
+    #: The median speed (m/s) where the route is straight (no curvature over 0.01 /m from 10 m
+    #: behind to 30 m ahead of the car) after the first 5 s; NaN where there was none.
+    straight_speed_m_s: float = float("nan")
 
     def step_check(self) -> tuple[np.ndarray, np.ndarray]:
         """(depth, first violation) of each step's plan, NaN where not recorded."""
@@ -311,7 +352,11 @@ class Car:
         if due is not None:
             plan_now, ok = due
             if ok and len(plan_now) >= 2:
-                self.active, self.profile = plan_now[:, :2], speed_profile(plan_now[:, :2], self.cfg.vehicle)
+                # The plan as a path the car drives: joined onto where the car is now (it was made
+                # a period or more ago), then smoothed (docs/sim.md, "The car").
+                xy = np.array([self.state.x_m, self.state.y_m])
+                self.active = smooth_path(stitch_path(plan_now[:, :2], xy)) if self.cfg.smooth else plan_now[:, :2]
+                self.profile = speed_profile(self.active, self.cfg.vehicle)
                 self.braking = False
             else:
                 self.braking = True
@@ -437,35 +482,49 @@ class Recorder:
             max_offroad_m=crit.max_depth_m, offroad_events=crit.offroad_events,
             progress_m=mean_progress_m(times, ego), expert_progress_m=mean_progress_m(times, np.asarray(expert)),
             step_ttc_s=np.asarray(self.ttc, np.float64),
+            straight_speed_m_s=straight_speed_m_s(np.asarray(self.trail), ego, route),
         )  # fmt: skip
 
 
-def _sense(sensor: SimSensor, raster: SceneRaster, geom: BevGeometry, pose: np.ndarray, seed: int,
-           needs_gt: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float]]:  # fmt: skip
-    """(scan BEV, GT BEV or zeros, world_from_ego, [sense ms, gt ms]) at the box-centre ``pose``."""
+def _sense(
+    sensor: SimSensor, raster: SceneRaster, geom: BevGeometry, pose: np.ndarray, seed: int, needs_gt: bool,
+    memory: ScanMemory | None = None, t_s: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[float]]:  # fmt: skip
+    """(scan BEV, what the car saw (the scan, or with ``memory`` the scan filled from the last
+    ones; timed as sensing), GT BEV or zeros, world_from_ego, [sense ms, gt ms]) at the
+    box-centre ``pose``."""
     t0 = time.perf_counter()
     world_from_pose_ = world_from_pose(pose[None, :2], pose[None, 2])[0]
     scan = sensor.scan_bev(world_from_pose_, geom, seed=seed)
     world_from_ego = ego_from_sensor(world_from_pose_ @ sensor.pose_from_velo)
+    seen = memory.update(scan, world_from_ego, t_s) if memory is not None else scan
     t1 = time.perf_counter()
     gt = raster.gt_bev(world_from_ego, geom) if needs_gt else np.zeros((geom.size_px, geom.size_px), np.uint8)
-    return scan, gt, world_from_ego, [1000 * (t1 - t0), 1000 * (time.perf_counter() - t1)]
+    return scan, seen, gt, world_from_ego, [1000 * (t1 - t0), 1000 * (time.perf_counter() - t1)]
 
 
 def _judge_plan(step: StepResult, world_from_ego: np.ndarray, raster: SceneRaster, nav: Navigator, pose: np.ndarray,
-                turn: str | None, idx: int, geom: BevGeometry, cfg: SimConfig,
-                rec: Recorder) -> np.ndarray:  # fmt: skip
+                turn: str | None, idx: int, geom: BevGeometry, cfg: SimConfig, rec: Recorder,
+                episode: Episode) -> np.ndarray:  # fmt: skip
     """The step's plan in the world, scored (not the car's work: untimed): its safety in the scene,
-    and whether it safely takes the next turn."""
+    and whether it safely commits to the next turn by the tables' rule
+    (:func:`~stages.metrics.registry.safely_committed`: compliant over the first 10 m, never more
+    than 1 m past the road, ending within 4 m of the route beyond the junction: GT's exit)."""
     plan_w = plan_to_world(step.plan.path, world_from_ego, geom) if step.plan.success else np.zeros((0, 3))
     check = check_plan(raster, plan_w, cfg.tolerance_m)
-    is_safe = check.safe
     if turn is not None and turn != "straight" and nav.approach_rad is not None:
-        # The plan's turn is measured from the approach, not from the car's heading: the car
-        # that is half-way round the corner still takes the turn.
-        change = _heading_change_deg(plan_w, nav.approach_rad) if step.plan.success else 0.0
-        takes = step.plan.success and takes_the_turn(change, TURN_DEG[turn])
-        rec.turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(takes and is_safe)))
+        committed = False
+        if step.plan.success and len(plan_w):
+            # The plan's turn is measured from the approach, not from the car's heading: the car
+            # that is half-way round the corner still takes the turn.
+            change = _heading_change_deg(plan_w, nav.approach_rad)
+            ins = episode.instructions[idx]
+            exit_xy = episode.route.xy[episode.route.s_m >= ins.at_s_m - NEAR_M]
+            end_m = float(np.min(np.hypot(*(exit_xy - plan_w[-1, :2]).T))) if len(exit_xy) else math.inf
+            committed = takes_the_turn(change, TURN_DEG[turn]) and safely_committed(
+                check.first_violation_m, check.depth_m, end_m
+            )
+        rec.turn_log.append((idx, nav.junction_distance_m(pose[:2]), bool(committed)))
     rec.plan(step, plan_w, check)
     return plan_w
 
@@ -498,6 +557,7 @@ def run_episode(
     car, crit, rec = Car(VehicleState(*episode.start), cfg), Criteria(episode, cfg), Recorder()
     progress = _RouteProgress(episode.route.xy, episode.route.s_m, cfg.on_route_m)
     nav = Navigator(episode, see_m=geom.half_extent_m)
+    memory = ScanMemory(geom, cfg.scan_memory_s) if cfg.scan_memory_s > 0 else None
     planner.reset()
     t, outcome = 0.0, None
     while outcome is None:
@@ -505,13 +565,14 @@ def run_episode(
         crit.start_step(t, pose)
         rec.time_to_collision(raster, pose, car.state.speed_m_s)
         t0 = time.perf_counter()
-        scan, gt, world_from_ego, sense_ms = _sense(sensor, raster, geom, pose, episode.seed * 100003 + len(rec.trail),
-                                                    needs_gt)  # fmt: skip
+        seed = episode.seed * 100003 + len(rec.trail)
+        scan, seen, gt, world_from_ego, sense_ms = _sense(sensor, raster, geom, pose, seed, needs_gt, memory, t)
         target = nav.target(pose[:2], float(pose[2]))
         idx, turn = nav.next_index, nav.next_turn
-        step = planner.step(scan, gt, goal_px_of(target, world_from_ego, geom), world_from_ego)
+        step = planner.step(scan, gt, goal_px_of(target, world_from_ego, geom), world_from_ego,
+                            goal_min_ahead_m=nav.min_ahead_m, seen=seen if memory is not None else None)  # fmt: skip
         think_s = time.perf_counter() - t0  # sense and plan: the car's compute
-        plan_w = _judge_plan(step, world_from_ego, raster, nav, pose, turn, idx, geom, cfg, rec)
+        plan_w = _judge_plan(step, world_from_ego, raster, nav, pose, turn, idx, geom, cfg, rec, episode)
         if on_step is not None:
             on_step({"scan": scan, "step": step, "pose": pose, "world_from_ego": world_from_ego, "plan_world": plan_w,
                      "trail": np.asarray(rec.trail), "target": target, "t_s": t, "turn": turn,
@@ -528,9 +589,10 @@ def run_episode(
 
 def _turn_outcomes(
     episode: Episode, log: list[tuple[int, float, bool]], took_exit: list[bool]
-) -> list[tuple[str, float, bool]]:
+) -> list[tuple[str, float, bool, int]]:
     """Per left or right instruction the car reached (within NEAR_M of its junction): the turn,
-    its safe commitment distance, and whether the car left the junction along the exit."""
+    its safe commitment distance, whether the car left the junction along the exit, and the
+    instruction's index."""
     out = []
     for i, ins in enumerate(episode.instructions):
         if ins.turn == "straight":
@@ -540,5 +602,5 @@ def _turn_outcomes(
             continue
         d = np.array([r[0] for r in rows])
         c = np.array([r[1] for r in rows])
-        out.append((ins.turn, safe_commitment_m(d, c), i < len(took_exit) and took_exit[i]))
+        out.append((ins.turn, safe_commitment_m(d, c), i < len(took_exit) and took_exit[i], i))
     return out

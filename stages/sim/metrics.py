@@ -32,7 +32,7 @@ collision in 1 km the row's rate may still be up to 3.7 per km, and only about 3
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -58,13 +58,13 @@ EPISODE_FIGURES: tuple[tuple[str, str, bool], ...] = (
     ("noncompliant_pct", "non-compliant share of distance (%)", False),
     ("safe_commitment_m", "safe commitment per turn (m)", True),
     ("time_to_destination_s", "time to destination (s, median of reached)", False),
+    ("straight_speed_m_s", "speed on straight road (m/s, median of episodes)", True),
 )
 
 
 #: Infractions by kind, counted per km of driving (a row's extra table): collisions with a
 #: vehicle and with anything static, off-road runs, and the outcomes that end a route early.
 INFRACTIONS = ("collision_vehicle", "collision_static", "off_road", "route_deviation", "stuck", "timeout")
-INFRACTION_PREFIX = "per_km_"
 
 #: A row figure from the metric registry (its metrics reported in "sim") is keyed by this prefix.
 PLANS = "plans_"
@@ -120,9 +120,17 @@ class EpisodeColumns:
     nuplan_score: np.ndarray = field(default_factory=lambda: np.zeros(0))
     comfortable: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     offroad_events: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: Per turn: the index of its instruction in the episode (rows are paired by turn on it).
+    turn_index: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: Per episode: its median speed on straight road (m/s, NaN: none).
+    straight_speed_m_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def __post_init__(self) -> None:
-        # Columns made by hand without the scores: unknown (NaN), no comfort, no off-road runs.
+        # Columns made by hand without the scores: unknown (NaN), no comfort, no off-road runs;
+        # turns without an index: their order in the episode.
+        if len(self.turn_index) != len(self.turn_episode):
+            self.turn_index = np.array([int(np.sum(self.turn_episode[:k] == e))
+                                        for k, e in enumerate(self.turn_episode)], np.int64)  # fmt: skip
         n = len(self.seed)
         if len(self.nuplan_score) != n:
             self.nuplan_score = np.full(n, np.nan)
@@ -130,6 +138,8 @@ class EpisodeColumns:
             self.comfortable = np.zeros(n, bool)
         if len(self.offroad_events) != n:
             self.offroad_events = np.zeros(n)
+        if len(self.straight_speed_m_s) != n:
+            self.straight_speed_m_s = np.full(n, np.nan)
 
     def infractions(self, kind: str) -> np.ndarray:
         """(E,) float64 each episode's count of infraction ``kind`` (:data:`INFRACTIONS`)."""
@@ -159,7 +169,7 @@ class EpisodeColumns:
 
 def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
     """The columns of a row's episode results."""
-    turns = [(k, c, t) for k, r in enumerate(results) for _, c, t in r.turns]
+    turns = [(k, c, t, i) for k, r in enumerate(results) for _, c, t, i in r.turns]
     return EpisodeColumns(
         seed=np.array([r.seed for r in results], np.int64),
         outcome=np.array([OUTCOMES.index(r.outcome) for r in results], np.uint8),
@@ -175,10 +185,12 @@ def episode_columns(results: Sequence[EpisodeResult]) -> EpisodeColumns:
         turn_episode=np.array([t[0] for t in turns], np.int64),
         turn_commit_m=np.array([t[1] for t in turns], np.float64),
         turn_took=np.array([t[2] for t in turns], bool),
+        turn_index=np.array([t[3] for t in turns], np.int64),
         step_ms=np.concatenate([r.step_ms for r in results]) if results else np.zeros((0, len(STEP_STAGES))),
         nuplan_score=np.array([episode_nuplan_score(r) for r in results], np.float64),
         comfortable=np.array([comfort(r.trail)[0] for r in results], bool),
         offroad_events=np.array([r.offroad_events for r in results], np.float64),
+        straight_speed_m_s=np.array([r.straight_speed_m_s for r in results], np.float64),
         **_step_columns(
             [np.full(len(r.step_status), k, np.int64) for k, r in enumerate(results)],
             [np.array([s == STATUSES[0] for s in r.step_status], bool) for r in results],
@@ -221,6 +233,7 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
         "offroad_events": np.array([r.offroad_events for r in results], np.int32),
         "progress_m": np.array([r.progress_m for r in results], np.float32),
         "expert_progress_m": np.array([r.expert_progress_m for r in results], np.float32),
+        "straight_speed_m_s": np.array([r.straight_speed_m_s for r in results], np.float32),
     }
     checks = [r.step_check() for r in results]
     ragged: dict[str, list[np.ndarray]] = {
@@ -231,8 +244,8 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
         "step_safe": [r.step_safe.astype(np.uint8) for r in results],
         "step_depth_m": [depth.astype(np.float32) for depth, _ in checks],
         "step_first_violation_m": [first.astype(np.float32) for _, first in checks],
-        "turns": [np.array([(TURN_CODE[t], c, float(took)) for t, c, took in r.turns], np.float32).reshape(-1, 3)
-                  for r in results],
+        "turns": [np.array([(TURN_CODE[t], c, float(took), i) for t, c, took, i in r.turns],
+                           np.float32).reshape(-1, 4) for r in results],
         "step_ttc_s": [r.ttc().astype(np.float32) for r in results],
     }  # fmt: skip
     return columns, ragged
@@ -244,7 +257,7 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
     turn_episode = (
         np.concatenate([np.full(len(t), k, np.int64) for k, t in enumerate(turns)]) if turns else np.zeros(0, np.int64)
     )
-    allt = np.concatenate(turns) if turns else np.zeros((0, 3), np.float32)
+    allt = np.concatenate(turns) if turns else np.zeros((0, 4), np.float32)
     steps = ragged["step_ms"]
     real = lambda name: columns[name].astype(np.float64)  # noqa: E731
     return EpisodeColumns(
@@ -252,9 +265,10 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
         distance_m=real("distance_m"), noncompliant_m=real("noncompliant_m"), time_s=real("time_s"),
         collision_label=columns["collision_label"], driving_score=real("driving_score"),
         turn_episode=turn_episode, turn_commit_m=allt[:, 1].astype(np.float64), turn_took=allt[:, 2] > 0.5,
+        turn_index=np.round(allt[:, 3]).astype(np.int64),
         step_ms=np.concatenate(steps).astype(np.float64) if steps else np.zeros((0, 7)),
         nuplan_score=real("nuplan_score"), comfortable=columns["comfortable"] > 0,
-        offroad_events=real("offroad_events"),
+        offroad_events=real("offroad_events"), straight_speed_m_s=real("straight_speed_m_s"),
         **_step_columns([np.full(len(s), k, np.int64) for k, s in enumerate(ragged["step_status"])],
                         [np.asarray(s) == 0 for s in ragged["step_status"]],
                         list(zip(ragged["step_depth_m"], ragged["step_first_violation_m"], strict=True))),
@@ -276,8 +290,6 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
         return ratio(c.comfortable.astype(np.float64), ones, 100.0)
     if key == "offroad_per_km":
         return ratio(c.offroad_events, c.distance_m, 1000.0)
-    if key.startswith(INFRACTION_PREFIX):
-        return ratio(c.infractions(key[len(INFRACTION_PREFIX) :]), c.distance_m, 1000.0)
     if key == "route_completion_pct":
         return ratio(c.completion, ones, 100.0)
     if key == "driving_score":
@@ -297,6 +309,15 @@ def _figure(c: EpisodeColumns, key: str, w: np.ndarray) -> tuple[float, np.ndarr
         valid = np.isfinite(v)
         num = np.bincount(c.step_episode, np.where(valid, v, 0.0), minlength=len(ones))
         return ratio(num, np.bincount(c.step_episode, valid, minlength=len(ones)).astype(np.float64), 1.0)
+    if key == "straight_speed_m_s":
+        v = c.straight_speed_m_s
+        ok = np.isfinite(v)
+        value = float(np.median(v[ok])) if ok.any() else float("nan")
+        reps = np.full(len(w), np.nan)
+        for b in range(len(w)):
+            sample = np.repeat(v[ok], w[b, ok].astype(int))
+            reps[b] = np.median(sample) if len(sample) else np.nan
+        return value, reps
     if key == "time_to_destination_s":
         ok = c.reached > 0
         value = float(np.median(c.time_s[ok])) if ok.any() else float("nan")
@@ -385,7 +406,8 @@ def _subset(c: EpisodeColumns, rows: np.ndarray) -> EpisodeColumns:
                           remap[c.turn_episode[keep_turn]], c.turn_commit_m[keep_turn], c.turn_took[keep_turn],
                           c.step_ms, remap[c.step_episode[keep_step]], c.step_ok[keep_step],
                           c.step_depth_m[keep_step], c.step_first_violation_m[keep_step], c.nuplan_score[rows],
-                          c.comfortable[rows], c.offroad_events[rows])  # fmt: skip
+                          c.comfortable[rows], c.offroad_events[rows], c.turn_index[keep_turn],
+                          c.straight_speed_m_s[rows])  # fmt: skip
 
 
 def merge_columns(parts: Sequence[EpisodeColumns]) -> EpisodeColumns:
@@ -402,7 +424,7 @@ def merge_columns(parts: Sequence[EpisodeColumns]) -> EpisodeColumns:
         cat("seed"), cat("outcome"), cat("completion"), cat("distance_m"), cat("noncompliant_m"), cat("time_s"),
         cat("collision_label"), cat("driving_score"), shifted("turn_episode"), cat("turn_commit_m"), cat("turn_took"),
         cat("step_ms"), shifted("step_episode"), cat("step_ok"), cat("step_depth_m"), cat("step_first_violation_m"),
-        cat("nuplan_score"), cat("comfortable"), cat("offroad_events"),
+        cat("nuplan_score"), cat("comfortable"), cat("offroad_events"), cat("turn_index"), cat("straight_speed_m_s"),
     )  # fmt: skip
     order = np.argsort(merged.seed, kind="stable")
     rank = np.empty(len(order), np.int64)
@@ -415,8 +437,22 @@ def merge_columns(parts: Sequence[EpisodeColumns]) -> EpisodeColumns:
         merged.driving_score[order], turn_episode[t], merged.turn_commit_m[t], merged.turn_took[t],
         merged.step_ms, step_episode[st], merged.step_ok[st], merged.step_depth_m[st],
         merged.step_first_violation_m[st], merged.nuplan_score[order], merged.comfortable[order],
-        merged.offroad_events[order],
+        merged.offroad_events[order], merged.turn_index[t], merged.straight_speed_m_s[order],
     )  # fmt: skip
+
+
+def turn_keys(c: EpisodeColumns) -> set[tuple[int, int]]:
+    """The turns a row reached, as (episode seed, instruction index)."""
+    return {(int(c.seed[e]), int(i)) for e, i in zip(c.turn_episode, c.turn_index, strict=True)}
+
+
+def restrict_turns(c: EpisodeColumns, keys: set[tuple[int, int]]) -> EpisodeColumns:
+    """``c`` with only the turns in ``keys`` (:func:`turn_keys`): commitment compared over the
+    same turns, not over whichever each row survived to."""
+    keep = np.array([(int(c.seed[e]), int(i)) in keys for e, i in zip(c.turn_episode, c.turn_index, strict=True)],
+                    bool)  # fmt: skip
+    return replace(c, turn_episode=c.turn_episode[keep], turn_commit_m=c.turn_commit_m[keep],
+                   turn_took=c.turn_took[keep], turn_index=c.turn_index[keep])  # fmt: skip
 
 
 def episodes_to_decide(p: PairedFigure, margin: float | None = None) -> float:
@@ -471,6 +507,9 @@ def paired_difference(base: EpisodeColumns, other: EpisodeColumns, n_boot: int =
     b, o = (
         _subset(c, np.array([int(np.flatnonzero(c.seed == s)[0]) for s in shared], np.int64)) for c in (base, other)
     )
+    # Commitment is paired by turn: over the turns both rows reached.
+    both = turn_keys(b) & turn_keys(o)
+    b, o = restrict_turns(b, both), restrict_turns(o, both)
     w = unit_weights(len(shared), n_boot, seed)
     out = {}
     for key, _, _ in sim_figures():

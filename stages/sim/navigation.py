@@ -9,14 +9,17 @@ exactly as a frame's goal is used in ``occplan plan``.
 
 The rule, each step:
 
-* **Next junction within** ``see_m - EXIT_IN_VIEW_M`` (``see_m``: the BEV's half side,
-  :data:`SEE_M`; :data:`EXIT_IN_VIEW_M`: so much of the exit road is in view): the target lies
-  :data:`EXIT_M` beyond the junction, in the instruction's direction: the approach direction
-  (from the car to the junction, frozen once the car is within :data:`NEAR_M`) turned by 0, +90
-  or -90 degrees. Aimed at while the junction sat at the view's edge, its exit not yet in view,
-  the target's nearest waypoint was another road's end: a car starting at a T-junction heading
-  into the side street, told to turn right 48 m on, was sent along the cross street behind it,
-  a turn it could not make forwards, and stuck.
+* **Next junction within** ``see_m`` (``see_m``: the BEV's half side, :data:`SEE_M`; as soon
+  as the junction can be in view): the target lies :data:`EXIT_M` beyond the junction, in the
+  instruction's direction: the approach direction (from the car to the junction, frozen once
+  the car is within :data:`NEAR_M`) turned by 0, +90 or -90 degrees. While the junction is
+  farther than :data:`NEAR_M`, the local goal must lie no more than :data:`EXIT_IN_VIEW_M`
+  short of it along the car's heading (:attr:`Navigator.min_ahead_m`). Without that, aimed at
+  while the junction sat at the view's edge and the car's map did not show the exit yet, the
+  target's nearest waypoint was another road's end: a car starting at a T-junction heading into
+  the side street, told to turn right 48 m on, was sent along the cross street behind it, a turn
+  it could not make forwards, and stuck (episode 8; an earlier fix aimed only within
+  ``see_m - 15 m``, so no plan could commit to a turn earlier than 36 m).
 * **Farther**: the target is :data:`AHEAD_M` straight ahead: along the exit of the junction just
   done while the car is within :data:`NEAR_M` + :data:`LEFT_BEHIND_M` of it, else along the car's
   heading. Every junction the route passes is an instruction
@@ -55,8 +58,11 @@ from stages.sim.episode import Episode
 #: outside the car's view cannot be planned into, and aimed at from farther the exit's target
 #: picked the arm of a junction just behind the car (a local goal it cannot drive to).
 SEE_M = 51.2
-#: A junction's exit is aimed at once this much of it (m) can be in view: within
-#: ``see_m - EXIT_IN_VIEW_M`` of the junction; the destination within ``see_m``.
+#: A junction's exit is aimed at as soon as the junction can be in view (within ``see_m``), and
+#: while it is farther than :data:`NEAR_M` only waypoints at most this much (m) short of the
+#: junction, along the car's heading, may be the local goal (:attr:`Navigator.min_ahead_m`):
+#: the car's map may not show the exit yet, and a waypoint behind the car (the cross street of
+#: a T-junction it starts at) must not win. The destination is aimed at within ``see_m``.
 EXIT_IN_VIEW_M = 15.0
 #: The target's distance beyond a junction, along the exit (m): beyond the view, so that the
 #: waypoint nearest it is the end of the exit's road, not the junction itself.
@@ -97,6 +103,8 @@ class Navigator:
     _was_near: bool = False
     #: The junction last left along its exit, and that exit's direction: "ahead" near it.
     _left_along: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+    #: Set by :meth:`target`: how far ahead of the car (m) the local goal must be (None: anywhere).
+    min_ahead_m: float | None = None
 
     @property
     def next_turn(self) -> str | None:
@@ -122,6 +130,7 @@ class Navigator:
         which junction is next."""
         xy = np.asarray(xy, np.float64)
         ins = self.episode.instructions
+        self.min_ahead_m = None
         while self.next_index < len(ins):
             j = np.asarray(ins[self.next_index].junction_xy, np.float64)
             d = float(np.hypot(*(j - xy)))
@@ -134,7 +143,12 @@ class Navigator:
             along = float(np.dot(xy - j, exit_dir))
             done = self._was_near and (along > PASSED_M or d > NEAR_M + LEFT_BEHIND_M)
             if not done:
-                return j + EXIT_M * exit_dir if d <= self.see_m - EXIT_IN_VIEW_M else self._ahead(xy, heading_rad)
+                if d > self.see_m:
+                    return self._ahead(xy, heading_rad)
+                if d > NEAR_M:
+                    forward = float(np.dot(j - xy, [math.cos(heading_rad), math.sin(heading_rad)]))
+                    self.min_ahead_m = forward - EXIT_IN_VIEW_M
+                return j + EXIT_M * exit_dir
             self.took_exit.append(along > PASSED_M)
             self._left_along = (j, exit_dir) if along > PASSED_M else None
             self.next_index += 1

@@ -32,7 +32,8 @@ class RouteFollower:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray, *,
+             goal_min_ahead_m: float | None = None, seen: np.ndarray | None = None) -> StepResult:  # fmt: skip
         n = self.geom.size_px
         empty = StepResult(scan, None, np.zeros((n, n), bool), SkeletonGraph.empty((n, n)), None,
                            PlanResult(np.zeros((0, 3)), False, "no_path", math.inf, 0, 0.0), False, {})  # fmt: skip
@@ -67,7 +68,8 @@ class StraightAhead:
     def reset(self) -> None:
         """Nothing to forget."""
 
-    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray) -> StepResult:
+    def step(self, scan: np.ndarray, gt: np.ndarray, goal_px: np.ndarray, world_from_ego: np.ndarray, *,
+             goal_min_ahead_m: float | None = None, seen: np.ndarray | None = None) -> StepResult:  # fmt: skip
         n, geom = self.geom.size_px, self.geom
         ahead = np.arange(0.0, self.ahead_m + 1e-9, 0.8)
         px = geom.ego_to_px(np.stack([ahead, np.zeros_like(ahead)], axis=1))  # ego +x is the heading

@@ -221,3 +221,38 @@ def brake(state: VehicleState, dt_s: float, cfg: VehicleConfig) -> VehicleState:
     """One step of braking at the car's full deceleration, steering held (a failed plan)."""
     return bicycle_step(state, state.steer_rad, -cfg.max_decel_m_s2, dt_s, replace(cfg, max_steer_rate_rad_s=0.0),
                         cfg.emergency_jerk_m_s3)  # fmt: skip
+
+
+def stitch_path(path_m: np.ndarray, xy_m: np.ndarray) -> np.ndarray:
+    """(K', 2) a plan (K, 2) joined onto the car at ``xy_m`` (2,): the plan from its point
+    nearest the car on, with the car's position first. A plan made from a scan a period ago
+    starts where the car was then; followed from its start, the car would first steer back."""
+    p = np.asarray(path_m, np.float64)
+    if len(p) == 0:
+        return p
+    i = int(np.argmin(np.hypot(p[:, 0] - xy_m[0], p[:, 1] - xy_m[1])))
+    rest = p[i + 1 :] if np.hypot(*(p[i] - xy_m)) < 1e-6 else p[i:]
+    return np.vstack([np.asarray(xy_m, np.float64)[None, :2], rest])
+
+
+def smooth_path(path_m: np.ndarray, *, max_shift_m: float = 0.15, weight: float = 0.3,
+                iterations: int = 60) -> np.ndarray:  # fmt: skip
+    """(K, 2) a plan smoothed as a path: each inner point moved towards the mean of its
+    neighbours (``weight`` per iteration), never more than ``max_shift_m`` from where it was, the
+    ends fixed. Hybrid A*'s plans are chains of 1.6 m arcs of five curvatures, with a 4-degree
+    kink at each change; the smoothed path has the same course and a curvature the car's
+    steering can follow. The shift stays within what the planner's footprint keeps spare (its
+    discs' 1.10 m clearance covers a 0.95 m half width: 0.15 m), so the smoothed path is as safe
+    on the planner's map as the plan was."""
+    p = np.asarray(path_m, np.float64).copy()
+    if len(p) < 3:
+        return p
+    orig = p.copy()
+    for _ in range(iterations):
+        mid = 0.5 * (p[:-2] + p[2:])
+        p[1:-1] += weight * (mid - p[1:-1])
+        shift = p[1:-1] - orig[1:-1]
+        n = np.hypot(shift[:, 0], shift[:, 1])
+        over = n > max_shift_m
+        p[1:-1][over] = orig[1:-1][over] + shift[over] * (max_shift_m / n[over])[:, None]
+    return p

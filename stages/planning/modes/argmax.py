@@ -21,5 +21,6 @@ class ArgmaxMode(PlannerMode):
 
     def prepare(self, planner: FramePlanner, fs: FrameSkeleton, frame: Frame, *, keep_off: np.ndarray | None,
                 with_arms: bool) -> Prepared:  # fmt: skip
-        prob = plan_problem(fs.drivable, fs.graph, frame.goal_px, planner.geom, planner.cfg, keep_off=keep_off)
+        prob = plan_problem(fs.drivable, fs.graph, frame.goal_px, planner.geom, planner.cfg, keep_off=keep_off,
+                            min_ahead_m=frame.goal_min_ahead_m)  # fmt: skip
         return Prepared(fs, prob, planner.cfg)

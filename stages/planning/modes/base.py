@@ -83,6 +83,9 @@ class Frame:
     scan: np.ndarray  # uint8, this frame's scan
     road_prob: np.ndarray | None  # float, a model's road probability (layer pred), else None
     goal_px: np.ndarray  # (2,) the route goal in this frame's pixels
+    #: Only waypoints at least this far ahead of the ego (m) may be the local goal (None: any;
+    #: the closed loop's navigator while a junction is far, docs/sim.md).
+    goal_min_ahead_m: float | None = None
 
 
 class PlannerMode(ABC):

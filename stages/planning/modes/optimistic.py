@@ -23,5 +23,6 @@ class OptimisticMode(PlannerMode):
     def prepare(self, planner: FramePlanner, fs: FrameSkeleton, frame: Frame, *, keep_off: np.ndarray | None,
                 with_arms: bool) -> Prepared:  # fmt: skip
         own = skeletonize_frame(optimistic_map(frame.scan), "pred", planner.geom, with_arms=with_arms)
-        prob = plan_problem(own.drivable, own.graph, frame.goal_px, planner.geom, planner.cfg, keep_off=keep_off)
+        prob = plan_problem(own.drivable, own.graph, frame.goal_px, planner.geom, planner.cfg, keep_off=keep_off,
+                            min_ahead_m=frame.goal_min_ahead_m)  # fmt: skip
         return Prepared(own, prob, planner.cfg)

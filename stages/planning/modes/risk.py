@@ -26,5 +26,5 @@ class RiskMode(PlannerMode):
         risk = planner.risk
         rfs, field, prob = risk_problem(fs, frame.road_prob, frame.goal_px, planner.geom, planner.cfg, risk,
                                         planner.calibration, scan=frame.scan, with_arms=with_arms,
-                                        keep_off=keep_off)  # fmt: skip
+                                        keep_off=keep_off, min_ahead_m=frame.goal_min_ahead_m)  # fmt: skip
         return Prepared(rfs, prob, risk.planner(planner.cfg), field.cost, field.safe_near, risk.executed_m)
