@@ -29,7 +29,7 @@ from stages.core.geometry import BevGeometry, ego_from_sensor
 from stages.pipelines.sim import FIRST_SCORED_SEED
 from stages.planning.online import DriveConfig, OnlinePlanner
 from stages.sim.episode import make_episode
-from stages.sim.loop import STEP_STAGES, latency_steps_of, run_episode, world_planner
+from stages.sim.loop import STEP_STAGES, SimConfig, latency_steps_of, run_episode, world_planner
 from stages.sim.scene_gt import scene_gt_bev
 from stages.sim.sensor import SimSensor
 from stages.sim.world import SceneRaster
@@ -72,6 +72,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--route-m", type=float, default=150.0)
     ap.add_argument("--rows", default="OL,OL risk,GT,pred argmax,pred risk", help="the rows to drive, comma-separated")
+    ap.add_argument("--scan-memory-s", type=float, default=0.0, help="drive with scan memory (its warp is sensing)")
     ap.add_argument("--passive-openmp", action="store_true", help="OMP_WAIT_POLICY=PASSIVE (idle threads sleep)")
     ap.add_argument(
         "--blas-threads",
@@ -151,7 +152,8 @@ def main() -> None:
         ticks = cpu_ticks()
         for ep in episodes:
             a = time.perf_counter()
-            r = run_episode(ep, sensor, raster, planner, geom, needs_gt=cfg.layer == "gt")
+            r = run_episode(ep, sensor, raster, planner, geom, SimConfig(scan_memory_s=args.scan_memory_s),
+                            needs_gt=cfg.layer == "gt")  # fmt: skip
             wall += time.perf_counter() - a
             simmed += r.time_s
             ms.append(r.step_ms)

@@ -141,3 +141,9 @@ def test_commitment_is_paired_by_turn_over_the_turns_both_rows_reached() -> None
     # Over the shared turns: +10 m; counting the extra turn would have given 16 - 10 = +6.
     assert d.diff.value == pytest.approx(10.0)
     assert d.diff.low == pytest.approx(10.0) and d.diff.high == pytest.approx(10.0)
+
+
+def test_a_corner_exactly_at_the_tolerance_is_compliant_even_as_float32() -> None:
+    # The scene's depths are whole centimetres, read back as float32: 30 cm is not "more than 0.3 m".
+    assert S.nuplan_score(**_clean(max_offroad_m=float(np.float32(0.30)))) == 1.0
+    assert S.nuplan_score(**_clean(max_offroad_m=float(np.float32(0.31)))) == 0.0

@@ -63,7 +63,7 @@ def read_sim(path: Path) -> tuple[str, dict[str, np.ndarray], dict[str, list[np.
             raise InputError(path, f"names the outcomes {outcomes}, this occplan knows {list(OUTCOMES)}")
         columns = {name: f[name][...] for name in EPISODE_COLUMNS}
         ragged = {name: A.read_ragged(f, name) for name in ("turns", "step_ms", "step_status", "step_depth_m",
-                                                            "step_first_violation_m")}  # fmt: skip
+                                                            "step_first_violation_m", "step_ttc_s")}  # fmt: skip
         row = f.attrs.get("row", "")
         if not isinstance(row, str):
             raise InputError(path, "is damaged: its row attribute is not a row name")

@@ -251,6 +251,18 @@ def sim_record(results: Sequence[EpisodeResult]) -> tuple[dict[str, np.ndarray],
     return columns, ragged
 
 
+def _nuplan_of_record(columns: dict[str, np.ndarray], ttc: list[np.ndarray]) -> np.ndarray:
+    """(E,) the nuPlan-style score of each episode of a record, from its terms (the stored score
+    is what the run computed; the scores' rules are applied again when a record is read)."""
+    return np.array([nuplan_score(collision_label=int(columns["collision_label"][k]),
+                                  max_offroad_m=float(columns["max_offroad_m"][k]),
+                                  progress_m=float(columns["progress_m"][k]),
+                                  expert_m=float(columns["expert_progress_m"][k]),
+                                  min_ttc_s=float(np.min(ttc[k], initial=np.inf)),
+                                  comfortable=bool(columns["comfortable"][k])) for k in range(len(columns["episode"]))],
+                    np.float64)  # fmt: skip
+
+
 def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.ndarray]]) -> EpisodeColumns:
     """The :class:`EpisodeColumns` of what :func:`stages.io.sim.read_sim` read."""
     turns = ragged["turns"]
@@ -267,7 +279,7 @@ def columns_of_record(columns: dict[str, np.ndarray], ragged: dict[str, list[np.
         turn_episode=turn_episode, turn_commit_m=allt[:, 1].astype(np.float64), turn_took=allt[:, 2] > 0.5,
         turn_index=np.round(allt[:, 3]).astype(np.int64),
         step_ms=np.concatenate(steps).astype(np.float64) if steps else np.zeros((0, 7)),
-        nuplan_score=real("nuplan_score"), comfortable=columns["comfortable"] > 0,
+        nuplan_score=_nuplan_of_record(columns, ragged["step_ttc_s"]), comfortable=columns["comfortable"] > 0,
         offroad_events=real("offroad_events"), straight_speed_m_s=real("straight_speed_m_s"),
         **_step_columns([np.full(len(s), k, np.int64) for k, s in enumerate(ragged["step_status"])],
                         [np.asarray(s) == 0 for s in ragged["step_status"]],

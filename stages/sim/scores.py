@@ -80,6 +80,10 @@ TTC_THRESHOLD_S = 0.95
 TTC_HORIZON_S = 1.0
 TTC_STEP_S = 0.1
 DRIVABLE_TOLERANCE_M = 0.3
+#: Depths past the road are known to the centimetre (the scene's raster stores cm) and travel as
+#: float32: a corner exactly 30 cm out is compliant, where float32(0.3) > 0.3 had zeroed 14 of the
+#: GT oracle's 40 scores at 6aa0842.
+DEPTH_RESOLUTION_M = 0.01
 #: CARLA's collision penalties (leaderboard 1.0): a vehicle, anything static.
 PENALTY_VEHICLE = 0.60
 PENALTY_STATIC = 0.65
@@ -194,7 +198,7 @@ def nuplan_terms(*, collision_label: int, max_offroad_m: float, progress_m: floa
     progress = 1.0 if expert_m < MIN_EXPERT_PROGRESS_M else min(1.0, max(progress_m, 0.0) / expert_m)
     return NuplanTerms(
         collision=collision,
-        drivable=0.0 if max_offroad_m > DRIVABLE_TOLERANCE_M else 1.0,
+        drivable=0.0 if max_offroad_m > DRIVABLE_TOLERANCE_M + DEPTH_RESOLUTION_M / 2 else 1.0,
         making_progress=1.0 if progress >= PROGRESS_MULTIPLIER_MIN else 0.0,
         progress=progress,
         ttc=1.0 if min_ttc_s >= TTC_THRESHOLD_S else 0.0,
