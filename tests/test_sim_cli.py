@@ -200,6 +200,9 @@ def test_sim_report_never_writes_over_its_runs_and_replaces_only_with_force(runs
         ("driving_score", -3.0, "driving_score"),
         ("time_s", float("nan"), "time_s"),
         ("collision_label", 200, "collision_label"),
+        ("nuplan_score", 1.5, "nuplan_score"),
+        ("comfortable", 2, "comfortable"),
+        ("max_offroad_m", float("nan"), "max_offroad_m"),
     ],  # fmt: skip
 )
 def test_sim_report_refuses_values_that_are_not_an_episode(runs: Path, tmp_path: Path, dataset: str, value: object,

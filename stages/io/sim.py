@@ -109,6 +109,8 @@ def check_sim_values(path: Path, columns: Mapping[str, np.ndarray], ragged: Mapp
             raise bad(name, "not finite or below 0")
     if np.any(np.asarray(columns["noncompliant_m"], np.float64) > np.asarray(columns["distance_m"], np.float64) + 1e-3):
         raise bad("noncompliant_m", "longer than the distance driven")
+    if not np.all(np.isin(columns["comfortable"], (0, 1))):
+        raise bad("comfortable", "other than 0 / 1")
     if not np.all(_KNOWN_IDS[np.asarray(columns["collision_label"], np.uint8)]):
         raise bad("collision_label", "naming no class of the label table")
     for k, t in enumerate(ragged["turns"]):

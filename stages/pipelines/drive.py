@@ -44,15 +44,12 @@ from stages.metrics.safety import FrameSafety, SafetyJudge
 from stages.metrics.tables import finite_or_none
 from stages.planning.frame import start_pose
 from stages.planning.online import DriveConfig, OnlinePlanner, Predictor, StepPlanner, StepResult
-from stages.render.memory import ScanMemory
+from stages.render.memory import FRAME_RATE_HZ, MAX_GAP_FRAMES, ScanMemory
 
 #: The drive artifact's columns of :class:`FrameSafety`, in its field order.
 SAFETY_COLUMNS = ("unsafe_share", "depth_m", "first_violation_m", "unknown_share", "violation_seen")
 
 #: Frame ids further apart than this start a new stretch of driving.
-MAX_GAP_FRAMES = 3
-#: KITTI-360's lidar rate (Hz): a frame id's time, for the scan memory.
-FRAME_RATE_HZ = 10.0
 
 
 def model_predictor(model_file: Path, device: str = "cpu") -> tuple[Predictor, str]:

@@ -181,13 +181,13 @@ def _fill_from_memory(lidar: Any, frames: np.ndarray, world_from_ego: np.ndarray
                       window_s: float) -> None:  # fmt: skip
     """Each scan of the (N, H, W) dataset ``lidar`` filled in frame order from the ones before
     it (:class:`~stages.render.memory.ScanMemory`), in place."""
-    from stages.render.memory import ScanMemory
+    from stages.render.memory import FRAME_RATE_HZ, MAX_GAP_FRAMES, ScanMemory
 
     memory = ScanMemory(geom, window_s)
     for i in range(len(frames)):
-        if i and frames[i] - frames[i - 1] > 3:
+        if i and frames[i] - frames[i - 1] > MAX_GAP_FRAMES:
             memory.reset()
-        lidar[i] = memory.update(lidar[i], world_from_ego[i], float(frames[i]) / 10.0)
+        lidar[i] = memory.update(lidar[i], world_from_ego[i], float(frames[i]) / FRAME_RATE_HZ)
 
 
 def _render_ranges(

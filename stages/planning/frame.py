@@ -9,7 +9,8 @@ import numpy as np
 
 from stages.core import labels as L
 from stages.core.calibration import RiskCalibration
-from stages.core.distance import nearest_within
+from stages.core.distance import euclidean_distance_px, nearest_within
+from stages.core.footprint import box_offsets_px, box_points_px
 from stages.core.geometry import CAR_LENGTH_M, BevGeometry
 from stages.planning.arms import Arms, road_arms
 from stages.planning.hybrid_astar import PlannerConfig, PlanResult, hybrid_astar, safe_mask, standable_mask
@@ -196,9 +197,6 @@ def start_relief(drivable: np.ndarray, safe: np.ndarray, geom: BevGeometry, cfg:
     ``d`` (0.13 m for the default car): the planner's car turns about its box centre, so moving
     away from a kerb on its right swings its tail towards it. Beyond, ``safe`` holds as
     everywhere."""
-    from stages.core.distance import euclidean_distance_px
-    from stages.core.footprint import box_offsets_px, box_points_px
-
     start = np.array([start_pose(geom)])
     m = geom.m_per_px
     need_px = cfg.clearance_m / m
@@ -214,10 +212,11 @@ def start_relief(drivable: np.ndarray, safe: np.ndarray, geom: BevGeometry, cfg:
     pad = int(math.ceil(need_px)) + 2
     padded = np.pad(np.asarray(drivable, bool), pad, mode="edge")
     clearance = euclidean_distance_px(padded)[pad:-pad, pad:-pad]
-    gentlest = float(np.min(np.abs(cfg.curvatures()[cfg.curvatures() != 0]))) if np.any(cfg.curvatures()) else 0.0
+    turning = np.abs(cfg.curvatures())
+    turning = turning[turning > 0]
     swing_m = 0.0
-    if gentlest > 0:
-        radius, d = 1.0 / gentlest, float(np.max(np.abs(cfg.disc_offsets_m)))
+    if len(turning):
+        radius, d = 1.0 / float(turning.min()), float(np.max(np.abs(cfg.disc_offsets_m)))
         swing_m = math.hypot(radius, d) - radius
     have_px = min(float(np.min(clearance[r, c])) - 0.5, need_px) - swing_m / m
     # The box's own points, a hair inside its outline: an edge on a pixel's border touches it.

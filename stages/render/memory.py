@@ -33,6 +33,10 @@ from stages.core.geometry import BevGeometry
 
 #: About one second of scans (s): a car at 8 m/s has moved 8 m, past its 2.5 m blind ring.
 DEFAULT_WINDOW_S = 1.0
+#: KITTI-360's lidar rate (Hz): a frame id's time in a log.
+FRAME_RATE_HZ = 10.0
+#: A gap of more than this many frame ids starts the memory (and a log replay's plan) again.
+MAX_GAP_FRAMES = 3
 
 
 @functools.lru_cache(maxsize=4)
